@@ -1,0 +1,189 @@
+"""Export a textured mesh as GLB (and optionally OBJ + MTL + PNG) in the user's original units.
+
+Files are written under an output folder only, with a ComfyUI-style counter (``prefix_00001_.glb``); an existing
+file is never overwritten (the final name is claimed atomically with a hard link) and a crash mid-write leaves no
+partial file under the final name.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .mesh import GTexMesh
+
+
+class ExportError(ValueError):
+    """Invalid export request; the message names the input and the fix."""
+
+
+def validate_prefix(filename_prefix: str) -> tuple[str, str]:
+    """Split a ``filename_prefix`` like ``"GenesisTex/duck"`` into (subfolder, name), refusing anything that could
+    leave the output folder (absolute paths, drive letters, ``..``) or is empty."""
+    if not isinstance(filename_prefix, str) or not filename_prefix.strip():
+        raise ExportError("filename_prefix is empty; give a name such as 'GenesisTex/mesh'.")
+    p = filename_prefix.strip().replace("\\", "/")
+    if p.startswith("/") or re.match(r"^[A-Za-z]:", p) or p.startswith("~"):
+        raise ExportError(
+            f"filename_prefix '{filename_prefix}' is an absolute path; give a path relative to ComfyUI's output "
+            "folder such as 'GenesisTex/mesh'."
+        )
+    parts = [s for s in p.split("/") if s not in ("", ".")]
+    if any(s == ".." for s in parts):
+        raise ExportError(
+            f"filename_prefix '{filename_prefix}' contains '..'; exports stay inside ComfyUI's output folder. "
+            "Use a relative path without '..'."
+        )
+    if not parts:
+        raise ExportError(f"filename_prefix '{filename_prefix}' names no file; give a name such as 'mesh'.")
+    bad = [s for s in parts if re.search(r'[<>:"|?*\x00-\x1f]', s)]
+    if bad:
+        raise ExportError(f"filename_prefix '{filename_prefix}' has characters not allowed in file names: {bad[0]!r}")
+    return "/".join(parts[:-1]), parts[-1]
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """Paths of written files, absolute and relative to the output folder (forward slashes)."""
+
+    paths: tuple[str, ...]
+    relative: tuple[str, ...]
+    subfolder: str
+    filenames: tuple[str, ...]
+
+
+def _inside(root: str, path: str) -> bool:
+    root = os.path.realpath(root)
+    return os.path.commonpath([root, os.path.realpath(path)]) == root
+
+
+def _next_counter(folder: str, name: str) -> int:
+    pat = re.compile(re.escape(name) + r"_(\d+)_\.")
+    best = 0
+    for f in os.listdir(folder):
+        m = pat.match(f)
+        if m:
+            best = max(best, int(m.group(1)))
+    return best + 1
+
+
+def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, list[str]]:
+    """Write ``payloads`` (extension -> bytes) as ``name_NNNNN_.<ext>`` with one counter for all, never
+    replacing an existing file. Each file is written to a temp file first and hard-linked to its final name."""
+    counter = _next_counter(folder, name)
+    while True:
+        written: list[str] = []
+        temps: list[str] = []
+        try:
+            for ext, data in payloads.items():
+                fd, tmp = tempfile.mkstemp(prefix=".gtex-", suffix=".part", dir=folder)
+                temps.append(tmp)
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(data)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            for (ext, _), tmp in zip(payloads.items(), temps):
+                final = os.path.join(folder, f"{name}_{counter:05}_.{ext}")
+                os.link(tmp, final)  # fails if the name exists: no overwrite, even under a race
+                written.append(final)
+            return counter, written
+        except FileExistsError:
+            for f in written:  # we created these moments ago under the clashing counter
+                os.unlink(f)
+            counter += 1
+        finally:
+            for tmp in temps:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+
+
+def texture_to_png(texture: torch.Tensor) -> bytes:
+    """(T, T, 3) float in [0, 1] -> PNG bytes (row 0 of the tensor is the top row of the image, v = 1)."""
+    from PIL import Image
+
+    arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(arr, "RGB").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def glb_bytes(mesh: GTexMesh, texture: torch.Tensor) -> bytes:
+    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes."""
+    import trimesh
+    from PIL import Image
+
+    if mesh.uvs is None:
+        raise ExportError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap before exporting.")
+    arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    material = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(arr, "RGB"), metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
+    )
+    # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
+    visual = trimesh.visual.TextureVisuals(uv=mesh.uvs.numpy().astype(np.float64), material=material)
+    tm = trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual, process=False)
+    return tm.export(file_type="glb")
+
+
+def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
+    """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem)."""
+    if mesh.uvs is None:
+        raise ExportError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap before exporting.")
+    v = mesh.original_vertices().numpy()
+    uv = mesh.uvs.numpy()
+    f = mesh.faces.numpy() + 1
+    lines = [f"# GenesisTex export of {mesh.source}", f"mtllib {base}.mtl", "usemtl genesistex"]
+    lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
+    lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
+    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]
+    mtl = f"newmtl genesistex\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n"
+    return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
+
+
+def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
+                formats: tuple[str, ...] = ("glb",)) -> ExportResult:
+    """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
+
+    Args:
+        texture: (T, T, 3) or (1, T, T, 3) in [0, 1].
+        formats: any of "glb", "obj".
+    """
+    if texture.ndim == 4:
+        if texture.shape[0] != 1:
+            raise ExportError(f"texture batch must hold one texture, got {texture.shape[0]}")
+        texture = texture[0]
+    if texture.ndim != 3 or texture.shape[-1] < 3:
+        raise ExportError(f"texture must have shape (1, T, T, 3), got {tuple(texture.shape)}")
+    texture = texture[..., :3]
+    for fmt in formats:
+        if fmt not in ("glb", "obj"):
+            raise ExportError(f"unknown export format '{fmt}' (use 'glb' and/or 'obj')")
+    subfolder, name = validate_prefix(filename_prefix)
+    output_dir = os.path.abspath(output_dir)
+    folder = os.path.join(output_dir, subfolder)
+    if not _inside(output_dir, folder):
+        raise ExportError(f"filename_prefix '{filename_prefix}' resolves outside the output folder {output_dir}.")
+    os.makedirs(folder, exist_ok=True)
+    if not _inside(output_dir, folder):  # a symlinked subfolder pointing elsewhere
+        raise ExportError(f"'{subfolder}' links outside the output folder {output_dir}; choose another prefix.")
+    payloads: dict[str, bytes] = {}
+    if "glb" in formats:
+        payloads["glb"] = glb_bytes(mesh, texture)
+    if "obj" in formats:
+        # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite.
+        counter = _next_counter(folder, name)
+        payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_"))
+        claimed, paths = _claim(folder, name, payloads)
+        if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
+            for p in paths:
+                os.unlink(p)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats)
+    else:
+        _, paths = _claim(folder, name, payloads)
+    rel = tuple(os.path.relpath(p, output_dir).replace(os.sep, "/") for p in paths)
+    return ExportResult(tuple(paths), rel, subfolder, tuple(os.path.basename(p) for p in paths))

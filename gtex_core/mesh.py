@@ -1,0 +1,316 @@
+"""Load, validate and normalise triangle meshes.
+
+A :class:`GTexMesh` is what every later stage works on: triangles in a normalised render space (bounding-box centre
+at the origin, bounding-sphere radius 1, +Y up, front +Z as in glTF), optional per-vertex UVs (v-up, OpenGL/OBJ
+convention) and the file's own base-colour texture, plus the transform back to the user's units for export.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from . import LOGGER_NAME
+
+log = logging.getLogger(LOGGER_NAME)
+
+SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
+# Rendering works far beyond this; the limit keeps a mistaken multi-million-face scan from exhausting memory.
+MAX_FACES = 5_000_000
+
+
+class MeshError(ValueError):
+    """A mesh file or mesh object that cannot be used; the message names the input and the fix."""
+
+
+@dataclass(frozen=True, eq=False)
+class GTexMesh:
+    """A validated triangle mesh in normalised render space.
+
+    Attributes:
+        vertices: (V, 3) float32, bounding-box centre at the origin, max vertex distance 1.
+        faces: (F, 3) int64 vertex indices, no degenerate triangles.
+        uvs: (V, 2) float32 per-vertex texture coordinates, v-up, or None.
+        texture: (H, W, 3) float32 in [0, 1], row 0 is v = 1, the file's own base colour, or None.
+        center: bounding-box centre in the user's units.
+        scale: normalised = (original - center) * scale.
+        source: where the mesh came from (file name or "MESH input").
+        geometry_count: number of geometries the source held (UVs are kept only for one).
+        notes: what loading and validation did (triangulated, dropped faces, why UVs were dropped, ...).
+    """
+
+    vertices: torch.Tensor
+    faces: torch.Tensor
+    uvs: torch.Tensor | None
+    texture: torch.Tensor | None
+    center: tuple[float, float, float]
+    scale: float
+    source: str
+    geometry_count: int = 1
+    notes: tuple[str, ...] = ()
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def num_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @functools.cached_property
+    def geometry_hash(self) -> str:
+        """Hash of the normalised positions and faces (keys the UV-unwrap cache)."""
+        h = hashlib.sha256()
+        h.update(self.vertices.detach().cpu().contiguous().numpy().tobytes())
+        h.update(self.faces.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()
+
+    @functools.cached_property
+    def vertex_normals(self) -> torch.Tensor:
+        """(V, 3) unit, area-weighted normals, welded by position so UV seams do not split them."""
+        return _welded_vertex_normals(self.vertices, self.faces)
+
+    def original_vertices(self) -> torch.Tensor:
+        """(V, 3) float64 vertices in the user's units."""
+        c = torch.tensor(self.center, dtype=torch.float64)
+        return self.vertices.double() / self.scale + c
+
+    def replace(self, **changes) -> "GTexMesh":
+        """A copy with some fields changed (meshes are immutable: nodes never alter their inputs)."""
+        return dataclasses.replace(self, **changes)
+
+    def describe(self) -> str:
+        uv = "no UVs" if self.uvs is None else "UVs"
+        tex = "" if self.texture is None else f", {self.texture.shape[1]}x{self.texture.shape[0]} texture"
+        return f"{self.source}: {self.num_vertices} vertices, {self.num_faces} faces, {uv}{tex}"
+
+
+def _welded_vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    _, weld = torch.unique(vertices, dim=0, return_inverse=True)
+    v0, v1, v2 = (vertices[faces[:, k]].double() for k in range(3))
+    face_n = torch.cross(v1 - v0, v2 - v0, dim=1)  # length = 2 * area: area weighting for free
+    acc = torch.zeros((int(weld.max()) + 1, 3), dtype=torch.float64)
+    for k in range(3):
+        acc.index_add_(0, weld[faces[:, k]], face_n)
+    n = acc[weld]
+    length = n.norm(dim=1, keepdim=True)
+    n = torch.where(length > 0, n / length.clamp_min(1e-30), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    return n.float()
+
+
+def _fan_triangulate(faces: np.ndarray) -> np.ndarray:
+    k = faces.shape[1]
+    tris = [faces[:, [0, j, j + 1]] for j in range(1, k - 1)]
+    return np.stack(tris, axis=1).reshape(-1, 3)
+
+
+def mesh_from_arrays(
+    vertices,
+    faces,
+    uvs=None,
+    texture=None,
+    source: str = "mesh",
+    geometry_count: int = 1,
+    notes: tuple[str, ...] = (),
+) -> GTexMesh:
+    """Validate raw arrays and build a normalised :class:`GTexMesh`.
+
+    Args:
+        vertices: (V, 3) positions in the user's units.
+        faces: (F, K) integer indices, K >= 3; polygons are fan-triangulated.
+        uvs: optional (V, 2) v-up texture coordinates.
+        texture: optional (H, W, 3) image in [0, 1] (array, tensor or PIL image).
+        source: name used in messages.
+
+    Raises:
+        MeshError: no faces, non-finite vertices, indices out of range, too many faces, all faces degenerate.
+    """
+    notes = list(notes)
+    v = np.asarray(vertices.detach().cpu() if isinstance(vertices, torch.Tensor) else vertices, dtype=np.float64)
+    f = np.asarray(faces.detach().cpu() if isinstance(faces, torch.Tensor) else faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MeshError(f"{source}: vertices must have shape (V, 3), got {tuple(v.shape)}.")
+    if f.size == 0:
+        raise MeshError(
+            f"{source}: the mesh has no faces ({v.shape[0]} vertices). It is a point cloud or empty; "
+            "GenesisTex needs a triangle mesh (export faces from your 3D tool, or mesh the point cloud first)."
+        )
+    if f.ndim != 2 or f.shape[1] < 3:
+        raise MeshError(f"{source}: faces must have shape (F, 3) or (F, K>=3), got {tuple(f.shape)}.")
+    if not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.equal(np.mod(f, 1), 0)):
+            raise MeshError(f"{source}: face indices must be integers, got dtype {f.dtype}.")
+    f = f.astype(np.int64)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise MeshError(
+            f"{source}: {int(bad.sum())} of {v.shape[0]} vertices are NaN or infinite (first at index "
+            f"{int(np.argmax(bad))}). Repair the mesh (e.g. delete loose/invalid vertices) and export it again."
+        )
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise MeshError(
+            f"{source}: face indices must lie in [0, {v.shape[0] - 1}] (the vertex count is {v.shape[0]}), "
+            f"found indices from {int(f.min())} to {int(f.max())}. The file is corrupt or faces and vertices "
+            "come from different objects."
+        )
+    if f.shape[1] > 3:
+        n_poly, k = f.shape
+        f = _fan_triangulate(f)
+        notes.append(f"triangulated {n_poly} {k}-sided polygons into {f.shape[0]} triangles")
+    if f.shape[0] > MAX_FACES:
+        raise MeshError(
+            f"{source}: {f.shape[0]} faces is more than the supported {MAX_FACES}. Decimate the mesh "
+            "(e.g. Blender's Decimate modifier) to at most that many faces; textures do not need more."
+        )
+    # Degenerate triangles carry no surface: repeated indices or (numerically) zero area.
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    center = (lo + hi) / 2.0
+    radius = float(np.sqrt(((v - center) ** 2).sum(axis=1)).max())
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area2 = np.sqrt((cross**2).sum(axis=1))
+    tiny = area2 <= (radius**2) * 1e-14
+    degenerate = repeated | tiny
+    if degenerate.all():
+        raise MeshError(f"{source}: all {f.shape[0]} faces are degenerate (zero area); nothing to texture.")
+    if degenerate.any():
+        n_bad = int(degenerate.sum())
+        f = f[~degenerate]
+        notes.append(f"dropped {n_bad} degenerate faces")
+        log.info("%s: dropped %d degenerate faces (zero area or repeated vertices)", source, n_bad)
+
+    uv_t = None
+    if uvs is not None:
+        uv = np.asarray(uvs.detach().cpu() if isinstance(uvs, torch.Tensor) else uvs, dtype=np.float64)
+        if uv.shape != (v.shape[0], 2):
+            notes.append(f"ignored UVs of shape {tuple(uv.shape)} (expected ({v.shape[0]}, 2))")
+        elif not np.isfinite(uv).all():
+            notes.append("ignored UVs with NaN/inf values")
+        else:
+            uv_t = torch.from_numpy(uv).float()
+    tex_t = None if texture is None else texture_to_tensor(texture)
+
+    scale = 1.0 / radius
+    vn = torch.from_numpy((v - center) * scale).float()
+    for note in notes:
+        log.info("%s: %s", source, note)
+    return GTexMesh(
+        vertices=vn,
+        faces=torch.from_numpy(np.ascontiguousarray(f)),
+        uvs=uv_t,
+        texture=tex_t,
+        center=(float(center[0]), float(center[1]), float(center[2])),
+        scale=scale,
+        source=source,
+        geometry_count=geometry_count,
+        notes=tuple(notes),
+    )
+
+
+def texture_to_tensor(image) -> torch.Tensor:
+    """(H, W, 3) float32 in [0, 1] from a PIL image (any mode, palette included), array or tensor."""
+    if isinstance(image, torch.Tensor):
+        t = image.detach().cpu().float()
+        if t.ndim == 4 and t.shape[0] == 1:
+            t = t[0]
+        if t.ndim != 3 or t.shape[-1] not in (3, 4):
+            raise MeshError(f"texture must have shape (H, W, 3), got {tuple(t.shape)}")
+        return t[..., :3].clamp(0, 1).contiguous()
+    if hasattr(image, "convert"):
+        arr = np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
+        return torch.from_numpy(arr.copy())
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[-1] not in (3, 4):
+        raise MeshError(f"texture must have shape (H, W, 3), got {tuple(arr.shape)}")
+    arr = arr[..., :3].astype(np.float32)
+    if arr.max() > 1.0:
+        arr = arr / 255.0
+    return torch.from_numpy(arr.copy())
+
+
+def _material_image(visual):
+    mat = getattr(visual, "material", None)
+    if mat is None:
+        return None
+    img = getattr(mat, "baseColorTexture", None)
+    if img is None:
+        img = getattr(mat, "image", None)
+    # trimesh invents a 2x2 single-colour image for OBJs without a material (trimesh.visual.material.empty_material);
+    # that placeholder is not the file's texture.
+    if img is not None and hasattr(img, "size") and max(img.size) <= 2:
+        return None
+    return img
+
+
+def load_mesh(path: str) -> GTexMesh:
+    """Load an OBJ (+MTL, textures), PLY, STL, OFF or GLB/glTF file.
+
+    Scenes are flattened with their node transforms applied, one copy per instance. UVs and the base-colour
+    texture are kept when the file holds exactly one textured geometry.
+
+    Raises:
+        MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry.
+    """
+    import trimesh
+
+    name = os.path.basename(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in SUPPORTED_EXTENSIONS:
+        raise MeshError(
+            f"{name}: unsupported mesh format '{ext or '(none)'}'. Supported: {', '.join(SUPPORTED_EXTENSIONS)}."
+        )
+    if not os.path.isfile(path):
+        raise MeshError(f"mesh file not found: {path}. Put the file in ComfyUI's input folder (or input/3d).")
+    if not os.access(path, os.R_OK):
+        raise MeshError(f"mesh file is not readable: {path} (check its permissions).")
+    try:
+        scene = trimesh.load(path, force="scene")
+    except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"
+        raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
+
+    parts = scene.dump(concatenate=False) if len(scene.geometry) else []
+    meshes = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces) > 0]
+    if not meshes:
+        n_points = sum(len(getattr(p, "vertices", ())) for p in parts)
+        raise MeshError(
+            f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
+            "cloud or an empty scene; GenesisTex needs a triangle mesh."
+        )
+    notes = []
+    if len(meshes) == 1:
+        m = meshes[0]
+        uvs = getattr(m.visual, "uv", None) if m.visual.kind == "texture" else None
+        image = _material_image(m.visual) if uvs is not None else None
+        return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name)
+    notes.append(f"merged {len(meshes)} geometries; their UVs are not kept (unwrap to get one atlas)")
+    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+    verts = np.concatenate([m.vertices for m in meshes])
+    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
+    return mesh_from_arrays(verts, faces, source=name, geometry_count=len(meshes), notes=tuple(notes))
+
+
+def mesh_from_comfy(mesh_obj, source: str = "MESH input") -> GTexMesh:
+    """Convert ComfyUI core's MESH (``.vertices`` (B, V, 3), ``.faces`` (B, F, 3)) with batch size 1."""
+    verts = getattr(mesh_obj, "vertices", None)
+    faces = getattr(mesh_obj, "faces", None)
+    if verts is None or faces is None:
+        raise MeshError(
+            f"{source}: expected a core MESH with .vertices and .faces, got {type(mesh_obj).__name__}."
+        )
+    verts = torch.as_tensor(verts)
+    faces = torch.as_tensor(faces)
+    if verts.ndim == 3:
+        if verts.shape[0] != 1 or faces.ndim != 3 or faces.shape[0] != 1:
+            raise MeshError(
+                f"{source}: the MESH holds a batch of {verts.shape[0]} meshes; GenesisTex textures one mesh at a "
+                "time. Split the batch first."
+            )
+        verts, faces = verts[0], faces[0]
+    return mesh_from_arrays(verts, faces, source=source)

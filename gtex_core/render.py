@@ -1,0 +1,337 @@
+"""Rendering R (texture -> view), inverse rendering R^-1 (view -> texture) and the maps built on them.
+
+Textures are channel-last ``(T, T, C)`` tensors (any C: RGB images or 4-channel latent textures); row 0 is v = 1.
+R^-1 works in texel space, not by scattering pixels (DESIGN.md §4): the UV layout is rasterized once per
+(mesh, texture size) into a :class:`TexelGeometry` (each texel's surface point and normal), and for each view the
+texels are projected, tested against the view's depth map and bilinearly sample the image. It leaves no holes and
+decouples the texture size from the view size.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .cameras import Camera, CameraSet
+from .mesh import GTexMesh
+from .raster import Fragments, interpolate, rasterize, rasterize_view
+
+
+class RenderError(ValueError):
+    """Invalid render inputs; the message names the input and the fix."""
+
+
+def _require_uvs(mesh: GTexMesh) -> torch.Tensor:
+    if mesh.uvs is None:
+        raise RenderError(
+            f"{mesh.source} has no UVs; connect it through GTexUVUnwrap (uv.unwrap) before texturing or baking."
+        )
+    return mesh.uvs
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Views
+
+
+@dataclass
+class ViewGeometry:
+    """Everything a view needs that does not depend on the texture.
+
+    Attributes:
+        frags: rasterization of the view.
+        uv: (H, W, 2) per-pixel UV (zero on background) or None when the mesh has no UVs.
+        normal: (H, W, 3) unit world-space normal (zero on background).
+        similarity: (H, W) cosine between the normal and the direction to the camera (0 on background).
+    """
+
+    camera: Camera
+    frags: Fragments
+    uv: torch.Tensor | None
+    normal: torch.Tensor
+    similarity: torch.Tensor
+
+    @property
+    def mask(self) -> torch.Tensor:
+        return self.frags.mask
+
+
+def view_geometry(mesh: GTexMesh, camera: Camera, width: int, height: int, device=None) -> ViewGeometry:
+    """Rasterize ``mesh`` from ``camera`` and interpolate UVs, normals and view similarity."""
+    device = device or mesh.vertices.device
+    verts = mesh.vertices.to(device)
+    faces = mesh.faces.to(device)
+    frags = rasterize_view(verts, faces, camera, width, height)
+    n = interpolate(mesh.vertex_normals.to(device), faces, frags)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    pos = interpolate(verts, faces, frags)
+    to_cam = camera.direction_to_camera(pos.reshape(-1, 3).double()).float().reshape(pos.shape)
+    sim = (n * to_cam).sum(-1) * frags.mask
+    uv = None if mesh.uvs is None else interpolate(mesh.uvs.to(device), faces, frags)
+    return ViewGeometry(camera, frags, uv, n * frags.mask[..., None], sim)
+
+
+def render_geometry(mesh: GTexMesh, cameras: CameraSet, device=None) -> list[ViewGeometry]:
+    return [view_geometry(mesh, cam, cameras.width, cameras.height, device) for cam in cameras]
+
+
+def depth_hint(view: ViewGeometry, far_level: float = 0.1) -> torch.Tensor:
+    """(H, W) depth-ControlNet hint: normalised inverse depth, nearest foreground 1, farthest ``far_level``,
+    background 0 (``far_level`` > 0 keeps the far silhouette distinct from the background)."""
+    mask = view.mask
+    if not bool(mask.any()):
+        return torch.zeros(mask.shape, dtype=torch.float32, device=mask.device)
+    inv = torch.where(mask, 1.0 / view.frags.depth.clamp_min(1e-6), torch.zeros_like(view.frags.depth))
+    lo, hi = inv[mask].min(), inv[mask].max()
+    t = (inv - lo) / (hi - lo).clamp_min(1e-12)
+    return torch.where(mask, far_level + (1.0 - far_level) * t, torch.zeros_like(t))
+
+
+def normal_map(view: ViewGeometry) -> torch.Tensor:
+    """(H, W, 3) camera-space normal map in [0, 1] (x right, y up, z towards the camera; background 0)."""
+    right, up, forward = (b.float().to(view.normal.device) for b in view.camera.basis())
+    n = view.normal
+    cam_n = torch.stack([n @ right, n @ up, -(n @ forward)], dim=-1)
+    return ((cam_n + 1.0) * 0.5) * view.mask[..., None]
+
+
+def sample_texture(texture: torch.Tensor, uv: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
+    """Sample a (T, T, C) texture at (..., 2) v-up UVs -> (..., C). Row 0 of the texture is v = 1."""
+    if texture.ndim != 3:
+        raise RenderError(f"texture must have shape (T, T, C), got {tuple(texture.shape)}")
+    shape = uv.shape[:-1]
+    grid = torch.stack([uv[..., 0] * 2.0 - 1.0, 1.0 - uv[..., 1] * 2.0], dim=-1).reshape(1, 1, -1, 2)
+    tex = texture.permute(2, 0, 1)[None].to(uv.device, torch.float32)
+    out = F.grid_sample(tex, grid.float(), mode=mode, padding_mode="border", align_corners=False)
+    return out[0, :, 0].T.reshape(*shape, texture.shape[-1])
+
+
+def render_texture(view: ViewGeometry, texture: torch.Tensor, background=0.0) -> torch.Tensor:
+    """R: (T, T, C) texture -> (H, W, C) view; background pixels get ``background`` (scalar or (C,))."""
+    if view.uv is None:
+        raise RenderError("the mesh has no UVs; connect it through GTexUVUnwrap before rendering a texture")
+    img = sample_texture(texture, view.uv)
+    bg = torch.as_tensor(background, dtype=img.dtype, device=img.device).expand_as(img)
+    return torch.where(view.mask[..., None], img, bg)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Texel space
+
+
+@dataclass
+class TexelGeometry:
+    """The UV layout rasterized at (T, T): each covered texel's surface point and normal.
+
+    Attributes:
+        size: T.
+        mask: (T, T) bool, texels inside a UV chart.
+        position: (T, T, 3) surface point in normalised render space (zero outside charts).
+        normal: (T, T, 3) unit surface normal (zero outside charts).
+        index: (K,) flat indices of the chart texels; per-view work runs on these only.
+    """
+
+    size: int
+    mask: torch.Tensor
+    position: torch.Tensor
+    normal: torch.Tensor
+    index: torch.Tensor
+
+
+def uv_pixel_coords(uvs: torch.Tensor, size: int) -> torch.Tensor:
+    """(V, 2) v-up UVs -> (V, 2) pixel coordinates of a (size, size) image whose row 0 is v = 1."""
+    return torch.stack([uvs[:, 0] * size, (1.0 - uvs[:, 1]) * size], dim=1).double()
+
+
+_TEXEL_CACHE: "collections.OrderedDict[tuple, TexelGeometry]" = collections.OrderedDict()
+_TEXEL_CACHE_SIZE = 8
+
+
+def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
+    """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size)."""
+    if int(size) != size or size <= 0:
+        raise RenderError(f"texture size must be a positive integer, got {size}")
+    uvs = _require_uvs(mesh)
+    key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size))
+    hit = _TEXEL_CACHE.get(key)
+    if hit is not None:
+        _TEXEL_CACHE.move_to_end(key)
+        return hit
+    xy = uv_pixel_coords(uvs, size)
+    depth = torch.ones(xy.shape[0], dtype=torch.float64)
+    frags = rasterize(xy, depth, mesh.faces, size, size, perspective=False)
+    pos = interpolate(mesh.vertices, mesh.faces, frags)
+    n = interpolate(mesh.vertex_normals, mesh.faces, frags)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]
+    geo = TexelGeometry(int(size), frags.mask, pos, n, frags.mask.reshape(-1).nonzero().squeeze(1))
+    _TEXEL_CACHE[key] = geo
+    while len(_TEXEL_CACHE) > _TEXEL_CACHE_SIZE:
+        _TEXEL_CACHE.popitem(last=False)
+    return geo
+
+
+@dataclass
+class TexelView:
+    """What one view sees in texel space.
+
+    Attributes:
+        visible: (T, T) bool, texels seen by the view (depth test with silhouette erosion, facing the camera).
+        similarity: (T, T) cosine between texel normal and direction to the camera (0 where not visible).
+        xy: (T, T, 2) pixel coordinates of each texel in the view.
+        view_size: (H, W) of the view the coordinates refer to.
+        visible_index: (K,) flat indices of the visible texels.
+        grid: (K, 2) their positions in grid_sample's normalised view coordinates (precomputed: R^-1 runs every
+            sampling step with the same geometry).
+    """
+
+    visible: torch.Tensor
+    similarity: torch.Tensor
+    xy: torch.Tensor
+    view_size: tuple[int, int]
+    visible_index: torch.Tensor
+    grid: torch.Tensor
+
+
+def texel_view(
+    texels: TexelGeometry,
+    view: ViewGeometry,
+    depth_tolerance: float = 0.02,
+    erode: int = 1,
+    min_similarity: float = 0.0,
+) -> TexelView:
+    """Project texels into ``view`` and decide which it sees.
+
+    A texel is visible when it faces the camera (similarity > ``min_similarity``), lies on the eroded foreground,
+    and no surface within the (2 * erode + 1)² pixel window around its projection is nearer than the texel by more
+    than ``depth_tolerance`` (in units of the mesh radius): bilinear sampling then never mixes in the background
+    or an occluder.
+    """
+    cam = view.camera
+    h, w = view.frags.face_id.shape
+    idx = texels.index
+    pos = texels.position.reshape(-1, 3).index_select(0, idx)
+    xy, z = cam.project(pos, w, h)
+    sim = (texels.normal.reshape(-1, 3).index_select(0, idx) * cam.direction_to_camera(pos)).sum(-1)
+    depth = view.frags.depth
+    k = 2 * erode + 1
+    # min-pool of depth = nearest surface in the window (background is +inf and never wins)...
+    near = -F.max_pool2d(-depth[None, None].nan_to_num(posinf=1e9), k, stride=1, padding=erode)[0, 0]
+    # ...and the eroded mask: every pixel of the window must be foreground.
+    fg = -F.max_pool2d(-view.mask[None, None].float(), k, stride=1, padding=erode)[0, 0] > 0.5
+    px = xy[:, 0].floor().long()
+    py = xy[:, 1].floor().long()
+    inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+    flat = (py.clamp(0, h - 1) * w + px.clamp(0, w - 1))
+    ok = inside & fg.reshape(-1)[flat] & (z <= near.reshape(-1)[flat] + depth_tolerance) & (sim > min_similarity)
+    size = texels.size
+    visible = torch.zeros(size * size, dtype=torch.bool, device=idx.device)
+    visible[idx] = ok
+    sim_full = torch.zeros(size * size, dtype=torch.float32, device=idx.device)
+    sim_full[idx] = torch.where(ok, sim, torch.zeros_like(sim)).float()
+    xy_full = torch.zeros((size * size, 2), dtype=torch.float32, device=idx.device)
+    xy_full[idx] = xy.float()
+    vis_idx = visible.nonzero().squeeze(1)
+    vxy = xy_full[vis_idx]
+    grid = torch.stack([vxy[:, 0] / w * 2.0 - 1.0, vxy[:, 1] / h * 2.0 - 1.0], dim=1)
+    return TexelView(visible.reshape(size, size), sim_full.reshape(size, size), xy_full.reshape(size, size, 2),
+                     (h, w), vis_idx, grid)
+
+
+def inverse_render(image: torch.Tensor, tview: TexelView) -> torch.Tensor:
+    """R^-1: (H, W, C) view image -> (T, T, C) texture (zero where the view does not see the texel).
+
+    The image may be at any resolution (e.g. a latent at 1/8 of the view): texel positions are rescaled.
+    """
+    if image.ndim != 3:
+        raise RenderError(f"image must have shape (H, W, C), got {tuple(image.shape)}")
+    size = tview.visible.shape[0]
+    c = image.shape[-1]
+    grid = tview.grid.to(image.device).reshape(1, 1, -1, 2)
+    vals = F.grid_sample(image.permute(2, 0, 1)[None].float(), grid, mode="bilinear", padding_mode="border",
+                         align_corners=False)[0, :, 0].T
+    out = torch.zeros((size * size, c), dtype=vals.dtype, device=image.device)
+    out[tview.visible_index.to(image.device)] = vals
+    return out.reshape(size, size, c)
+
+
+def texel_views(texels: TexelGeometry, views: list[ViewGeometry], **kwargs) -> list[TexelView]:
+    return [texel_view(texels, v, **kwargs) for v in views]
+
+
+def softmax_weights(tviews: list[TexelView], temperature: float = 1.0) -> torch.Tensor:
+    """(N, T, T) per-view merge weights: softmax over views of similarity / temperature, restricted to the views
+    that see each texel (paper Eq. 5/7). Texels seen by no view get all-zero weights."""
+    if temperature <= 0:
+        raise RenderError(f"merge temperature must be positive, got {temperature}")
+    sim = torch.stack([t.similarity for t in tviews])
+    vis = torch.stack([t.visible for t in tviews])
+    logits = torch.where(vis, sim / temperature, torch.full_like(sim, -torch.inf))
+    any_vis = vis.any(dim=0)
+    logits = torch.where(any_vis[None], logits, torch.zeros_like(logits))
+    w = torch.softmax(logits, dim=0)
+    return w * any_vis[None]
+
+
+def merge_textures(textures: torch.Tensor, tviews: list[TexelView], temperature: float = 1.0):
+    """Softmax merge of per-view textures (N, T, T, C) -> texture (T, T, C) and coverage (T, T) bool."""
+    if textures.ndim != 4 or textures.shape[0] != len(tviews):
+        raise RenderError(
+            f"textures must have shape (N={len(tviews)}, T, T, C), got {tuple(textures.shape)}"
+        )
+    w = softmax_weights(tviews, temperature).to(textures.device)
+    merged = (w[..., None] * textures).sum(dim=0)
+    coverage = torch.stack([t.visible for t in tviews]).any(dim=0)
+    return merged, coverage
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Batches for nodes
+
+
+@dataclass
+class ViewMaps:
+    """Per-view maps of a camera set, batched in view order.
+
+    Attributes:
+        depth: (N, H, W) depth-ControlNet hint (near bright, background 0).
+        normal: (N, H, W, 3) camera-space normals in [0, 1].
+        mask: (N, H, W) float foreground.
+        similarity: (N, H, W) cosine to the camera (0 on background).
+        color: (N, H, W, 3) the textured (or, without a texture, shaded) rendering.
+    """
+
+    depth: torch.Tensor
+    normal: torch.Tensor
+    mask: torch.Tensor
+    similarity: torch.Tensor
+    color: torch.Tensor
+
+
+def shaded(view: ViewGeometry, background: float = 1.0) -> torch.Tensor:
+    """(H, W, 3) grey headlight shading for meshes without a texture."""
+    g = (0.25 + 0.75 * view.similarity.clamp_min(0))[..., None].expand(*view.similarity.shape, 3)
+    return torch.where(view.mask[..., None], g, torch.full_like(g, background))
+
+
+def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor | None = None,
+                     background: float = 1.0, on_view=None) -> ViewMaps:
+    """Render depth hints, normals, masks and colour for every camera. ``texture`` (T, T, 3) is used when given,
+    else the mesh's own texture, else grey shading. ``on_view(i)`` is called after each view (progress)."""
+    if texture is None and mesh.uvs is not None:
+        texture = mesh.texture
+    if texture is not None and mesh.uvs is None:
+        raise RenderError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap to render a texture.")
+    out = {k: [] for k in ("depth", "normal", "mask", "similarity", "color")}
+    for i, cam in enumerate(cameras):
+        v = view_geometry(mesh, cam, cameras.width, cameras.height)
+        out["depth"].append(depth_hint(v))
+        out["normal"].append(normal_map(v))
+        out["mask"].append(v.mask.float())
+        out["similarity"].append(v.similarity)
+        out["color"].append(shaded(v, background) if texture is None else render_texture(v, texture, background))
+        if on_view is not None:
+            on_view(i)
+    return ViewMaps(**{k: torch.stack(vals) for k, vals in out.items()})

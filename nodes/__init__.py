@@ -1,0 +1,22 @@
+"""ComfyUI node classes (V1 API). Thin: validation of widget values and host services; the work is gtex_core's."""
+
+from .camera_nodes import GTexCameraSet
+from .export_nodes import GTexExportGLB
+from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
+from .render_nodes import GTexRenderViews
+
+NODE_CLASS_MAPPINGS = {
+    "GTexLoadMesh": GTexLoadMesh,
+    "GTexUVUnwrap": GTexUVUnwrap,
+    "GTexCameraSet": GTexCameraSet,
+    "GTexRenderViews": GTexRenderViews,
+    "GTexExportGLB": GTexExportGLB,
+}
+
+NODE_DISPLAY_NAME_MAPPINGS = {
+    "GTexLoadMesh": "GenesisTex Load Mesh",
+    "GTexUVUnwrap": "GenesisTex UV Unwrap",
+    "GTexCameraSet": "GenesisTex Camera Set",
+    "GTexRenderViews": "GenesisTex Render Views",
+    "GTexExportGLB": "GenesisTex Export GLB",
+}

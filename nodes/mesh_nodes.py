@@ -1,0 +1,132 @@
+"""GTexLoadMesh and GTexUVUnwrap."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+
+from ..gtex_core import mesh as gmesh
+from ..gtex_core import uv as guv
+from . import _host
+
+_MODE_KEEP = "keep existing if valid"
+_MODE_XATLAS = "always xatlas"
+
+
+def list_input_meshes() -> list[str]:
+    """Mesh files in ComfyUI's input folder and its subfolders (e.g. input/3d), as relative paths."""
+    root = _host.input_directory()
+    found = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".")]
+        for f in filenames:
+            if os.path.splitext(f)[1].lower() in gmesh.SUPPORTED_EXTENSIONS:
+                found.append(os.path.relpath(os.path.join(dirpath, f), root).replace(os.sep, "/"))
+    return sorted(found)
+
+
+def resolve_input_mesh(mesh_file: str) -> str:
+    """Absolute path of a mesh inside the input folder; refuses anything outside it."""
+    if not mesh_file:
+        raise gmesh.MeshError("mesh_file is empty: upload a mesh (OBJ, PLY, STL, GLB, glTF) or pick one.")
+    path = _host.annotated_input_path(mesh_file)
+    if not _host.is_inside(_host.input_directory(), path):
+        raise gmesh.MeshError(
+            f"mesh_file '{mesh_file}' points outside ComfyUI's input folder ({_host.input_directory()}); "
+            "copy the mesh into the input folder (or input/3d) and pick it from the list."
+        )
+    return path
+
+
+class GTexLoadMesh:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "mesh_file": (list_input_meshes(), {
+                    "file_upload": True,
+                    "tooltip": "Mesh in ComfyUI's input folder (or input/3d): OBJ (+MTL, textures), PLY, STL, "
+                               "OFF, GLB or glTF. Scenes are flattened with their node transforms.",
+                }),
+            },
+            "optional": {
+                "mesh": ("MESH", {"tooltip": "A core MESH (e.g. from a 3D generation node); used instead of "
+                                             "mesh_file when connected."}),
+            },
+        }
+
+    RETURN_TYPES = ("GTEX_MESH", "STRING")
+    RETURN_NAMES = ("mesh", "info")
+    OUTPUT_TOOLTIPS = ("The validated mesh, normalised for rendering (units restored on export).",
+                       "What was loaded and what validation changed.")
+    FUNCTION = "load"
+    CATEGORY = "GenesisTex/mesh"
+    DESCRIPTION = "Load and validate a triangle mesh for texturing."
+
+    def load(self, mesh_file, mesh=None):
+        if mesh is not None:
+            m = gmesh.mesh_from_comfy(mesh)
+        else:
+            m = gmesh.load_mesh(resolve_input_mesh(mesh_file))
+        info = m.describe() + "".join(f"\n- {n}" for n in m.notes)
+        return (m, info)
+
+    @classmethod
+    def IS_CHANGED(cls, mesh_file, mesh=None):
+        try:
+            path = resolve_input_mesh(mesh_file)
+            with open(path, "rb") as fh:
+                return hashlib.sha256(fh.read()).hexdigest()
+        except (OSError, gmesh.MeshError):
+            return mesh_file
+
+    @classmethod
+    def VALIDATE_INPUTS(cls, mesh_file):
+        # ComfyUI's contract: True, or a message shown on the node.
+        try:
+            path = resolve_input_mesh(mesh_file)
+        except gmesh.MeshError as exc:
+            return str(exc)
+        if not os.path.isfile(path):
+            return f"mesh file not found: {mesh_file} (looked in {_host.input_directory()})"
+        return True
+
+
+class GTexUVUnwrap:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "mesh": ("GTEX_MESH", {"tooltip": "Mesh from GTexLoadMesh."}),
+                "mode": ([_MODE_KEEP, _MODE_XATLAS], {
+                    "tooltip": "Keep the file's UVs when they can be baked into (one geometry, all in [0,1], no "
+                               "overlapping charts), otherwise unwrap with xatlas; or always unwrap."}),
+                "texture_size": ("INT", {"default": 1024, "min": 64, "max": 8192, "step": 64,
+                                         "tooltip": "Texture size the padding is measured in; use the texture "
+                                                    "size you will bake at."}),
+                "padding": ("INT", {"default": 4, "min": 0, "max": 64,
+                                    "tooltip": "Gap between charts in texels of the final texture."}),
+                "resolution": ("INT", {"default": 0, "min": 0, "max": 8192, "step": 64,
+                                       "tooltip": "xatlas packing resolution; 0 = texture_size."}),
+                "brute_force": ("BOOLEAN", {"default": False,
+                                            "tooltip": "Slower, tighter chart packing."}),
+                "chart_iterations": ("INT", {"default": 1, "min": 1, "max": 10,
+                                             "tooltip": "xatlas chart-growing iterations (more = better charts, "
+                                                        "slower)."}),
+            }
+        }
+
+    RETURN_TYPES = ("GTEX_MESH", "STRING")
+    RETURN_NAMES = ("mesh", "report")
+    OUTPUT_TOOLTIPS = ("The mesh with a UV layout valid for baking.", "Which UVs were used and why.")
+    FUNCTION = "unwrap"
+    CATEGORY = "GenesisTex/mesh"
+    DESCRIPTION = "Give the mesh a single UV atlas that textures can be baked into (cached per geometry)."
+
+    def unwrap(self, mesh, mode, texture_size, padding, resolution, brute_force, chart_iterations):
+        if mode not in (_MODE_KEEP, _MODE_XATLAS):
+            raise guv.UVError(f"mode must be '{_MODE_KEEP}' or '{_MODE_XATLAS}', got '{mode}'")
+        options = guv.UnwrapOptions(int(texture_size), int(padding), int(resolution), bool(brute_force),
+                                    int(chart_iterations))
+        out, report = guv.ensure_uvs(mesh, "keep" if mode == _MODE_KEEP else "xatlas", options)
+        return (out, report)

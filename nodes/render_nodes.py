@@ -1,0 +1,60 @@
+"""GTexRenderViews."""
+
+from __future__ import annotations
+
+from ..gtex_core import render as grender
+from . import _host
+
+
+def single_texture(image, name: str = "texture"):
+    """(1, T, T, 3) IMAGE -> (T, T, 3); refuses batches instead of silently taking the first."""
+    if image.ndim != 4 or image.shape[-1] < 3:
+        raise grender.RenderError(f"{name} must be an IMAGE of shape (1, H, W, 3), got {tuple(image.shape)}")
+    if image.shape[0] != 1:
+        raise grender.RenderError(
+            f"{name} holds a batch of {image.shape[0]} images; connect a single texture (e.g. pick one with "
+            "ImageFromBatch)."
+        )
+    return image[0, ..., :3].float()
+
+
+class GTexRenderViews:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "mesh": ("GTEX_MESH", {"tooltip": "Mesh to render."}),
+                "cameras": ("GTEX_CAMERAS", {"tooltip": "Cameras from GTexCameraSet."}),
+                "background": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
+                                         "tooltip": "Grey level of the background in the textured render."}),
+            },
+            "optional": {
+                "texture": ("IMAGE", {"tooltip": "Texture (1, T, T, 3) to render with the mesh's UVs. Without "
+                                                 "it: the file's own texture, else grey shading."}),
+            },
+        }
+
+    RETURN_TYPES = ("IMAGE", "IMAGE", "MASK", "IMAGE")
+    RETURN_NAMES = ("depth", "normal", "mask", "textured")
+    OUTPUT_TOOLTIPS = (
+        "Depth hints for a depth ControlNet, one per view in camera order (near bright, background black).",
+        "Camera-space normal maps in [0, 1].",
+        "Foreground masks.",
+        "Textured (or shaded) renderings.",
+    )
+    FUNCTION = "render"
+    CATEGORY = "GenesisTex/render"
+    DESCRIPTION = "Render depth hints, normals, masks and the textured mesh from every camera."
+
+    def render(self, mesh, cameras, background, texture=None):
+        tex = None if texture is None else single_texture(texture)
+        bar = _host.progress_bar(len(cameras))
+
+        def on_view(i):
+            bar.update_absolute(i + 1, len(cameras))
+            _host.check_interrupted()
+
+        _host.check_interrupted()
+        maps = grender.render_view_maps(mesh, cameras, tex, float(background), on_view)
+        depth = maps.depth[..., None].expand(-1, -1, -1, 3).contiguous()
+        return (depth, maps.normal.contiguous(), maps.mask, maps.color.contiguous())

@@ -1,0 +1,167 @@
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from comfyui_genesistex.gtex_core import mesh as gmesh
+
+
+class TestLoadFormats:
+    def test_obj_with_mtl_texture(self, mesh_path):
+        m = gmesh.load_mesh(mesh_path("fuze.obj"))  # map_Kd file name has a space
+        assert m.num_faces == 1000
+        assert m.uvs is not None and m.uvs.shape == (m.num_vertices, 2)
+        assert m.texture is not None and m.texture.shape == (1024, 1024, 3)
+        assert 0.0 <= float(m.texture.min()) and float(m.texture.max()) <= 1.0
+
+    def test_obj_mtl_without_texture(self, mesh_path):
+        m = gmesh.load_mesh(mesh_path("ico4uv.obj"))
+        assert m.num_faces == 1280 and m.uvs is not None
+
+    def test_obj_without_mtl_has_no_fake_texture(self, mesh_path):
+        # trimesh invents a 2x2 placeholder image for OBJs without a material; it must not count as a texture
+        m = gmesh.load_mesh(mesh_path("spot.obj"))
+        assert m.num_faces == 5856 and m.texture is None
+
+    def test_ply(self, mesh_path):
+        m = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))
+        assert m.num_faces == 16301 and m.uvs is None
+
+    def test_stl(self, tmp_path):
+        path = tmp_path / "box.stl"
+        trimesh.creation.box(extents=(2.0, 4.0, 6.0)).export(path)
+        m = gmesh.load_mesh(str(path))
+        assert m.num_faces == 12
+        assert torch.allclose(m.original_vertices().abs().max(dim=0).values.float(),
+                              torch.tensor([1.0, 2.0, 3.0]), atol=1e-5)
+
+    def test_glb_applies_node_transform(self, mesh_path):
+        m = gmesh.load_mesh(mesh_path("Duck.glb"))
+        extent = m.original_vertices().max(0).values - m.original_vertices().min(0).values
+        # raw geometry is ~100 units across; the node's 0.01 scale makes it ~1.6
+        assert 1.0 < float(extent.max()) < 3.0
+        assert m.texture.shape == (512, 512, 3)  # palette PNG converted to RGB
+
+    def test_scene_with_instances_and_transforms(self, tmp_path):
+        scene = trimesh.Scene()
+        box = trimesh.creation.box()
+        scene.add_geometry(box, node_name="a", geom_name="box", transform=trimesh.transformations.translation_matrix([5, 0, 0]))
+        scene.add_geometry(box, node_name="b", geom_name="box", transform=trimesh.transformations.translation_matrix([-5, 0, 0]))
+        scene.add_geometry(trimesh.creation.icosphere(1), node_name="c", geom_name="ball")
+        path = tmp_path / "scene.glb"
+        scene.export(path)
+        m = gmesh.load_mesh(str(path))
+        assert m.num_faces == 12 + 12 + 80  # the box is instanced twice
+        assert m.geometry_count == 3 and m.uvs is None
+        ov = m.original_vertices()
+        assert float(ov[:, 0].max()) == pytest.approx(5.5, abs=1e-5)
+        assert float(ov[:, 0].min()) == pytest.approx(-5.5, abs=1e-5)
+
+    def test_comfy_core_mesh(self):
+        class CoreMesh:  # the shape of ComfyUI core's MESH: batched tensors
+            vertices = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]])
+            faces = torch.tensor([[[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]])
+
+        m = gmesh.mesh_from_comfy(CoreMesh())
+        assert m.num_faces == 4
+
+    def test_comfy_core_mesh_batch_refused(self):
+        class CoreMesh:
+            vertices = torch.zeros(2, 3, 3)
+            faces = torch.zeros(2, 1, 3, dtype=torch.long)
+
+        with pytest.raises(gmesh.MeshError, match="batch of 2"):
+            gmesh.mesh_from_comfy(CoreMesh())
+
+
+class TestNormalise:
+    def test_unit_radius_and_centre(self, mesh_path):
+        m = gmesh.load_mesh(mesh_path("teapot.obj"))
+        lo, hi = m.vertices.min(0).values, m.vertices.max(0).values
+        assert torch.allclose((lo + hi) / 2, torch.zeros(3), atol=1e-6)
+        assert float(m.vertices.norm(dim=1).max()) == pytest.approx(1.0, abs=1e-6)
+
+    def test_original_units_round_trip(self, mesh_path):
+        tm = trimesh.load(mesh_path("teapot.obj"))
+        m = gmesh.load_mesh(mesh_path("teapot.obj"))
+        assert np.allclose(m.original_vertices().numpy(), tm.vertices, atol=1e-5)
+
+    def test_normals_are_unit_and_outward(self):
+        sphere = trimesh.creation.icosphere(3)
+        m = gmesh.mesh_from_arrays(sphere.vertices, sphere.faces)
+        n = m.vertex_normals
+        assert torch.allclose(n.norm(dim=1), torch.ones(len(n)), atol=1e-5)
+        assert float((n * m.vertices).sum(1).min()) > 0.99
+
+
+class TestValidation:
+    def test_missing_file(self, tmp_path):
+        with pytest.raises(gmesh.MeshError, match="not found"):
+            gmesh.load_mesh(str(tmp_path / "nope.obj"))
+
+    def test_unsupported_extension(self, tmp_path):
+        p = tmp_path / "mesh.fbx"
+        p.write_bytes(b"x")
+        with pytest.raises(gmesh.MeshError, match="unsupported mesh format '.fbx'"):
+            gmesh.load_mesh(str(p))
+
+    def test_unreadable_garbage(self, tmp_path):
+        p = tmp_path / "broken.glb"
+        p.write_bytes(b"not a glb at all")
+        with pytest.raises(gmesh.MeshError, match="broken.glb"):
+            gmesh.load_mesh(str(p))
+
+    def test_point_cloud(self, tmp_path):
+        p = tmp_path / "cloud.ply"
+        trimesh.PointCloud(np.random.rand(50, 3)).export(p)
+        with pytest.raises(gmesh.MeshError, match="point cloud"):
+            gmesh.load_mesh(str(p))
+
+    def test_empty_faces(self):
+        with pytest.raises(gmesh.MeshError, match="no faces"):
+            gmesh.mesh_from_arrays(np.random.rand(4, 3), np.zeros((0, 3), dtype=int))
+
+    def test_nan_vertices(self):
+        v = np.random.rand(4, 3)
+        v[2, 1] = np.nan
+        with pytest.raises(gmesh.MeshError, match=r"1 of 4 vertices are NaN or infinite \(first at index 2\)"):
+            gmesh.mesh_from_arrays(v, [[0, 1, 2], [0, 2, 3]])
+
+    def test_index_out_of_range(self):
+        with pytest.raises(gmesh.MeshError, match=r"indices must lie in \[0, 2\]"):
+            gmesh.mesh_from_arrays(np.random.rand(3, 3), [[0, 1, 3]])
+
+    def test_quads_triangulated(self):
+        v = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+        m = gmesh.mesh_from_arrays(v, [[0, 1, 2, 3]])
+        assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+        assert any("triangulated 1 4-sided" in n for n in m.notes)
+
+    def test_degenerate_dropped_with_count(self, caplog):
+        v = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]]
+        with caplog.at_level("INFO", logger="genesistex"):
+            m = gmesh.mesh_from_arrays(v, [[0, 1, 2], [0, 0, 1], [0, 1, 3]])  # repeated index; collinear
+        assert m.num_faces == 1
+        assert "dropped 2 degenerate faces" in m.notes
+        assert "dropped 2 degenerate faces" in caplog.text
+
+    def test_all_degenerate(self):
+        with pytest.raises(gmesh.MeshError, match="degenerate"):
+            gmesh.mesh_from_arrays([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]])
+
+    def test_million_faces_loads_and_renders(self):
+        from comfyui_genesistex.gtex_core import cameras, raster
+
+        sphere = trimesh.creation.icosphere(subdivisions=8)  # 1,310,720 faces
+        m = gmesh.mesh_from_arrays(sphere.vertices, sphere.faces)
+        assert m.num_faces == 1_310_720
+        cam = cameras.make_camera_set([(0, 0)], 256, 256)[0]
+        frags = raster.rasterize_view(m.vertices, m.faces, cam, 256, 256)
+        area = float(frags.mask.float().mean())
+        # the unit sphere framed exactly: its disc touches the border, area fraction pi/4
+        assert area == pytest.approx(np.pi / 4, abs=0.01)
+
+    def test_face_limit_message(self, monkeypatch):
+        monkeypatch.setattr(gmesh, "MAX_FACES", 1)
+        with pytest.raises(gmesh.MeshError, match="Decimate"):
+            gmesh.mesh_from_arrays(np.random.rand(4, 3), [[0, 1, 2], [0, 2, 3]])

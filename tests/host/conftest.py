@@ -1,0 +1,60 @@
+"""Pytest fixtures for host tests.
+
+- ``host``: a session-wide ComfyUI engine (see ``harness.py``) with the
+  test-only tiny-model nodes loaded, but not the GenesisTex plugin.
+- ``plugin_host``: the same engine with this repository loaded as the custom
+  node package ``ComfyUI-GenesisTex`` (a load failure fails the test).
+
+Which ComfyUI: ``$GTEX_COMFYUI_PATH`` or ``<repo>/.host/comfyui`` (installed by
+``python scripts/install_host.py``). When neither exists the host tests are
+skipped, unless ``GTEX_REQUIRE_HOST`` is set (to anything but "" or "0"), in
+which case a missing host is an error (use that in CI).
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from . import harness
+
+REQUIRE_ENV = "GTEX_REQUIRE_HOST"
+
+
+def _host_required() -> bool:
+    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
+
+
+def pytest_report_header(config):
+    try:
+        path = harness.find_comfyui_path()
+    except harness.HostNotFoundError as exc:
+        return f"comfyui host: none ({exc})"
+    return f"comfyui host: {harness.host_version(path)} at {path}"
+
+
+@pytest.fixture(scope="session")
+def host(tmp_path_factory) -> harness.Host:
+    """The ComfyUI engine with the tiny-model nodes (GTexTestTiny*, GTexTestValue, GTexTestSink)."""
+    try:
+        path = harness.find_comfyui_path()
+    except harness.HostNotFoundError as exc:
+        if _host_required():
+            pytest.fail(f"{exc} (and ${REQUIRE_ENV} is set, so host tests may not be skipped)", pytrace=False)
+        pytest.skip(str(exc))
+    workdir = tmp_path_factory.mktemp("comfyui_host")
+    return harness.start_host(workdir, path, load_plugin=False, load_tiny_models=True)
+
+
+@pytest.fixture(scope="session")
+def plugin_host(host) -> harness.Host:
+    """``host`` with the GenesisTex plugin loaded the way ComfyUI loads custom nodes."""
+    host.load_plugin()
+    return host
+
+
+@pytest.fixture
+def output_dir(host):
+    """ComfyUI's output folder for this session (SaveImage writes here)."""
+    return host.output_dir
