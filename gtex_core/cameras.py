@@ -178,7 +178,7 @@ def make_camera_set(
         if value % 8:
             raise CameraError(
                 f"{label} must be a multiple of 8 (Stable Diffusion latents are 1/8 of the image), got {value}; "
-                f"use {max(8, int(round(value / 8)) * 8)}."
+                f"use {max(8, int(value / 8 + 0.5) * 8)}."
             )
     if projection not in ("perspective", "orthographic"):
         raise CameraError(f"projection must be 'perspective' or 'orthographic', got '{projection}'.")
