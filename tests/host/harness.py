@@ -18,6 +18,7 @@ Typical use (pytest fixtures in ``conftest.py`` do this for you)::
     result.outputs["9"]["images"]                 # SaveImage's UI output
 
 Which ComfyUI: ``$GTEX_COMFYUI_PATH`` if set, else ``<repo>/.host/comfyui``.
+Torch runs single-threaded unless ``$GTEX_TORCH_THREADS`` says otherwise.
 
 ComfyUI keeps its state in module globals (``nodes.NODE_CLASS_MAPPINGS``,
 ``folder_paths``, ``comfy.model_management``), so there is one host per
@@ -42,6 +43,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 ENV_COMFYUI_PATH = "GTEX_COMFYUI_PATH"
+#: Torch intra-op threads for the host process (default 1).
+ENV_TORCH_THREADS = "GTEX_TORCH_THREADS"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMFYUI_PATH = REPO_ROOT / ".host" / "comfyui"
 TINY_MODELS_DIR = Path(__file__).resolve().parent / "tiny_models"
@@ -349,6 +352,13 @@ class Host:
 
         # Leave comfy.options' argument parsing off: cli_args then parses [],
         # not pytest's argv. CPU must be chosen before model_management loads.
+        # Tiny models gain nothing from several threads, and on a small shared
+        # machine a second intra-op thread that waits for a busy core made
+        # every op ~10x slower (runs varied from 0.4 s to 30 s).
+        import torch
+
+        torch.set_num_threads(max(1, int(os.environ.get(ENV_TORCH_THREADS, "1"))))
+
         import comfy.options  # noqa: F401
         from comfy.cli_args import args
 

@@ -159,3 +159,59 @@ def test_node_exception_is_reported(host):
     assert result.errors[0]["node_type"] == "GTexTestValue"
     # check=False returns the failed result instead of raising.
     assert not host.run_prompt(prompt, check=False).success
+
+
+def test_reused_executor_serves_cached_outputs(host):
+    prompt = harness.tiny_txt2img_prompt()
+    first = host.run_prompt(prompt, fresh_executor=False)
+    image = first.output("decode")
+    second = host.run_prompt(prompt, fresh_executor=False)
+    cached = [d for ev, d, _ in second.messages if ev == "execution_cached"]
+    assert cached and "decode" in cached[0]["nodes"]
+    assert torch.equal(second.output("decode"), image)
+
+
+def _write_package(root, body: dict) -> None:
+    root.mkdir(parents=True)
+    for name, text in body.items():
+        (root / name).write_text(text)
+
+
+def test_custom_node_package_loads_with_relative_imports(host, tmp_path):
+    pkg = tmp_path / "gtex_probe_ok"
+    _write_package(pkg, {
+        "__init__.py": "from .impl import Probe\nNODE_CLASS_MAPPINGS = {'GTexProbeOk': Probe}\n",
+        "impl.py": (
+            "class Probe:\n"
+            "    @classmethod\n"
+            "    def INPUT_TYPES(cls):\n"
+            "        return {'required': {'x': ('INT', {'default': 1})}}\n"
+            "    RETURN_TYPES = ('INT',)\n"
+            "    FUNCTION = 'run'\n"
+            "    def run(self, x):\n"
+            "        return (x * 2,)\n"
+        ),
+    })
+    host.load_custom_node_package(pkg)
+    assert host.has_node("GTexProbeOk")
+    prompt = {
+        "p": {"class_type": "GTexProbeOk", "inputs": {"x": 21}},
+        "sink": {"class_type": "GTexTestSink", "inputs": {"value": ["p", 0]}},
+    }
+    assert host.run_prompt(prompt).output("p") == 42
+
+
+def test_custom_node_import_failure_raises_with_traceback(host, tmp_path):
+    pkg = tmp_path / "gtex_probe_broken"
+    _write_package(pkg, {"__init__.py": "raise ImportError('gtex probe: deliberately broken')\n"})
+    with pytest.raises(harness.HostLoadError, match="deliberately broken") as info:
+        host.load_custom_node_package(pkg)
+    assert "Traceback" in str(info.value)
+    assert "gtex_probe_broken" not in host.loaded_packages
+
+
+@pytest.mark.skipif(not (harness.REPO_ROOT / "__init__.py").is_file(), reason="the plugin has no __init__.py yet")
+def test_plugin_loads_as_custom_node(plugin_host):
+    assert harness.PLUGIN_DIR_NAME in plugin_host.loaded_packages
+    link = plugin_host.custom_nodes_dir / harness.PLUGIN_DIR_NAME
+    assert link.is_symlink() and link.resolve() == harness.REPO_ROOT

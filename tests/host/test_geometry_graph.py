@@ -1,0 +1,146 @@
+"""The geometry graph (GTexLoadMesh -> GTexUVUnwrap -> GTexCameraSet -> GTexRenderViews -> GTexExportGLB) in a real
+ComfyUI engine, and its bad-input errors as a user sees them."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from . import harness
+
+from comfyui_genesistex.gtex_core import mesh as gmesh
+
+NODE_IDS = ("GTexLoadMesh", "GTexUVUnwrap", "GTexCameraSet", "GTexRenderViews", "GTexExportGLB")
+
+
+@pytest.fixture(scope="module")
+def inputs(plugin_host, mesh_path):
+    """fuze.obj (+MTL, texture) and Duck.glb in the host's input folder (input/3d like core Load3D)."""
+    d = plugin_host.input_dir / "3d"
+    d.mkdir(exist_ok=True)
+    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "Duck.glb"):
+        shutil.copy(mesh_path(f), d / f)
+    shutil.copy(mesh_path("fuze uv.jpg"), plugin_host.input_dir / "fuze_texture.jpg")
+    return d
+
+
+def geometry_prompt(mesh_file="3d/fuze.obj", mode="keep existing if valid", width=64, height=64,
+                    prefix="GenesisTex/fuze", fill_gutters=False, texture_image="fuze_texture.jpg", preset=None):
+    return {
+        "1": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
+        "2": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["1", 0], "mode": mode, "texture_size": 512,
+                                                        "padding": 2, "resolution": 0, "brute_force": False,
+                                                        "chart_iterations": 1}},
+        "3": {"class_type": "GTexCameraSet", "inputs": {"preset": preset or "paper sampling (4 views)",
+                                                         "elevations": "0", "azimuths": "0, 90",
+                                                         "projection": "perspective", "fov": 40.0,
+                                                         "distance": 0.0, "ortho_scale": 1.1,
+                                                         "width": width, "height": height}},
+        "4": {"class_type": "LoadImage", "inputs": {"image": texture_image}},
+        "5": {"class_type": "GTexRenderViews", "inputs": {"mesh": ["2", 0], "cameras": ["3", 0],
+                                                           "background": 1.0, "texture": ["4", 0]}},
+        "6": {"class_type": "PreviewImage", "inputs": {"images": ["5", 3]}},
+        "7": {"class_type": "GTexExportGLB", "inputs": {"mesh": ["2", 0], "texture": ["4", 0],
+                                                         "filename_prefix": prefix, "fill_gutters": fill_gutters,
+                                                         "also_obj": False}},
+    }
+
+
+def test_nodes_registered_with_categories(plugin_host):
+    mappings = plugin_host.node_class_mappings
+    for node_id in NODE_IDS:
+        assert node_id in mappings
+        cls = mappings[node_id]
+        assert cls.CATEGORY.startswith("GenesisTex/")
+        # every input has a tooltip
+        for section in cls.INPUT_TYPES().values():
+            for name, spec in section.items():
+                assert len(spec) > 1 and spec[1].get("tooltip"), f"{node_id}.{name} has no tooltip"
+
+
+def test_geometry_graph_runs_and_glb_round_trips(plugin_host, inputs):
+    result = plugin_host.run_prompt(geometry_prompt())
+    depth, normal, mask, textured = (result.output("5", k) for k in range(4))
+    assert depth.shape == (4, 64, 64, 3) and normal.shape == (4, 64, 64, 3)
+    assert mask.shape == (4, 64, 64) and textured.shape == (4, 64, 64, 3)
+    for t in (depth, normal, mask, textured):
+        assert t.dtype == torch.float32 and float(t.min()) >= 0 and float(t.max()) <= 1
+    fg = mask > 0.5
+    assert float(depth[..., 0][~fg].abs().max()) == 0.0  # background 0 in the hint
+    assert float(depth[..., 0][fg].max()) == pytest.approx(1.0)
+    assert 0.05 < float(mask.mean()) < 0.9
+    assert torch.allclose(textured[~fg], torch.ones(int((~fg).sum()), 3))  # background level 1.0
+    # the paper's sampling views see different sides: masks differ between front and side
+    assert not torch.equal(mask[0], mask[1])
+    assert "kept" in result.output("2", 1)
+
+    rel = result.output("7", 0)
+    assert rel == "GenesisTex/fuze_00001_.glb"
+    assert result.outputs["7"]["3d"] == [{"filename": "fuze_00001_.glb", "subfolder": "GenesisTex", "type": "output"}]
+    path = plugin_host.output_dir / rel
+    back = gmesh.load_mesh(str(path))
+    src = gmesh.load_mesh(str(inputs / "fuze.obj"))
+    assert torch.allclose(back.uvs, src.uvs, atol=1e-6)
+    tex = np.asarray(Image.open(inputs / "fuze uv.jpg").convert("RGB"))
+    assert np.array_equal((back.texture.numpy() * 255 + 0.5).astype(np.uint8), tex)
+    assert torch.allclose(back.original_vertices(), src.original_vertices(), atol=1e-5)
+
+    # Running again never overwrites: a new counter.
+    again = plugin_host.run_prompt(geometry_prompt())
+    assert again.output("7", 0) == "GenesisTex/fuze_00002_.glb"
+
+
+def test_xatlas_path_and_gutters(plugin_host, inputs):
+    """Duck's own UVs overlap (mirrored halves): the graph unwraps and the export fills the gutters."""
+    result = plugin_host.run_prompt(geometry_prompt("3d/Duck.glb", prefix="GenesisTex/duck", fill_gutters=True))
+    assert "overlap" in result.output("2", 1)
+    back = gmesh.load_mesh(str(plugin_host.output_dir / result.output("7", 0)))
+    assert back.num_faces == gmesh.load_mesh(str(inputs / "Duck.glb")).num_faces
+    assert float(back.uvs.min()) >= 0 and float(back.uvs.max()) <= 1
+    # Gutter fill: no black texels left between charts (the input texture has none either)
+    assert float(back.texture.sum(-1).min()) > 0.0
+
+
+class TestBadInputInTheEngine:
+    def test_prefix_escaping_output_folder(self, plugin_host, inputs):
+        outside = plugin_host.output_dir.parent / "escape_00001_.glb"
+        result = plugin_host.run_prompt(geometry_prompt(prefix="../escape"), check=False)
+        assert not result.success
+        msg = result.error_summary()
+        assert "filename_prefix" in msg and "'..'" in msg
+        assert not outside.exists()
+
+    def test_mesh_outside_input_folder_refused(self, plugin_host, inputs, tmp_path):
+        secret = plugin_host.input_dir.parent / "secret.obj"
+        shutil.copy(inputs / "fuze.obj", secret)
+        with pytest.raises(harness.PromptValidationError) as e:
+            plugin_host.run_prompt(geometry_prompt(mesh_file="../secret.obj"))
+        assert "outside ComfyUI's input folder" in str(e.value)
+
+    def test_missing_mesh(self, plugin_host, inputs):
+        with pytest.raises(harness.PromptValidationError) as e:
+            plugin_host.run_prompt(geometry_prompt(mesh_file="3d/missing.obj"))
+        assert "not found" in str(e.value)
+
+    def test_size_not_multiple_of_8(self, plugin_host, inputs):
+        result = plugin_host.run_prompt(geometry_prompt(width=100), check=False)
+        assert not result.success
+        assert "width must be a multiple of 8" in result.error_summary()
+
+    def test_mismatched_custom_lists(self, plugin_host, inputs):
+        p = geometry_prompt(preset="custom (lists below)")
+        p["3"]["inputs"]["elevations"] = "0, 10, 20"
+        result = plugin_host.run_prompt(p, check=False)
+        assert "3 elevations and 2 azimuths" in result.error_summary()
+
+    def test_texture_batch_refused(self, plugin_host, inputs):
+        plugin_host.put_value("two_textures", torch.rand(2, 32, 32, 3))
+        p = geometry_prompt()
+        p["4"] = {"class_type": "GTexTestValue", "inputs": {"key": "two_textures"}}
+        result = plugin_host.run_prompt(p, check=False)
+        assert "batch of 2" in result.error_summary()
