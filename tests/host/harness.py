@@ -209,9 +209,16 @@ class StubServer:
         self.last_node_id: str | None = None
         self.last_prompt_id: str | None = None
         self.sockets_metadata: dict = {}
-        self.supports: set = set()
         self.prompt_queue = None
         self.messages: list[tuple[str, Any, Any]] = []
+        # Custom node packages often register HTTP routes at import time
+        # (``@PromptServer.instance.routes.get(...)``); give them a table.
+        try:
+            from aiohttp import web
+
+            self.routes = web.RouteTableDef()
+        except ImportError:  # pragma: no cover - aiohttp is a ComfyUI requirement
+            self.routes = None
 
     def send_sync(self, event, data, sid=None) -> None:
         self.messages.append((event, data, sid))
@@ -350,8 +357,6 @@ class Host:
             sys.path.remove(path)
         sys.path.insert(0, path)
 
-        # Leave comfy.options' argument parsing off: cli_args then parses [],
-        # not pytest's argv. CPU must be chosen before model_management loads.
         # Tiny models gain nothing from several threads, and on a small shared
         # machine a second intra-op thread that waits for a busy core made
         # every op ~10x slower (runs varied from 0.4 s to 30 s).
@@ -359,6 +364,8 @@ class Host:
 
         torch.set_num_threads(max(1, int(os.environ.get(ENV_TORCH_THREADS, "1"))))
 
+        # Leave comfy.options' argument parsing off: cli_args then parses [],
+        # not pytest's argv. CPU must be chosen before model_management loads.
         import comfy.options  # noqa: F401
         from comfy.cli_args import args
 
@@ -478,6 +485,7 @@ class Host:
         with capture.active(exclusive=True):
             ok = _resolve(self.nodes.load_custom_node(str(link)))
         if ok is not True:
+            link.unlink()
             raise HostLoadError(f"ComfyUI failed to load custom node package {source} as {name!r}:\n" + capture.text())
         self.loaded_packages[name] = source
         added = sorted(set(self.nodes.NODE_CLASS_MAPPINGS) - before)
@@ -560,8 +568,9 @@ class Host:
         - The prompt is deep-copied (the executor writes into it).
         - ``outputs``: output node ids to run (default: all valid outputs).
         - ``fresh_executor``: a new executor (no cached node outputs from
-          earlier runs: every node runs). False reuses one executor, as the
-          ComfyUI server does, so unchanged nodes come from its cache.
+          earlier runs: every node runs; models loaded by earlier runs are
+          unloaded first). False reuses one executor, as the ComfyUI server
+          does, so unchanged nodes come from its cache.
         - ``check``: raise PromptExecutionError when a node failed (else
           inspect ``result.success``/``result.errors``).
 
@@ -575,6 +584,9 @@ class Host:
         data.update(extra_data or {})
 
         if fresh_executor or self._executor is None:
+            # Nothing carries over from earlier runs, so let ComfyUI forget
+            # the models they loaded (v0.3.64 otherwise keeps every one).
+            self.model_management.unload_all_models()
             self._executor = self.new_executor()
         executor = self._executor
         n_messages, n_progress = len(self.server.messages), len(self.progress)
