@@ -148,7 +148,7 @@ def parse_angle_list(text: str, name: str) -> list[float]:
     try:
         return [float(t) for t in items]
     except ValueError as exc:
-        raise CameraError(f"{name}: could not read '{text}' as a list of numbers in degrees ({exc}).") from None
+        raise CameraError(f"{name}: could not read '{text}' as a comma-separated list of numbers ({exc}).") from None
 
 
 def make_camera_set(

@@ -335,3 +335,22 @@ def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor |
         if on_view is not None:
             on_view(i)
     return ViewMaps(**{k: torch.stack(vals) for k, vals in out.items()})
+
+
+def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int,
+               temperature: float = 1.0, **visibility) -> tuple[torch.Tensor, torch.Tensor]:
+    """Decoding stage of Algorithm 1: R^-1 of each view image and the softmax merge (paper Eq. 5).
+
+    Args:
+        images: (N, H, W, C) view images in camera order, at any resolution (e.g. decoded views).
+        texture_size: T of the output texture.
+    Returns:
+        texture (T, T, C) and coverage (T, T) bool.
+    """
+    if images.ndim != 4 or images.shape[0] != len(cameras):
+        raise RenderError(f"images must have shape (N={len(cameras)}, H, W, C), got {tuple(images.shape)}")
+    texels = texel_geometry(mesh, texture_size)
+    h, w = images.shape[1:3]
+    tviews = [texel_view(texels, view_geometry(mesh, cam, w, h), **visibility) for cam in cameras]
+    per_view = torch.stack([inverse_render(img, tv) for img, tv in zip(images, tviews)])
+    return merge_textures(per_view, tviews, temperature)

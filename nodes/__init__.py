@@ -4,12 +4,16 @@ from .camera_nodes import GTexCameraSet
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
 from .render_nodes import GTexRenderViews
+from .sampler_nodes import GTexTextureSpaceSampler
+from .schedule_nodes import GTexDynamicAlignSchedule
 
 NODE_CLASS_MAPPINGS = {
     "GTexLoadMesh": GTexLoadMesh,
     "GTexUVUnwrap": GTexUVUnwrap,
     "GTexCameraSet": GTexCameraSet,
     "GTexRenderViews": GTexRenderViews,
+    "GTexDynamicAlignSchedule": GTexDynamicAlignSchedule,
+    "GTexTextureSpaceSampler": GTexTextureSpaceSampler,
     "GTexExportGLB": GTexExportGLB,
 }
 
@@ -18,5 +22,7 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexUVUnwrap": "GenesisTex UV Unwrap",
     "GTexCameraSet": "GenesisTex Camera Set",
     "GTexRenderViews": "GenesisTex Render Views",
+    "GTexDynamicAlignSchedule": "GenesisTex Dynamic Align Schedule",
+    "GTexTextureSpaceSampler": "GenesisTex Texture-Space Sampler",
     "GTexExportGLB": "GenesisTex Export GLB",
 }

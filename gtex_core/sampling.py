@@ -1,0 +1,242 @@
+"""Texture-space sampling (paper Sec. 3.2, Algorithm 1) over any denoiser, in k-diffusion form.
+
+ComfyUI samplers see ``x = z / sqrt(alpha)`` and ``sigma = sqrt((1 - alpha) / alpha)`` and a model returning the
+denoised x0 (DESIGN.md §5). Algorithm 1's mapping (Eq. 2) in that form, with s the DDIM noise of the previous
+step (paper: sigma_{i+1}) and alpha the current cumulative alpha:
+
+    x_i = M (R(z_tex) + c eps_prev) + (1 - M) (x0_prev + c eps_prev) + d eps,
+    c = sqrt((1 - alpha - s^2) / alpha),   d = s / sqrt(alpha)
+
+i.e. one DDIM step whose x0 estimate is replaced, on the foreground, by the rendering of the latent texture. The
+first step (paper: z_tex = 0, z_bg ~ N(0, I), eps_hat_{T+1} ~ N(0, I), sigma_{T+1} = 0) is
+``x = M sigma eps_init + (1 - M) z_bg sqrt(1 + sigma^2)``. After the model call, ``eps = (x - x0) / sigma``,
+the latent textures are ``R^-1(x0)`` and dynamic alignment blends them (Eq. 7-8). The latent textures are
+noise-free estimates (the paper's note: R and R^-1 interpolate, which would distort noise).
+
+tests/core/test_sampling.py checks this against a literal VP-form implementation of Algorithm 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import torch
+import torch.nn.functional as F
+
+from . import align as galign
+from . import render as grender
+from .cameras import CameraSet
+from .mesh import GTexMesh
+
+
+class SamplingError(ValueError):
+    """Invalid sampling inputs; the message names the input and the fix."""
+
+
+@dataclass
+class LatentViews:
+    """Per-view geometry at latent resolution, precomputed once per (mesh, cameras, sizes) and moved to the
+    model's device; everything per step is a few batched ``grid_sample`` calls (no loops over texels).
+
+    Attributes:
+        mask: (N, 1, h, w) foreground M_n at latent resolution.
+        render_grid: (N, h, w, 2) grid_sample coordinates of each latent pixel's UV in the latent texture.
+        inverse_grid: (N, Tl, Tl, 2) grid_sample coordinates of each latent texel in each view.
+        visible: (N, 1, Tl, Tl) bool, texels each view sees.
+        weights: (N, 1, Tl, Tl) softmax(R^-1(N_n)) merge weights.
+        covered: (1, 1, Tl, Tl) bool, texels seen by any view.
+    """
+
+    mask: torch.Tensor
+    render_grid: torch.Tensor
+    inverse_grid: torch.Tensor
+    visible: torch.Tensor
+    weights: torch.Tensor
+    covered: torch.Tensor
+
+    @property
+    def num_views(self) -> int:
+        return int(self.mask.shape[0])
+
+    def to(self, device=None, dtype=None) -> "LatentViews":
+        out = {}
+        for f in fields(self):
+            t = getattr(self, f.name)
+            out[f.name] = t.to(device) if t.dtype == torch.bool else t.to(device, dtype or t.dtype)
+        return LatentViews(**out)
+
+    def render(self, textures: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
+        """R: (N, C, Tl, Tl) latent textures -> (N, C, h, w) views.
+
+        Bilinear sampling is normalised by the sampled coverage, so chart borders are not darkened by unseen
+        texels; pixels that reach no covered texel at all take ``fallback`` (the view's own previous x0).
+        """
+        cov = self.covered.to(textures.dtype).expand(textures.shape[0], 1, -1, -1)
+        num = F.grid_sample(textures * cov, self.render_grid, mode="bilinear", padding_mode="border",
+                            align_corners=False)
+        den = F.grid_sample(cov, self.render_grid, mode="bilinear", padding_mode="border", align_corners=False)
+        return torch.where(den > 1e-3, num / den.clamp_min(1e-3), fallback)
+
+    def inverse(self, images: torch.Tensor) -> torch.Tensor:
+        """R^-1: (N, C, h, w) -> (N, C, Tl, Tl), zero on texels the view does not see."""
+        out = F.grid_sample(images, self.inverse_grid, mode="bilinear", padding_mode="border", align_corners=False)
+        return out * self.visible
+
+    def align(self, textures: torch.Tensor, c: float) -> torch.Tensor:
+        return galign.dynamic_align(textures, self.visible, self.weights, float(c))
+
+
+def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: int, temperature: float = 1.0,
+                       downscale: int = 8) -> LatentViews:
+    """Rasterize the views at latent resolution (view size / ``downscale``) and the UV layout at
+    ``latent_texture_size``; precompute grids, visibility and merge weights."""
+    if cameras.width % downscale or cameras.height % downscale:
+        raise SamplingError(
+            f"view size {cameras.width}x{cameras.height} must be a multiple of {downscale} (latents are 1/"
+            f"{downscale} of the image); set the camera width/height to multiples of {downscale}."
+        )
+    if mesh.uvs is None:
+        raise SamplingError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
+    h, w = cameras.height // downscale, cameras.width // downscale
+    texels = grender.texel_geometry(mesh, latent_texture_size)
+    size = latent_texture_size
+    tvs_for_weights = []
+    masks, grids, inverse_grid, visible = [], [], [], []
+    for cam in cameras:
+        lat = grender.view_geometry(mesh, cam, w, h)
+        masks.append(lat.mask.float())
+        grids.append(torch.stack([lat.uv[..., 0] * 2 - 1, 1 - lat.uv[..., 1] * 2], dim=-1))
+        # Visibility from the full-resolution depth map (a depth test at latent resolution rejects almost every
+        # inclined surface), then restricted to texels whose bilinear footprint in the latent is all foreground.
+        tv = grender.texel_view(texels, grender.view_geometry(mesh, cam, cameras.width, cameras.height))
+        inner = -F.max_pool2d(-lat.mask[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0.5
+        gx = tv.xy[..., 0] / cameras.width * 2 - 1
+        gy = tv.xy[..., 1] / cameras.height * 2 - 1
+        px = ((gx + 1) * 0.5 * w).floor().long().clamp(0, w - 1)
+        py = ((gy + 1) * 0.5 * h).floor().long().clamp(0, h - 1)
+        visible.append(tv.visible & inner[py, px])
+        inverse_grid.append(torch.stack([gx, gy], dim=-1))
+        tv.visible = visible[-1]
+        tv.similarity = torch.where(visible[-1], tv.similarity, torch.zeros_like(tv.similarity))
+        tvs_for_weights.append(tv)
+    visible = torch.stack(visible)[:, None]
+    weights = grender.softmax_weights(tvs_for_weights, temperature)[:, None]
+    return LatentViews(
+        mask=torch.stack(masks)[:, None],
+        render_grid=torch.stack(grids).float(),
+        inverse_grid=torch.stack(inverse_grid).float().reshape(len(cameras), size, size, 2),
+        visible=visible,
+        weights=weights.float(),
+        covered=visible.any(dim=0, keepdim=True),
+    )
+
+
+@dataclass
+class SamplerNoise:
+    """All randomness of Algorithm 1, drawn up front so runs are reproducible per seed.
+
+    Attributes:
+        background: (N, C, h, w) z_bg at initialisation.
+        eps_init: (N, C, h, w) eps_hat_{T+1}.
+        steps: (K, N, C, h, w) eps_n of each step (step 0's is unused: sigma_{T+1} = 0).
+    """
+
+    background: torch.Tensor
+    eps_init: torch.Tensor
+    steps: torch.Tensor
+
+    @staticmethod
+    def generate(shape: tuple[int, int, int, int], steps: int, seed: int) -> "SamplerNoise":
+        g = torch.Generator(device="cpu").manual_seed(int(seed))
+        bg = torch.randn(shape, generator=g)
+        eps0 = torch.randn(shape, generator=g)
+        per_step = torch.randn((steps, *shape), generator=g)
+        return SamplerNoise(bg, eps0, per_step)
+
+    def to(self, device, dtype) -> "SamplerNoise":
+        return SamplerNoise(self.background.to(device, dtype), self.eps_init.to(device, dtype),
+                            self.steps.to(device, dtype))
+
+
+def alpha_of(sigma: torch.Tensor | float) -> float:
+    """Cumulative alpha of a k-diffusion sigma: 1 / (1 + sigma^2)."""
+    s = float(sigma)
+    return 1.0 / (1.0 + s * s)
+
+
+def ddim_sigma(alpha_prev: float, alpha_cur: float, eta: float) -> float:
+    """DDIM noise of the step alpha_prev (noisier) -> alpha_cur: eta sqrt((1-a_cur)/(1-a_prev)) sqrt(1-a_prev/a_cur)."""
+    if alpha_prev >= 1.0:
+        return 0.0
+    return eta * math.sqrt(max((1 - alpha_cur) / (1 - alpha_prev), 0.0)) * math.sqrt(max(1 - alpha_prev / alpha_cur, 0.0))
+
+
+def linear_time_sigmas(sigma_of_timestep, steps: int, t_max: float = 999.0) -> torch.Tensor:
+    """The paper's linear time schedule: t_k = t_max (1 - k / steps) for k < steps, then sigma 0.
+
+    ``sigma_of_timestep`` maps a (float) timestep tensor to the model's sigma (ComfyUI: model_sampling.sigma).
+    """
+    if steps < 1:
+        raise SamplingError(f"steps must be >= 1, got {steps}")
+    t = torch.linspace(t_max, 0.0, steps + 1, dtype=torch.float64)[:-1]
+    s = torch.as_tensor(sigma_of_timestep(t.float())).double().reshape(-1)
+    return torch.cat([s, s.new_zeros(1)])
+
+
+def texture_space_sampling(
+    denoiser,
+    sigmas: torch.Tensor,
+    views: LatentViews,
+    noise: SamplerNoise,
+    align_weights: torch.Tensor,
+    eta: float = 1.0,
+    callback=None,
+    check_interrupt=None,
+) -> torch.Tensor:
+    """Run Algorithm 1's denoising stage; return the final x0 of every view (N, C, h, w).
+
+    Args:
+        denoiser: ``denoiser(x, sigma) -> x0`` for the batch of N views (k-diffusion form; sigma a float).
+        sigmas: (K + 1,) decreasing noise levels; K model calls (the last entry is usually 0).
+        views: :class:`LatentViews` on the denoiser's device.
+        noise: :class:`SamplerNoise` of shape (N, C, h, w) on the same device.
+        align_weights: (K,) c(t) per step.
+        eta: DDIM eta (paper: 1).
+        callback: ``callback(k, x, x0, sigma)`` after each step (previews, progress).
+        check_interrupt: called before each model call; raises to stop.
+    """
+    k_steps = int(sigmas.shape[0]) - 1
+    if k_steps < 1:
+        raise SamplingError(f"need at least one step (sigmas has {sigmas.shape[0]} entries)")
+    if align_weights.shape[0] != k_steps:
+        raise SamplingError(f"align_weights has {align_weights.shape[0]} values for {k_steps} steps")
+    if noise.background.shape[0] != views.num_views:
+        raise SamplingError(f"noise is for {noise.background.shape[0]} views, the cameras have {views.num_views}")
+    if bool((sigmas[:-1] <= 0).any()):
+        raise SamplingError("sigmas must be positive except the last")
+    m = views.mask
+    textures = None
+    x0_prev = eps_prev = None
+    alpha_prev = 1.0
+    for k in range(k_steps):
+        if check_interrupt is not None:
+            check_interrupt()
+        sigma = float(sigmas[k])
+        alpha = alpha_of(sigma)
+        if k == 0:
+            x = m * sigma * noise.eps_init + (1 - m) * noise.background * math.sqrt(1.0 + sigma * sigma)
+        else:
+            s = ddim_sigma(alpha_prev, alpha, eta)
+            c_eps = math.sqrt(max(1.0 - alpha - s * s, 0.0) / alpha)
+            d_eps = s / math.sqrt(alpha)
+            fg = views.render(textures, x0_prev)
+            x = m * fg + (1 - m) * x0_prev + c_eps * eps_prev + d_eps * noise.steps[k]
+        x0 = denoiser(x, sigma)
+        eps_prev = (x - x0) / sigma
+        x0_prev = x0
+        textures = views.align(views.inverse(x0), float(align_weights[k]))
+        alpha_prev = alpha
+        if callback is not None:
+            callback(k, x, x0, sigma)
+    return x0_prev

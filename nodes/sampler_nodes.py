@@ -1,0 +1,161 @@
+"""GTexTextureSpaceSampler: Algorithm 1 run as a ComfyUI sampler (KSAMPLER + sample_custom)."""
+
+from __future__ import annotations
+
+import torch
+
+from ..gtex_core import cameras as gcam
+from ..gtex_core import render as grender
+from ..gtex_core import sampling as gs
+from . import _host, _models
+
+NODE = "GTexTextureSpaceSampler"
+
+
+def default_latent_texture_size(cameras) -> int:
+    """4x the latent width: measured round-trip R(R^-1) PSNR rises up to about there (see the README)."""
+    return 4 * (max(cameras.width, cameras.height) // 8)
+
+
+class GTexTextureSpaceSampler:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "model": ("MODEL", {"tooltip": "SD1.x / SD2.x / SDXL model (LoRAs and other patches apply)."}),
+                "positive": ("CONDITIONING", {"tooltip": "Prompt conditioning."}),
+                "negative": ("CONDITIONING", {"tooltip": "Negative prompt conditioning."}),
+                "vae": ("VAE", {"tooltip": "Decodes the N views as one batch."}),
+                "mesh": ("GTEX_MESH", {"tooltip": "Mesh with UVs (GTexUVUnwrap)."}),
+                "cameras": ("GTEX_CAMERAS", {"tooltip": "Sampling views (paper: 4 at elevation 0)."}),
+                "schedule": ("GTEX_ALIGN_SCHEDULE", {"tooltip": "Dynamic alignment c(t) (GTexDynamicAlignSchedule)."}),
+                "seed": ("INT", {"default": 0, "min": 0, "max": 0xFFFFFFFFFFFFFFFF,
+                                 "tooltip": "Seed of all noise of the run."}),
+                "steps": ("INT", {"default": 20, "min": 1, "max": 1000,
+                                  "tooltip": "DDIM steps on a linear time schedule (paper: 20)."}),
+                "cfg": ("FLOAT", {"default": 7.5, "min": 0.0, "max": 100.0, "step": 0.1, "round": 0.01,
+                                  "tooltip": "Classifier-free guidance scale (paper: 7.5)."}),
+                "eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
+                                  "tooltip": "DDIM eta (paper: 1)."}),
+                "control_strength": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0, "step": 0.01,
+                                               "tooltip": "Depth ControlNet strength."}),
+                "control_start": ("FLOAT", {"default": 0.0, "min": 0.0, "max": 1.0, "step": 0.001,
+                                            "tooltip": "Fraction of the steps where control starts."}),
+                "control_end": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.001,
+                                          "tooltip": "Fraction of the steps where control ends."}),
+                "control_uncond": ("BOOLEAN", {"default": False,
+                                               "tooltip": "Also apply depth control to the negative side "
+                                                          "(guess mode); the paper keeps it off."}),
+                "view_size": ("INT", {"default": 0, "min": 0, "max": 4096, "step": 8,
+                                      "tooltip": "View resolution; 0 = the camera set's size (512 for SD1.5, "
+                                                 "1024 for SDXL)."}),
+                "latent_texture_size": ("INT", {"default": 0, "min": 0, "max": 4096, "step": 8,
+                                                "tooltip": "Size of the N latent textures; 0 = 4x the latent "
+                                                           "width (256 for 512 views)."}),
+                "texture_size": ("INT", {"default": 1024, "min": 64, "max": 8192, "step": 64,
+                                         "tooltip": "Size of the output texture."}),
+                "merge_temperature": ("FLOAT", {"default": 1.0, "min": 0.01, "max": 10.0, "step": 0.01,
+                                                "tooltip": "Softmax temperature of the similarity merge (paper: "
+                                                           "1); lower favours the most frontal view."}),
+            },
+            "optional": {
+                "control_net": ("CONTROL_NET", {"tooltip": "Depth ControlNet; hints come from the mesh, one per "
+                                                           "view in camera order."}),
+            },
+        }
+
+    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "IMAGE")
+    RETURN_NAMES = ("texture", "coverage", "views", "depth_hints")
+    OUTPUT_TOOLTIPS = ("Sampled texture (1, T, T, 3) in the mesh's UVs.", "Texels seen by any view.",
+                       "The N decoded views.", "The depth hints given to the ControlNet, in view order.")
+    FUNCTION = "sample"
+    CATEGORY = "GenesisTex/sampling"
+    DESCRIPTION = "GenesisTex texture-space sampling (paper Alg. 1) with dynamic alignment."
+
+    def sample(self, model, positive, negative, vae, mesh, cameras, schedule, seed, steps, cfg, eta,
+               control_strength, control_start, control_end, control_uncond, view_size, latent_texture_size,
+               texture_size, merge_temperature, control_net=None):
+        # --- validate everything before any long work
+        if steps < 1:
+            raise gs.SamplingError(f"steps must be >= 1, got {steps}")
+        _models.unet_of(model, NODE)
+        if control_net is not None:
+            _models.check_control_net(model, control_net, NODE)
+        if not 0.0 <= control_start <= control_end <= 1.0:
+            raise gs.SamplingError(f"need 0 <= control_start <= control_end <= 1, got {control_start}, {control_end}")
+        if view_size:
+            cameras = gcam.make_camera_set([(c.elevation, c.azimuth) for c in cameras], view_size, view_size,
+                                           cameras[0].projection, cameras[0].fov, cameras[0].distance,
+                                           cameras[0].ortho_half_height, cameras.name)
+        if cameras.width % 8 or cameras.height % 8:
+            raise gs.SamplingError(f"view size {cameras.width}x{cameras.height} must be a multiple of 8")
+        if mesh.uvs is None:
+            raise gs.SamplingError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
+        c_weights = schedule.weights(int(steps))
+        lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)
+
+        # --- per-mesh / per-camera geometry, once
+        _host.check_interrupted()
+        maps = grender.render_view_maps(mesh, cameras)
+        if not bool(maps.mask.any()):
+            raise gs.SamplingError(
+                f"{mesh.source} is outside every camera view (nothing to texture); check the camera distance/fov."
+            )
+        views = gs.build_latent_views(mesh, cameras, lt_size, float(merge_temperature))
+        if not bool(views.covered.any()):
+            raise gs.SamplingError(f"no texel of {mesh.source} is visible from the cameras; check the cameras.")
+        hints = maps.depth[..., None].expand(-1, -1, -1, 3).contiguous()
+        n = len(cameras)
+        h, w = cameras.height // 8, cameras.width // 8
+
+        # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
+        if control_net is not None:
+            hint = hints.movedim(-1, 1)
+            positive = _models.attach_control(positive, control_net, hint, control_strength, control_start,
+                                              control_end)
+            if control_uncond:
+                negative = _models.attach_control(negative, control_net, hint, control_strength, control_start,
+                                                  control_end)
+
+        sigma_fn, t_max = _models.sigma_of_timestep(model)
+        sigmas = gs.linear_time_sigmas(sigma_fn, int(steps), float(t_max)).float()
+        noise = gs.SamplerNoise.generate((n, 4, h, w), int(steps), int(seed))
+        samples = self._run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w)
+
+        decoded = _models.decode_views(vae, samples)
+        if decoded.shape[:3] != (n, cameras.height, cameras.width):
+            raise _models.ModelCompatibilityError(
+                f"{NODE}: the VAE decoded latents of {w}x{h} to {tuple(decoded.shape)}; expected "
+                f"({n}, {cameras.height}, {cameras.width}, 3). Use the VAE that matches the model."
+            )
+        texture, coverage = grender.bake_views(mesh, cameras, decoded[..., :3].float(), int(texture_size),
+                                               float(merge_temperature))
+        return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
+
+    @staticmethod
+    def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w):
+        import comfy.sample
+        import comfy.samplers
+        import latent_preview
+
+        def sampler_function(model_k, x, sigmas_dev, extra_args=None, callback=None, disable=None):
+            extra_args = extra_args or {}
+            lv = views.to(x.device, x.dtype)
+            nz = noise.to(x.device, x.dtype)
+            s_in = x.new_ones([x.shape[0]])
+
+            def denoise(xx, sigma):
+                return model_k(xx, sigma * s_in, **extra_args)
+
+            def step_callback(k, xx, x0, sigma):
+                if callback is not None:
+                    callback({"x": xx, "i": k, "sigma": sigma, "sigma_hat": sigma, "denoised": x0})
+
+            return gs.texture_space_sampling(denoise, sigmas_dev, lv, nz, c_weights, float(eta), step_callback,
+                                             _host.check_interrupted)
+
+        sampler = comfy.samplers.KSAMPLER(sampler_function)
+        latent = torch.zeros((n, 4, h, w))
+        callback = latent_preview.prepare_callback(model, int(sigmas.shape[0]) - 1)
+        return comfy.sample.sample_custom(model, torch.zeros_like(latent), float(cfg), sampler, sigmas, positive,
+                                          negative, latent, callback=callback, disable_pbar=True, seed=int(seed))
