@@ -71,24 +71,28 @@ def check_control_net(model, control_net, node: str) -> None:
         )
 
 
-def attach_control(conditioning, control_net, hint, strength, start, end):
-    """A copy of ``conditioning`` with ``control_net`` applied to every entry, hint (N, 3, H, W) in view order;
-    like core ControlNetApplyAdvanced, chaining onto a ControlNet already there."""
-    out = []
+def attach_control(conditionings, control_net, hint, strength, start, end):
+    """Copies of each conditioning in ``conditionings`` with ``control_net`` applied to every entry, hint
+    (N, 3, H, W) in view order; like core ControlNetApplyAdvanced: chains onto a ControlNet already there, and
+    the conditionings share one ControlNet copy per previous one, so the host can batch cond and uncond."""
     cnets = {}
-    for emb, opts in conditioning:
-        d = opts.copy()
-        prev = d.get("control", None)
-        if prev in cnets:
-            c_net = cnets[prev]
-        else:
-            c_net = control_net.copy().set_cond_hint(hint, strength, (start, end))
-            c_net.set_previous_controlnet(prev)
-            cnets[prev] = c_net
-        d["control"] = c_net
-        d["control_apply_to_uncond"] = False
-        out.append([emb, d])
-    return out
+    result = []
+    for conditioning in conditionings:
+        out = []
+        for emb, opts in conditioning:
+            d = opts.copy()
+            prev = d.get("control", None)
+            if prev in cnets:
+                c_net = cnets[prev]
+            else:
+                c_net = control_net.copy().set_cond_hint(hint, strength, (start, end))
+                c_net.set_previous_controlnet(prev)
+                cnets[prev] = c_net
+            d["control"] = c_net
+            d["control_apply_to_uncond"] = False
+            out.append([emb, d])
+        result.append(out)
+    return result
 
 
 def decode_views(vae, samples):

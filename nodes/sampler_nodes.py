@@ -111,11 +111,12 @@ class GTexTextureSpaceSampler:
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
         if control_net is not None:
             hint = hints.movedim(-1, 1)
-            positive = _models.attach_control(positive, control_net, hint, control_strength, control_start,
-                                              control_end)
             if control_uncond:
-                negative = _models.attach_control(negative, control_net, hint, control_strength, control_start,
-                                                  control_end)
+                positive, negative = _models.attach_control([positive, negative], control_net, hint,
+                                                            control_strength, control_start, control_end)
+            else:
+                (positive,) = _models.attach_control([positive], control_net, hint, control_strength,
+                                                     control_start, control_end)
 
         sigma_fn, t_max = _models.sigma_of_timestep(model)
         sigmas = gs.linear_time_sigmas(sigma_fn, int(steps), float(t_max)).float()

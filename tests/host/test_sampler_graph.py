@@ -104,3 +104,77 @@ def test_bad_view_size(plugin_host, inputs):
     p["gtex"]["inputs"]["view_size"] = 100
     r = plugin_host.run_prompt(p, check=False)
     assert "multiple of 8" in r.error_summary()
+
+
+def recorded_prompt(control_uncond, cfg=5.0):
+    p = sampler_prompt(control_uncond=control_uncond, cfg=cfg, steps=2)
+    p["rec"] = {"class_type": "GTexTestRecordControlNet", "inputs": {"control_net": ["cnet", 0], "key": "rec"}}
+    p["gtex"]["inputs"]["control_net"] = ["rec", 0]
+    p["hints"] = {"class_type": "GTexTestSink", "inputs": {"value": ["gtex", 3]}}
+    return p
+
+
+def check_hints_in_view_order(records, hints, expected_chunks_per_call):
+    """Every control-model call saw, for each chunk of N = 4 views, hint n at position n."""
+    n = hints.shape[0]
+    ref = hints.movedim(-1, 1)
+    assert records
+    for hint, batch in records:
+        assert hint.shape[0] == batch and batch % n == 0
+        assert batch // n in expected_chunks_per_call
+        for chunk in range(batch // n):
+            got = hint[chunk * n:(chunk + 1) * n]
+            assert torch.allclose(got, ref, atol=1e-5), "view n must receive depth hint n"
+
+
+@pytest.mark.parametrize("control_uncond", [False, True])
+def test_each_view_gets_its_own_hint(plugin_host, inputs, control_uncond):
+    records = plugin_host.node_class_mappings["GTexTestRecordControlNet"].RECORDS
+    r = plugin_host.run_prompt(recorded_prompt(control_uncond))
+    hints = r.output("gtex", 3)
+    rec = records["rec"]
+    # without guess mode only the cond chunk has control (1 chunk per call); with it cond and uncond share
+    # the same ControlNet and run batched (2 chunks) when memory allows
+    check_hints_in_view_order(rec, hints, {1} if not control_uncond else {2})
+    assert len(rec) == 2  # 2 steps, one control call each
+    distinct = [float((hints[i] - hints[j]).abs().max()) for i in range(4) for j in range(i)]
+    assert min(distinct) > 0.01  # the four views' hints really differ
+
+
+def test_hints_when_chunks_run_separately(plugin_host, inputs, monkeypatch):
+    """Force the host to run cond and uncond as separate chunks (no free memory to batch them)."""
+    import comfy.samplers
+
+    # The host batches chunks only while model.memory_required(batch) fits in free memory; make every batch
+    # "too big" inside the batching code only (model loading keeps its real estimate).
+    calc = "calc_cond_batch" if hasattr(comfy.samplers, "calc_cond_batch") else "calc_cond_uncond_batch"
+    real_calc = getattr(comfy.samplers, calc)
+
+    class NoRoom:
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            return getattr(self._model, name)
+
+        def memory_required(self, *args, **kwargs):
+            return float("inf")
+
+    monkeypatch.setattr(comfy.samplers, calc, lambda model, *a, **k: real_calc(NoRoom(model), *a, **k))
+    records = plugin_host.node_class_mappings["GTexTestRecordControlNet"].RECORDS
+    r = plugin_host.run_prompt(recorded_prompt(True))
+    rec = records["rec"]
+    check_hints_in_view_order(rec, r.output("gtex", 3), {1})
+    assert len(rec) == 4  # 2 steps x (cond, uncond) run one chunk at a time
+
+
+def test_interrupt_mid_run_then_next_run_succeeds(plugin_host, inputs):
+    p = sampler_prompt(steps=4)
+    p["stop"] = {"class_type": "GTexTestInterruptAfter", "inputs": {"model": ["ckpt", 0], "calls": 2}}
+    p["gtex"]["inputs"]["model"] = ["stop", 0]
+    r = plugin_host.run_prompt(p, check=False)
+    assert not r.success
+    assert any(ev == "execution_interrupted" for ev, *_ in r.messages) or "Interrupt" in r.error_summary()
+    assert len([1 for v, t in r.progress if t == 4]) < 4  # stopped before the last step
+    ok = plugin_host.run_prompt(sampler_prompt(steps=2))
+    assert torch.isfinite(ok.output("gtex", 0)).all()
