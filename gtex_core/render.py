@@ -338,12 +338,14 @@ def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor |
 
 
 def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int,
-               temperature: float = 1.0, **visibility) -> tuple[torch.Tensor, torch.Tensor]:
+               temperature: float = 1.0, views: list[ViewGeometry] | None = None,
+               **visibility) -> tuple[torch.Tensor, torch.Tensor]:
     """Decoding stage of Algorithm 1: R^-1 of each view image and the softmax merge (paper Eq. 5).
 
     Args:
         images: (N, H, W, C) view images in camera order, at any resolution (e.g. decoded views).
         texture_size: T of the output texture.
+        views: the cameras' :class:`ViewGeometry` at the images' resolution, if already rendered.
     Returns:
         texture (T, T, C) and coverage (T, T) bool.
     """
@@ -351,6 +353,8 @@ def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture
         raise RenderError(f"images must have shape (N={len(cameras)}, H, W, C), got {tuple(images.shape)}")
     texels = texel_geometry(mesh, texture_size)
     h, w = images.shape[1:3]
-    tviews = [texel_view(texels, view_geometry(mesh, cam, w, h), **visibility) for cam in cameras]
+    if views is None or tuple(views[0].frags.face_id.shape) != (h, w):
+        views = [view_geometry(mesh, cam, w, h) for cam in cameras]
+    tviews = [texel_view(texels, v, **visibility) for v in views]
     per_view = torch.stack([inverse_render(img, tv) for img, tv in zip(images, tviews)])
     return merge_textures(per_view, tviews, temperature)

@@ -88,9 +88,10 @@ class LatentViews:
 
 
 def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: int, temperature: float = 1.0,
-                       downscale: int = 8) -> LatentViews:
+                       downscale: int = 8, full_views: list | None = None) -> LatentViews:
     """Rasterize the views at latent resolution (view size / ``downscale``) and the UV layout at
-    ``latent_texture_size``; precompute grids, visibility and merge weights."""
+    ``latent_texture_size``; precompute grids, visibility and merge weights. ``full_views``: the
+    full-resolution :class:`ViewGeometry` list when the caller has it already (else rendered here)."""
     if cameras.width % downscale or cameras.height % downscale:
         raise SamplingError(
             f"view size {cameras.width}x{cameras.height} must be a multiple of {downscale} (latents are 1/"
@@ -103,13 +104,15 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
     size = latent_texture_size
     tvs_for_weights = []
     masks, grids, inverse_grid, visible = [], [], [], []
-    for cam in cameras:
+    if full_views is None:
+        full_views = grender.render_geometry(mesh, cameras)
+    for cam, full in zip(cameras, full_views):
         lat = grender.view_geometry(mesh, cam, w, h)
         masks.append(lat.mask.float())
         grids.append(torch.stack([lat.uv[..., 0] * 2 - 1, 1 - lat.uv[..., 1] * 2], dim=-1))
         # Visibility from the full-resolution depth map (a depth test at latent resolution rejects almost every
         # inclined surface), then restricted to texels whose bilinear footprint in the latent is all foreground.
-        tv = grender.texel_view(texels, grender.view_geometry(mesh, cam, cameras.width, cameras.height))
+        tv = grender.texel_view(texels, full)
         inner = -F.max_pool2d(-lat.mask[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0.5
         gx = tv.xy[..., 0] / cameras.width * 2 - 1
         gy = tv.xy[..., 1] / cameras.height * 2 - 1

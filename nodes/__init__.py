@@ -1,6 +1,7 @@
 """ComfyUI node classes (V1 API). Thin: validation of widget values and host services; the work is gtex_core's."""
 
 from .camera_nodes import GTexCameraSet
+from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
 from .render_nodes import GTexRenderViews
@@ -13,6 +14,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexCameraSet": GTexCameraSet,
     "GTexRenderViews": GTexRenderViews,
     "GTexDynamicAlignSchedule": GTexDynamicAlignSchedule,
+    "GTexStyleConsistency": GTexStyleConsistency,
     "GTexTextureSpaceSampler": GTexTextureSpaceSampler,
     "GTexExportGLB": GTexExportGLB,
 }
@@ -23,6 +25,7 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexCameraSet": "GenesisTex Camera Set",
     "GTexRenderViews": "GenesisTex Render Views",
     "GTexDynamicAlignSchedule": "GenesisTex Dynamic Align Schedule",
+    "GTexStyleConsistency": "GenesisTex Style Consistency",
     "GTexTextureSpaceSampler": "GenesisTex Texture-Space Sampler",
     "GTexExportGLB": "GenesisTex Export GLB",
 }

@@ -96,15 +96,16 @@ class GTexTextureSpaceSampler:
 
         # --- per-mesh / per-camera geometry, once
         _host.check_interrupted()
-        maps = grender.render_view_maps(mesh, cameras)
-        if not bool(maps.mask.any()):
+        full_views = grender.render_geometry(mesh, cameras)  # once: hints, latent visibility and the bake
+        if not any(bool(v.mask.any()) for v in full_views):
             raise gs.SamplingError(
                 f"{mesh.source} is outside every camera view (nothing to texture); check the camera distance/fov."
             )
-        views = gs.build_latent_views(mesh, cameras, lt_size, float(merge_temperature))
+        views = gs.build_latent_views(mesh, cameras, lt_size, float(merge_temperature), full_views=full_views)
         if not bool(views.covered.any()):
             raise gs.SamplingError(f"no texel of {mesh.source} is visible from the cameras; check the cameras.")
-        hints = maps.depth[..., None].expand(-1, -1, -1, 3).contiguous()
+        hints = torch.stack([grender.depth_hint(v) for v in full_views])[..., None].expand(-1, -1, -1, 3)
+        hints = hints.contiguous()
         n = len(cameras)
         h, w = cameras.height // 8, cameras.width // 8
 
@@ -130,7 +131,7 @@ class GTexTextureSpaceSampler:
                 f"({n}, {cameras.height}, {cameras.width}, 3). Use the VAE that matches the model."
             )
         texture, coverage = grender.bake_views(mesh, cameras, decoded[..., :3].float(), int(texture_size),
-                                               float(merge_temperature))
+                                               float(merge_temperature), views=full_views)
         return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
 
     @staticmethod

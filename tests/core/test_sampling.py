@@ -126,3 +126,117 @@ class TestExactness:
             gs.texture_space_sampling(lambda x, s: x, sigmas, views, wrong, torch.zeros(3))
         with pytest.raises(gs.SamplingError, match="steps must be >= 1"):
             gs.linear_time_sigmas(sd_sigma, 0)
+
+
+def psnr(a, b, mask):
+    return float(10 * torch.log10(1.0 / ((a - b)[mask] ** 2).mean()))
+
+
+@pytest.fixture(scope="module")
+def duck_512(duck):
+    """The paper's sampling set at 512² views: 64² latents. "Identity VAE": latents are RGB at latent
+    resolution (the 512² ground-truth rendering of Duck's texture, area-averaged to 64²)."""
+    cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, 512, 512)
+    maps = grender.render_view_maps(duck, cams, duck.texture, background=0.5)
+    gt_lat = torch.nn.functional.avg_pool2d(maps.color.permute(0, 3, 1, 2), 8)
+    return cams, gt_lat
+
+
+class TestOracle:
+    # Measured here (README "Sampler measurements"): baking the ideal 64² latent renders gives 26.2 dB against
+    # Duck's 512² texture on covered texels; the sampler with the ground-truth oracle gives the same 26.2 dB and
+    # with a Gaussian-prior oracle (tau 0.1, input-dependent) 25.2 dB. The ceiling is the 64² view resolution
+    # and R^-1 resampling; the floors below leave ~1 dB of margin.
+    def test_ground_truth_oracle_reconstructs_texture(self, duck, duck_512):
+        cams, gt_lat = duck_512
+        views = gs.build_latent_views(duck, cams, 256, temperature=0.1)
+        steps = 20
+        sigmas = gs.linear_time_sigmas(sd_sigma, steps)
+        noise = gs.SamplerNoise.generate(tuple(gt_lat.shape), steps, seed=0)
+        for tau, floor in ((0.0, 25.2), (0.1, 24.2)):
+            def oracle(x, sigma):
+                return gt_lat + tau ** 2 / (tau ** 2 + sigma ** 2) * (x - gt_lat)
+
+            x0 = gs.texture_space_sampling(oracle, sigmas, views, noise, galign.AlignSchedule().weights(steps))
+            texture, coverage = grender.bake_views(duck, cams, x0.permute(0, 2, 3, 1), 512, 0.1)
+            assert float(coverage.float().mean()) > 0.2
+            assert psnr(texture, duck.texture, coverage) > floor, tau
+
+    def test_latent_round_trip_at_default_size(self, duck, duck_512):
+        """R(align(R^-1(x))) on the foreground: the resampling loss each step adds (30.8 dB measured)."""
+        cams, gt_lat = duck_512
+        views = gs.build_latent_views(duck, cams, 256, temperature=0.1)
+        back = views.render(views.align(views.inverse(gt_lat), 0.5), gt_lat)
+        fg = views.mask.bool().expand_as(gt_lat)
+        assert psnr(back, gt_lat, fg) > 29.5
+
+
+class TestDynamicAlignment:
+    def test_alignment_lowers_cross_view_disagreement(self, mesh_path):
+        """Inconsistent oracles (each view's target recoloured) over the paper's ablation views (0/15/35/45°)."""
+        m = gmesh.load_mesh(mesh_path("fuze.obj"))
+        cams = gcam.make_camera_set([(0, 0), (0, 15), (0, 35), (0, 45)], 512, 512)
+        maps = grender.render_view_maps(m, cams, m.texture, background=0.5)
+        gt_lat = torch.nn.functional.avg_pool2d(maps.color.permute(0, 3, 1, 2), 8)
+        gains = torch.tensor([[1.0, 1.0, 1.0], [0.6, 1.2, 1.0], [1.2, 0.7, 0.8], [0.8, 0.9, 1.3]])[:, :, None, None]
+        targets = (gt_lat * gains).clamp(0, 1)
+        views = gs.build_latent_views(m, cams, 256, temperature=0.1)
+        steps = 20
+        sigmas = gs.linear_time_sigmas(sd_sigma, steps)
+
+        def oracle(x, sigma, tau=0.5):
+            return targets + tau ** 2 / (tau ** 2 + sigma ** 2) * (x - targets)
+
+        def disagreement(x0):
+            z = views.inverse(x0)
+            vis = views.visible.float()
+            n = vis.sum(0)
+            mean = (z * vis).sum(0) / n.clamp_min(1)
+            var = (((z - mean) ** 2) * vis).sum(0) / n.clamp_min(1)
+            return float(var[(n >= 2).expand_as(var)].mean().sqrt())
+
+        result = {}
+        for name, sched in (("c=0", galign.AlignSchedule("constant", high=0.0)),
+                            ("c=0.5", galign.AlignSchedule("constant", high=0.5)),
+                            ("c=1", galign.AlignSchedule("constant", high=1.0)),
+                            ("default", galign.AlignSchedule())):
+            noise = gs.SamplerNoise.generate(tuple(gt_lat.shape), steps, seed=0)
+            x0 = gs.texture_space_sampling(oracle, sigmas, views, noise, sched.weights(steps))
+            result[name] = disagreement(x0)
+        # measured: c=0 0.159, c=0.5 0.094, c=1 0.083, default 0.106
+        assert result["default"] < 0.8 * result["c=0"]
+        assert result["c=1"] < result["c=0.5"] < result["c=0"]
+
+
+class TestSchedule:
+    def test_paper_shape(self):
+        c = galign.AlignSchedule().weights(21)
+        assert float(c[0]) == pytest.approx(0.1) and float(c[-1]) == pytest.approx(0.1)
+        assert float(c[10]) == pytest.approx(0.9)
+        assert float(c[3]) < float(c[6]) and float(c[17]) > float(c[19])  # rises early, falls late
+
+    def test_constant_and_list(self):
+        assert torch.equal(galign.AlignSchedule("constant", high=0.4).weights(5), torch.full((5,), 0.4,
+                                                                                              dtype=torch.float64))
+        lst = galign.AlignSchedule("list", values=(0.0, 1.0)).weights(5)
+        assert torch.allclose(lst, torch.tensor([0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float64))
+        assert galign.AlignSchedule("list", values=(0.2, 0.3, 0.4)).weights(3).tolist() == [0.2, 0.3, 0.4]
+
+    @pytest.mark.parametrize("kw,msg", [({"low": 1.5}, "low must lie"), ({"shape": "zigzag"}, "shape must be"),
+                                        ({"rise_end": 0.8, "fall_start": 0.2}, "rise_end <= fall_start"),
+                                        ({"shape": "list"}, "needs at least one value")])
+    def test_bad(self, kw, msg):
+        with pytest.raises(galign.ScheduleError, match=msg):
+            galign.AlignSchedule(**kw).weights(10)
+
+    def test_dynamic_align_hand_case(self):
+        tex = torch.tensor([1.0, 3.0]).reshape(2, 1, 1, 1)
+        vis = torch.tensor([True, True]).reshape(2, 1, 1, 1)
+        w = torch.tensor([0.25, 0.75]).reshape(2, 1, 1, 1)
+        out = galign.dynamic_align(tex, vis, w, 0.5)
+        uni = 0.25 * 1 + 0.75 * 3
+        assert torch.allclose(out.flatten(), torch.tensor([0.5 * uni + 0.5, 0.5 * uni + 1.5]))
+        # a texel view 0 does not see takes the uniform texture
+        out2 = galign.dynamic_align(tex, torch.tensor([False, True]).reshape(2, 1, 1, 1),
+                                    torch.tensor([0.0, 1.0]).reshape(2, 1, 1, 1), 0.2)
+        assert torch.allclose(out2.flatten(), torch.tensor([3.0, 3.0]))

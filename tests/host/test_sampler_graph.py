@@ -178,3 +178,20 @@ def test_interrupt_mid_run_then_next_run_succeeds(plugin_host, inputs):
     assert len([1 for v, t in r.progress if t == 4]) < 4  # stopped before the last step
     ok = plugin_host.run_prompt(sampler_prompt(steps=2))
     assert torch.isfinite(ok.output("gtex", 0)).all()
+
+
+def test_non_unet_model_refused(plugin_host, inputs):
+    """A MODEL whose diffusion model is not a UNet (e.g. a DiT) gets a clear error naming it."""
+    import types
+
+    class TinyDiT(torch.nn.Module):
+        pass
+
+    fake = types.SimpleNamespace(model=types.SimpleNamespace(diffusion_model=TinyDiT(), model_config=None))
+    plugin_host.put_value("dit", fake)
+    p = sampler_prompt()
+    p["dit"] = {"class_type": "GTexTestValue", "inputs": {"key": "dit"}}
+    p["gtex"]["inputs"]["model"] = ["dit", 0]
+    r = plugin_host.run_prompt(p, check=False)
+    msg = r.error_summary()
+    assert "needs a Stable Diffusion UNet model" in msg and "TinyDiT" in msg

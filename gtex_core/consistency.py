@@ -1,0 +1,112 @@
+"""Cross-view style consistency (paper Sec. 3.3.2) as plain tensor functions.
+
+A batch that the host hands to the UNet holds whole chunks (cond, uncond, ...) of N views each, views in camera
+order inside every chunk: batch index ``b = chunk * N + view``. Self-attention then attends to keys and values of
+the views in a view's *scope* (all N views in the paper), and group normalisation takes its statistics over
+(C / G, N, H, W) per chunk instead of (C / G, H, W) per image.
+
+The paper names the memory of all-view attention as its main limitation; the "neighbours" scope keeps the style
+link (every view also attends to the reference view 0) at a fixed number of views per query, so it scales to
+many views.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+SCOPES = ("all", "neighbours")
+
+
+class ConsistencyError(ValueError):
+    """Inconsistent batch layout or options; the message says what was expected."""
+
+
+def views_per_chunk(batch: int, chunks: int) -> int:
+    """N from the batch size and the number of cond/uncond chunks (``len(cond_or_uncond)``)."""
+    if chunks < 1 or batch % chunks:
+        raise ConsistencyError(f"a batch of {batch} cannot hold {chunks} equal cond/uncond chunks")
+    return batch // chunks
+
+
+def scope_indices(num_views: int, scope: str = "all", scope_views: int = 4) -> torch.Tensor:
+    """(N, K) view indices each view attends to.
+
+    "all": every view attends to all N views (K = N). "neighbours": view i attends to the reference view 0,
+    itself, then its nearest views in camera order (i+1, i-1, i+2, ...; cyclic), K = min(N, scope_views)
+    distinct views. Keys are a set: their order does not change attention.
+    """
+    if scope not in SCOPES:
+        raise ConsistencyError(f"attention scope must be one of {SCOPES}, got '{scope}'")
+    if scope == "all" or scope_views >= num_views:
+        return torch.arange(num_views).expand(num_views, num_views).clone()
+    if scope_views < 2:
+        raise ConsistencyError(f"scope_views must be >= 2 (the reference view and the view itself), got {scope_views}")
+    rows = []
+    for i in range(num_views):
+        order = [0, i]
+        for d in range(1, num_views):
+            order += [(i + d) % num_views, (i - d) % num_views]
+        seen = []
+        for j in order:
+            if j not in seen:
+                seen.append(j)
+            if len(seen) == scope_views:
+                break
+        rows.append(seen)
+    return torch.tensor(rows)
+
+
+def gather_views(tokens: torch.Tensor, num_views: int, scope: torch.Tensor) -> torch.Tensor:
+    """Concatenate, for every batch element, the tokens of the views in its scope.
+
+    Args:
+        tokens: (B, L, C) with B = chunks * N.
+        scope: (N, K) from :func:`scope_indices`.
+    Returns:
+        (B, K * L, C): element ``chunk * N + i`` holds views ``scope[i]`` of its chunk, concatenated.
+    """
+    b, length, c = tokens.shape
+    if b % num_views:
+        raise ConsistencyError(f"batch {b} is not a multiple of {num_views} views")
+    g = b // num_views
+    grouped = tokens.reshape(g, num_views, length, c)
+    picked = grouped[:, scope.to(tokens.device)]  # (G, N, K, L, C)
+    return picked.reshape(b, scope.shape[1] * length, c)
+
+
+def cross_view_group_norm(x: torch.Tensor, num_views: int, num_groups: int, weight=None, bias=None,
+                          eps: float = 1e-5) -> torch.Tensor:
+    """Group norm whose statistics span (C / G, N, H, W) for each chunk of N views.
+
+    Args:
+        x: (B, C, *spatial) with B = chunks * N, views consecutive within a chunk.
+    Returns:
+        Same shape as ``x``.
+    """
+    b, c = x.shape[:2]
+    if b % num_views:
+        raise ConsistencyError(f"batch {b} is not a multiple of {num_views} views")
+    g = b // num_views
+    spatial = x.shape[2:]
+    grouped = x.reshape(g, num_views, c, *spatial).transpose(1, 2)  # (G, C, N, *spatial)
+    out = F.group_norm(grouped, num_groups, weight, bias, eps)
+    return out.transpose(1, 2).reshape(x.shape)
+
+
+def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, num_views: int):
+    """All-view attention for (B, C, H, W) maps (the VAE's mid-block attention): the N views of a group become
+    one image of N * H rows, so every query sees every view's keys and no key is duplicated.
+
+    ``attention(q, k, v)`` is the host's own kernel for (B, C, H, W) inputs.
+    """
+    b, c, h, w = q.shape
+    if b % num_views:
+        raise ConsistencyError(f"batch {b} is not a multiple of {num_views} views")
+    g = b // num_views
+
+    def join(t):
+        return t.reshape(g, num_views, t.shape[1], h, w).transpose(1, 2).reshape(g, t.shape[1], num_views * h, w)
+
+    out = attention(join(q), join(k), join(v))
+    return out.reshape(g, out.shape[1], num_views, h, w).transpose(1, 2).reshape(b, out.shape[1], h, w)
