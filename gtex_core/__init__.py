@@ -8,6 +8,9 @@ Pure torch (+ numpy, trimesh, xatlas); never imports ComfyUI. Modules, one conce
 - :mod:`.raster`   exact pure-torch rasterizer
 - :mod:`.render`   R, R^-1, depth hints, normals, similarity, softmax merge
 - :mod:`.export`   GLB / OBJ export that never overwrites and never escapes its folder
+- :mod:`.sampling` Algorithm 1 (texture-space sampling) over any denoiser, k-diffusion form
+- :mod:`.align`    dynamic alignment (Eq. 7-8) and its c(t) schedules
+- :mod:`.consistency` cross-view attention / group-norm math (style consistency)
 """
 
 LOGGER_NAME = "genesistex"

@@ -262,17 +262,20 @@ def texel_views(texels: TexelGeometry, views: list[ViewGeometry], **kwargs) -> l
 
 
 def softmax_weights(tviews: list[TexelView], temperature: float = 1.0) -> torch.Tensor:
-    """(N, T, T) per-view merge weights: softmax over views of similarity / temperature, restricted to the views
-    that see each texel (paper Eq. 5/7). Texels seen by no view get all-zero weights."""
+    """(N, T, T) per-view merge weights of :class:`TexelView` s (see :func:`similarity_softmax`)."""
+    return similarity_softmax(torch.stack([t.similarity for t in tviews]), torch.stack([t.visible for t in tviews]),
+                              temperature)
+
+
+def similarity_softmax(similarity: torch.Tensor, visible: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+    """Softmax over views of similarity / temperature, restricted to the views that see each texel (paper
+    Eq. 5/7). similarity, visible: (N, T, T). Texels seen by no view get all-zero weights."""
     if temperature <= 0:
         raise RenderError(f"merge temperature must be positive, got {temperature}")
-    sim = torch.stack([t.similarity for t in tviews])
-    vis = torch.stack([t.visible for t in tviews])
-    logits = torch.where(vis, sim / temperature, torch.full_like(sim, -torch.inf))
-    any_vis = vis.any(dim=0)
+    logits = torch.where(visible, similarity / temperature, torch.full_like(similarity, -torch.inf))
+    any_vis = visible.any(dim=0)
     logits = torch.where(any_vis[None], logits, torch.zeros_like(logits))
-    w = torch.softmax(logits, dim=0)
-    return w * any_vis[None]
+    return torch.softmax(logits, dim=0) * any_vis[None]
 
 
 def merge_textures(textures: torch.Tensor, tviews: list[TexelView], temperature: float = 1.0):

@@ -102,8 +102,7 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
     h, w = cameras.height // downscale, cameras.width // downscale
     texels = grender.texel_geometry(mesh, latent_texture_size)
     size = latent_texture_size
-    tvs_for_weights = []
-    masks, grids, inverse_grid, visible = [], [], [], []
+    masks, grids, inverse_grid, visible, similarity = [], [], [], [], []
     if full_views is None:
         full_views = grender.render_geometry(mesh, cameras)
     for cam, full in zip(cameras, full_views):
@@ -119,12 +118,10 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
         px = ((gx + 1) * 0.5 * w).floor().long().clamp(0, w - 1)
         py = ((gy + 1) * 0.5 * h).floor().long().clamp(0, h - 1)
         visible.append(tv.visible & inner[py, px])
+        similarity.append(tv.similarity)
         inverse_grid.append(torch.stack([gx, gy], dim=-1))
-        tv.visible = visible[-1]
-        tv.similarity = torch.where(visible[-1], tv.similarity, torch.zeros_like(tv.similarity))
-        tvs_for_weights.append(tv)
+    weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible), temperature)[:, None]
     visible = torch.stack(visible)[:, None]
-    weights = grender.softmax_weights(tvs_for_weights, temperature)[:, None]
     return LatentViews(
         mask=torch.stack(masks)[:, None],
         render_grid=torch.stack(grids).float(),
