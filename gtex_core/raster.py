@@ -21,7 +21,8 @@ from .cameras import Camera
 
 _NEAR = 1e-6
 _KEY_EMPTY = torch.iinfo(torch.int64).max
-_DEPTH_LEVELS = (1 << 31) - 2
+# Quantised depth fits 31 bits with headroom: float32 rounding at the top level can never overflow the key.
+_DEPTH_LEVELS = 1 << 30
 DEFAULT_CHUNK = 1 << 22  # candidate pixels per chunk; ~0.4 GB of temporaries at most
 
 

@@ -126,3 +126,16 @@ def test_nvdiffrast_backend_requires_cuda_or_install():
 def test_bad_shapes():
     with pytest.raises(ValueError, match=r"xy must have shape \(V, 2\)"):
         raster.rasterize(torch.zeros(3, 3), torch.ones(3), torch.tensor([[0, 1, 2]]), 8, 8)
+
+
+def test_far_surface_never_wins_orthographic_box():
+    """Regression: the farthest depth level used to round up and overflow the int64 key, so the back face of an
+    axis-aligned box won the depth test."""
+    box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    m = gmesh.mesh_from_arrays(box.vertices, box.faces)
+    for projection in ("orthographic", "perspective"):
+        c = gcam.make_camera_set([(0, 0)], 64, 64, projection=projection)[0]
+        frags = raster.rasterize_view(m.vertices, m.faces, c, 64, 64)
+        fid, depth, edge = ray_cast(m, c, 64, 64)
+        clear = edge > 1e-6
+        assert (frags.face_id[clear] == fid[clear]).all(), projection

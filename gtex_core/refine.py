@@ -1,0 +1,158 @@
+"""Texture refinement (paper Sec. 3.4): the reference-based inpainting epoch and the img2img epoch.
+
+Both loops are host-agnostic: the diffusion model enters as a callable working on one (image, mask, depth hint),
+so tests drive them with analytic "models" and the nodes with the user's checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from . import color as gcolor
+from . import render as grender
+from .cameras import Camera, CameraSet
+from .mesh import GTexMesh
+
+
+class RefineError(ValueError):
+    """Invalid refinement inputs; the message names the input and the fix."""
+
+
+def check_texture(texture: torch.Tensor, coverage: torch.Tensor | None = None) -> int:
+    """Validate a (T, T, 3) texture and optional (T, T) coverage; return T."""
+    if texture.ndim != 3 or texture.shape[-1] != 3:
+        raise RefineError(f"texture must have shape (T, T, 3), got {tuple(texture.shape)}")
+    if texture.shape[0] != texture.shape[1]:
+        raise RefineError(f"texture must be square (the UV layout is square), got {texture.shape[1]}x"
+                          f"{texture.shape[0]}; resize it to T x T")
+    if coverage is not None and tuple(coverage.shape) != tuple(texture.shape[:2]):
+        raise RefineError(f"coverage mask is {tuple(coverage.shape)} but the texture is {tuple(texture.shape[:2])}; "
+                          "connect the coverage that belongs to this texture")
+    return int(texture.shape[0])
+
+
+def blur_mask(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """(H, W) mask -> (H, W) soft mask: 1 on the mask, a Gaussian falloff (sigma = radius / 2) outside."""
+    if radius <= 0:
+        return mask.float()
+    import kornia
+
+    k = 2 * int(radius) + 1
+    blurred = kornia.filters.gaussian_blur2d(mask.float()[None, None], (k, k), (radius / 2.0, radius / 2.0))[0, 0]
+    return torch.maximum(mask.float(), blurred.clamp(0, 1))
+
+
+def blank_pixels(view: grender.ViewGeometry, coverage: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+    """(H, W) bool: foreground pixels showing texels that are not painted yet and that this view can paint
+    (``seen``: the view's visible texels). Silhouette slivers no view can paint do not count as blank, so the
+    epoch does not spend iterations on them."""
+    paintable = (seen & ~coverage).float()[..., None]
+    return view.mask & (grender.render_texture(view, paintable, background=0.0)[..., 0] >= 0.5)
+
+
+@dataclass
+class InpaintIteration:
+    """What one inpainting iteration did (for inspection and tests)."""
+
+    view: int
+    blank_pixels: int
+    model_input: torch.Tensor  # (H, 2W, 3) reference | rendering
+    mask: torch.Tensor  # (H, 2W) 0 on the reference half
+    hint: torch.Tensor  # (H, 2W)
+    result: torch.Tensor  # (H, 2W, 3) the model's output
+    painted_texels: int
+
+
+def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
+                  reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
+                  on_iteration=None) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
+    """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
+
+    Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
+    blank mask, and calls ``inpaint_fn(image (H, 2W, 3), mask (H, 2W), hint (H, 2W)) -> (H, 2W, 3)`` on the
+    reference view's rendering concatenated on the left of the view to inpaint (image, depth hint and mask alike;
+    the mask is 0 on the reference half, so it is kept). Only blank texels the view sees are written (Eq. 8);
+    painted texels never change. Stops early when no view shows a blank pixel.
+
+    Returns the texture, the grown coverage and the iterations.
+    """
+    size = check_texture(texture, coverage)
+    if len(cameras) == 0:
+        raise RefineError("the inpainting camera set is empty")
+    texture = texture.clone()
+    coverage = coverage.clone().bool()
+    texels = grender.texel_geometry(mesh, size)
+    w, h = cameras.width, cameras.height
+    views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
+    seen = [grender.texel_view(texels, v) for v in views]
+    ref_view = grender.view_geometry(mesh, reference, w, h)
+    ref_hint = grender.depth_hint(ref_view)
+    remaining = list(range(len(cameras)))
+    iterations: list[InpaintIteration] = []
+    while remaining:
+        blanks = {i: blank_pixels(views[i], coverage, seen[i].visible) for i in remaining}
+        best = max(remaining, key=lambda i: (int(blanks[i].sum()), -i))
+        n_blank = int(blanks[best].sum())
+        if n_blank == 0:
+            break
+        view = views[best]
+        image = grender.render_texture(view, texture, background)
+        ref_image = grender.render_texture(ref_view, texture, background)
+        mask = blur_mask(blanks[best], blur_radius)
+        model_input = torch.cat([ref_image, image], dim=1)
+        full_mask = torch.cat([torch.zeros_like(mask), mask], dim=1)
+        hint = torch.cat([ref_hint, grender.depth_hint(view)], dim=1)
+        result = inpaint_fn(model_input, full_mask, hint)
+        if result.shape != model_input.shape:
+            raise RefineError(f"the inpainting model returned {tuple(result.shape)}, expected {tuple(model_input.shape)}")
+        tv = seen[best]
+        new = tv.visible & ~coverage
+        baked = grender.inverse_render(result[:, w:].float(), tv)
+        texture[new] = baked[new].to(texture.dtype)
+        coverage |= new
+        it = InpaintIteration(best, n_blank, model_input, full_mask, hint, result, int(new.sum()))
+        iterations.append(it)
+        remaining.remove(best)
+        if on_iteration is not None:
+            on_iteration(it)
+    return texture, coverage, iterations
+
+
+def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Eq. 9: T (1 - R^-1(N)) + R^-1(x') R^-1(N). texture/baked (T, T, C), weight (T, T) in [0, 1]."""
+    w = weight.clamp(0, 1)[..., None].to(texture.dtype)
+    return texture * (1 - w) + baked.to(texture.dtype) * w
+
+
+def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img2img_fn,
+                  histogram_matching: bool = True, space: str = "rgb", background: float = 1.0,
+                  on_iteration=None) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
+
+    ``img2img_fn(image (H, W, 3), hint (H, W), mask (H, W)) -> (H, W, 3)`` re-generates a rendering of the current
+    texture; its foreground is histogram-matched to the rendering (the VAE's colour drift) and written back weighted
+    by the view similarity (Eq. 9). Returns the texture and the refined views.
+    """
+    size = check_texture(texture)
+    if len(cameras) == 0:
+        raise RefineError("the img2img camera set is empty")
+    texture = texture.clone()
+    texels = grender.texel_geometry(mesh, size)
+    outputs = []
+    for i, cam in enumerate(cameras):
+        view = grender.view_geometry(mesh, cam, cameras.width, cameras.height)
+        image = grender.render_texture(view, texture, background)
+        out = img2img_fn(image, grender.depth_hint(view), view.mask)
+        if out.shape != image.shape:
+            raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
+        if histogram_matching:
+            m = view.mask[None].float()
+            out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]
+        tv = grender.texel_view(texels, view)
+        texture = similarity_update(texture, grender.inverse_render(out.float(), tv), tv.similarity)
+        outputs.append(out)
+        if on_iteration is not None:
+            on_iteration(i, out)
+    return texture, outputs

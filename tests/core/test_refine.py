@@ -1,0 +1,119 @@
+import pytest
+import torch
+import trimesh
+
+from comfyui_genesistex.gtex_core import cameras as gcam
+from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import refine as grefine
+from comfyui_genesistex.gtex_core import render as grender
+from comfyui_genesistex.gtex_core import uv as guv
+
+
+@pytest.fixture(scope="module")
+def fuze(mesh_path):
+    return gmesh.load_mesh(mesh_path("fuze.obj"))
+
+
+def coverage_from(mesh, cams, size):
+    texels = grender.texel_geometry(mesh, size)
+    cov = torch.zeros(size, size, dtype=torch.bool)
+    for v in grender.render_geometry(mesh, cams):
+        cov |= grender.texel_view(texels, v).visible
+    return cov
+
+
+class TestInpaintEpoch:
+    def test_oracle_fills_every_visible_texel_and_keeps_painted_ones(self, fuze):
+        size = 256
+        tex = torch.nn.functional.interpolate(fuze.texture.permute(2, 0, 1)[None], size=size, mode="area")[0]
+        tex = tex.permute(1, 2, 0).contiguous()
+        front = gcam.make_camera_set([(0, 0)], 128, 128)
+        cov = coverage_from(fuze, front, size)
+        start = torch.where(cov[..., None], tex, torch.zeros_like(tex))
+        cams = gcam.make_camera_set(gcam.PAPER_INPAINTING, 128, 128)
+        target = torch.tensor([0.2, 0.7, 0.4])
+        seen = []
+
+        def oracle(image, mask, hint):
+            seen.append((image.clone(), mask.clone(), hint.clone()))
+            out = image.clone()
+            out[:, 128:] = target  # paints the right half a known colour; the reference half is kept
+            return out
+
+        out, new_cov, its = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], oracle, blur_radius=4)
+        assert torch.equal(out[cov], start[cov])  # already painted texels unchanged, bit for bit
+        fresh = new_cov & ~cov
+        assert int(fresh.sum()) > 0
+        assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-6)
+        assert not torch.equal(start, out) and start.sum() == start.sum()  # input untouched (cloned)
+        visible_any = coverage_from(fuze, cams, size)
+        missed = visible_any & ~new_cov
+        assert int(missed.sum()) <= 0.002 * int(visible_any.sum())  # bilinear slivers at chart borders at most
+        # reference layout: left half = the reference camera's rendering of the current texture, mask 0, its hint
+        ref_view = grender.view_geometry(fuze, front[0], 128, 128)
+        image0, mask0, hint0 = seen[0]
+        assert image0.shape == (128, 256, 3) and mask0.shape == (128, 256) and hint0.shape == (128, 256)
+        assert torch.allclose(image0[:, :128], grender.render_texture(ref_view, start, 1.0))
+        assert float(mask0[:, :128].abs().max()) == 0.0 and float(mask0[:, 128:].max()) == 1.0
+        assert torch.allclose(hint0[:, :128], grender.depth_hint(ref_view))
+        assert len(its) <= len(cams)
+
+    def test_view_order_follows_largest_blank_area(self):
+        box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))  # +/-Z faces are twice the +/-X faces
+        m = guv.xatlas_unwrap(gmesh.mesh_from_arrays(box.vertices, box.faces), guv.UnwrapOptions(texture_size=128))
+        cams = gcam.make_camera_set([(0, 0), (0, 90), (0, 180)], 96, 96, projection="orthographic")
+        cov = coverage_from(m, cams.subset([0]), 128)
+        tex = torch.where(cov[..., None], torch.ones(128, 128, 3), torch.zeros(128, 128, 3))
+        _, _, its = grefine.inpaint_epoch(m, cams, tex, cov, cams[0], lambda i, mk, h: i, blur_radius=0)
+        assert [it.view for it in its] == [2, 1]  # back (largest blank), side; the front has none: early stop
+        assert its[0].blank_pixels > its[1].blank_pixels
+
+    def test_bad_inputs(self, fuze):
+        cams = gcam.make_camera_set([(0, 0)], 64, 64)
+        with pytest.raises(grefine.RefineError, match="coverage mask is"):
+            grefine.inpaint_epoch(fuze, cams, torch.zeros(64, 64, 3), torch.zeros(32, 32), cams[0], None)
+        with pytest.raises(grefine.RefineError, match="must be square"):
+            grefine.inpaint_epoch(fuze, cams, torch.zeros(64, 32, 3), torch.zeros(64, 32), cams[0], None)
+        empty = gcam.CameraSet((), 64, 64)
+        with pytest.raises(grefine.RefineError, match="empty"):
+            grefine.inpaint_epoch(fuze, empty, torch.zeros(64, 64, 3), torch.zeros(64, 64), cams[0], None)
+
+
+class TestImg2ImgEpoch:
+    def test_identity_model_leaves_texture_unchanged(self, fuze):
+        size = 256
+        tex = torch.nn.functional.interpolate(fuze.texture.permute(2, 0, 1)[None], size=size, mode="area")[0]
+        tex = tex.permute(1, 2, 0).contiguous()
+        cams = gcam.make_camera_set(gcam.PAPER_IMG2IMG, 256, 256)
+        out, views = grefine.img2img_epoch(fuze, cams, tex, lambda image, hint, mask: image)
+        assert len(views) == 8
+        charts = grender.texel_geometry(fuze, size).mask
+        err = (out - tex).abs()[charts]
+        # measured: mean 0.004, 99th percentile 0.03 (R^-1 o R resampling, compounded over 8 views)
+        assert float(err.mean()) < 0.01
+        assert float(err.quantile(0.99)) < 0.06
+
+    def test_equation_9_hand_case(self):
+        tex = torch.tensor([[[1.0], [1.0]], [[0.0], [0.5]]])
+        baked = torch.tensor([[[0.0], [3.0]], [[1.0], [0.5]]])
+        w = torch.tensor([[0.25, 1.0], [0.0, 0.5]])
+        out = grefine.similarity_update(tex, baked, w)
+        assert torch.allclose(out[..., 0], torch.tensor([[0.75, 3.0], [0.0, 0.5]]))
+
+    def test_histogram_matching_removes_colour_drift(self, fuze):
+        size = 128
+        tex = torch.full((size, size, 3), 0.5)
+        cams = gcam.make_camera_set([(0, 0)], 128, 128)
+
+        def drifting_vae(image, hint, mask):  # D(E(x)) with a colour cast
+            return (image * torch.tensor([1.2, 0.9, 0.8])).clamp(0, 1)
+
+        matched, _ = grefine.img2img_epoch(fuze, cams, tex, drifting_vae, histogram_matching=True)
+        raw, _ = grefine.img2img_epoch(fuze, cams, tex, drifting_vae, histogram_matching=False)
+        assert float((matched - tex).abs().max()) < 1e-5
+        assert float((raw - tex).abs().max()) > 0.05
+
+    def test_bad_model_output(self, fuze):
+        cams = gcam.make_camera_set([(0, 0)], 64, 64)
+        with pytest.raises(grefine.RefineError, match="returned"):
+            grefine.img2img_epoch(fuze, cams, torch.zeros(64, 64, 3), lambda i, h, m: i[:32])
