@@ -4,6 +4,7 @@ from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
+from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
 from .render_nodes import GTexRenderViews
 from .sampler_nodes import GTexTextureSpaceSampler
 from .schedule_nodes import GTexDynamicAlignSchedule
@@ -16,6 +17,9 @@ NODE_CLASS_MAPPINGS = {
     "GTexDynamicAlignSchedule": GTexDynamicAlignSchedule,
     "GTexStyleConsistency": GTexStyleConsistency,
     "GTexTextureSpaceSampler": GTexTextureSpaceSampler,
+    "GTexRefInpaint": GTexRefInpaint,
+    "GTexImg2ImgRefine": GTexImg2ImgRefine,
+    "GTexHistogramMatch": GTexHistogramMatch,
     "GTexExportGLB": GTexExportGLB,
 }
 
@@ -27,5 +31,8 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexDynamicAlignSchedule": "GenesisTex Dynamic Align Schedule",
     "GTexStyleConsistency": "GenesisTex Style Consistency",
     "GTexTextureSpaceSampler": "GenesisTex Texture-Space Sampler",
+    "GTexRefInpaint": "GenesisTex Reference Inpaint",
+    "GTexImg2ImgRefine": "GenesisTex Img2Img Refine",
+    "GTexHistogramMatch": "GenesisTex Histogram Match",
     "GTexExportGLB": "GenesisTex Export GLB",
 }

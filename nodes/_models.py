@@ -114,3 +114,44 @@ def decode_views(vae, samples):
 def sigma_of_timestep(model):
     ms = model.model.model_sampling
     return ms.sigma, int(ms.sigmas.shape[0]) - 1
+
+
+def is_inpaint_model(model) -> bool:
+    """True for inpainting checkpoints (9-channel UNet input: latent + mask + masked-image latent)."""
+    dm = getattr(getattr(model, "model", None), "diffusion_model", None)
+    return int(getattr(dm, "in_channels", 4)) == 9
+
+
+def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, denoise, hint=None, control_net=None,
+                  control_strength=1.0, control_start=0.0, control_end=1.0, mask=None):
+    """One image through the user's model the way core nodes do it: VAE-encode, DDIM (the paper's sampler) from
+    ``denoise``, depth ControlNet on the positive side, optional inpainting mask (latent blending, or the host's
+    inpaint conditioning for 9-channel checkpoints), decode. image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
+    import comfy.sample
+    import latent_preview
+    import torch
+
+    pixels = image[None, ..., :3].float()
+    latent = vae.encode(pixels)
+    noise_mask = None
+    if mask is not None:
+        noise_mask = mask.float()[None, None]
+        if is_inpaint_model(model):
+            hard = (mask > 0.5).float()[None, ..., None]
+            concat = vae.encode(pixels * (1 - hard) + 0.5 * hard)
+            extra = {"concat_latent_image": concat, "concat_mask": noise_mask}
+            positive = [[e, {**o, **extra}] for e, o in positive]
+            negative = [[e, {**o, **extra}] for e, o in negative]
+    if control_net is not None and hint is not None:
+        h = hint.float()[None, None].expand(1, 3, -1, -1)
+        (positive,) = attach_control([positive], control_net, h, control_strength, control_start, control_end)
+    noise = comfy.sample.prepare_noise(latent, int(seed))
+    callback = latent_preview.prepare_callback(model, int(steps))
+    samples = comfy.sample.sample(model, noise, int(steps), float(cfg), "ddim", "ddim_uniform", positive, negative,
+                                  latent, denoise=float(denoise), noise_mask=noise_mask, callback=callback,
+                                  disable_pbar=True, seed=int(seed))
+    out = decode_views(vae, samples)[0]
+    if out.shape[:2] != image.shape[:2]:
+        raise ModelCompatibilityError(f"the VAE decoded a {image.shape[1]}x{image.shape[0]} image to "
+                                      f"{out.shape[1]}x{out.shape[0]}; use the VAE that matches the model")
+    return out.to(image.device, torch.float32)

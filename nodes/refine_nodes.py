@@ -1,0 +1,185 @@
+"""GTexRefInpaint, GTexImg2ImgRefine, GTexHistogramMatch (paper Sec. 3.4)."""
+
+from __future__ import annotations
+
+import torch
+
+from ..gtex_core import cameras as gcam
+from ..gtex_core import color as gcolor
+from ..gtex_core import refine as grefine
+from . import _host, _models
+from .render_nodes import single_texture
+
+_MODEL_INPUTS = {
+    "model": ("MODEL", {"tooltip": "SD1.x / SD2.x / SDXL model (style-consistent or plain)."}),
+    "positive": ("CONDITIONING", {"tooltip": "Prompt conditioning."}),
+    "negative": ("CONDITIONING", {"tooltip": "Negative prompt conditioning."}),
+    "vae": ("VAE", {"tooltip": "VAE for encoding renderings and decoding results."}),
+    "mesh": ("GTEX_MESH", {"tooltip": "The mesh the texture belongs to."}),
+    "texture": ("IMAGE", {"tooltip": "Texture (1, T, T, 3) in the mesh's UVs; never modified in place."}),
+}
+_SAMPLING_INPUTS = {
+    "seed": ("INT", {"default": 0, "min": 0, "max": 0xFFFFFFFFFFFFFFFF, "tooltip": "Seed (per view: seed + view)."}),
+    "steps": ("INT", {"default": 20, "min": 1, "max": 1000, "tooltip": "DDIM steps (paper: 20)."}),
+    "cfg": ("FLOAT", {"default": 7.5, "min": 0.0, "max": 100.0, "step": 0.1, "round": 0.01,
+                      "tooltip": "Classifier-free guidance (paper: 7.5)."}),
+    "control_strength": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0, "step": 0.01,
+                                   "tooltip": "Depth ControlNet strength."}),
+}
+_CONTROL = {"control_net": ("CONTROL_NET", {"tooltip": "Depth ControlNet (hints rendered from the mesh)."})}
+
+
+def _check_model_inputs(model, control_net, node):
+    _models.unet_of(model, node)
+    if control_net is not None:
+        _models.check_control_net(model, control_net, node)
+
+
+class GTexRefInpaint:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                **_MODEL_INPUTS,
+                "coverage": ("MASK", {"tooltip": "Painted texels (1, T, T) of the texture (e.g. the sampler's)."}),
+                "cameras": ("GTEX_CAMERAS", {"tooltip": "Inpainting views (paper: 13)."}),
+                **_SAMPLING_INPUTS,
+                "denoise": ("FLOAT", {"default": 1.0, "min": 0.01, "max": 1.0, "step": 0.01,
+                                      "tooltip": "Denoise strength inside the blank mask."}),
+                "blur_radius": ("INT", {"default": 8, "min": 0, "max": 128,
+                                        "tooltip": "Gaussian blur of the blank mask in pixels (soft transitions)."}),
+                "reference_index": ("INT", {"default": 0, "min": 0, "max": 63,
+                                            "tooltip": "Reference view C_0: index into reference_cameras (default: "
+                                                       "the paper's sampling set; 0 = front)."}),
+            },
+            "optional": {
+                **_CONTROL,
+                "reference_cameras": ("GTEX_CAMERAS", {"tooltip": "Camera set the reference view is taken from "
+                                                                  "(connect the sampling cameras)."}),
+            },
+        }
+
+    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "STRING")
+    RETURN_NAMES = ("texture", "coverage", "inpainted_views", "mode")
+    OUTPUT_TOOLTIPS = ("Texture with the blank areas filled.", "Grown coverage.",
+                       "Per iteration: reference | inpainted view.", "Which inpainting path was used.")
+    FUNCTION = "inpaint"
+    CATEGORY = "GenesisTex/refine"
+    DESCRIPTION = "Reference-based inpainting epoch: fills what the sampling views never saw (paper Sec. 3.4.1)."
+
+    def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
+                control_strength, denoise, blur_radius, reference_index, control_net=None, reference_cameras=None):
+        _check_model_inputs(model, control_net, "GTexRefInpaint")
+        tex = single_texture(texture)
+        if coverage.ndim != 3 or coverage.shape[0] != 1:
+            raise grefine.RefineError(f"coverage must be a MASK of shape (1, T, T), got {tuple(coverage.shape)}")
+        grefine.check_texture(tex, coverage[0])
+        if len(cameras) == 0:
+            raise grefine.RefineError("the inpainting camera set is empty")
+        if reference_cameras is None:
+            c0 = cameras[0]
+            reference_cameras = gcam.make_camera_set(gcam.PAPER_SAMPLING, cameras.width, cameras.height,
+                                                     c0.projection, c0.fov, c0.distance, c0.ortho_half_height)
+        if not 0 <= reference_index < len(reference_cameras):
+            raise grefine.RefineError(f"reference_index {reference_index} is outside the reference camera set "
+                                      f"(0..{len(reference_cameras) - 1})")
+        ref = reference_cameras[reference_index]
+        if reference_cameras.width != cameras.width or reference_cameras.height != cameras.height:
+            ref_set = gcam.make_camera_set([(ref.elevation, ref.azimuth)], cameras.width, cameras.height,
+                                           ref.projection, ref.fov, ref.distance, ref.ortho_half_height)
+            ref = ref_set[0]
+        mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
+                if _models.is_inpaint_model(model) else
+                f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
+        bar = _host.progress_bar(len(cameras))
+        count = {"n": 0}
+
+        def inpaint_fn(image, mask, hint):
+            _host.check_interrupted()
+            out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
+                                        steps=steps, cfg=cfg, denoise=denoise, hint=hint, control_net=control_net,
+                                        control_strength=control_strength, mask=mask)
+            count["n"] += 1
+            bar.update_absolute(count["n"], len(cameras))
+            return out
+
+        out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, coverage[0].bool(), ref, inpaint_fn,
+                                              int(blur_radius))
+        views = (torch.stack([it.result for it in its]) if its
+                 else torch.zeros((1, cameras.height, 2 * cameras.width, 3)))
+        return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
+
+
+class GTexImg2ImgRefine:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                **_MODEL_INPUTS,
+                "cameras": ("GTEX_CAMERAS", {"tooltip": "Img2img views (paper: 8 at elevation 0)."}),
+                "strength": ("FLOAT", {"default": 0.35, "min": 0.01, "max": 1.0, "step": 0.01,
+                                       "tooltip": "How far each rendering is re-noised (0 keeps it, 1 redraws "
+                                                  "it); 0.35 keeps the sampled layout and colours and redraws "
+                                                  "seams and blur."}),
+                **_SAMPLING_INPUTS,
+                "histogram_matching": ("BOOLEAN", {"default": True, "tooltip": "Match the decoded foreground's "
+                                                                               "colours to the rendering's."}),
+                "match_space": (list(gcolor.SPACES), {"tooltip": "Colour space of the histogram matching."}),
+            },
+            "optional": {**_CONTROL},
+        }
+
+    RETURN_TYPES = ("IMAGE", "IMAGE")
+    RETURN_NAMES = ("texture", "refined_views")
+    OUTPUT_TOOLTIPS = ("Refined texture.", "The refined view images, in camera order.")
+    FUNCTION = "refine"
+    CATEGORY = "GenesisTex/refine"
+    DESCRIPTION = "Img2img epoch with histogram matching and similarity-weighted update (paper Sec. 3.4.2)."
+
+    def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
+               control_strength, histogram_matching, match_space, control_net=None):
+        _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
+        if not 0.0 < strength <= 1.0:
+            raise grefine.RefineError(f"strength must lie in (0, 1], got {strength}")
+        tex = single_texture(texture)
+        grefine.check_texture(tex)
+        if len(cameras) == 0:
+            raise grefine.RefineError("the img2img camera set is empty")
+        bar = _host.progress_bar(len(cameras))
+        count = {"n": 0}
+
+        def img2img_fn(image, hint, mask):
+            _host.check_interrupted()
+            out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
+                                        steps=steps, cfg=cfg, denoise=strength, hint=hint, control_net=control_net,
+                                        control_strength=control_strength)
+            count["n"] += 1
+            bar.update_absolute(count["n"], len(cameras))
+            return out
+
+        out, views = grefine.img2img_epoch(mesh, cameras, tex, img2img_fn, bool(histogram_matching), match_space)
+        return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1))
+
+
+class GTexHistogramMatch:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "source": ("IMAGE", {"tooltip": "Images to recolour (batch)."}),
+                "reference": ("IMAGE", {"tooltip": "Target colours: one image, or one per source image."}),
+                "space": (list(gcolor.SPACES), {"tooltip": "Match per channel in RGB or CIE Lab."}),
+            },
+            "optional": {
+                "source_mask": ("MASK", {"tooltip": "Only these source pixels change and count."}),
+                "reference_mask": ("MASK", {"tooltip": "Only these reference pixels count."}),
+            },
+        }
+
+    RETURN_TYPES = ("IMAGE",)
+    FUNCTION = "match"
+    CATEGORY = "GenesisTex/refine"
+    DESCRIPTION = "Exact per-channel histogram matching with optional masks."
+
+    def match(self, source, reference, space, source_mask=None, reference_mask=None):
+        return (gcolor.match_histograms(source, reference, source_mask, reference_mask, space).clamp(0, 1),)

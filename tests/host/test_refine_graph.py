@@ -1,0 +1,107 @@
+"""Sampler -> GTexRefInpaint -> GTexImg2ImgRefine -> GTexExportGLB with the tiny models, and bad inputs."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+
+from . import harness
+from .test_sampler_graph import sampler_prompt
+
+
+@pytest.fixture(scope="module")
+def inputs(plugin_host, mesh_path):
+    d = plugin_host.input_dir / "3d"
+    d.mkdir(exist_ok=True)
+    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"):
+        shutil.copy(mesh_path(f), d / f)
+    return d
+
+
+def cams(azimuths, elevations="0", size=128):
+    return {"class_type": "GTexCameraSet", "inputs": {"preset": "custom (lists below)", "elevations": elevations,
+                                                      "azimuths": azimuths, "projection": "perspective",
+                                                      "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1,
+                                                      "width": size, "height": size}}
+
+
+def refine_prompt(strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 1)):
+    p = sampler_prompt(steps=2, views="0, 180")  # two sampling views leave the sides blank
+    del p["sink"]
+    p["icams"] = cams("90, 270, 0", "0, 0, 60")
+    p["inpaint"] = {"class_type": "GTexRefInpaint", "inputs": {
+        "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
+        "mesh": ["uv", 0], "texture": list(texture_src), "coverage": list(coverage_src), "cameras": ["icams", 0],
+        "seed": 3, "steps": 2, "cfg": 5.0, "control_strength": 1.0, "denoise": 1.0, "blur_radius": 4,
+        "reference_index": 0, "control_net": ["cnet", 0], "reference_cameras": ["cams", 0]}}
+    p["rcams"] = cams("0, 90")
+    p["img2img"] = {"class_type": "GTexImg2ImgRefine", "inputs": {
+        "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
+        "mesh": ["uv", 0], "texture": ["inpaint", 0], "cameras": ["rcams", 0], "strength": strength, "seed": 4,
+        "steps": 2, "cfg": 5.0, "control_strength": 1.0, "histogram_matching": True, "match_space": "rgb",
+        "control_net": ["cnet", 0]}}
+    p["export"] = {"class_type": "GTexExportGLB", "inputs": {"mesh": ["uv", 0], "texture": ["img2img", 0],
+                                                             "filename_prefix": "GenesisTex/refined",
+                                                             "fill_gutters": True, "also_obj": False}}
+    return p
+
+
+def test_refinement_graph(plugin_host, inputs):
+    r = plugin_host.run_prompt(refine_prompt())
+    sampled, sampled_cov = r.output("gtex", 0), r.output("gtex", 1)
+    tex, cov, views, mode = (r.output("inpaint", k) for k in range(4))
+    assert tex.shape == sampled.shape and cov.shape == sampled_cov.shape
+    assert float(cov.sum()) > float(sampled_cov.sum())  # the sides got painted
+    painted = sampled_cov[0] > 0.5
+    assert torch.equal(tex[0][painted], sampled[0][painted])  # painted texels unchanged
+    assert views.shape[1:] == (128, 256, 3)  # reference | inpainted view
+    assert "noise-mask inpainting" in mode
+    refined, rviews = r.output("img2img", 0), r.output("img2img", 1)
+    assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)
+    assert torch.isfinite(refined).all() and not torch.equal(refined, tex)
+    assert r.output("export", 0).startswith("GenesisTex/refined_")
+    assert (plugin_host.output_dir / r.output("export", 0)).is_file()
+
+
+def test_histogram_match_node(plugin_host):
+    src = torch.rand(2, 16, 16, 3, generator=torch.Generator().manual_seed(0))
+    ref = torch.rand(1, 16, 16, 3, generator=torch.Generator().manual_seed(1)) * 0.5
+    mask = torch.zeros(2, 16, 16)
+    mask[:, 4:12, 4:12] = 1
+    plugin_host.put_value("hm_src", src)
+    plugin_host.put_value("hm_ref", ref)
+    plugin_host.put_value("hm_mask", mask)
+    r = plugin_host.run_prompt({
+        "s": {"class_type": "GTexTestValue", "inputs": {"key": "hm_src"}},
+        "r": {"class_type": "GTexTestValue", "inputs": {"key": "hm_ref"}},
+        "m": {"class_type": "GTexTestValue", "inputs": {"key": "hm_mask"}},
+        "hm": {"class_type": "GTexHistogramMatch", "inputs": {"source": ["s", 0], "reference": ["r", 0],
+                                                             "space": "rgb", "source_mask": ["m", 0]}},
+        "sink": {"class_type": "GTexTestSink", "inputs": {"value": ["hm", 0]}},
+    })
+    out = r.output("hm", 0)
+    assert torch.equal(out[mask == 0], src[mask == 0])
+    assert float(out[mask == 1].max()) <= 0.5 + 1e-6
+
+
+class TestBadInput:
+    def test_mismatched_texture_and_coverage(self, plugin_host, inputs):
+        plugin_host.put_value("small_cov", torch.ones(1, 64, 64))
+        p = refine_prompt(coverage_src=("cov", 0))
+        p["cov"] = {"class_type": "GTexTestValue", "inputs": {"key": "small_cov"}}
+        r = plugin_host.run_prompt(p, check=False)
+        assert "coverage mask is (64, 64) but the texture is (128, 128)" in r.error_summary()
+
+    def test_non_square_texture(self, plugin_host, inputs):
+        plugin_host.put_value("wide_tex", torch.rand(1, 128, 256, 3))
+        p = refine_prompt(texture_src=("tex", 0))
+        p["tex"] = {"class_type": "GTexTestValue", "inputs": {"key": "wide_tex"}}
+        r = plugin_host.run_prompt(p, check=False)
+        assert "must be square" in r.error_summary()
+
+    def test_strength_outside_range(self, plugin_host, inputs):
+        with pytest.raises(harness.PromptValidationError) as e:
+            plugin_host.run_prompt(refine_prompt(strength=0.0))
+        assert "strength" in str(e.value)
