@@ -105,3 +105,25 @@ class TestBadInput:
         with pytest.raises(harness.PromptValidationError) as e:
             plugin_host.run_prompt(refine_prompt(strength=0.0))
         assert "strength" in str(e.value)
+
+
+def test_inpainting_checkpoint_uses_host_inpaint_conditioning(plugin_host, inputs):
+    """A 9-channel (inpainting) UNet gets the host's inpaint conditioning; the node says so."""
+    tex = torch.rand(1, 128, 128, 3, generator=torch.Generator().manual_seed(5))
+    cov = torch.zeros(1, 128, 128)
+    cov[:, :, :64] = 1
+    plugin_host.put_value("ip_tex", tex)
+    plugin_host.put_value("ip_cov", cov)
+    p = refine_prompt(texture_src=("tex", 0), coverage_src=("cov", 0))
+    p["ckpt"]["inputs"]["arch"] = "sd15_inpaint"
+    p["cnet"]["inputs"]["arch"] = "sd15_inpaint"
+    p["tex"] = {"class_type": "GTexTestValue", "inputs": {"key": "ip_tex"}}
+    p["cov"] = {"class_type": "GTexTestValue", "inputs": {"key": "ip_cov"}}
+    for k in ("gtex", "img2img", "export", "sched", "cams"):
+        p.pop(k)
+    p["inpaint"]["inputs"].pop("reference_cameras")
+    p["sink"] = {"class_type": "GTexTestSink", "inputs": {"value": ["inpaint", 0]}}
+    r = plugin_host.run_prompt(p)
+    assert "inpainting checkpoint" in r.output("inpaint", 3)
+    out, new_cov = r.output("inpaint", 0), r.output("inpaint", 1)
+    assert torch.equal(out[cov > 0.5], tex[cov > 0.5]) and float(new_cov.sum()) > float(cov.sum())

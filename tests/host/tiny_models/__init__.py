@@ -50,7 +50,7 @@ import comfy.supported_models
 import comfy.supported_models_base
 from comfy.ldm.models.autoencoder import AutoencoderKL
 
-ARCHS = ("sd15", "sdxl")
+ARCHS = ("sd15", "sdxl", "sd15_inpaint")
 
 #: Tiny CLIP text model (same vocabulary/positions as SD1's CLIP-L).
 CLIP_HIDDEN = 64
@@ -148,6 +148,8 @@ def _model_config(arch: str):
     """The host's supported-model config for ``arch`` with the tiny UNet config."""
     if arch == "sd15":
         unet, heads, cls = SD15_UNET, SD15_HEADS, comfy.supported_models.SD15
+    elif arch == "sd15_inpaint":  # inpainting checkpoint layout: latent + mask + masked-image latent = 9 channels
+        unet, heads, cls = dict(SD15_UNET, in_channels=9), SD15_HEADS, comfy.supported_models.SD15
     elif arch == "sdxl":
         unet, heads, cls = SDXL_UNET, SDXL_HEADS, comfy.supported_models.SDXL
     else:
@@ -227,6 +229,7 @@ def build_controlnet(seed: int = 0, arch: str = "sd15"):
     mm = comfy.model_management
     cfg = dict(_model_config(arch).unet_config)
     cfg.pop("out_channels", None)
+    cfg["in_channels"] = 4  # ControlNets see the plain latent, also beside inpainting checkpoints
     cfg["hint_channels"] = 3
     cfg["operations"] = comfy.ops.disable_weight_init
     cfg["device"] = mm.unet_offload_device()
