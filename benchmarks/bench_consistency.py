@@ -35,13 +35,11 @@ def run_case(views, size, variant, queue):
     sys.path.insert(0, str(REPO))
     import torch
 
+    from benchmarks.bench_sampler import build_full_sd15
     from tests.host import harness
-    from benchmarks.bench_sampler import SD15_FULL_UNET
 
     host = harness.start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
-    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels")][0]]
-    tiny.SD15_UNET, tiny.SD15_HEADS = SD15_FULL_UNET, {"num_heads": 8, "num_head_channels": -1}
-    model = tiny.build_model(0, "sd15")
+    model, _ = build_full_sd15(control_net=False)
     if variant != "unpatched":
         scope = "all views (paper)" if variant == "all views" else "reference + neighbours"
         model = host.node_class_mappings["GTexStyleConsistency"]().patch(model, True, True, scope, 4, False,

@@ -37,6 +37,18 @@ SD15_FULL_UNET = {
 }
 
 
+def build_full_sd15(control_net: bool = True):
+    """A full-size SD1.5-architecture MODEL (and ControlNet) with random weights, built by the test host's
+    tiny-model code with the full config (the host must be started)."""
+    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels")][0]]
+    saved = tiny.SD15_UNET, tiny.SD15_HEADS
+    tiny.SD15_UNET, tiny.SD15_HEADS = SD15_FULL_UNET, {"num_heads": 8, "num_head_channels": -1}
+    try:
+        return tiny.build_model(0, "sd15"), (tiny.build_controlnet(0, "sd15") if control_net else None)
+    finally:
+        tiny.SD15_UNET, tiny.SD15_HEADS = saved
+
+
 def our_step_cost(device: str, steps: int = 20) -> float:
     from comfyui_genesistex.gtex_core import align, cameras, mesh, sampling, uv
 
@@ -127,16 +139,7 @@ def main():
     rows.append(("whole node, tiny models, 4 x 512², 20 steps (CPU)", f"{time.perf_counter() - t:.1f} s"))
 
     if not args.skip_full:
-        import tests.host.tiny_models as tiny  # noqa: F401  (loaded by the host under its package name)
-
-        tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels")][0]]
-        saved = tiny.SD15_UNET, tiny.SD15_HEADS
-        tiny.SD15_UNET, tiny.SD15_HEADS = SD15_FULL_UNET, {"num_heads": 8, "num_head_channels": -1}
-        try:
-            model = tiny.build_model(0, "sd15")
-            cnet = tiny.build_controlnet(0, "sd15")
-        finally:
-            tiny.SD15_UNET, tiny.SD15_HEADS = saved
+        model, cnet = build_full_sd15()
         g = torch.Generator().manual_seed(0)
         host.put_value("full_model", model)
         host.put_value("full_cnet", cnet)
