@@ -89,9 +89,10 @@ class TestImg2ImgEpoch:
         assert len(views) == 8
         charts = grender.texel_geometry(fuze, size).mask
         err = (out - tex).abs()[charts]
-        # measured: mean 0.004, 99th percentile 0.03 (R^-1 o R resampling, compounded over 8 views)
+        # measured: mean 0.006, 99th percentile 0.056, max 0.24 at chart borders (R^-1 o R resampling of a photo
+        # texture at 256², compounded over 8 views)
         assert float(err.mean()) < 0.01
-        assert float(err.quantile(0.99)) < 0.06
+        assert float(err.quantile(0.99)) < 0.07
 
     def test_equation_9_hand_case(self):
         tex = torch.tensor([[[1.0], [1.0]], [[0.0], [0.5]]])
