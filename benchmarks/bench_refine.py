@@ -7,8 +7,8 @@ Our cost: the inpainting epoch (paper's 13 views, 512², texture 1024²) and the
 models that return their input, i.e. rendering, blank masks, blur, concatenation, R^-1, histogram matching and the
 texture updates, per iteration. Model cost: GTexRefInpaint / GTexImg2ImgRefine in the real engine with a
 full-size SD1.5-architecture UNet + ControlNet (random weights, fp32) and the tiny VAE, one inpainting / img2img
-view, measured as the difference between a 2-step and a 1-step run and scaled to the paper's 20 steps (img2img:
-the steps its strength runs). Needs the test host.
+view, measured as the difference between a 2-step and a 1-step run and scaled to the paper's 20 steps (ComfyUI runs
+`steps` model steps whatever the denoise/strength). Needs the test host.
 """
 
 from __future__ import annotations
