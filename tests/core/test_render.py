@@ -53,14 +53,15 @@ class TestInverseRender:
         from comfyui_genesistex.gtex_core import uv as guv
         m = guv.xatlas_unwrap(m, guv.UnwrapOptions(texture_size=256))
         texels = grender.texel_geometry(m, 256)
-        front = grender.render_geometry(m, gcam.make_camera_set([(0, 0)], 128, 128))[0]
-        back = grender.render_geometry(m, gcam.make_camera_set([(0, 180)], 128, 128))[0]
+        front = grender.render_geometry(m, gcam.make_camera_set([(0, 0)], 256, 256))[0]
+        back = grender.render_geometry(m, gcam.make_camera_set([(0, 180)], 256, 256))[0]
         tv_front, tv_back = grender.texel_view(texels, front), grender.texel_view(texels, back)
         centre = (torch.tensor([0.0, 0.0, -0.6]) - torch.tensor(m.center)) * m.scale
         on_ball = texels.mask & ((texels.position - centre).norm(dim=-1) < 0.21 * m.scale)
         assert int(on_ball.sum()) > 100
         assert not bool((tv_front.visible & on_ball).any())
-        assert bool((tv_back.visible & on_ball).sum() > 0.3 * on_ball.sum())
+        # about half the ball faces the back camera; erosion and grazing angles take some (measured 31%)
+        assert bool((tv_back.visible & on_ball).sum() > 0.25 * on_ball.sum())
 
 
 class TestMaps:

@@ -145,7 +145,7 @@ def duck_512(duck):
 class TestOracle:
     # Measured here (README "Sampler measurements"): baking the ideal 64² latent renders gives 26.2 dB against
     # Duck's 512² texture on covered texels; the sampler with the ground-truth oracle gives the same 26.2 dB and
-    # with a Gaussian-prior oracle (tau 0.1, input-dependent) 25.2 dB. The ceiling is the 64² view resolution
+    # with a Gaussian-prior oracle (tau 0.1, input-dependent) 25.1 dB. The ceiling is the 64² view resolution
     # and R^-1 resampling; the floors below leave ~1 dB of margin.
     def test_ground_truth_oracle_reconstructs_texture(self, duck, duck_512):
         cams, gt_lat = duck_512
