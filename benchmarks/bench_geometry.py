@@ -15,7 +15,6 @@ import argparse
 import multiprocessing as mp
 import os
 import resource
-import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))

@@ -14,7 +14,6 @@ Needs the test host (python scripts/install_host.py, or GTEX_COMFYUI_PATH).
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sys
 import tempfile

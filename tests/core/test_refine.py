@@ -30,6 +30,7 @@ class TestInpaintEpoch:
         front = gcam.make_camera_set([(0, 0)], 128, 128)
         cov = coverage_from(fuze, front, size)
         start = torch.where(cov[..., None], tex, torch.zeros_like(tex))
+        start_copy = start.clone()
         cams = gcam.make_camera_set(gcam.PAPER_INPAINTING, 128, 128)
         target = torch.tensor([0.2, 0.7, 0.4])
         seen = []
@@ -45,7 +46,7 @@ class TestInpaintEpoch:
         fresh = new_cov & ~cov
         assert int(fresh.sum()) > 0
         assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-6)
-        assert not torch.equal(start, out) and start.sum() == start.sum()  # input untouched (cloned)
+        assert torch.equal(start, start_copy) and not torch.equal(start, out)  # the input texture is untouched
         visible_any = coverage_from(fuze, cams, size)
         missed = visible_any & ~new_cov
         assert int(missed.sum()) <= 0.002 * int(visible_any.sum())  # bilinear slivers at chart borders at most

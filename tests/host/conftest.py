@@ -58,3 +58,17 @@ def plugin_host(host) -> harness.Host:
 def output_dir(host):
     """ComfyUI's output folder for this session (SaveImage writes here)."""
     return host.output_dir
+
+
+@pytest.fixture(scope="module")
+def inputs(plugin_host, mesh_path):
+    """fuze.obj (+MTL, texture), Duck.glb and spot.obj in the host's input/3d folder (like core Load3D), and fuze's
+    texture as input/fuze_texture.jpg for LoadImage."""
+    import shutil
+
+    d = plugin_host.input_dir / "3d"
+    d.mkdir(exist_ok=True)
+    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "Duck.glb", "spot.obj"):
+        shutil.copy(mesh_path(f), d / f)
+    shutil.copy(mesh_path("fuze uv.jpg"), plugin_host.input_dir / "fuze_texture.jpg")
+    return d

@@ -3,7 +3,6 @@ ComfyUI engine, and its bad-input errors as a user sees them."""
 
 from __future__ import annotations
 
-import os
 import shutil
 
 import numpy as np
@@ -16,17 +15,6 @@ from . import harness
 from comfyui_genesistex.gtex_core import mesh as gmesh
 
 NODE_IDS = ("GTexLoadMesh", "GTexUVUnwrap", "GTexCameraSet", "GTexRenderViews", "GTexExportGLB")
-
-
-@pytest.fixture(scope="module")
-def inputs(plugin_host, mesh_path):
-    """fuze.obj (+MTL, texture) and Duck.glb in the host's input folder (input/3d like core Load3D)."""
-    d = plugin_host.input_dir / "3d"
-    d.mkdir(exist_ok=True)
-    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "Duck.glb"):
-        shutil.copy(mesh_path(f), d / f)
-    shutil.copy(mesh_path("fuze uv.jpg"), plugin_host.input_dir / "fuze_texture.jpg")
-    return d
 
 
 def geometry_prompt(mesh_file="3d/fuze.obj", mode="keep existing if valid", width=64, height=64,

@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 import torch
 
 from . import harness
 from .test_sampler_graph import sampler_prompt
-
-
-@pytest.fixture(scope="module")
-def inputs(plugin_host, mesh_path):
-    d = plugin_host.input_dir / "3d"
-    d.mkdir(exist_ok=True)
-    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"):
-        shutil.copy(mesh_path(f), d / f)
-    return d
 
 
 def cams(azimuths, elevations="0", size=128):

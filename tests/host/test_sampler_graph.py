@@ -2,21 +2,9 @@
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 import torch
 
-from . import harness
-
-
-@pytest.fixture(scope="module")
-def inputs(plugin_host, mesh_path):
-    d = plugin_host.input_dir / "3d"
-    d.mkdir(exist_ok=True)
-    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "spot.obj"):
-        shutil.copy(mesh_path(f), d / f)
-    return d
 
 
 def sampler_prompt(seed=1, steps=3, cfg=5.0, arch="sd15", control=True, control_arch=None, size=128,

@@ -43,7 +43,6 @@ def eps(m, x, cond, cond_or_uncond, t=500.0):
 
     mm.load_models_gpu([m])
     emb, opts = cond[0]
-    chunks = len(cond_or_uncond)
     c = {"c_crossattn": emb.expand(x.shape[0], -1, -1).to(x)}
     if opts.get("pooled_output") is not None and getattr(m.model, "adm_channels", 0):
         # SDXL: the host builds y from the pooled text + size embeddings
@@ -60,7 +59,6 @@ def eps(m, x, cond, cond_or_uncond, t=500.0):
             return wrapper(m.model.apply_model, {"input": x, "timestep": timestep, "c": c,
                                                  "cond_or_uncond": list(cond_or_uncond)})
         return m.model.apply_model(x, timestep, **c)
-    del chunks
 
 
 def latents(n, seed=0, size=16):
@@ -110,7 +108,6 @@ class TestUNet:
     def test_group_norm_equals_manual_all_view_norm(self, plugin_host, models, arch):
         model, _, _ = models[arch]
         m, _ = patched(plugin_host, model, attention=False)
-        mod = module_of(plugin_host)
         key, twin = next((k, v) for k, v in m.object_patches.items() if isinstance(v, torch.nn.GroupNorm))
         assert getattr(twin, "_gtex_cross_view", False)
         import comfy.utils
@@ -134,7 +131,6 @@ class TestUNet:
         # it shares the original's Parameter objects (LoRA / casting / offload see one weight)
         assert twin.weight is comfy.utils.get_attr(model.model, key).weight
         assert isinstance(twin, twin._gtex_base) and not getattr(twin._gtex_base, "_gtex_cross_view", False)
-        assert mod.ViewGrouping is not None
 
     def test_attention_equals_concatenated_kv_reference(self, plugin_host, models, arch):
         model, _, _ = models[arch]
@@ -240,15 +236,9 @@ class TestVAE:
         assert pv.patcher is not vae.patcher and not vae.patcher.object_patches
 
 
-def test_whole_graph_with_style_consistency(plugin_host, mesh_path):
-    import shutil
-
+def test_whole_graph_with_style_consistency(plugin_host, inputs):
     from .test_sampler_graph import sampler_prompt
 
-    d = plugin_host.input_dir / "3d"
-    d.mkdir(exist_ok=True)
-    for f in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"):
-        shutil.copy(mesh_path(f), d / f)
     p = sampler_prompt()
     p["style"] = {"class_type": "GTexStyleConsistency", "inputs": {
         "model": ["ckpt", 0], "vae": ["ckpt", 2], "cross_view_attention": True, "cross_view_group_norm": True,
