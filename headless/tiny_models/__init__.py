@@ -1,6 +1,6 @@
-"""Test-only ComfyUI custom nodes: tiny random-weight Stable Diffusion models.
+"""Tiny random-weight Stable Diffusion models as ComfyUI custom nodes, for the demo and the tests.
 
-Loaded by ``tests/host/harness.py`` as a custom node package (V1 API). The
+Loaded by ``headless/engine.py`` (and the browser test's server) as a custom node package (V1 API). The
 models are built from the host's OWN classes and wrapped the way the host's
 own loaders wrap checkpoints, so graphs exercise the real engine code paths
 (conditioning, ControlNet, samplers, VAE) in about a second on a CPU:
@@ -405,6 +405,25 @@ class GTexTestInterruptAfter:
         return (m,)
 
 
+class Preview3DStandIn:
+    """Stand-in for core ``Preview3D`` on hosts older than it (ComfyUI added it in 2025; the March 2024 test host
+    lacks it), with the same inputs and UI output, so shipped workflows that end in Preview3D run there unchanged.
+    Registered only when the host has no Preview3D of its own."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"model_file": ("STRING", {"default": "", "multiline": False})},
+                "optional": {"camera_info": ("LOAD3D_CAMERA", {})}}
+
+    RETURN_TYPES = ()
+    OUTPUT_NODE = True
+    FUNCTION = "process"
+    CATEGORY = "3d"
+
+    def process(self, model_file, camera_info=None):
+        return {"ui": {"result": [model_file, camera_info]}}
+
+
 NODE_CLASS_MAPPINGS = {
     "GTexTestTinyCheckpoint": GTexTestTinyCheckpoint,
     "GTexTestTinyControlNet": GTexTestTinyControlNet,
@@ -421,3 +440,13 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexTestRecordControlNet": "GTex Test: Record ControlNet",
     "GTexTestInterruptAfter": "GTex Test: Interrupt After",
 }
+
+try:  # the host's own node table: builtins are loaded before custom node packages
+    import nodes as _host_nodes
+
+    _HOST_HAS_PREVIEW3D = "Preview3D" in _host_nodes.NODE_CLASS_MAPPINGS
+except ImportError:
+    _HOST_HAS_PREVIEW3D = False
+if not _HOST_HAS_PREVIEW3D:
+    NODE_CLASS_MAPPINGS["Preview3D"] = Preview3DStandIn
+    NODE_DISPLAY_NAME_MAPPINGS["Preview3D"] = "Preview 3D (GenesisTex stand-in for old hosts)"
