@@ -1,4 +1,12 @@
-"""Command line: ``python -m comfyui_genesistex demo`` (more commands arrive with the sampler and workflows)."""
+"""GenesisTex from the command line: run workflows headless in a ComfyUI installation.
+
+    python -m comfyui_genesistex run WORKFLOW --comfyui PATH [--mesh F] [--prompt T] [--seed N] ...
+    python -m comfyui_genesistex batch WORKFLOW --comfyui PATH (--meshes DIR | --csv FILE) --output DIR
+    python -m comfyui_genesistex demo [--comfyui PATH]
+    python -m comfyui_genesistex workflows
+
+WORKFLOW is a workflow file (UI or API format) or the name of a shipped one (see `workflows`).
+"""
 
 from __future__ import annotations
 
@@ -6,73 +14,140 @@ import argparse
 import logging
 import os
 import sys
-import time
+from pathlib import Path
 
-import torch
+from .headless import runner
+from .headless.workflow import WorkflowError
 
-from .gtex_core import cameras as gcam
-from .gtex_core import export as gexport
-from .gtex_core import mesh as gmesh
-from .gtex_core import render as grender
-from .gtex_core import uv as guv
-
-DEMO_MESH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "examples", "spot.obj")
+ENV_COMFYUI = ("COMFYUI_PATH", "GTEX_COMFYUI_PATH")
 
 
-def _save_png(image: torch.Tensor, path: str) -> None:
-    from PIL import Image
+def _add_common(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    p.add_argument("--comfyui", metavar="PATH",
+                   help="ComfyUI installation folder (default: $COMFYUI_PATH or $GTEX_COMFYUI_PATH"
+                        + (", else the test host in .host/comfyui" if demo else "") + ")")
+    p.add_argument("--output", metavar="DIR", help="output folder (default: "
+                   + ("genesistex-output/demo" if demo else "the installation's output folder")
+                   + "); files are never overwritten")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    arr = (image.clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
-    with open(path, "xb") as fh:  # never overwrite
-        Image.fromarray(arr).save(fh, format="PNG")
+
+def _add_overrides(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--prompt", help="positive prompt (the CLIPTextEncode feeding 'positive')")
+    p.add_argument("--negative", help="negative prompt")
+    p.add_argument("--seed", type=int, help="seed of every sampler/refiner in the workflow")
+    p.add_argument("--checkpoint", metavar="NAME", help="checkpoint file in models/checkpoints")
+    p.add_argument("--controlnet", metavar="NAME", help="ControlNet file in models/controlnet")
+    p.add_argument("--tiny-models", action="store_true",
+                   help="replace the checkpoint and ControlNet loaders by tiny random-weight models (tests, demos; "
+                        "the textures are noise)")
 
 
-def run_demo(mesh_path: str, out_dir: str, texture_size: int = 1024, view_size: int = 512) -> dict:
-    """The geometry pipeline on one mesh: load, UVs, the paper's sampling cameras, render, bake the views'
-    normal colours into the texture with R^-1 and the softmax merge, fill gutters, export GLB, render the result
-    from the img2img cameras. Returns the written paths."""
-    t0 = time.perf_counter()
-    mesh = gmesh.load_mesh(mesh_path)
-    mesh, uv_report = guv.ensure_uvs(mesh, "keep", guv.UnwrapOptions(texture_size=texture_size))
-    print(f"mesh: {mesh.describe()}\nuv:   {uv_report}")
-    cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, view_size, view_size, name="sampling")
-    views = grender.render_geometry(mesh, cams)
-    texels = grender.texel_geometry(mesh, texture_size)
-    tviews = grender.texel_views(texels, views)
-    # World-space normal colours seen by each view, baked back into texture space and merged.
-    per_view = torch.stack([grender.inverse_render((v.normal + 1) * 0.5 * v.mask[..., None], tv)
-                            for v, tv in zip(views, tviews)])
-    texture, coverage = grender.merge_textures(per_view, tviews, temperature=0.1)
-    charts = texels.mask
-    print(f"bake: {float(coverage.sum() / charts.sum()):.1%} of chart texels seen by the {len(cams)} sampling views")
-    texture = guv.fill_gutters(texture, coverage & charts)
-    os.makedirs(out_dir, exist_ok=True)
-    res = gexport.export_mesh(mesh, texture, out_dir, "demo/spot")
-    # Render the exported result from the 8 img2img cameras: textured row above depth-hint row.
-    check = gcam.make_camera_set(gcam.PAPER_IMG2IMG, 256, 256, name="img2img")
-    maps = grender.render_view_maps(mesh, check, texture)
-    strip = torch.cat([torch.cat(list(maps.color), dim=1),
-                       torch.cat(list(maps.depth[..., None].expand(-1, -1, -1, 3)), dim=1)], dim=0)
-    png = os.path.splitext(res.paths[0])[0] + "views.png"
-    _save_png(strip, png)
-    print(f"glb:  {res.paths[0]}\npng:  {png}\ndone in {time.perf_counter() - t0:.1f} s")
-    print("note: this demo bakes geometry colours; generated textures come from the GenesisTex nodes in ComfyUI.")
-    return {"glb": res.paths[0], "png": png}
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m comfyui_genesistex", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run one workflow headless")
+    run.add_argument("workflow", help="workflow file (UI or API format) or shipped workflow name")
+    run.add_argument("--mesh", metavar="FILE", help="mesh file to texture (copied into the input folder's "
+                                                    "3d/genesistex_cli/ if it is not inside it)")
+    _add_overrides(run)
+    _add_common(run)
+
+    batch = sub.add_parser("batch", help="run one workflow over many meshes / (mesh, prompt) pairs")
+    batch.add_argument("workflow", help="workflow file or shipped workflow name")
+    batch.add_argument("--meshes", metavar="DIR", help="every mesh file in this folder")
+    batch.add_argument("--csv", metavar="FILE", help="CSV with a header: mesh,prompt[,negative][,seed]; mesh "
+                                                     "paths relative to the CSV's folder")
+    _add_overrides(batch)
+    _add_common(batch)
+
+    demo = sub.add_parser("demo", help="the full shipped pipeline on the bundled mesh with tiny random-weight models")
+    demo.add_argument("--workflow", default="genesistex_paper_sd15", help="shipped workflow to run")
+    demo.add_argument("--mesh", metavar="FILE", help="mesh file (default: the bundled examples/spot.obj)")
+    _add_common(demo, demo=True)
+
+    sub.add_parser("workflows", help="list the shipped workflows")
+    return parser
+
+
+def comfyui_path(arg: str | None, allow_test_host: bool = False) -> Path:
+    """The ComfyUI folder from --comfyui, the environment, or (demo only) the repository's test host."""
+    candidates = []
+    if arg:
+        candidates.append((Path(arg).expanduser(), "--comfyui"))
+    else:
+        for var in ENV_COMFYUI:
+            if os.environ.get(var):
+                candidates.append((Path(os.environ[var]).expanduser(), f"${var}"))
+                break
+        if not candidates and allow_test_host:
+            candidates.append((runner.TEST_HOST, "the default test host"))
+    if not candidates:
+        raise runner.RunError(
+            "no ComfyUI given: pass --comfyui /path/to/ComfyUI (the folder with main.py) or set $COMFYUI_PATH")
+    path, source = candidates[0]
+    if not (path / "nodes.py").is_file() or not (path / "execution.py").is_file():
+        hint = ("install the test host with `python scripts/install_host.py`, or pass --comfyui"
+                if source == "the default test host" else "point it at the folder that holds main.py and nodes.py")
+        raise runner.RunError(f"no ComfyUI at {path} ({source}): {hint}")
+    return path.resolve()
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m comfyui_genesistex", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run the geometry pipeline on the bundled demo mesh (no models needed)")
-    demo.add_argument("--mesh", default=DEMO_MESH, help="mesh file (default: the bundled spot.obj)")
-    demo.add_argument("--out", default="genesistex-output", help="output folder (files are never overwritten)")
-    demo.add_argument("--texture-size", type=int, default=1024)
-    demo.add_argument("--view-size", type=int, default=512)
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if args.command == "workflows":
+        for name, path, title in runner.shipped_workflows():
+            print(f"{name:28s} {title}\n{'':28s} {path}")
+        return 0
     try:
-        run_demo(args.mesh, args.out, args.texture_size, args.view_size)
-    except (gmesh.MeshError, gcam.CameraError, guv.UVError, grender.RenderError, gexport.ExportError) as exc:
+        if getattr(args, "threads", 0):
+            import torch
+
+            torch.set_num_threads(args.threads)
+            os.environ.setdefault("GTEX_TORCH_THREADS", str(args.threads))
+        elif "GTEX_TORCH_THREADS" not in os.environ:
+            os.environ["GTEX_TORCH_THREADS"] = str(os.cpu_count() or 1)
+        progress = None if args.quiet else runner.ProgressPrinter(sys.stderr)
+        if args.command == "demo":
+            path = comfyui_path(args.comfyui, allow_test_host=True)
+            out = runner.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
+                                  progress)
+            print(f"glb:       {out['glb']}\nturntable: {out['turntable']}\ntexture:   {out['texture']}")
+            print("The demo used tiny random-weight models, so the texture is structured noise. Real textures need "
+                  "real checkpoints: put an SD1.5 checkpoint and control_v11f1p_sd15_depth.pth in your ComfyUI's "
+                  "models/checkpoints and models/controlnet, then run\n  python -m comfyui_genesistex run "
+                  "genesistex_paper_sd15 --comfyui /path/to/ComfyUI --mesh your_mesh.glb --prompt \"...\"")
+            return 0
+        path = comfyui_path(args.comfyui)
+        overrides = runner.overrides_from_args(args)
+        if args.command == "run":
+            out = runner.run_workflow(path, args.workflow, overrides, args.mesh,
+                                      Path(args.output) if args.output else None, args.tiny_models, progress)
+            for line in out["written"]:
+                print(line)
+            return 0
+        if args.command == "batch":
+            if not args.meshes and not args.csv:
+                raise runner.RunError("batch needs --meshes DIR and/or --csv FILE")
+            if not args.output:
+                raise runner.RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
+            items = runner.batch_items(args.meshes, args.csv)
+            report = runner.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
+                                      progress)
+            print(report.table())
+            return 0 if not report.failed else 1
+    except (runner.RunError, WorkflowError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    except KeyboardInterrupt:
+        print("interrupted: finished outputs are kept", file=sys.stderr)
+        return 130
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -212,6 +212,8 @@ class StubServer:
         self.sockets_metadata: dict = {}
         self.prompt_queue = None
         self.messages: list[tuple[str, Any, Any]] = []
+        #: Callables ``(event, data)`` told of every message as it is sent (e.g. the CLI's progress bar).
+        self.listeners: list = []
         # Custom node packages often register HTTP routes at import time
         # (``@PromptServer.instance.routes.get(...)``); give them a table.
         try:
@@ -223,6 +225,8 @@ class StubServer:
 
     def send_sync(self, event, data, sid=None) -> None:
         self.messages.append((event, data, sid))
+        for listener in list(self.listeners):
+            listener(event, data)
 
     async def send(self, event, data, sid=None) -> None:
         self.send_sync(event, data, sid)

@@ -50,7 +50,7 @@ import comfy.supported_models
 import comfy.supported_models_base
 from comfy.ldm.models.autoencoder import AutoencoderKL
 
-ARCHS = ("sd15", "sdxl", "sd15_inpaint")
+ARCHS = ("sd15", "sdxl", "sd15_inpaint", "sd15_lite", "sdxl_lite")
 
 #: Tiny CLIP text model (same vocabulary/positions as SD1's CLIP-L).
 CLIP_HIDDEN = 64
@@ -86,6 +86,10 @@ SD15_UNET = {
     "transformer_depth_output": [1, 1, 1, 1, 1, 1, 0, 0],
     "use_temporal_attention": False, "use_temporal_resblock": False,
 }
+#: "lite": attention only on the deepest level (and the middle block), for graphs at full view sizes (512/1024):
+#: cross-view attention over 4 views of 64x64 latents at the top level would cost minutes per step on a CPU.
+SD15_LITE_UNET = dict(SD15_UNET, transformer_depth=[0, 0, 1, 0], transformer_depth_output=[0, 0, 0, 0, 1, 1, 0, 0])
+
 #: SD1.5 itself uses 8 heads (head width = channels / 8).
 SD15_HEADS = {"num_heads": 8, "num_head_channels": -1}
 
@@ -99,6 +103,7 @@ SDXL_UNET = {
     "context_dim": CLIP_HIDDEN, "transformer_depth_output": [0, 0, 1, 1, 1, 1],
     "use_temporal_attention": False, "use_temporal_resblock": False,
 }
+SDXL_LITE_UNET = dict(SDXL_UNET, transformer_depth=[0, 0, 1], transformer_depth_output=[0, 0, 0, 0, 1, 1])
 #: SDXL uses 64-wide heads; 32 here so the 32-channel level still has a head.
 SDXL_HEADS = {"num_heads": -1, "num_head_channels": 32}
 
@@ -108,6 +113,9 @@ VAE_DDCONFIG = {
     "ch_mult": [1, 2, 2, 2], "num_res_blocks": 1, "attn_resolutions": [], "dropout": 0.0,
 }
 VAE_EMBED_DIM = 4
+#: "lite" VAE for full-size views: 32 channels at every level and no encoder res blocks (the decoder keeps one per
+#: level), about 6x cheaper at 512x1024 than VAE_DDCONFIG; still three downsamples.
+VAE_LITE_DDCONFIG = dict(VAE_DDCONFIG, ch_mult=[1, 1, 1, 1], num_res_blocks=0)
 
 
 # ---------------------------------------------------------------------------- weights
@@ -152,6 +160,10 @@ def _model_config(arch: str):
         unet, heads, cls = dict(SD15_UNET, in_channels=9), SD15_HEADS, comfy.supported_models.SD15
     elif arch == "sdxl":
         unet, heads, cls = SDXL_UNET, SDXL_HEADS, comfy.supported_models.SDXL
+    elif arch == "sd15_lite":
+        unet, heads, cls = SD15_LITE_UNET, SD15_HEADS, comfy.supported_models.SD15
+    elif arch == "sdxl_lite":
+        unet, heads, cls = SDXL_LITE_UNET, SDXL_HEADS, comfy.supported_models.SDXL
     else:
         raise ValueError(f"unknown tiny model arch {arch!r}; expected one of {ARCHS}")
     config = cls(dict(unet))  # March 2024's BASE keeps (and edits) the dict it gets
@@ -212,11 +224,12 @@ def build_clip(seed: int = 0):
         return comfy.sd.CLIP(target=target, embedding_directory=None)
 
 
-def build_vae(seed: int = 0):
+def build_vae(seed: int = 0, lite: bool = False):
     """VAE: comfy.sd.VAE built from a config and a (filled) tiny AutoencoderKL state dict."""
-    config = {"params": {"embed_dim": VAE_EMBED_DIM, "ddconfig": dict(VAE_DDCONFIG)}}
+    ddconfig = VAE_LITE_DDCONFIG if lite else VAE_DDCONFIG
+    config = {"params": {"embed_dim": VAE_EMBED_DIM, "ddconfig": dict(ddconfig)}}
     with torch.no_grad():
-        source = AutoencoderKL(embed_dim=VAE_EMBED_DIM, ddconfig=dict(VAE_DDCONFIG))
+        source = AutoencoderKL(embed_dim=VAE_EMBED_DIM, ddconfig=dict(ddconfig))
         fill_parameters(source, seed)
         state_dict = {k: v.detach().clone() for k, v in source.state_dict().items()}
         del source
@@ -259,7 +272,7 @@ class GTexTestTinyCheckpoint:
 
     def load(self, seed=0, arch="sd15"):
         # Independent seeds per component, all derived from ``seed``.
-        return (build_model(seed, arch), build_clip(seed + 1), build_vae(seed + 2))
+        return (build_model(seed, arch), build_clip(seed + 1), build_vae(seed + 2, lite=arch.endswith("_lite")))
 
 
 class GTexTestTinyControlNet:

@@ -1,0 +1,172 @@
+"""The workflows shipped in ``workflows/``, defined in code (``scripts/make_workflows.py`` writes the files).
+
+- ``genesistex_paper_sd15``: the paper's full pipeline, SD1.5 + depth ControlNet v1.1, paper settings.
+- ``genesistex_paper_sdxl``: the same with an SDXL checkpoint and an SDXL depth ControlNet at 1024² views.
+- ``genesistex_fast_preview``: texture-space sampling only (no refinement), for quick looks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .builder import GraphBuilder
+from .workflow import NodeSpec
+
+#: The demo mesh name the workflows load (``input/3d/spot.obj``); `run --mesh` and the Load Mesh node change it.
+DEFAULT_MESH = "3d/spot.obj"
+DEFAULT_PROMPT = "a cow with black and white patches, pink nose, photorealistic, highly detailed"
+DEFAULT_NEGATIVE = "blurry, low quality, strong shadows, text, watermark"
+#: (class, input) COMBOs listing the machine's files: their values are names the user must have.
+MACHINE_LISTS = (("CheckpointLoaderSimple", "ckpt_name"), ("ControlNetLoader", "control_net_name"),
+                 ("GTexLoadMesh", "mesh_file"))
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    title: str
+    checkpoint: str
+    controlnet: str
+    view_size: int
+    texture_size: int
+    arch: str  # tiny-model architecture the tests and the demo swap in
+    refine: bool
+    style_consistency: bool
+    steps: int
+    note: str
+
+
+_SD15_NOTE = """GenesisTex: the paper's full pipeline (SD1.5)
+
+Models (pick yours in the two loaders):
+- Load Checkpoint: any Stable Diffusion 1.5 checkpoint in models/checkpoints (e.g. v1-5-pruned-emaonly.safetensors).
+- Load ControlNet Model: the depth ControlNet v1.1 for SD1.5 in models/controlnet (control_v11f1p_sd15_depth.pth). It must match the checkpoint's family; the sampler refuses a mismatch before it starts.
+
+Mesh: put an OBJ/GLB/PLY/STL in ComfyUI's input/3d folder (or upload it on GenesisTex Load Mesh) and pick it.
+
+Stages: 1 sampling in texture space over 4 views (20 DDIM steps, CFG 7.5, dynamic alignment, cross-view style consistency on the UNet and the VAE), 2 reference-based inpainting over 13 views, 3 img2img refinement over 8 views with histogram matching, 4 export: the GLB (output/GenesisTex/) opens in Preview 3D.
+Change the prompt in the two text boxes; seeds on the sampler and refiners."""
+
+_SDXL_NOTE = """GenesisTex: the paper's pipeline on SDXL (1024 x 1024 views, 2048 texture)
+
+Models:
+- Load Checkpoint: an SDXL base checkpoint in models/checkpoints (e.g. sd_xl_base_1.0.safetensors).
+- Load ControlNet Model: an SDXL depth ControlNet in models/controlnet (e.g. diffusers_xl_depth_full.safetensors). SD1.5 ControlNets do not fit SDXL; the sampler says so before it starts.
+
+Needs much more memory and time than the SD1.5 workflow (13 inpainting and 8 img2img views at 1024).
+Mesh: input/3d (or upload on GenesisTex Load Mesh). Output: output/GenesisTex/ (GLB + texture PNG)."""
+
+_FAST_NOTE = """GenesisTex: fast preview (texture-space sampling only)
+
+Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth.pth), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees stay grey: use it to try prompts and seeds, then run the full workflow."""
+
+VARIANTS = {
+    "genesistex_paper_sd15": Variant("genesistex_paper_sd15", "GenesisTex paper pipeline (SD1.5)",
+                                     "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                     "sd15_lite", True, True, 20, _SD15_NOTE),
+    "genesistex_paper_sdxl": Variant("genesistex_paper_sdxl", "GenesisTex paper pipeline (SDXL)",
+                                     "sd_xl_base_1.0.safetensors", "diffusers_xl_depth_full.safetensors", 1024, 2048,
+                                     "sdxl_lite", True, True, 20, _SDXL_NOTE),
+    "genesistex_fast_preview": Variant("genesistex_fast_preview", "GenesisTex fast preview (SD1.5, sampling only)",
+                                       "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                       "sd15_lite", False, False, 12, _FAST_NOTE),
+}
+
+GROUP_GAP = 90
+_COLORS = {"models": "#8A8", "mesh": "#88A", "sample": "#b06634", "inpaint": "#a1309b", "img2img": "#3f789e",
+           "export": "#8AA"}
+
+
+def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
+    """(UI workflow, API prompt) of one variant."""
+    g = GraphBuilder(specs)
+    cams = {"width": variant.view_size, "height": variant.view_size}
+    # column 0: models and prompts
+    note = g.note(0, "Read me: models and stages", variant.note, height=420 if variant.refine else 300)
+    g.skip(0, GROUP_GAP)
+    ckpt = g.add("CheckpointLoaderSimple", 0, title="Load Checkpoint", widgets={"ckpt_name": variant.checkpoint})
+    cnet = g.add("ControlNetLoader", 0, title="Load depth ControlNet",
+                 widgets={"control_net_name": variant.controlnet})
+    pos = g.add("CLIPTextEncode", 0, title="Positive prompt", widgets={"text": DEFAULT_PROMPT},
+                inputs={"clip": ckpt.out("CLIP")}, color="#232")
+    neg = g.add("CLIPTextEncode", 0, title="Negative prompt", widgets={"text": DEFAULT_NEGATIVE},
+                inputs={"clip": ckpt.out("CLIP")}, color="#322")
+    model, vae = ckpt.out("MODEL"), ckpt.out("VAE")
+    models = [ckpt, cnet, pos, neg]
+    if variant.style_consistency:
+        style = g.add("GTexStyleConsistency", 0, title="Style consistency (UNet + VAE)",
+                      inputs={"model": model, "vae": vae})
+        models.append(style)
+        s_model, s_vae = style.out("model"), style.out("vae")
+    else:
+        s_model, s_vae = model, vae
+    g.group("Models and prompt", models, _COLORS["models"])
+    g.group("Read me", [note], "#653")
+
+    # column 1: mesh, cameras, schedule
+    load = g.add("GTexLoadMesh", 1, title="Load mesh", widgets={"mesh_file": DEFAULT_MESH})
+    unwrap = g.add("GTexUVUnwrap", 1, title="UV unwrap", widgets={"texture_size": variant.texture_size},
+                   inputs={"mesh": load.out("mesh")})
+    sample_cams = g.add("GTexCameraSet", 1, title="Sampling cameras (4)",
+                        widgets={"preset": "paper sampling (4 views)", **cams})
+    mesh_nodes = [load, unwrap, sample_cams]
+    if variant.refine:
+        inpaint_cams = g.add("GTexCameraSet", 1, title="Inpainting cameras (13)",
+                             widgets={"preset": "paper inpainting (13 views)", **cams})
+        img2img_cams = g.add("GTexCameraSet", 1, title="Img2img cameras (8)",
+                             widgets={"preset": "paper img2img (8 views)", **cams})
+        mesh_nodes += [inpaint_cams, img2img_cams]
+    g.group("Mesh and cameras", mesh_nodes, _COLORS["mesh"])
+    mesh = unwrap.out("mesh")
+
+    # column 2: sampling
+    sched = g.add("GTexDynamicAlignSchedule", 2, title="Dynamic alignment c(t)",
+                  widgets={"preview_steps": variant.steps})
+    sampler = g.add("GTexTextureSpaceSampler", 2, title="Texture-space sampler",
+                    widgets={"seed": 0, "steps": variant.steps, "texture_size": variant.texture_size},
+                    inputs={"model": s_model, "positive": pos.out(0), "negative": neg.out(0), "vae": s_vae,
+                            "mesh": mesh, "cameras": sample_cams.out("cameras"), "schedule": sched.out("schedule"),
+                            "control_net": cnet.out(0)})
+    views_prev = g.add("PreviewImage", 2, title="Sampled views", inputs={"images": sampler.out("views")})
+    hints_prev = g.add("PreviewImage", 2, title="Depth hints", inputs={"images": sampler.out("depth_hints")})
+    g.group("1 Texture-space sampling", [sched, sampler, views_prev, hints_prev], _COLORS["sample"])
+    texture = sampler.out("texture")
+    final_cams = sample_cams
+
+    if variant.refine:
+        inpaint = g.add("GTexRefInpaint", 3, title="Reference inpainting",
+                        widgets={"seed": 1},
+                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
+                                "mesh": mesh, "texture": texture, "coverage": sampler.out("coverage"),
+                                "cameras": inpaint_cams.out("cameras"), "control_net": cnet.out(0),
+                                "reference_cameras": sample_cams.out("cameras")})
+        inpaint_prev = g.add("PreviewImage", 3, title="Reference | inpainted view",
+                             inputs={"images": inpaint.out("inpainted_views")})
+        g.group("2 Reference-based inpainting", [inpaint, inpaint_prev], _COLORS["inpaint"])
+        g.align_columns([3], GROUP_GAP)
+        refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement", widgets={"seed": 2},
+                       inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
+                               "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
+                               "control_net": cnet.out(0)})
+        refine_prev = g.add("PreviewImage", 3, title="Refined views", inputs={"images": refine.out("refined_views")})
+        g.group("3 Img2img refinement + histogram matching", [refine, refine_prev], _COLORS["img2img"])
+        texture = refine.out("texture")
+        final_cams = img2img_cams
+
+    # column 4: export and previews
+    export = g.add("GTexExportGLB", 4, title="Export GLB", widgets={"filename_prefix": "GenesisTex/" + variant.name},
+                   inputs={"mesh": mesh, "texture": texture})
+    preview3d = g.add("Preview3D", 4, title="Preview 3D", inputs={"model_file": export.out("glb_path")})
+    save_tex = g.add("SaveImage", 4, title="Save texture",
+                     widgets={"filename_prefix": "GenesisTex/" + variant.name + "_texture"},
+                     inputs={"images": texture})
+    render = g.add("GTexRenderViews", 4, title="Render the result",
+                   inputs={"mesh": mesh, "cameras": final_cams.out("cameras"), "texture": texture})
+    render_prev = g.add("PreviewImage", 4, title="Textured views", inputs={"images": render.out("textured")})
+    g.group("4 Export and preview", [export, preview3d, save_tex, render, render_prev], _COLORS["export"])
+    ui = g.ui(variant.title)
+    return ui, g.api()
+
+
+def build_all(specs: dict[str, NodeSpec]) -> dict[str, tuple[dict, dict]]:
+    return {name: build(v, specs) for name, v in VARIANTS.items()}

@@ -1,0 +1,462 @@
+"""ComfyUI workflows as data: node definitions, UI format <-> API format, checks, overrides and loader swaps.
+
+Two formats exist (both are plain JSON):
+
+- UI format (what the graph editor saves and loads by drag-and-drop): ``{"nodes": [...], "links": [[id, from_node,
+  from_slot, to_node, to_slot, type], ...], "groups": [...], "version": 0.4, ...}``. A node's widget values are a
+  positional list, ``widgets_values``, in the order of its widget inputs (required, then optional), with one
+  extra "control after generate" value after every ``seed``/``noise_seed`` INT.
+- API format (what ``/prompt`` and the executor take): ``{"<id>": {"class_type": ..., "inputs": {name: value or
+  [from_id, slot]}}}``.
+
+Node definitions (:class:`NodeSpec`) are read from a host's ``NODE_CLASS_MAPPINGS`` (the same data the server's
+``/object_info`` gives the frontend), so every check here is against the node code that will run.
+Functions never modify their inputs; they return new dicts.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+#: Value types the frontend draws as widgets (plus every list = COMBO).
+WIDGET_TYPES = ("INT", "FLOAT", "STRING", "BOOLEAN", "COMBO")
+#: INT inputs that get the frontend's extra "control after generate" widget.
+SEED_NAMES = ("seed", "noise_seed")
+CONTROL_VALUES = ("fixed", "increment", "decrement", "randomize")
+#: Nodes that exist only in the frontend (never sent to the server).
+VIRTUAL_NODES = ("Note", "MarkdownNote", "Reroute", "PrimitiveNode")
+MODE_MUTED, MODE_BYPASSED = 2, 4
+
+
+class WorkflowError(ValueError):
+    """A workflow that cannot run: the message names the node (id and type) and what to fix."""
+
+
+# ---------------------------------------------------------------------------- node definitions
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    name: str
+    type: str  # "INT", "IMAGE", ... or "COMBO" for lists
+    options: dict
+    required: bool
+    choices: tuple | None = None  # COMBO values
+
+    @property
+    def is_widget(self) -> bool:
+        return self.type in WIDGET_TYPES and not self.options.get("forceInput", False)
+
+    @property
+    def has_control_widget(self) -> bool:
+        """True when the frontend adds a "control after generate" widget after this one."""
+        return self.type == "INT" and (self.name in SEED_NAMES or bool(self.options.get("control_after_generate")))
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    class_type: str
+    inputs: tuple[InputSpec, ...]
+    outputs: tuple[tuple[str, str], ...]  # (name, type)
+    output_node: bool
+    category: str = ""
+    display_name: str = ""
+
+    @property
+    def widgets(self) -> tuple[InputSpec, ...]:
+        return tuple(i for i in self.inputs if i.is_widget)
+
+    @property
+    def sockets(self) -> tuple[InputSpec, ...]:
+        return tuple(i for i in self.inputs if not i.is_widget)
+
+    def input(self, name: str) -> InputSpec | None:
+        return next((i for i in self.inputs if i.name == name), None)
+
+    def widget_value_count(self) -> int:
+        return sum(2 if w.has_control_widget else 1 for w in self.widgets)
+
+
+def node_spec(class_type: str, cls, display_name: str = "") -> NodeSpec:
+    """The definition of one node class (V1 API)."""
+    types = cls.INPUT_TYPES()
+    inputs = []
+    for section in ("required", "optional"):
+        for name, entry in (types.get(section) or {}).items():
+            kind, opts = entry[0], (entry[1] if len(entry) > 1 and isinstance(entry[1], dict) else {})
+            if isinstance(kind, (list, tuple)):
+                inputs.append(InputSpec(name, "COMBO", opts, section == "required", tuple(kind)))
+            else:
+                choices = tuple(opts["options"]) if kind == "COMBO" and "options" in opts else None
+                inputs.append(InputSpec(name, str(kind), opts, section == "required", choices))
+    ret = tuple(str(t) if not isinstance(t, (list, tuple)) else "COMBO" for t in getattr(cls, "RETURN_TYPES", ()))
+    names = tuple(getattr(cls, "RETURN_NAMES", None) or ret)
+    return NodeSpec(class_type, tuple(inputs), tuple(zip(names, ret)), bool(getattr(cls, "OUTPUT_NODE", False)),
+                    getattr(cls, "CATEGORY", ""), display_name)
+
+
+def node_specs(node_class_mappings: dict, display_names: dict | None = None,
+               only: Iterable[str] | None = None) -> dict[str, NodeSpec]:
+    """Definitions of the host's node classes (``only``: just these types, when present)."""
+    wanted = set(only) if only is not None else None
+    display_names = display_names or {}
+    return {t: node_spec(t, c, display_names.get(t, t)) for t, c in node_class_mappings.items()
+            if wanted is None or t in wanted}
+
+
+def types_match(output_type: str, input_type: str) -> bool:
+    """ComfyUI's link rule: equal types, '*' on either side, or comma-separated alternatives."""
+    if "*" in (output_type, input_type) or output_type == input_type:
+        return True
+    outs, ins = set(output_type.split(",")), set(input_type.split(","))
+    return bool(outs & ins)
+
+
+# ---------------------------------------------------------------------------- UI format helpers
+
+
+def load_json(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise WorkflowError(f"workflow file not found: {path}") from None
+    except json.JSONDecodeError as exc:
+        raise WorkflowError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise WorkflowError(f"{path}: a workflow is a JSON object, got {type(data).__name__}")
+    return data
+
+
+def is_ui_format(data: dict) -> bool:
+    return isinstance(data.get("nodes"), list) and "links" in data
+
+
+def _node_label(node: dict) -> str:
+    return f"node {node.get('id')} ({node.get('type')})"
+
+
+def _widget_values(node: dict, spec: NodeSpec) -> dict[str, Any]:
+    """{widget name: value} from a UI node's ``widgets_values`` (positional list, or a dict)."""
+    raw = node.get("widgets_values")
+    if raw is None:
+        raw = []
+    if isinstance(raw, dict):
+        return {w.name: raw[w.name] for w in spec.widgets if w.name in raw}
+    values, k = {}, 0
+    for w in spec.widgets:
+        if k >= len(raw):
+            raise WorkflowError(
+                f"{_node_label(node)}: widgets_values has {len(raw)} values, the node defines "
+                f"{spec.widget_value_count()} (widgets {[w.name for w in spec.widgets]}); the workflow was saved "
+                "with another version of the node: re-add the node in ComfyUI and save again."
+            )
+        values[w.name] = raw[k]
+        k += 1
+        if w.has_control_widget and k < len(raw) and raw[k] in CONTROL_VALUES:
+            k += 1
+    return values
+
+
+def _live_nodes(ui: dict) -> dict[int, dict]:
+    return {int(n["id"]): n for n in ui.get("nodes", []) if n.get("mode", 0) != MODE_MUTED}
+
+
+def _links(ui: dict) -> dict[int, tuple]:
+    out = {}
+    for link in ui.get("links", []) or []:
+        if isinstance(link, dict):  # newer frontends may save links as objects
+            link = [link["id"], link["origin_id"], link["origin_slot"], link["target_id"], link["target_slot"],
+                    link.get("type", "*")]
+        out[int(link[0])] = (int(link[1]), int(link[2]), int(link[3]), int(link[4]), str(link[5]))
+    return out
+
+
+def _source_of(ui_nodes: dict, links: dict, link_id: int, want_type: str, seen=()) -> tuple[int, int] | None:
+    """Follow a link back through Reroute and bypassed nodes to the real (node id, slot); None when it ends at
+    a PrimitiveNode or a muted node (the target's own widget value is used then)."""
+    if link_id not in links:
+        return None
+    origin, slot = links[link_id][0], links[link_id][1]
+    node = ui_nodes.get(origin)
+    if node is None or origin in seen:
+        return None
+    if node["type"] == "PrimitiveNode":
+        return None
+    if node["type"] == "Reroute" or node.get("mode", 0) == MODE_BYPASSED:
+        for inp in node.get("inputs", []) or []:
+            if inp.get("link") is not None and (node["type"] == "Reroute" or types_match(inp.get("type", "*"),
+                                                                                            want_type)):
+                return _source_of(ui_nodes, links, int(inp["link"]), want_type, seen + (origin,))
+        return None
+    return origin, slot
+
+
+def ui_to_api(ui: dict, specs: dict[str, NodeSpec]) -> dict:
+    """The API-format prompt of a UI-format workflow, as the frontend's "Queue" would send it.
+
+    Raises WorkflowError for unknown node types, widget lists that do not fit the node definition, links to
+    missing nodes and missing required inputs.
+    """
+    nodes = _live_nodes(ui)
+    links = _links(ui)
+    prompt = {}
+    for nid, node in sorted(nodes.items()):
+        ctype = node.get("type")
+        if ctype in VIRTUAL_NODES or node.get("mode", 0) == MODE_BYPASSED:
+            continue
+        spec = specs.get(ctype)
+        if spec is None:
+            raise WorkflowError(f"{_node_label(node)}: node type {ctype!r} is not installed in this ComfyUI "
+                                "(shipped workflows use only core and GenesisTex nodes)")
+        inputs: dict[str, Any] = dict(_widget_values(node, spec))
+        for inp in node.get("inputs", []) or []:
+            link = inp.get("link")
+            if link is None:
+                continue
+            source = _source_of(nodes, links, int(link), inp.get("type", "*"))
+            if source is None:
+                continue  # primitive widget or muted source: keep the widget value
+            if source[0] not in nodes:
+                raise WorkflowError(f"{_node_label(node)}: input {inp.get('name')!r} links to missing node "
+                                    f"{source[0]}")
+            inputs[inp["name"]] = [str(source[0]), source[1]]
+        missing = [i.name for i in spec.inputs if i.required and i.name not in inputs]
+        if missing:
+            raise WorkflowError(f"{_node_label(node)}: required inputs {missing} are not connected or set")
+        entry = {"class_type": ctype, "inputs": inputs}
+        if node.get("title"):
+            entry["_meta"] = {"title": node["title"]}
+        prompt[str(nid)] = entry
+    return prompt
+
+
+def check_ui_workflow(ui: dict, specs: dict[str, NodeSpec], allowed_types: Iterable[str] | None = None,
+                      machine_lists: Iterable[tuple[str, str]] = ()) -> list[str]:
+    """Every way ``ui`` disagrees with the node definitions, as messages (empty: it matches).
+
+    Checks node types (against ``allowed_types`` too when given), widget counts and values (COMBO values must be
+    listed, except ``machine_lists`` (class, input) whose lists are the machine's files), that each link joins
+    an existing output to an existing input of matching types and that links agree with both nodes' slot lists,
+    and that every required socket is connected.
+    """
+    problems = []
+    allowed = set(allowed_types) if allowed_types is not None else None
+    machine = set(machine_lists)
+    nodes = {int(n["id"]): n for n in ui.get("nodes", [])}
+    links = _links(ui)
+    for nid, node in sorted(nodes.items()):
+        ctype = node.get("type")
+        label = _node_label(node)
+        if allowed is not None and ctype not in allowed:
+            problems.append(f"{label}: type {ctype!r} is neither a core nor a GenesisTex node")
+            continue
+        if ctype in VIRTUAL_NODES:
+            continue
+        spec = specs.get(ctype)
+        if spec is None:
+            problems.append(f"{label}: unknown node type {ctype!r}")
+            continue
+        raw = node.get("widgets_values") or []
+        if len(raw) != spec.widget_value_count():
+            problems.append(f"{label}: {len(raw)} widget values, the definition has {spec.widget_value_count()}")
+        else:
+            try:
+                values = _widget_values(node, spec)
+            except WorkflowError as exc:
+                problems.append(str(exc))
+                values = {}
+            for w in spec.widgets:
+                v = values.get(w.name)
+                if w.type == "COMBO" and w.choices is not None and (ctype, w.name) not in machine \
+                        and v not in w.choices:
+                    problems.append(f"{label}: {w.name}={v!r} is not one of {list(w.choices)}")
+                if w.type == "INT" and not (isinstance(v, int) and not isinstance(v, bool)):
+                    problems.append(f"{label}: {w.name}={v!r} is not an INT")
+                if w.type == "FLOAT" and not isinstance(v, (int, float)):
+                    problems.append(f"{label}: {w.name}={v!r} is not a FLOAT")
+                if w.type == "BOOLEAN" and not isinstance(v, bool):
+                    problems.append(f"{label}: {w.name}={v!r} is not a BOOLEAN")
+                if w.type == "STRING" and not isinstance(v, str):
+                    problems.append(f"{label}: {w.name}={v!r} is not a STRING")
+                lo, hi = w.options.get("min"), w.options.get("max")
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and (
+                        (lo is not None and v < lo) or (hi is not None and v > hi)):
+                    problems.append(f"{label}: {w.name}={v!r} is outside [{lo}, {hi}]")
+        connected = set()
+        for slot, inp in enumerate(node.get("inputs", []) or []):
+            ispec = spec.input(inp.get("name"))
+            if ispec is None:
+                problems.append(f"{label}: input {inp.get('name')!r} does not exist on {ctype}")
+                continue
+            if ispec.is_widget and "widget" not in inp:
+                problems.append(f"{label}: widget {inp['name']!r} listed as a socket without a 'widget' entry")
+            if inp.get("link") is None:
+                continue
+            link = links.get(int(inp["link"]))
+            if link is None:
+                problems.append(f"{label}: input {inp['name']!r} names link {inp['link']}, which does not exist")
+                continue
+            if link[2] != nid or link[3] != slot:
+                problems.append(f"{label}: link {inp['link']} targets node {link[2]} slot {link[3]}, but is listed "
+                                f"on slot {slot}")
+            connected.add(ispec.name)
+            src = nodes.get(link[0])
+            if src is None:
+                problems.append(f"{label}: input {inp['name']!r} comes from missing node {link[0]}")
+                continue
+            src_spec = specs.get(src.get("type"))
+            if src_spec is None:
+                continue
+            if link[1] >= len(src_spec.outputs):
+                problems.append(f"{label}: link {inp['link']} leaves slot {link[1]} of {_node_label(src)}, which "
+                                f"has {len(src_spec.outputs)} outputs")
+                continue
+            out_type = src_spec.outputs[link[1]][1]
+            if not types_match(out_type, ispec.type if ispec.type != "COMBO" else out_type):
+                problems.append(f"{label}: input {ispec.name!r} ({ispec.type}) is fed {out_type} by "
+                                f"{_node_label(src)}")
+            if link[4] != out_type:
+                problems.append(f"{label}: link {inp['link']} is typed {link[4]!r}, the output is {out_type!r}")
+            outs = src.get("outputs") or []
+            if link[1] >= len(outs) or int(inp["link"]) not in (outs[link[1]].get("links") or []):
+                problems.append(f"{label}: link {inp['link']} is missing from {_node_label(src)}'s output list")
+        for s in spec.sockets:
+            if s.required and s.name not in connected:
+                problems.append(f"{label}: required input {s.name!r} ({s.type}) is not connected")
+    return problems
+
+
+# ---------------------------------------------------------------------------- API-format edits
+
+
+def swap_loaders(prompt: dict, arch: str = "sd15", seed: int = 0) -> dict:
+    """A copy of an API prompt with CheckpointLoaderSimple and ControlNetLoader replaced by the tiny
+    random-weight loaders (same outputs in the same order); nothing else changes."""
+    out = copy.deepcopy(prompt)
+    swaps = {"CheckpointLoaderSimple": "GTexTestTinyCheckpoint", "ControlNetLoader": "GTexTestTinyControlNet"}
+    for node in out.values():
+        if node.get("class_type") in swaps:
+            node["class_type"] = swaps[node["class_type"]]
+            node["inputs"] = {"seed": seed, "arch": arch}
+    return out
+
+
+def swap_loaders_ui(ui: dict, arch: str = "sd15", seed: int = 0) -> dict:
+    """:func:`swap_loaders` for a UI-format workflow."""
+    out = copy.deepcopy(ui)
+    swaps = {"CheckpointLoaderSimple": "GTexTestTinyCheckpoint", "ControlNetLoader": "GTexTestTinyControlNet"}
+    for node in out["nodes"]:
+        if node.get("type") in swaps:
+            node["type"] = swaps[node["type"]]
+            node["widgets_values"] = [seed, "fixed", arch]  # the frontend adds "control after generate" to seeds
+            node.setdefault("properties", {})["Node name for S&R"] = node["type"]
+    return out
+
+
+@dataclass
+class Overrides:
+    """What ``run``/``batch`` may change in a workflow; None leaves the workflow's value."""
+
+    mesh: str | None = None  # GTexLoadMesh.mesh_file (a path relative to the input folder)
+    prompt: str | None = None
+    negative: str | None = None
+    seed: int | None = None
+    checkpoint: str | None = None
+    controlnet: str | None = None
+    filename_prefix: str | None = None  # GTexExportGLB / SaveImage
+    changed: list = field(default_factory=list)
+
+
+def _nodes_of(prompt: dict, class_type: str) -> list[tuple[str, dict]]:
+    return [(k, v) for k, v in prompt.items() if v.get("class_type") == class_type]
+
+
+def _text_encoders_feeding(prompt: dict, input_name: str) -> list[str]:
+    """Ids of CLIPTextEncode nodes whose output reaches an input called ``input_name`` (positive/negative),
+    directly or through conditioning nodes (e.g. ControlNetApply) that pass it on in the same slot name."""
+    found = []
+
+    def walk(link, depth=0):
+        if not isinstance(link, list) or depth > 16:
+            return
+        src = prompt.get(str(link[0]))
+        if src is None:
+            return
+        if src["class_type"] == "CLIPTextEncode":
+            if str(link[0]) not in found:
+                found.append(str(link[0]))
+            return
+        nxt = src["inputs"].get(input_name) or src["inputs"].get("conditioning")
+        walk(nxt, depth + 1)
+
+    for node in prompt.values():
+        walk(node.get("inputs", {}).get(input_name))
+    return found
+
+
+def apply_overrides(prompt: dict, ov: Overrides) -> dict:
+    """A copy of ``prompt`` with the overrides applied. Raises WorkflowError when the workflow has nowhere to
+    put one (e.g. --prompt on a workflow without a CLIPTextEncode feeding 'positive')."""
+    out = copy.deepcopy(prompt)
+    changed = []
+
+    def need(nodes, what, flag):
+        if not nodes:
+            raise WorkflowError(f"{flag} given, but the workflow has no {what}")
+        return nodes
+
+    if ov.mesh is not None:
+        for nid, n in need(_nodes_of(out, "GTexLoadMesh"), "GTexLoadMesh node", "--mesh"):
+            n["inputs"]["mesh_file"] = ov.mesh
+            changed.append(f"{nid}.mesh_file")
+    for text, name, flag in ((ov.prompt, "positive", "--prompt"), (ov.negative, "negative", "--negative")):
+        if text is None:
+            continue
+        ids = need(_text_encoders_feeding(out, name), f"CLIPTextEncode feeding a '{name}' input", flag)
+        for nid in ids:
+            out[nid]["inputs"]["text"] = text
+            changed.append(f"{nid}.text")
+    if ov.seed is not None:
+        hits = [(k, n) for k, n in out.items() for s in SEED_NAMES if s in n["inputs"]
+                and not isinstance(n["inputs"][s], list) and not n["class_type"].startswith("GTexTest")]
+        for nid, n in need(hits, "seed input", "--seed"):
+            for s in SEED_NAMES:
+                if s in n["inputs"]:
+                    n["inputs"][s] = int(ov.seed)
+            changed.append(f"{nid}.seed")
+    for value, ctype, key, flag in ((ov.checkpoint, "CheckpointLoaderSimple", "ckpt_name", "--checkpoint"),
+                                    (ov.controlnet, "ControlNetLoader", "control_net_name", "--controlnet")):
+        if value is None:
+            continue
+        for nid, n in need(_nodes_of(out, ctype), f"{ctype} node", flag):
+            n["inputs"][key] = value
+            changed.append(f"{nid}.{key}")
+    if ov.filename_prefix is not None:
+        for ctype in ("GTexExportGLB", "SaveImage"):
+            for nid, n in _nodes_of(out, ctype):
+                old = n["inputs"].get("filename_prefix", "")
+                tail = old.rsplit("/", 1)[-1] if old else ctype
+                n["inputs"]["filename_prefix"] = f"{ov.filename_prefix}/{tail}"
+                changed.append(f"{nid}.filename_prefix")
+    ov.changed = changed
+    return out
+
+
+def model_files_needed(prompt: dict) -> list[tuple[str, str, str]]:
+    """(node id, folder name, file name) for every model file the prompt's core loaders read."""
+    wanted = {"CheckpointLoaderSimple": ("ckpt_name", "checkpoints"),
+              "ControlNetLoader": ("control_net_name", "controlnet")}
+    out = []
+    for nid, n in prompt.items():
+        if n.get("class_type") in wanted:
+            key, folder = wanted[n["class_type"]]
+            value = n["inputs"].get(key)
+            if isinstance(value, str):
+                out.append((nid, folder, value))
+    return out

@@ -1,0 +1,1 @@
+"""Browser tests: the real ComfyUI server and frontend in headless Chromium."""

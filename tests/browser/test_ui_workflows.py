@@ -1,0 +1,199 @@
+"""The shipped UI workflows in the real ComfyUI frontend (headless Chromium): they load with no missing-node
+dialog, our nodes' widgets and links render as saved, the prompt the frontend builds is our API twin, they queue
+and finish (tiny-model loaders swapped in), and our nodes are found in the node search under "GenesisTex"."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from comfyui_genesistex.headless import shipped_workflows, workflow
+
+from .conftest import artifacts_dir
+
+WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
+NAMES = sorted(shipped_workflows.VARIANTS)
+
+_WAIT_APP = """
+const done = arguments[arguments.length - 1];
+const t0 = Date.now();
+(function poll() {
+  const app = window.app || (window.comfyAPI && window.comfyAPI.app && window.comfyAPI.app.app);
+  if (app && app.graph && window.LiteGraph && Object.keys(LiteGraph.registered_node_types).length > 50) {
+    window.__gtexApp = app; done(true);
+  } else if (Date.now() - t0 > 110000) { done(false); } else { setTimeout(poll, 250); }
+})();
+"""
+
+_LOAD = """
+const [wf, done] = [arguments[0], arguments[arguments.length - 1]];
+const app = window.__gtexApp;
+app.loadGraphData(wf).then(() => setTimeout(() => {
+  const nodes = app.graph._nodes.map(n => ({
+    id: n.id, type: n.type, title: n.title,
+    widgets: (n.widgets || []).map(w => ({name: w.name, value: w.value, type: w.type})),
+    inputs: (n.inputs || []).map(i => ({name: i.name, type: i.type, link: i.link})),
+    outputs: (n.outputs || []).map(o => ({name: o.name, type: o.type, links: o.links})),
+  }));
+  const links = [];
+  const store = app.graph.links;
+  const all = store instanceof Map ? Array.from(store.values()) : Object.values(store || {});
+  for (const l of all) { if (l) links.push([l.id, l.origin_id, l.origin_slot, l.target_id, l.target_slot, l.type]); }
+  const registered = {};
+  for (const t of wf.nodes.map(n => n.type)) {
+    const cls = LiteGraph.registered_node_types[t];
+    registered[t] = cls ? (cls.category || (cls.nodeData && cls.nodeData.category) || "") : null;
+  }
+  done({nodes, links, registered, text: document.body.innerText});
+}, 1500)).catch(e => done({error: String(e)}));
+"""
+
+_FIT = """
+// Fit the whole graph into the window (overview screenshot).
+const app = window.__gtexApp, c = app.canvas, ns = app.graph._nodes;
+let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
+for (const n of ns) { x0 = Math.min(x0, n.pos[0]); y0 = Math.min(y0, n.pos[1] - 80);
+  x1 = Math.max(x1, n.pos[0] + n.size[0]); y1 = Math.max(y1, n.pos[1] + n.size[1]); }
+const [w, h] = [c.canvas.width, c.canvas.height];
+const scale = Math.min(w / (x1 - x0), h / (y1 - y0)) * 0.95;
+c.ds.scale = scale; c.ds.offset = [-x0 + 0.02 * w / scale, -y0 + 0.02 * h / scale];
+c.setDirty(true, true); c.draw(true, true);
+"""
+
+_TO_PROMPT = """
+const done = arguments[arguments.length - 1];
+window.__gtexApp.graphToPrompt().then(p => done(JSON.parse(JSON.stringify(p.output))))
+  .catch(e => done({error: String(e)}));
+"""
+
+_QUEUE = """
+const done = arguments[arguments.length - 1];
+const app = window.__gtexApp;
+Promise.resolve(app.queuePrompt(0, 1)).then(() => setTimeout(() => done({
+  nodeErrors: app.lastNodeErrors || null, text: document.body.innerText}), 1000))
+  .catch(e => done({error: String(e)}));
+"""
+
+
+def _ui(name):
+    return json.loads((WORKFLOWS / f"{name}.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def page(browser, comfy_server):
+    browser.get(comfy_server.url + "/")
+    assert browser.execute_async_script(_WAIT_APP), "the ComfyUI frontend did not start:\n" + comfy_server.log_tail()
+    return browser
+
+
+def _missing_node_dialog(text: str) -> bool:
+    t = text.lower()
+    return "following node types were not found" in t or "missing node types" in t
+
+
+def _wait_for_history(server, before: set, timeout: float) -> tuple[str, dict]:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        history = server.get("/history")
+        new = [k for k in history if k not in before]
+        for k in new:
+            entry = history[k]
+            status = entry.get("status") or {}
+            if status.get("completed") or status.get("status_str") in ("success", "error"):
+                return k, entry
+            if not status and entry.get("outputs"):
+                return k, entry
+        queue = server.get("/queue")
+        if not new and not queue.get("queue_running") and not queue.get("queue_pending") and time.time() > \
+                deadline - timeout + 30:
+            raise AssertionError("nothing was queued or run:\n" + server.log_tail())
+        time.sleep(2)
+    raise AssertionError(f"the prompt did not finish in {timeout} s:\n" + server.log_tail())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_workflow_loads_renders_and_runs(page, comfy_server, name):
+    ui = workflow.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
+    state = page.execute_async_script(_LOAD, ui)
+    assert "error" not in state, state.get("error")
+    assert not _missing_node_dialog(state["text"]), state["text"][:2000]
+    assert all(cat is not None for cat in state["registered"].values()), state["registered"]
+    for t, cat in state["registered"].items():
+        if t.startswith("GTex") and not t.startswith("GTexTest"):
+            assert cat.startswith("GenesisTex"), (t, cat)
+
+    # every node came up with its saved title, widget values and links
+    loaded = {n["id"]: n for n in state["nodes"]}
+    assert sorted(loaded) == sorted(n["id"] for n in ui["nodes"])
+    for saved in ui["nodes"]:
+        node = loaded[saved["id"]]
+        assert node["type"] == saved["type"]
+        assert node["title"] == saved.get("title", node["title"])
+        values = [w["value"] for w in node["widgets"] if w["name"] != "upload" and w["type"] != "button"]
+        assert values == saved["widgets_values"], (saved["type"], values)
+        for i, inp in enumerate(saved["inputs"]):
+            if inp["link"] is not None:
+                assert node["inputs"][i]["link"] == inp["link"], (saved["type"], inp["name"])
+    assert sorted(map(tuple, state["links"])) == sorted(map(tuple, ui["links"]))
+    page.execute_script("window.__gtexApp.canvas.draw(true, true);")
+    time.sleep(0.5)
+    shot = artifacts_dir() / f"{name}_loaded.png"
+    page.save_screenshot(str(shot))
+    assert shot.stat().st_size > 20_000
+    page.execute_script(_FIT)
+    time.sleep(0.5)
+    page.save_screenshot(str(artifacts_dir() / f"{name}_overview.png"))
+
+    # the prompt the frontend sends is our API twin (tiny loaders swapped the same way)
+    sent = page.execute_async_script(_TO_PROMPT)
+    assert "error" not in sent, sent
+    expected = workflow.swap_loaders(json.loads((WORKFLOWS / f"{name}.api.json").read_text()),
+                                     shipped_workflows.VARIANTS[name].arch)
+    assert {k: (v["class_type"], v["inputs"]) for k, v in sent.items()} == \
+        {k: (v["class_type"], v["inputs"]) for k, v in expected.items()}
+
+    # queue it from the UI and wait until the server has run it
+    before = set(comfy_server.get("/history"))
+    queued = page.execute_async_script(_QUEUE)
+    assert "error" not in queued, queued
+    assert not queued["nodeErrors"], queued["nodeErrors"]
+    prompt_id, entry = _wait_for_history(comfy_server, before, timeout=1500)
+    status = entry.get("status") or {}
+    assert status.get("status_str", "success") == "success", json.dumps(status)[:3000]
+    export_id = next(k for k, v in expected.items() if v["class_type"] == "GTexExportGLB")
+    glb = entry["outputs"][export_id]["3d"][0]
+    assert (comfy_server.workdir / "output" / glb["subfolder"] / glb["filename"]).is_file()
+    time.sleep(1.5)
+    page.execute_script(_FIT)
+    time.sleep(0.5)
+    page.save_screenshot(str(artifacts_dir() / f"{name}_finished.png"))
+
+
+def test_node_search_finds_genesistex_nodes(page):
+    """Double-click the empty canvas, type "GenesisTex" in the search box: our nodes are offered."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    page.execute_async_script(_LOAD.replace("app.loadGraphData(wf)", "app.loadGraphData({nodes: [], links: [], "
+                                                                      "groups: [], version: 0.4, extra: {}, "
+                                                                      "config: {}, last_node_id: 0, "
+                                                                      "last_link_id: 0})"), {"nodes": []})
+    canvas = page.find_element("css selector", "canvas")
+    ActionChains(page).move_to_element_with_offset(canvas, 0, 0).double_click().perform()
+    time.sleep(1.0)
+    box = page.switch_to.active_element
+    box.send_keys("GenesisTex")
+    time.sleep(2.0)
+    text = page.execute_script("""
+      const parts = [];
+      for (const sel of ['.litesearchbox', '[role="listbox"]', '.p-autocomplete-overlay',
+                         '.comfy-vue-node-search-container', '.node-search-box']) {
+        document.querySelectorAll(sel).forEach(e => parts.push(e.innerText));
+      }
+      return parts.join('\\n');""")
+    page.save_screenshot(str(artifacts_dir() / "node_search.png"))
+    offered = [n for n in ("GenesisTex Load Mesh", "GenesisTex Texture-Space Sampler", "GenesisTex Export GLB",
+                           "GenesisTex Reference Inpaint", "GenesisTex Camera Set") if n in text]
+    assert len(offered) >= 3, text[:2000]

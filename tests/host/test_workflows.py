@@ -1,0 +1,160 @@
+"""The shipped workflows (workflows/*.json): they match the node definitions, the UI and API twins agree, they
+name only core and GenesisTex nodes, and each runs to completion in the real engine with the tiny models."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from comfyui_genesistex.headless import shipped_workflows, workflow
+
+WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
+NAMES = sorted(shipped_workflows.VARIANTS)
+
+
+def _load(name, api=False):
+    return json.loads((WORKFLOWS / f"{name}{'.api' if api else ''}.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def specs(plugin_host):
+    return workflow.node_specs(plugin_host.node_class_mappings)
+
+
+@pytest.fixture(scope="module")
+def allowed_types(plugin_host):
+    """Core nodes (builtins of the host) and ours, plus the frontend's Note; never the test-only nodes."""
+    from comfyui_genesistex import NODE_CLASS_MAPPINGS as ours
+
+    core = {t for t, c in plugin_host.node_class_mappings.items()
+            if not getattr(c, "RELATIVE_PYTHON_MODULE", "").startswith("custom_nodes")
+            and not t.startswith("GTexTest") and t not in ours}
+    if plugin_host.node_class_mappings.get("Preview3D").__name__ == "Preview3DStandIn":
+        core.add("Preview3D")  # core since 2025; the old CI host runs it through the stand-in
+    return core | set(ours) | {"Note"}
+
+
+def test_every_variant_is_shipped_in_both_formats():
+    shipped = sorted(p.name for p in WORKFLOWS.glob("*.json"))
+    assert shipped == sorted([f"{n}.json" for n in NAMES] + [f"{n}.api.json" for n in NAMES])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_files_are_what_the_generator_writes(plugin_host, name):
+    """Regenerating from headless/shipped_workflows.py with this host's node definitions changes nothing (run
+    scripts/make_workflows.py after changing a node's inputs)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_workflows", WORKFLOWS.parent / "scripts" / "make_workflows.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    files = mod.render_all(plugin_host)
+    assert files[f"{name}.json"] == (WORKFLOWS / f"{name}.json").read_text()
+    assert files[f"{name}.api.json"] == (WORKFLOWS / f"{name}.api.json").read_text()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ui_workflow_matches_node_definitions(name, specs, allowed_types):
+    ui = _load(name)
+    problems = workflow.check_ui_workflow(ui, specs, allowed_types, shipped_workflows.MACHINE_LISTS)
+    assert problems == []
+    assert any(n["type"] == "Preview3D" for n in ui["nodes"])
+    assert any(n["type"] == "Note" for n in ui["nodes"])
+    titled = [n for n in ui["nodes"] if n["type"] != "Note"]
+    assert all(n.get("title") for n in titled), "every node carries a stage title"
+    # every non-note node sits inside a titled group (stages are framed)
+    for n in titled:
+        x, y = n["pos"]
+        assert any(g["bounding"][0] <= x and g["bounding"][1] <= y
+                   and x + n["size"][0] <= g["bounding"][0] + g["bounding"][2]
+                   and y + n["size"][1] <= g["bounding"][1] + g["bounding"][3] for g in ui["groups"]), n["title"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_api_twin_is_the_ui_workflow_converted(name, specs):
+    assert workflow.ui_to_api(_load(name), specs) == _load(name, api=True)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_api_twin_validates_in_the_host(plugin_host, name, inputs):
+    """The real validator accepts the API twin once the model loaders are the tiny ones."""
+    variant = shipped_workflows.VARIANTS[name]
+    outputs = plugin_host.validate_prompt(workflow.swap_loaders(_load(name, api=True), variant.arch))
+    types = {_load(name, api=True)[o]["class_type"] for o in outputs}
+    assert {"GTexExportGLB", "Preview3D", "SaveImage", "PreviewImage"} <= types
+
+
+def test_checker_catches_broken_workflows(specs, allowed_types):
+    ui = _load("genesistex_fast_preview")
+    sampler = next(n for n in ui["nodes"] if n["type"] == "GTexTextureSpaceSampler")
+
+    bad = copy.deepcopy(ui)
+    next(n for n in bad["nodes"] if n["id"] == sampler["id"])["widgets_values"].pop()
+    assert any("widget values" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+
+    bad = copy.deepcopy(ui)
+    next(n for n in bad["nodes"] if n["type"] == "PreviewImage")["type"] = "SomeOtherPackNode"
+    assert any("neither a core nor a GenesisTex node" in p
+               for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+
+    bad = copy.deepcopy(ui)  # a link whose type disagrees with the output it leaves
+    link = next(lk for lk in bad["links"] if lk[5] == "GTEX_MESH")
+    link[5] = "IMAGE"
+    assert any("typed 'IMAGE'" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+
+    bad = copy.deepcopy(ui)  # a required socket left unconnected
+    node = next(n for n in bad["nodes"] if n["id"] == sampler["id"])
+    mesh_in = next(i for i in node["inputs"] if i["name"] == "mesh")
+    bad["links"] = [lk for lk in bad["links"] if lk[0] != mesh_in["link"]]
+    mesh_in["link"] = None
+    problems = workflow.check_ui_workflow(bad, specs, allowed_types)
+    assert any("required input 'mesh'" in p for p in problems)
+    with pytest.raises(workflow.WorkflowError, match="required inputs \\['mesh'\\]"):
+        workflow.ui_to_api(bad, specs)
+
+    bad = copy.deepcopy(ui)  # a COMBO value the node does not offer
+    cams = next(n for n in bad["nodes"] if n["type"] == "GTexCameraSet")
+    cams["widgets_values"][0] = "paper sampling (5 views)"
+    assert any("is not one of" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
+    """The API twin, with only the model loaders swapped, runs to completion; the texture has the workflow's size,
+    the GLB is written and reloads with the texture, Preview3D gets its path."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    variant = shipped_workflows.VARIANTS[name]
+    prompt = workflow.swap_loaders(_load(name, api=True), variant.arch)
+    changed = {k for k in prompt if prompt[k] != _load(name, api=True)[k]}
+    assert {prompt[k]["class_type"] for k in changed} == {"GTexTestTinyCheckpoint", "GTexTestTinyControlNet"}
+
+    result = plugin_host.run_prompt(prompt)
+    by_type = {}
+    for nid, node in prompt.items():
+        by_type.setdefault(node["class_type"], []).append(nid)
+    src = prompt[by_type["GTexExportGLB"][0]]["inputs"]["texture"]
+    texture = result.output(src[0], src[1])
+    assert tuple(texture.shape) == (1, variant.texture_size, variant.texture_size, 3)
+    assert bool(texture.isfinite().all())
+
+    glb_rel = result.output(by_type["GTexExportGLB"][0])
+    glb = plugin_host.output_dir / glb_rel
+    assert glb.is_file() and glb_rel.startswith(f"GenesisTex/{name}")
+    assert result.outputs[by_type["Preview3D"][0]]["result"][0] == glb_rel
+    mesh = trimesh.load(glb, force="mesh")
+    assert mesh.visual.uv is not None and len(mesh.visual.uv) == len(mesh.vertices)
+    tex = np.asarray(mesh.visual.material.baseColorTexture)
+    assert tex.shape[:2] == (variant.texture_size, variant.texture_size)
+
+    saved = result.outputs[by_type["SaveImage"][0]]["images"][0]
+    png = plugin_host.output_dir / saved["subfolder"] / saved["filename"]
+    assert Image.open(png).size == (variant.texture_size, variant.texture_size)
+    renders = result.output(by_type["GTexRenderViews"][0], 3)
+    assert renders.shape[0] == (8 if variant.refine else 4)
+    assert renders.shape[1:3] == (variant.view_size, variant.view_size)
