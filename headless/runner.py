@@ -18,7 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import engine, shipped_workflows, workflow
+from . import engine, workflow
+from . import shipped_workflows as shipped
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 WORKFLOWS_DIR = PACKAGE_ROOT / "workflows"
@@ -37,7 +38,7 @@ class RunError(RuntimeError):
 
 
 def shipped_workflows() -> list[tuple[str, Path, str]]:
-    return [(n, WORKFLOWS_DIR / f"{n}.json", v.title) for n, v in shipped_workflows.VARIANTS.items()]
+    return [(n, WORKFLOWS_DIR / f"{n}.json", v.title) for n, v in shipped.VARIANTS.items()]
 
 
 def resolve_workflow(name_or_path: str) -> Path:
@@ -45,9 +46,9 @@ def resolve_workflow(name_or_path: str) -> Path:
     path = Path(name_or_path).expanduser()
     if path.is_file():
         return path
-    shipped = WORKFLOWS_DIR / f"{name_or_path}.json"
-    if "/" not in name_or_path and shipped.is_file():
-        return shipped
+    candidate = WORKFLOWS_DIR / f"{name_or_path}.json"
+    if "/" not in name_or_path and candidate.is_file():
+        return candidate
     names = ", ".join(n for n, _, _ in shipped_workflows())
     raise RunError(f"workflow not found: {name_or_path} (not a file; shipped workflows are: {names})")
 
@@ -234,17 +235,20 @@ def prepare(host, workflow_name: str, overrides: workflow.Overrides, mesh: str |
 
 
 def _guess_arch(prompt: dict) -> str:
+    """The tiny-model architecture for a workflow: SDXL when its checkpoint name says so; the "lite" tiny models
+    since workflows render full-size views."""
     names = " ".join(str(n["inputs"].get("ckpt_name", "")) for n in prompt.values()).lower()
-    return "sdxl" if "xl" in names else "sd15"
+    return "sdxl_lite" if "xl" in names else "sd15_lite"
 
 
-def execute(host, prompt: dict, progress: ProgressPrinter | None, label: str = ""):
-    """Run a prepared prompt; RunError (naming the failing node) when it did not finish."""
+def execute(host, prompt: dict, progress: ProgressPrinter | None, label: str = "", fresh: bool = True):
+    """Run a prepared prompt; RunError (naming the failing node) when it did not finish. ``fresh``: no node
+    outputs cached from earlier runs (batches pass False so loaded models are reused between items)."""
     if progress is not None:
         progress.start(prompt, label)
         host.server.listeners.append(progress)
     try:
-        result = host.run_prompt(prompt, fresh_executor=False, check=False)
+        result = host.run_prompt(prompt, fresh_executor=fresh, check=False)
     finally:
         if progress is not None:
             host.server.listeners.remove(progress)
@@ -375,7 +379,7 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
         try:
             host.set_output_directory(item_dir)
             prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)
-            result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}")
+            result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}", fresh=False)
             files = written_files(host, result)
             glb = next((f for f in files if f.endswith(".glb")), "")
             tmp = marker.with_suffix(".tmp")
@@ -419,9 +423,9 @@ def run_demo(comfy_path: Path, output_dir: Path, workflow_name: str = "genesiste
              progress=None) -> dict:
     """The shipped workflow on the bundled mesh with tiny random-weight models, in a private input folder.
     Returns {"glb", "turntable", "texture"} paths."""
-    if workflow_name not in shipped_workflows.VARIANTS:
-        raise RunError(f"demo runs a shipped workflow: one of {list(shipped_workflows.VARIANTS)}")
-    variant = shipped_workflows.VARIANTS[workflow_name]
+    if workflow_name not in shipped.VARIANTS:
+        raise RunError(f"demo runs a shipped workflow: one of {list(shipped.VARIANTS)}")
+    variant = shipped.VARIANTS[workflow_name]
     output_dir = Path(output_dir).resolve()
     input_dir = Path(tempfile.mkdtemp(prefix="genesistex_demo_input_"))
     host = start_engine(comfy_path, output_dir, tiny_models=True, input_dir=input_dir)

@@ -1,0 +1,179 @@
+"""The command line (python -m comfyui_genesistex ...): run, batch and demo against the test host, in process,
+plus the error paths a user meets first (no ComfyUI, missing model files, bad workflow files)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from comfyui_genesistex import cli
+from comfyui_genesistex.headless import runner
+
+FAST = "genesistex_fast_preview"
+
+
+@pytest.fixture
+def comfy(plugin_host):
+    return str(plugin_host.comfy_path)
+
+
+def _main(capsys, *argv):
+    code = cli.main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+class TestErrors:
+    def test_no_comfyui_given(self, capsys, monkeypatch):
+        for var in cli.ENV_COMFYUI:
+            monkeypatch.delenv(var, raising=False)
+        code, _, err = _main(capsys, "run", FAST)
+        assert code == 2 and "--comfyui" in err and "COMFYUI_PATH" in err
+
+    def test_not_a_comfyui_folder(self, capsys, tmp_path):
+        code, _, err = _main(capsys, "run", FAST, "--comfyui", str(tmp_path))
+        assert code == 2 and f"no ComfyUI at {tmp_path}" in err and "main.py" in err
+
+    def test_process_exit_code_without_comfyui(self, tmp_path):
+        env = {k: v for k, v in os.environ.items() if k not in cli.ENV_COMFYUI}
+        proc = subprocess.run([sys.executable, "-m", "comfyui_genesistex", "run", FAST, "--comfyui", str(tmp_path)],
+                              capture_output=True, text=True, env=env, timeout=120)
+        assert proc.returncode == 2 and "no ComfyUI at" in proc.stderr
+
+    def test_unknown_workflow_lists_the_shipped_ones(self, capsys, comfy):
+        code, _, err = _main(capsys, "run", "no_such_workflow", "--comfyui", comfy)
+        assert code == 2 and "workflow not found" in err and FAST in err
+
+    def test_missing_model_files_list_what_is_available(self, capsys, comfy, inputs):
+        code, _, err = _main(capsys, "run", FAST, "--comfyui", comfy)
+        assert code == 2
+        assert "v1-5-pruned-emaonly.safetensors" in err and "control_v11f1p_sd15_depth.pth" in err
+        assert "available: none" in err and "--checkpoint" in err
+
+    def test_bad_workflow_files(self, capsys, comfy, tmp_path):
+        broken = tmp_path / "broken.json"
+        broken.write_text("{ not json")
+        code, _, err = _main(capsys, "run", str(broken), "--comfyui", comfy)
+        assert code == 2 and "not valid JSON" in err
+
+        foreign = tmp_path / "foreign.json"
+        foreign.write_text(json.dumps({"1": {"class_type": "SomePackNode", "inputs": {}}}))
+        code, _, err = _main(capsys, "run", str(foreign), "--comfyui", comfy)
+        assert code == 2 and "SomePackNode" in err and "not installed" in err
+
+        ui = json.loads((runner.WORKFLOWS_DIR / f"{FAST}.json").read_text())
+        next(n for n in ui["nodes"] if n["type"] == "GTexTextureSpaceSampler")["widgets_values"] = [1, 2]
+        stale = tmp_path / "stale.json"
+        stale.write_text(json.dumps(ui))
+        code, _, err = _main(capsys, "run", str(stale), "--comfyui", comfy, "--tiny-models")
+        assert code == 2 and "GTexTextureSpaceSampler" in err and "widgets_values has 2 values" in err
+
+    def test_override_without_a_target(self, capsys, comfy, tmp_path):
+        prompt = {"1": {"class_type": "GTexCameraSet", "inputs": {
+            "preset": "paper sampling (4 views)", "elevations": "0", "azimuths": "0", "projection": "perspective",
+            "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": 64, "height": 64}}}
+        path = tmp_path / "cams.api.json"
+        path.write_text(json.dumps(prompt))
+        code, _, err = _main(capsys, "run", str(path), "--comfyui", comfy, "--prompt", "x")
+        assert code == 2 and "--prompt given" in err
+
+    def test_missing_mesh(self, capsys, comfy, tmp_path):
+        code, _, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
+                             str(tmp_path / "nope.obj"))
+        assert code == 2 and "mesh file not found" in err
+
+
+def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host, inputs, mesh_path, tmp_path):
+    out_dir = tmp_path / "out"
+    code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh", str(mesh_path("fuze.obj")),
+                           "--prompt", "a bottle of fuze tea", "--negative", "dark", "--seed", "7", "--output",
+                           str(out_dir))
+    assert code == 0, err
+    written = out.split()
+    glbs = [w for w in written if w.endswith(".glb")]
+    assert len(glbs) == 1 and glbs[0].startswith(str(out_dir)) and os.path.isfile(glbs[0])
+    assert all(w.startswith(str(out_dir)) for w in written)
+    assert "[" in err and "Texture-space sampler" in err  # the progress lines name the nodes
+    # the OBJ was copied into the input folder with its MTL and texture; the source is untouched
+    staged = list((plugin_host.input_dir / runner.STAGED_MESHES).glob("*/fuze.obj"))
+    assert len(staged) == 1
+    assert {p.name for p in staged[0].parent.iterdir()} == {"fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"}
+    # the overrides reached the graph
+    prompt = runner.prepare(plugin_host, FAST, runner.workflow.Overrides(prompt="a bottle of fuze tea", seed=7),
+                            mesh_path("fuze.obj"), tiny_models=True)
+    texts = [n["inputs"]["text"] for n in prompt.values() if n["class_type"] == "CLIPTextEncode"]
+    assert "a bottle of fuze tea" in texts
+    assert all(n["inputs"]["seed"] == 7 for n in prompt.values() if n["class_type"] == "GTexTextureSpaceSampler")
+    loads = [n["inputs"]["mesh_file"] for n in prompt.values() if n["class_type"] == "GTexLoadMesh"]
+    assert loads == [staged[0].relative_to(plugin_host.input_dir).as_posix()]
+
+    # a second run never overwrites the first
+    before = {p: p.stat().st_mtime_ns for p in out_dir.rglob("*") if p.is_file()}
+    code, out2, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
+                            str(mesh_path("fuze.obj")), "--seed", "8", "--output", str(out_dir))
+    assert code == 0, err
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert [w for w in out2.split() if w.endswith(".glb")] != glbs
+
+
+def test_batch_skips_finished_items_and_keeps_going_after_a_failure(capsys, comfy, inputs, mesh_path, tmp_path):
+    import shutil
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    shutil.copy(mesh_path("spot.obj"), meshes / "spot.obj")
+    (meshes / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")  # face index out of range
+    table = tmp_path / "items.csv"
+    with open(table, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["mesh", "prompt", "seed"])
+        w.writerow(["meshes/spot.obj", "a spotted cow", "3"])
+        w.writerow(["meshes/broken.obj", "never works", ""])
+    out_dir = tmp_path / "batch"
+    code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--csv", str(table),
+                           "--output", str(out_dir))
+    assert code == 1, err  # one item failed
+    assert "1 done, 0 skipped, 1 failed" in out
+    done = list(out_dir.glob(f"*/{runner.DONE_FILE}"))
+    assert len(done) == 1
+    record = json.loads(done[0].read_text())
+    assert record["prompt"] == "a spotted cow" and os.path.isfile(record["glb"])
+    error = next(out_dir.glob(f"broken-*/{runner.ERROR_FILE}")).read_text()
+    assert "broken.obj" in error and "index" in error.lower()
+    finished = {p: p.stat().st_mtime_ns for p in done[0].parent.rglob("*") if p.is_file()}
+
+    code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--csv", str(table),
+                           "--output", str(out_dir))
+    assert code == 1 and "0 done, 1 skipped, 1 failed" in out
+    assert {p: p.stat().st_mtime_ns for p in finished} == finished  # nothing finished was touched
+
+
+def test_batch_input_errors(capsys, comfy, tmp_path):
+    table = tmp_path / "items.csv"
+    table.write_text("file,text\nx.obj,hello\n")
+    code, _, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--csv", str(table), "--output",
+                         str(tmp_path / "o"))
+    assert code == 2 and "mesh,prompt" in err
+    code, _, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--meshes", str(tmp_path), "--output",
+                         str(tmp_path / "o"))
+    assert code == 2 and "no mesh files" in err
+    code, _, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--meshes", str(tmp_path))
+    assert code == 2 and "--output" in err
+
+
+def test_demo_writes_glb_and_turntable(capsys, comfy, tmp_path):
+    from PIL import Image
+
+    code, out, err = _main(capsys, "demo", "--comfyui", comfy, "--workflow", FAST, "--output", str(tmp_path / "demo"))
+    assert code == 0, err
+    paths = dict(line.split(":", 1) for line in out.splitlines() if line.split(":", 1)[0] in
+                 ("glb", "turntable", "texture"))
+    glb, strip = paths["glb"].strip(), paths["turntable"].strip()
+    assert os.path.isfile(glb) and glb.startswith(str(tmp_path / "demo"))
+    assert Image.open(strip).size == (8 * 256, 256)
+    assert "tiny random-weight models" in out and "real checkpoints" in out and "run genesistex_paper_sd15" in out
