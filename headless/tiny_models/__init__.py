@@ -237,6 +237,18 @@ def build_vae(seed: int = 0, lite: bool = False):
     return vae
 
 
+def _lite_hint_block(control_model, model_channels: int):
+    """A cheap stand-in for cldm's hint encoder (16/16/32/32/96/96/256 channels at full image resolution, run on
+    every step: about 40 GFLOP per step for a 1024x2048 inpainting view): three stride-2 convolutions to the latent
+    grid, in the host's own TimestepEmbedSequential, so the ControlNet's interface and data flow are unchanged."""
+    ops = comfy.ops.disable_weight_init
+    seq = type(control_model.input_hint_block)
+    return seq(ops.Conv2d(3, 16, 3, padding=1, stride=2), torch.nn.SiLU(),
+               ops.Conv2d(16, 32, 3, padding=1, stride=2), torch.nn.SiLU(),
+               ops.Conv2d(32, 32, 3, padding=1, stride=2), torch.nn.SiLU(),
+               ops.Conv2d(32, model_channels, 3, padding=1))
+
+
 def build_controlnet(seed: int = 0, arch: str = "sd15"):
     """CONTROL_NET: the host's cldm ControlNet with the tiny UNet's config (3-channel hint)."""
     mm = comfy.model_management
@@ -248,6 +260,8 @@ def build_controlnet(seed: int = 0, arch: str = "sd15"):
     cfg["device"] = mm.unet_offload_device()
     with torch.no_grad():
         control_model = comfy.cldm.cldm.ControlNet(**cfg)
+        if arch.endswith("_lite"):
+            control_model.input_hint_block = _lite_hint_block(control_model, cfg["model_channels"])
         fill_parameters(control_model, seed)
     return comfy.controlnet.ControlNet(control_model, global_average_pooling=False,
                                        load_device=mm.get_torch_device(), manual_cast_dtype=None)
