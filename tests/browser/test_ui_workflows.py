@@ -16,6 +16,7 @@ from .conftest import artifacts_dir
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
+RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]  # see tests/host
 
 _WAIT_APP = """
 const done = arguments[arguments.length - 1];
@@ -89,6 +90,20 @@ def page(browser, comfy_server):
     return browser
 
 
+def _close_dialogs(page) -> None:
+    """Newer frontends greet a first visit with the templates browser (a dialog over the canvas): close it."""
+    page.execute_script("document.querySelectorAll('.p-dialog-close-button, .p-dialog-header-close')"
+                        ".forEach(b => b.click());")
+    time.sleep(0.5)
+
+
+def _input_names(server, class_type: str) -> set:
+    if class_type in workflow.VIRTUAL_NODES:
+        return set()
+    info = server.get(f"/object_info/{class_type}")[class_type]["input"]
+    return {name for section in ("required", "optional") for name in (info.get(section) or {})}
+
+
 def _missing_node_dialog(text: str) -> bool:
     t = text.lower()
     return "following node types were not found" in t or "missing node types" in t
@@ -114,7 +129,7 @@ def _wait_for_history(server, before: set, timeout: float) -> tuple[str, dict]:
     raise AssertionError(f"the prompt did not finish in {timeout} s:\n" + server.log_tail())
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", RUNS)
 def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     ui = workflow.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
     state = page.execute_async_script(_LOAD, ui)
@@ -132,12 +147,15 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
         node = loaded[saved["id"]]
         assert node["type"] == saved["type"]
         assert node["title"] == saved.get("title", node["title"])
-        values = [w["value"] for w in node["widgets"] if w["name"] != "upload" and w["type"] != "button"]
-        assert values == saved["widgets_values"], (saved["type"], values)
+        # the node's own widgets (frontend extensions may add viewers or buttons of their own, e.g. Preview3D's)
+        names = _input_names(comfy_server, saved["type"]) | {"control_after_generate"}
+        values = [w["value"] for w in node["widgets"] if w["name"] in names or saved["type"] == "Note"]
+        assert values == saved["widgets_values"], (saved["type"], node["widgets"])
         for i, inp in enumerate(saved["inputs"]):
             if inp["link"] is not None:
                 assert node["inputs"][i]["link"] == inp["link"], (saved["type"], inp["name"])
     assert sorted(map(tuple, state["links"])) == sorted(map(tuple, ui["links"]))
+    _close_dialogs(page)
     page.execute_script("window.__gtexApp.canvas.draw(true, true);")
     time.sleep(0.5)
     shot = artifacts_dir() / f"{name}_loaded.png"
@@ -152,8 +170,10 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     assert "error" not in sent, sent
     expected = workflow.swap_loaders(json.loads((WORKFLOWS / f"{name}.api.json").read_text()),
                                      shipped_workflows.VARIANTS[name].arch)
-    assert {k: (v["class_type"], v["inputs"]) for k, v in sent.items()} == \
-        {k: (v["class_type"], v["inputs"]) for k, v in expected.items()}
+    # (inputs the node does not define are dropped by the server: v0.3.64's frontend adds Preview3D's "image")
+    defined = {k: _input_names(comfy_server, v["class_type"]) for k, v in sent.items()}
+    assert {k: (v["class_type"], {i: x for i, x in v["inputs"].items() if i in defined[k]})
+            for k, v in sent.items()} == {k: (v["class_type"], v["inputs"]) for k, v in expected.items()}
 
     # queue it from the UI and wait until the server has run it
     before = set(comfy_server.get("/history"))
@@ -167,6 +187,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     glb = entry["outputs"][export_id]["3d"][0]
     assert (comfy_server.workdir / "output" / glb["subfolder"] / glb["filename"]).is_file()
     time.sleep(1.5)
+    _close_dialogs(page)
     page.execute_script(_FIT)
     time.sleep(0.5)
     page.save_screenshot(str(artifacts_dir() / f"{name}_finished.png"))
@@ -180,7 +201,8 @@ def test_node_search_finds_genesistex_nodes(page):
                                                                       "groups: [], version: 0.4, extra: {}, "
                                                                       "config: {}, last_node_id: 0, "
                                                                       "last_link_id: 0})"), {"nodes": []})
-    canvas = page.find_element("css selector", "canvas")
+    _close_dialogs(page)
+    canvas = page.find_element("css selector", "#graph-canvas")  # not the minimap's canvas (newer frontends)
     ActionChains(page).move_to_element_with_offset(canvas, 0, 0).double_click().perform()
     time.sleep(1.0)
     box = page.switch_to.active_element

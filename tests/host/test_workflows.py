@@ -13,6 +13,9 @@ from comfyui_genesistex.headless import shipped_workflows, workflow
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
+#: Runs whose full-size graphs take minutes on a CPU even with tiny models (SDXL: 1024² views, 13 + 8 refinement
+#: views): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
+RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
 
 
 def _load(name, api=False):
@@ -121,7 +124,7 @@ def test_checker_catches_broken_workflows(specs, allowed_types):
     assert any("is not one of" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", RUNS)
 def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     """The API twin, with only the model loaders swapped, runs to completion; the texture has the workflow's size,
     the GLB is written and reloads with the texture, Preview3D gets its path."""
