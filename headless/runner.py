@@ -435,5 +435,5 @@ def run_demo(comfy_path: Path, output_dir: Path, workflow_name: str = "genesiste
     files = written_files(host, result)
     glb = next(f for f in files if f.endswith(".glb"))
     texture = next((f for f in files if f.endswith(".png")), "")
-    strip = turntable(Path(glb), Path(glb).with_name(Path(glb).stem + "_turntable.png"))
+    strip = turntable(Path(glb), Path(glb).with_name(Path(glb).stem.rstrip("_") + "_turntable.png"))
     return {"glb": glb, "turntable": str(strip), "texture": texture, "result": result}
