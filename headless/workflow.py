@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -370,7 +370,6 @@ class Overrides:
     checkpoint: str | None = None
     controlnet: str | None = None
     filename_prefix: str | None = None  # GTexExportGLB / SaveImage
-    changed: list = field(default_factory=list)
 
 
 def _nodes_of(prompt: dict, class_type: str) -> list[tuple[str, dict]]:
@@ -404,7 +403,6 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     """A copy of ``prompt`` with the overrides applied. Raises WorkflowError when the workflow has nowhere to
     put one (e.g. --prompt on a workflow without a CLIPTextEncode feeding 'positive')."""
     out = copy.deepcopy(prompt)
-    changed = []
 
     def need(nodes, what, flag):
         if not nodes:
@@ -414,14 +412,12 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     if ov.mesh is not None:
         for nid, n in need(_nodes_of(out, "GTexLoadMesh"), "GTexLoadMesh node", "--mesh"):
             n["inputs"]["mesh_file"] = ov.mesh
-            changed.append(f"{nid}.mesh_file")
     for text, name, flag in ((ov.prompt, "positive", "--prompt"), (ov.negative, "negative", "--negative")):
         if text is None:
             continue
         ids = need(_text_encoders_feeding(out, name), f"CLIPTextEncode feeding a '{name}' input", flag)
         for nid in ids:
             out[nid]["inputs"]["text"] = text
-            changed.append(f"{nid}.text")
     if ov.seed is not None:
         hits = [(k, n) for k, n in out.items() for s in SEED_NAMES if s in n["inputs"]
                 and not isinstance(n["inputs"][s], list) and not n["class_type"].startswith("GTexTest")]
@@ -429,22 +425,18 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
             for s in SEED_NAMES:
                 if s in n["inputs"]:
                     n["inputs"][s] = int(ov.seed)
-            changed.append(f"{nid}.seed")
     for value, ctype, key, flag in ((ov.checkpoint, "CheckpointLoaderSimple", "ckpt_name", "--checkpoint"),
                                     (ov.controlnet, "ControlNetLoader", "control_net_name", "--controlnet")):
         if value is None:
             continue
         for nid, n in need(_nodes_of(out, ctype), f"{ctype} node", flag):
             n["inputs"][key] = value
-            changed.append(f"{nid}.{key}")
     if ov.filename_prefix is not None:
         for ctype in ("GTexExportGLB", "SaveImage"):
             for nid, n in _nodes_of(out, ctype):
                 old = n["inputs"].get("filename_prefix", "")
                 tail = old.rsplit("/", 1)[-1] if old else ctype
                 n["inputs"]["filename_prefix"] = f"{ov.filename_prefix}/{tail}"
-                changed.append(f"{nid}.filename_prefix")
-    ov.changed = changed
     return out
 
 
