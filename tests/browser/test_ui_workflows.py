@@ -180,7 +180,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     queued = page.execute_async_script(_QUEUE)
     assert "error" not in queued, queued
     assert not queued["nodeErrors"], queued["nodeErrors"]
-    prompt_id, entry = _wait_for_history(comfy_server, before, timeout=1500)
+    prompt_id, entry = _wait_for_history(comfy_server, before, timeout=3600)  # SDXL at 1024² on a CPU
     status = entry.get("status") or {}
     assert status.get("status_str", "success") == "success", json.dumps(status)[:3000]
     export_id = next(k for k, v in expected.items() if v["class_type"] == "GTexExportGLB")
