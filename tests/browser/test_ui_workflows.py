@@ -156,7 +156,9 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
                 assert node["inputs"][i]["link"] == inp["link"], (saved["type"], inp["name"])
     assert sorted(map(tuple, state["links"])) == sorted(map(tuple, ui["links"]))
     _close_dialogs(page)
-    page.execute_script("window.__gtexApp.canvas.draw(true, true);")
+    # 100 % zoom at the graph's origin (the old frontend keeps the previous graph's zoom across loads)
+    page.execute_script("const c = window.__gtexApp.canvas; c.ds.scale = 1; c.ds.offset = [40, 110];"
+                        "c.setDirty(true, true); c.draw(true, true);")
     time.sleep(0.5)
     shot = artifacts_dir() / f"{name}_loaded.png"
     page.save_screenshot(str(shot))
