@@ -8,6 +8,7 @@ folder; exports never overwrite; input meshes are copied, never moved or changed
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 import re
@@ -215,10 +216,7 @@ def prepare(host, workflow_name: str, overrides: workflow.Overrides, mesh: str |
     """The API prompt to run: loaded, overridden, loaders swapped (tiny models), model files checked, validated
     by the host's own validator. Raises RunError before any work."""
     prompt = load_prompt(workflow_name, host)
-    ov = workflow.Overrides(**{k: getattr(overrides, k) for k in ("prompt", "negative", "seed", "checkpoint",
-                                                                 "controlnet", "filename_prefix")})
-    if mesh is not None:
-        ov.mesh = stage_mesh(host, mesh)
+    ov = dataclasses.replace(overrides, mesh=stage_mesh(host, mesh)) if mesh is not None else overrides
     try:
         prompt = workflow.apply_overrides(prompt, ov)
     except workflow.WorkflowError as exc:
