@@ -173,6 +173,31 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
     return geo
 
 
+def visible_points(points: torch.Tensor, normals: torch.Tensor, view: ViewGeometry, depth_tolerance: float = 0.02,
+                   erode: int = 1, min_similarity: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Which surface points (K, 3) with unit normals (K, 3) ``view`` sees (the test of :func:`texel_view`).
+
+    Returns ``visible`` (K,) bool, ``xy`` (K, 2) pixel coordinates in the view and ``similarity`` (K,) cosine to
+    the camera. Used for texels (R^-1) and for another view's pixels (reprojection between views).
+    """
+    cam = view.camera
+    h, w = view.frags.face_id.shape
+    xy, z = cam.project(points, w, h)
+    sim = (normals * cam.direction_to_camera(points)).sum(-1)
+    depth = view.frags.depth
+    k = 2 * erode + 1
+    # min-pool of depth = nearest surface in the window (background is +inf and never wins)...
+    near = -F.max_pool2d(-depth[None, None].nan_to_num(posinf=1e9), k, stride=1, padding=erode)[0, 0]
+    # ...and the eroded mask: every pixel of the window must be foreground.
+    fg = -F.max_pool2d(-view.mask[None, None].float(), k, stride=1, padding=erode)[0, 0] > 0.5
+    px = xy[:, 0].floor().long()
+    py = xy[:, 1].floor().long()
+    inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+    flat = (py.clamp(0, h - 1) * w + px.clamp(0, w - 1))
+    ok = inside & fg.reshape(-1)[flat] & (z <= near.reshape(-1)[flat] + depth_tolerance) & (sim > min_similarity)
+    return ok, xy, sim
+
+
 @dataclass
 class TexelView:
     """What one view sees in texel space.
@@ -209,23 +234,11 @@ def texel_view(
     than ``depth_tolerance`` (in units of the mesh radius): bilinear sampling then never mixes in the background
     or an occluder.
     """
-    cam = view.camera
-    h, w = view.frags.face_id.shape
     idx = texels.index
     pos = texels.position.reshape(-1, 3).index_select(0, idx)
-    xy, z = cam.project(pos, w, h)
-    sim = (texels.normal.reshape(-1, 3).index_select(0, idx) * cam.direction_to_camera(pos)).sum(-1)
-    depth = view.frags.depth
-    k = 2 * erode + 1
-    # min-pool of depth = nearest surface in the window (background is +inf and never wins)...
-    near = -F.max_pool2d(-depth[None, None].nan_to_num(posinf=1e9), k, stride=1, padding=erode)[0, 0]
-    # ...and the eroded mask: every pixel of the window must be foreground.
-    fg = -F.max_pool2d(-view.mask[None, None].float(), k, stride=1, padding=erode)[0, 0] > 0.5
-    px = xy[:, 0].floor().long()
-    py = xy[:, 1].floor().long()
-    inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
-    flat = (py.clamp(0, h - 1) * w + px.clamp(0, w - 1))
-    ok = inside & fg.reshape(-1)[flat] & (z <= near.reshape(-1)[flat] + depth_tolerance) & (sim > min_similarity)
+    nrm = texels.normal.reshape(-1, 3).index_select(0, idx)
+    ok, xy, sim = visible_points(pos, nrm, view, depth_tolerance, erode, min_similarity)
+    h, w = view.frags.face_id.shape
     size = texels.size
     visible = torch.zeros(size * size, dtype=torch.bool, device=idx.device)
     visible[idx] = ok

@@ -1,0 +1,385 @@
+"""The whole GenesisTex pipeline on analytic "oracle" models, and the paper's ablations with weight-free measures.
+
+The oracle models know the ground-truth texture (a textured mesh's own texture, or a smooth colour field for
+meshes without one) and reproduce the failure modes the method exists to fix, so the measures show what each part
+buys without any network weights:
+
+* Sampling (Algorithm 1): an "identity VAE" (latents are RGB at 1/8 of the view) and a denoiser whose x0 is the
+  view's ground-truth rendering passed through a style layer (:func:`style_layer`: group norm, a per-view style
+  drift, self-attention), under a Gaussian prior of width tau (the posterior mean, so x0 depends on the noisy
+  input as a network's does). With style consistency the layer's group-norm statistics and attention keys span
+  all views (the same :mod:`gtex_core.consistency` math the patched UNet uses); without, each view's own.
+* Reference-based inpainting: returns the ground-truth rendering of the view under the blank mask.
+* Img2img: moves the rendering ``strength`` of the way to the ground truth, with a colour drift (the VAE's) that
+  histogram matching removes.
+
+Everything is deterministic per seed; see :func:`run_ablation` for the table.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import torch
+import torch.nn.functional as F
+
+from . import align as galign
+from . import cameras as gcam
+from . import consistency as gcons
+from . import quality as gq
+from . import refine as grefine
+from . import render as grender
+from . import sampling as gs
+from . import uv as guv
+from .mesh import GTexMesh
+
+# The paper's protocol renders front, back, top and both sides (Sec. 4.3); (elevation, azimuth).
+CANONICAL_VIEWS = ((0, 0), (0, 180), (90, 0), (0, 90), (0, 270))
+CANONICAL_NAMES = ("front", "back", "top", "right", "left")
+# The paper's consistency ablation views (Sec. 4.4): close azimuths, so the views share content.
+CONSISTENCY_VIEWS = ((0, 0), (0, 15), (0, 35), (0, 45))
+
+
+class EvaluationError(ValueError):
+    """Invalid evaluation settings; the message names the setting."""
+
+
+def sd15_sigma(t):
+    """Stable Diffusion 1.x's scaled-linear schedule, sigma(t) log-interpolated in t (ModelSamplingDiscrete)."""
+    betas = torch.linspace(0.00085 ** 0.5, 0.012 ** 0.5, 1000, dtype=torch.float64) ** 2
+    ac = torch.cumprod(1 - betas, 0)
+    sig = ((1 - ac) / ac).sqrt()
+    t = torch.as_tensor(t, dtype=torch.float64)
+    lo = t.floor().long().clamp(0, 999)
+    hi = (lo + 1).clamp(max=999)
+    w = t - lo
+    return (sig[lo].log() * (1 - w) + sig[hi].log() * w).exp()
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """One pipeline variant. Defaults follow the paper's settings at reduced resolution (CPU-sized)."""
+
+    style_consistency: bool = True
+    dynamic_alignment: bool = True
+    inpainting: bool = True
+    img2img: bool = True
+    view_size: int = 512
+    texture_size: int = 512
+    steps: int = 20
+    seed: int = 0
+    sampling_views: tuple = gcam.PAPER_SAMPLING
+    # oracle behaviour
+    view_drift: float = 0.15  # per-view colour offset amplitude (style drift)
+    attention_mix: float = 0.5  # share of the style layer's attention output
+    attention_temperature: float = 0.05
+    prior_tau: float = 0.2
+    img2img_strength: float = 0.5
+    img2img_drift: tuple[float, float] = (0.9, 0.05)  # gain, offset of the VAE colour drift
+    merge_temperature: float = 1.0
+
+    def validate(self) -> None:
+        for name in ("view_size", "texture_size"):
+            v = getattr(self, name)
+            if v <= 0 or v % 8:
+                raise EvaluationError(f"{name} must be a positive multiple of 8, got {v}")
+        if self.steps < 1:
+            raise EvaluationError(f"steps must be >= 1, got {self.steps}")
+
+
+@dataclass
+class StageRecord:
+    name: str
+    texture: torch.Tensor  # (T, T, 3)
+    coverage: torch.Tensor  # (T, T) bool
+    seconds: float
+
+
+@dataclass
+class PipelineResult:
+    config: PipelineConfig
+    stages: list[StageRecord]
+    sampled_views: torch.Tensor  # (N, H, W, 3) decoded sampling views before the merge
+    sampling_cameras: gcam.CameraSet
+    ground_truth_views: torch.Tensor  # (N, H, W, 3) the ground truth rendered from the sampling cameras
+
+    @property
+    def texture(self) -> torch.Tensor:
+        return self.stages[-1].texture
+
+    @property
+    def coverage(self) -> torch.Tensor:
+        return self.stages[-1].coverage
+
+
+def ground_truth_texture(mesh: GTexMesh, size: int) -> torch.Tensor:
+    """(T, T, 3) ground truth for the oracles: the mesh's own texture resampled to T, else a smooth colour field
+    of the surface position (gutters filled), so untextured meshes can be evaluated too."""
+    if mesh.uvs is None:
+        raise EvaluationError(f"{mesh.source} has no UVs; unwrap it (uv.ensure_uvs) before evaluating")
+    if mesh.texture is not None:
+        tex = mesh.texture.float()
+        if tex.shape[0] != size or tex.shape[1] != size:
+            tex = F.interpolate(tex.permute(2, 0, 1)[None], size=(size, size), mode="area")[0].permute(1, 2, 0)
+        return tex.clamp(0, 1)
+    tg = grender.texel_geometry(mesh, size)
+    p = tg.position.float()
+    field_ = torch.stack([0.5 + 0.4 * torch.sin(2.5 * p[..., 0] + 1.0),
+                          0.5 + 0.4 * torch.sin(2.0 * p[..., 1] + 2.0 * p[..., 2]),
+                          0.5 + 0.4 * torch.cos(3.0 * p[..., 2] - p[..., 0])], dim=-1)
+    return guv.fill_gutters(field_, tg.mask)
+
+
+def _view_drifts(n: int, amplitude: float, seed: int) -> torch.Tensor:
+    """(N, 3, 1, 1) per-view colour offsets in [-amplitude, amplitude]; view 0 has none."""
+    gen = torch.Generator().manual_seed(1000 + seed)
+    d = amplitude * (torch.rand((n, 3), generator=gen) * 2 - 1)
+    d[0] = 0.0
+    return d[:, :, None, None]
+
+
+def style_layer(h: torch.Tensor, num_views: int, joint: bool, drift: torch.Tensor, attention_mix: float,
+                temperature: float, gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """The oracle denoiser's style layer on (N, 3, h, w) maps, in the order a UNet block applies them:
+
+    1. group norm (one group per channel) with the fixed affine ``gamma``, ``beta`` (3,); statistics over all
+       views when ``joint`` (they then equal the affine, so colours pass unchanged), else over each view alone
+       (each view is re-normalised by its own content: the same surface point gets another colour per view);
+    2. the view's own style drift ``drift`` (N, 3, 1, 1), added;
+    3. self-attention over colour tokens, keys from all views when ``joint`` (the drifts are averaged towards
+       the views' mean), else from the view itself; ``attention_mix`` of its output is mixed in.
+    """
+    n, c, hh, ww = h.shape
+    if joint:
+        x = gcons.cross_view_group_norm(h, num_views, c, gamma, beta)
+    else:
+        x = F.group_norm(h, c, gamma, beta)
+    x = x + drift
+    tokens = x.flatten(2).transpose(1, 2)  # (N, L, C)
+    keys = gcons.gather_views(tokens, num_views, gcons.scope_indices(num_views, "all")) if joint else tokens
+    attn = F.scaled_dot_product_attention(tokens[:, None], keys[:, None], keys[:, None],
+                                          scale=1.0 / temperature)[:, 0]
+    mixed = (1 - attention_mix) * tokens + attention_mix * attn
+    return mixed.transpose(1, 2).reshape(n, c, hh, ww)
+
+
+def _upsample(latents: torch.Tensor, size: int) -> torch.Tensor:
+    """Identity-VAE decode: (N, 3, h, w) -> (N, H, W, 3)."""
+    return F.interpolate(latents, size=(size, size), mode="bilinear", align_corners=False).permute(0, 2, 3, 1)
+
+
+def _identify(hint: torch.Tensor, hints: torch.Tensor) -> int:
+    d = (hints - hint[None]).abs().flatten(1).mean(1)
+    return int(d.argmin())
+
+
+def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_texture: torch.Tensor | None = None,
+                 on_stage=None) -> PipelineResult:
+    """Sampling -> inpainting -> img2img + histogram matching with oracle models (the switches in ``config``).
+
+    ``on_stage(name)`` is called as each stage starts (progress)."""
+    config.validate()
+    size = config.view_size
+    gt = gt_texture if gt_texture is not None else ground_truth_texture(mesh, config.texture_size)
+    stages: list[StageRecord] = []
+
+    # --- texture-space sampling (Algorithm 1) ------------------------------------------------------------------
+    if on_stage:
+        on_stage("sampling")
+    t0 = time.perf_counter()
+    cams = gcam.make_camera_set(config.sampling_views, size, size, name="sampling")
+    full_views = grender.render_geometry(mesh, cams)
+    gt_views = torch.stack([grender.render_texture(v, gt, 0.5) for v in full_views])
+    gt_lat = F.avg_pool2d(gt_views.permute(0, 3, 1, 2), 8)
+    n = len(cams)
+    # The style layer's affine parameters are the joint statistics of the ground truth: with joint statistics
+    # the group norm returns its input's colours, with per-view statistics each view is re-normalised.
+    flat = gt_lat.transpose(0, 1).reshape(3, -1)
+    gamma, beta = flat.std(1), flat.mean(1)
+    styled = style_layer(gt_lat, n, config.style_consistency, _view_drifts(n, config.view_drift, config.seed),
+                         config.attention_mix, config.attention_temperature, gamma, beta).clamp(0, 1)
+    views = gs.build_latent_views(mesh, cams, 4 * (size // 8), config.merge_temperature, full_views=full_views)
+    sigmas = gs.linear_time_sigmas(sd15_sigma, config.steps)
+    noise = gs.SamplerNoise.generate(tuple(gt_lat.shape), config.steps, config.seed)
+    schedule = galign.AlignSchedule() if config.dynamic_alignment else galign.AlignSchedule("constant", high=0.0)
+    tau2 = config.prior_tau ** 2
+
+    def denoiser(x, sigma):
+        return styled + tau2 / (tau2 + sigma ** 2) * (x - styled)
+
+    x0 = gs.texture_space_sampling(denoiser, sigmas, views, noise, schedule.weights(config.steps))
+    decoded = _upsample(x0, size).clamp(0, 1)
+    texture, coverage = grender.bake_views(mesh, cams, decoded, config.texture_size, config.merge_temperature,
+                                           views=full_views)
+    stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0))
+
+    # --- reference-based inpainting -------------------------------------------------------------------------
+    if config.inpainting:
+        if on_stage:
+            on_stage("inpainting")
+        t0 = time.perf_counter()
+        icams = gcam.make_camera_set(gcam.PAPER_INPAINTING, size, size, name="inpainting")
+        ivs = grender.render_geometry(mesh, icams)
+        ihints = torch.stack([grender.depth_hint(v) for v in ivs])
+        igt = torch.stack([grender.render_texture(v, gt, 1.0) for v in ivs])
+
+        def inpaint(image, mask, hint):
+            k = _identify(hint[:, size:], ihints)
+            out = image.clone()
+            m = mask[:, size:, None]
+            out[:, size:] = image[:, size:] * (1 - m) + igt[k] * m
+            return out
+
+        texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint)
+        stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))
+
+    # --- img2img + histogram matching -----------------------------------------------------------------------
+    if config.img2img:
+        if on_stage:
+            on_stage("img2img")
+        t0 = time.perf_counter()
+        rcams = gcam.make_camera_set(gcam.PAPER_IMG2IMG, size, size, name="img2img")
+        rvs = grender.render_geometry(mesh, rcams)
+        rhints = torch.stack([grender.depth_hint(v) for v in rvs])
+        rgt = torch.stack([grender.render_texture(v, gt, 1.0) for v in rvs])
+        gain, offset = config.img2img_drift
+        s = config.img2img_strength
+
+        def img2img(image, hint, mask):
+            k = _identify(hint, rhints)
+            out = (1 - s) * image + s * rgt[k]
+            return torch.where(mask[..., None], (out * gain + offset).clamp(0, 1), image)
+
+        texture, _ = grefine.img2img_epoch(mesh, rcams, texture, img2img)
+        stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))
+    return PipelineResult(config, stages, decoded, cams, gt_views)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Measures of a result
+
+
+@dataclass
+class Measures:
+    """Weight-free measures of one textured result against the ground truth.
+
+    Attributes:
+        coverage: painted share of the surface (area-weighted).
+        view_disagreement: mean |colour difference| of the sampled views reprojected into each other (decoded
+            views, before the merge).
+        views_psnr: the sampled views vs the ground truth rendered from the same cameras (foreground).
+        render_psnr, render_ssim: the textured mesh from the five canonical views vs the ground truth's renders
+            (white background, foreground pixels).
+        texture_psnr: texture vs ground truth on all chart texels (unpainted texels count).
+        painted_psnr: the same on painted texels only.
+        seam_ratio: :func:`quality.seam_report`.
+    """
+
+    coverage: float
+    view_disagreement: float
+    views_psnr: float
+    render_psnr: float
+    render_ssim: float
+    texture_psnr: float
+    painted_psnr: float
+    seam_ratio: float
+    unseen: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def canonical_cameras(size: int) -> gcam.CameraSet:
+    return gcam.make_camera_set(CANONICAL_VIEWS, size, size, name="canonical")
+
+
+def measure(mesh: GTexMesh, result: PipelineResult, gt_texture: torch.Tensor, render_size: int = 256) -> Measures:
+    tex = result.texture.clamp(0, 1)
+    cov = gq.coverage_report(mesh, result.coverage)
+    cons = gq.reprojection_consistency(mesh, result.sampling_cameras, result.sampled_views)
+    ccams = canonical_cameras(render_size)
+    ours = grender.render_view_maps(mesh, ccams, tex, background=1.0)
+    ref = grender.render_view_maps(mesh, ccams, gt_texture, background=1.0)
+    fg = ours.mask.bool()
+    chart = gq.texel_face_ids(mesh, tex.shape[0]) >= 0
+    vfg = torch.stack([v.mask for v in grender.render_geometry(mesh, result.sampling_cameras)])
+    return Measures(
+        coverage=cov.area_fraction,
+        view_disagreement=cons.mean_abs,
+        views_psnr=gq.psnr(result.sampled_views, result.ground_truth_views, vfg),
+        render_psnr=gq.psnr(ours.color, ref.color, fg),
+        render_ssim=gq.ssim(ours.color, ref.color, fg),
+        texture_psnr=gq.psnr(tex, gt_texture, chart),
+        painted_psnr=gq.psnr(tex, gt_texture, chart & result.coverage.bool()),
+        seam_ratio=gq.seam_report(mesh, tex).ratio,
+        unseen=cov.unseen,
+        seconds=sum(s.seconds for s in result.stages),
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Ablations (paper Sec. 4.4: consistency in texture-space sampling; texture refinement, Tab. 3)
+
+CONSISTENCY_ABLATIONS: tuple[tuple[str, dict], ...] = tuple(
+    (label, {"style_consistency": sc, "dynamic_alignment": da, "inpainting": False, "img2img": False,
+             "sampling_views": CONSISTENCY_VIEWS})
+    for label, sc, da in (("no consistency", False, False), ("style consistency", True, False),
+                          ("dynamic alignment", False, True), ("style consistency + dynamic alignment", True, True)))
+REFINEMENT_ABLATIONS: tuple[tuple[str, dict], ...] = tuple(
+    (label, {"inpainting": ip, "img2img": i2i})
+    for label, ip, i2i in (("sampling only", False, False), ("+ img2img", False, True),
+                           ("+ inpainting", True, False), ("+ inpainting + img2img (full)", True, True)))
+
+
+@dataclass
+class AblationRow:
+    mesh: str
+    study: str  # "consistency" or "refinement"
+    variant: str
+    measures: Measures
+
+
+def run_ablation(meshes: list[tuple[str, GTexMesh]], base: PipelineConfig = PipelineConfig(),
+                 studies=(("consistency", CONSISTENCY_ABLATIONS), ("refinement", REFINEMENT_ABLATIONS)),
+                 on_row=None) -> list[AblationRow]:
+    """The paper's two ablations on each mesh: consistency in texture-space sampling (on its 0/15/35/45° views,
+    sampling only) and texture refinement (the paper's sampling views, Tab. 3)."""
+    rows = []
+    for name, mesh in meshes:
+        gt = ground_truth_texture(mesh, base.texture_size)
+        for study, variants in studies:
+            for label, changes in variants:
+                result = run_pipeline(mesh, replace(base, **changes), gt)
+                row = AblationRow(name, study, label, measure(mesh, result, gt))
+                rows.append(row)
+                if on_row is not None:
+                    on_row(row)
+    return rows
+
+
+_COLUMNS = {
+    "consistency": (("view disagreement ×100 ↓", lambda m: f"{100 * m.view_disagreement:.2f}"),
+                    ("views PSNR dB ↑", lambda m: f"{m.views_psnr:.2f}"),
+                    ("painted-texel PSNR dB ↑", lambda m: f"{m.painted_psnr:.2f}"),
+                    ("coverage %", lambda m: f"{100 * m.coverage:.1f}")),
+    "refinement": (("coverage %", lambda m: f"{100 * m.coverage:.1f}"),
+                   ("render PSNR dB ↑", lambda m: f"{m.render_psnr:.2f}"),
+                   ("render SSIM ↑", lambda m: f"{m.render_ssim:.3f}"),
+                   ("texture PSNR dB ↑", lambda m: f"{m.texture_psnr:.2f}"),
+                   ("seam ratio ↓", lambda m: f"{m.seam_ratio:.2f}")),
+}
+
+
+def ablation_table(rows: list[AblationRow]) -> str:
+    """Markdown tables (one per study) of :func:`run_ablation` rows."""
+    out = []
+    for study in dict.fromkeys(r.study for r in rows):
+        cols = _COLUMNS[study]
+        head = ["mesh", "variant"] + [c for c, _ in cols] + ["time s"]
+        lines = [f"**{study}**", "", "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+        for r in rows:
+            if r.study == study:
+                cells = [r.mesh, r.variant] + [f(r.measures) for _, f in cols] + [f"{r.measures.seconds:.1f}"]
+                lines.append("| " + " | ".join(cells) + " |")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
