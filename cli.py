@@ -17,6 +17,8 @@ import sys
 from pathlib import Path
 
 from .headless import runner
+from .gtex_core.evaluation import EvaluationError
+from .gtex_core.inception import InceptionWeightsError
 from .headless.workflow import WorkflowError
 
 ENV_COMFYUI = ("COMFYUI_PATH", "GTEX_COMFYUI_PATH")
@@ -70,6 +72,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(demo, demo=True)
 
     sub.add_parser("workflows", help="list the shipped workflows")
+
+    rep = sub.add_parser("report", help="texture (mesh, prompt) items from a CSV, measure them and write an "
+                                        "HTML/Markdown report with pictures (resumable)")
+    rep.add_argument("csv", help="CSV with a header: mesh,prompt[,negative][,seed]; mesh paths relative to it")
+    rep.add_argument("--output", required=True, metavar="DIR", help="report folder (one subfolder per item; "
+                                                                     "reruns skip finished items)")
+    rep.add_argument("--workflow", metavar="WORKFLOW", help="texture with this workflow in a ComfyUI installation "
+                     "(the paper protocol with real models); without it, the oracle models are used")
+    rep.add_argument("--comfyui", metavar="PATH", help="ComfyUI installation (with --workflow; default "
+                                                       "$COMFYUI_PATH)")
+    rep.add_argument("--inception-weights", metavar="FILE", help="FID Inception-V3 weights "
+                     "(pt_inception-2015-12-05-6726825d.pth; default $GTEX_INCEPTION_WEIGHTS) for FID/KID")
+    rep.add_argument("--view-size", type=int, default=512, help="oracle mode: view size (default 512)")
+    rep.add_argument("--texture-size", type=int, default=512, help="oracle mode: texture size (default 512)")
+    rep.add_argument("--steps", type=int, default=20, help="oracle mode: sampling steps (default 20)")
+    _add_overrides(rep)
+    rep.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    rep.add_argument("--quiet", action="store_true", help="no progress output")
+
+    abl = sub.add_parser("ablation", help="the paper's ablations (style consistency, dynamic alignment, "
+                                          "inpainting, img2img) with oracle models; prints the table")
+    abl.add_argument("meshes", nargs="*", help="textured meshes (default: Duck.glb and fuze.obj from the "
+                                                "shared meshes folder)")
+    abl.add_argument("--view-size", type=int, default=512)
+    abl.add_argument("--texture-size", type=int, default=512)
+    abl.add_argument("--steps", type=int, default=20)
+    abl.add_argument("--seed", type=int, default=0)
+    abl.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+
+    fidp = sub.add_parser("fid", help="FID and KID between two folders of images (Inception-V3, local weights)")
+    fidp.add_argument("folder_a")
+    fidp.add_argument("folder_b")
+    fidp.add_argument("--inception-weights", metavar="FILE", help="default $GTEX_INCEPTION_WEIGHTS")
+    fidp.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     return parser
 
 
@@ -111,7 +147,13 @@ def main(argv=None) -> int:
             os.environ.setdefault("GTEX_TORCH_THREADS", str(args.threads))
         elif "GTEX_TORCH_THREADS" not in os.environ:
             os.environ["GTEX_TORCH_THREADS"] = str(os.cpu_count() or 1)
+        if args.command == "ablation":
+            return _ablation(args)
+        if args.command == "fid":
+            return _fid(args)
         progress = None if args.quiet else runner.ProgressPrinter(sys.stderr)
+        if args.command == "report":
+            return _report(args, progress)
         if args.command == "demo":
             path = comfyui_path(args.comfyui, allow_test_host=True)
             out = runner.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
@@ -140,13 +182,94 @@ def main(argv=None) -> int:
                                       progress)
             print(report.table())
             return 0 if not report.failed else 1
-    except (runner.RunError, WorkflowError) as exc:
+    except (runner.RunError, WorkflowError, InceptionWeightsError, EvaluationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted: finished outputs are kept", file=sys.stderr)
         return 130
     return 2
+
+
+DEFAULT_ABLATION_MESHES = ("Duck.glb", "fuze.obj")
+
+
+def _ablation(args) -> int:
+    from .gtex_core import evaluation as gev
+    from .gtex_core import mesh as gmesh
+    from .gtex_core import uv as guv
+
+    paths = [Path(p) for p in args.meshes]
+    if not paths:
+        shared = Path(__file__).resolve().parent.parent / "shared" / "meshes"
+        paths = [shared / n for n in DEFAULT_ABLATION_MESHES]
+    meshes = []
+    for p in paths:
+        if not p.is_file():
+            raise runner.RunError(f"mesh file not found: {p}")
+        meshes.append((p.name, guv.ensure_uvs(gmesh.load_mesh(str(p)))[0]))
+    cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
+                             seed=args.seed)
+    cfg.validate()
+    rows = gev.run_ablation(meshes, cfg, on_row=lambda r: print(f"  {r.mesh}: {r.study} / {r.variant} "
+                                                                 f"({r.measures.seconds:.1f} s)", file=sys.stderr))
+    print(gev.ablation_table(rows))
+    return 0
+
+
+def _image_folder(folder: str):
+    import torch
+
+    from .headless.report import load_png
+
+    d = Path(folder).expanduser()
+    if not d.is_dir():
+        raise runner.RunError(f"{d} is not a folder of images")
+    files = sorted(p for p in d.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    if len(files) < 2:
+        raise runner.RunError(f"{d} holds {len(files)} PNG/JPEG images; FID needs at least 2")
+    images = [load_png(p) for p in files]
+    sizes = {tuple(i.shape) for i in images}
+    if len(sizes) > 1:
+        raise runner.RunError(f"{d}: the images have different sizes {sorted(sizes)[:3]}; resize them to one size")
+    return torch.stack(images)
+
+
+def _fid(args) -> int:
+    from .gtex_core import fid as gfid
+    from .gtex_core import inception as ginc
+
+    model = ginc.load_inception(args.inception_weights)  # before reading any image
+    feats = []
+    for folder in (args.folder_a, args.folder_b):
+        imgs = _image_folder(folder)
+        feats.append(ginc.extract_features(model, imgs))
+    k = gfid.kid(*feats)
+    print(f"FID {gfid.fid(*feats):.3f}\nKID {k.mean:.6f} ± {k.std:.6f} ({k.subsets} subsets of {k.subset_size})")
+    return 0
+
+
+def _report(args, progress) -> int:
+    from .gtex_core import evaluation as gev
+    from .headless import report
+
+    items = runner.batch_items(None, args.csv)
+    log = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    if args.workflow:
+        out = report.run_report(items, Path(args.output), "models", comfy_path=comfyui_path(args.comfyui),
+                                workflow_name=args.workflow, overrides=runner.overrides_from_args(args),
+                                tiny_models=args.tiny_models, inception_weights=args.inception_weights,
+                                progress=progress, log=log)
+    else:
+        cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
+                                 seed=args.seed or 0)
+        out = report.run_report(items, Path(args.output), "oracle", cfg, inception_weights=args.inception_weights,
+                                log=log)
+    print(f"report: {out['markdown']}\n        {out['html']}")
+    if out["dataset"]:
+        d = out["dataset"]
+        print(f"FID {d['fid']:.3f}  KID {d['kid']:.6f} ± {d['kid_std']:.6f} over {d['images']} views")
+    return 0
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ Everything is deterministic per seed; see :func:`run_ablation` for the table.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, replace
 

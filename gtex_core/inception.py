@@ -188,6 +188,22 @@ class FIDInceptionV3(nn.Module):
         return x.mean(dim=(2, 3))
 
 
+def random_inception(seed: int = 0) -> FIDInceptionV3:
+    """The architecture with random weights that keep activations at unit scale (He-normal convolutions,
+    identity batch norms): for tests and timing, never for reported numbers."""
+    gen = torch.Generator().manual_seed(int(seed))
+    model = FIDInceptionV3()
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, nn.Conv2d):
+                fan_in = mod.in_channels * mod.kernel_size[0] * mod.kernel_size[1]
+                mod.weight.copy_(torch.randn(mod.weight.shape, generator=gen) * (2.0 / fan_in) ** 0.5)
+            elif isinstance(mod, nn.Linear):
+                mod.weight.copy_(torch.randn(mod.weight.shape, generator=gen) / mod.in_features ** 0.5)
+                mod.bias.zero_()
+    return model.eval()
+
+
 def find_weights(path: str | None = None) -> str:
     """The weights file: ``path``, else ``$GTEX_INCEPTION_WEIGHTS``. Raises :class:`InceptionWeightsError` naming
     what is missing and where to get it."""

@@ -112,8 +112,7 @@ torchvision = pytest.importorskip("torchvision")
 
 @pytest.fixture(scope="module")
 def model():
-    torch.manual_seed(0)
-    return ginc.FIDInceptionV3().eval()
+    return ginc.random_inception(seed=0)
 
 
 class TestInception:
@@ -148,6 +147,15 @@ class TestInception:
         single = ginc.extract_features(model, imgs[1:2])
         assert torch.allclose(single, f[1:2], atol=1e-4)  # batching does not change a feature
         assert ginc.preprocess(imgs).shape == (3, 3, 299, 299)
+
+    def test_random_network_fid_separates_image_sets(self, model):
+        gen = torch.Generator().manual_seed(1)
+        a, b = torch.rand(8, 48, 48, 3, generator=gen), torch.rand(8, 48, 48, 3, generator=gen)
+        dark = b * 0.4
+        fa, fb, fd = (ginc.extract_features(model, x) for x in (a, b, dark))
+        assert float(fa.std(0).mean()) > 1e-3  # activations neither vanish nor explode
+        assert gfid.fid(fa, fd) > 10 * gfid.fid(fa, fb)
+        assert gfid.kid(fa, fd, subsets=10).mean > gfid.kid(fa, fb, subsets=10).mean
 
     def test_tf1_resize_golden_values(self):
         x = torch.arange(4, dtype=torch.float32).reshape(1, 1, 1, 4).expand(1, 1, 2, 4)

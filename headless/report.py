@@ -1,0 +1,391 @@
+"""Quality reports: run the pipeline over (mesh, prompt) items, measure, and write pictures and a metric table.
+
+    oracle:  every item textured by :mod:`gtex_core.evaluation`'s oracle pipeline (no ComfyUI, no weights)
+    models:  every item textured by a workflow in a ComfyUI installation (the user's checkpoint and depth
+             ControlNet, or the tiny random-weight models), plus the paper's reference images (Sec. 4.3) from the
+             same checkpoint + ControlNet, depth maps and prompt, background white
+
+Per item, ``<output>/<item key>/`` receives: ``turntable.png`` (8 views), ``views.png`` (the five canonical views
+on white), ``reference.png`` (the reference images of the same views), ``texture.png``, ``coverage.png``,
+``seams.png`` and ``metrics.json``, written last: an item with it is finished and skipped on a rerun. The report
+(``report.md``, ``report.html``; a new numbered name when one exists) covers every finished item; with Inception
+weights it adds FID and KID between the canonical views and the references over the whole set.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from ..gtex_core import cameras as gcam
+from ..gtex_core import evaluation as gev
+from ..gtex_core import fid as gfid
+from ..gtex_core import inception as ginc
+from ..gtex_core import mesh as gmesh
+from ..gtex_core import quality as gq
+from ..gtex_core import render as grender
+from ..gtex_core import uv as guv
+from . import runner
+from . import workflow
+
+METRICS_FILE = "metrics.json"
+EVAL_SIZE = 512
+
+
+class ReportError(runner.RunError):
+    """A report cannot start or an item cannot be measured; the message says what to fix."""
+
+
+# ---------------------------------------------------------------------------- pictures
+
+
+def save_png(image: torch.Tensor, path: Path) -> Path:
+    """(H, W, 3) in [0, 1] -> PNG at ``path``, written atomically (a temporary name, then renamed)."""
+    from PIL import Image
+
+    arr = (image.detach().float().clamp(0, 1).cpu().numpy() * 255 + 0.5).astype("uint8")
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        Image.fromarray(arr).save(fh, format="PNG")
+    tmp.replace(path)
+    return path
+
+
+def load_png(path: Path) -> torch.Tensor:
+    import numpy as np
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return torch.from_numpy(np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0)
+
+
+def strip(images: torch.Tensor) -> torch.Tensor:
+    """(N, H, W, 3) -> (H, N * W, 3)."""
+    return torch.cat(list(images), dim=1)
+
+
+def turntable_views(mesh: gmesh.GTexMesh, texture: torch.Tensor, size: int = 256, views: int = 8) -> torch.Tensor:
+    cams = gcam.make_camera_set([(15.0, i * 360.0 / views) for i in range(views)], size, size, name="turntable")
+    return grender.render_view_maps(mesh, cams, texture, 1.0).color
+
+
+def canonical_views(mesh: gmesh.GTexMesh, texture: torch.Tensor | None, size: int = EVAL_SIZE) -> grender.ViewMaps:
+    """The paper's five evaluation views (front, back, top, both sides) on a white background."""
+    return grender.render_view_maps(mesh, gev.canonical_cameras(size), texture, 1.0)
+
+
+# ---------------------------------------------------------------------------- items
+
+
+@dataclasses.dataclass
+class ItemResult:
+    key: str
+    mesh: str
+    prompt: str
+    mode: str
+    metrics: dict
+    unseen: list
+    files: dict
+    seconds: float
+
+    @staticmethod
+    def load(path: Path) -> "ItemResult":
+        return ItemResult(**json.loads(path.read_text()))
+
+
+def _finish_item(item_dir: Path, result: ItemResult) -> ItemResult:
+    tmp = item_dir / (METRICS_FILE + ".tmp")
+    tmp.write_text(json.dumps(dataclasses.asdict(result), indent=2))
+    tmp.replace(item_dir / METRICS_FILE)  # the marker appears only complete
+    return result
+
+
+def _texture_measures(mesh, texture, coverage, item_dir: Path) -> tuple[dict, list, dict]:
+    """Coverage, seams and their pictures, turntable and canonical views of one textured mesh."""
+    files = {}
+    cov = gq.coverage_report(mesh, coverage)
+    seams = gq.seam_report(mesh, texture)
+    files["texture"] = save_png(texture, item_dir / "texture.png").name
+    files["coverage"] = save_png(gq.coverage_map(mesh, coverage, texture), item_dir / "coverage.png").name
+    files["seams"] = save_png(gq.seam_map(texture, seams), item_dir / "seams.png").name
+    files["turntable"] = save_png(strip(turntable_views(mesh, texture)), item_dir / "turntable.png").name
+    views = canonical_views(mesh, texture)
+    files["views"] = save_png(strip(views.color), item_dir / "views.png").name
+    metrics = {"coverage": cov.area_fraction, "coverage_texels": cov.texel_fraction, "seam_mean": seams.seam_mean,
+               "seam_ratio": seams.ratio, "seam_edges": seams.seam_edges}
+    unseen = [u.describe() for u in cov.unseen[:8]]
+    return metrics, unseen, files
+
+
+def oracle_item(item: runner.BatchItem, item_dir: Path, config: gev.PipelineConfig, on_stage=None) -> ItemResult:
+    """Texture one item with the oracle pipeline and measure it (see the module docstring for the files)."""
+    t0 = time.perf_counter()
+    mesh = gmesh.load_mesh(str(item.mesh))
+    mesh, _ = guv.ensure_uvs(mesh)
+    if item.seed is not None:
+        config = dataclasses.replace(config, seed=item.seed)
+    gt = gev.ground_truth_texture(mesh, config.texture_size)
+    result = gev.run_pipeline(mesh, config, gt, on_stage=on_stage)
+    if on_stage:
+        on_stage("measuring")
+    m = gev.measure(mesh, result, gt, render_size=EVAL_SIZE)
+    item_dir.mkdir(parents=True, exist_ok=True)
+    metrics, unseen, files = _texture_measures(mesh, result.texture, result.coverage, item_dir)
+    metrics.update(view_disagreement=m.view_disagreement, views_psnr=m.views_psnr, render_psnr=m.render_psnr,
+                   render_ssim=m.render_ssim, texture_psnr=m.texture_psnr)
+    files["reference"] = save_png(strip(canonical_views(mesh, gt).color), item_dir / "reference.png").name
+    return _finish_item(item_dir, ItemResult(item.key, str(item.mesh), item.prompt or "", "oracle", metrics, unseen,
+                                             files, time.perf_counter() - t0))
+
+
+# ---------------------------------------------------------------------------- real models
+
+
+def reference_prompt(texture_prompt: dict, mesh_file: str, text: str, negative: str, seed: int,
+                     prefix: str, size: int = EVAL_SIZE, steps: int = 20, cfg: float = 7.5) -> dict:
+    """The paper's reference images as an API prompt: the texture workflow's own checkpoint and ControlNet
+    loaders, depth maps of the five canonical views, the prompt, the foreground composited on white."""
+    loaders = {}
+    for node in texture_prompt.values():
+        ct = node.get("class_type")
+        if ct in ("CheckpointLoaderSimple", "GTexTestTinyCheckpoint"):
+            loaders["ckpt"] = {"class_type": ct, "inputs": dict(node["inputs"])}
+        elif ct in ("ControlNetLoader", "GTexTestTinyControlNet"):
+            loaders["cn"] = {"class_type": ct, "inputs": dict(node["inputs"])}
+    if len(loaders) != 2:
+        raise ReportError("the reference images need the workflow's checkpoint and ControlNet loaders "
+                          "(CheckpointLoaderSimple and ControlNetLoader); the workflow has "
+                          f"{sorted(loaders) or 'neither'}")
+    elev = ", ".join(str(e) for e, _ in gev.CANONICAL_VIEWS)
+    azim = ", ".join(str(a) for _, a in gev.CANONICAL_VIEWS)
+    return {
+        "1": loaders["ckpt"],
+        "2": loaders["cn"],
+        "3": {"class_type": "CLIPTextEncode", "inputs": {"text": text, "clip": ["1", 1]}},
+        "4": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["1", 1]}},
+        "5": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
+        "6": {"class_type": "GTexCameraSet", "inputs": {
+            "preset": "custom (lists below)", "elevations": elev, "azimuths": azim, "projection": "perspective",
+            "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": size, "height": size}},
+        "7": {"class_type": "GTexRenderViews", "inputs": {"mesh": ["5", 0], "cameras": ["6", 0], "background": 1.0}},
+        "8": {"class_type": "ControlNetApply", "inputs": {"conditioning": ["3", 0], "control_net": ["2", 0],
+                                                         "image": ["7", 0], "strength": 1.0}},
+        "9": {"class_type": "EmptyLatentImage", "inputs": {"width": size, "height": size,
+                                                          "batch_size": len(gev.CANONICAL_VIEWS)}},
+        "10": {"class_type": "KSampler", "inputs": {
+            "model": ["1", 0], "seed": seed, "steps": steps, "cfg": cfg, "sampler_name": "ddim",
+            "scheduler": "ddim_uniform", "positive": ["8", 0], "negative": ["4", 0], "latent_image": ["9", 0],
+            "denoise": 1.0}},
+        "11": {"class_type": "VAEDecode", "inputs": {"samples": ["10", 0], "vae": ["1", 2]}},
+        "12": {"class_type": "EmptyImage", "inputs": {"width": size, "height": size,
+                                                     "batch_size": len(gev.CANONICAL_VIEWS), "color": 0xFFFFFF}},
+        "13": {"class_type": "ImageCompositeMasked", "inputs": {
+            "destination": ["12", 0], "source": ["11", 0], "x": 0, "y": 0, "resize_source": False,
+            "mask": ["7", 2]}},
+        "14": {"class_type": "SaveImage", "inputs": {"images": ["13", 0], "filename_prefix": prefix}},
+    }
+
+
+def _node_input(prompt: dict, class_type: str, name: str, default=None):
+    for node in prompt.values():
+        if node.get("class_type") == class_type and name in node["inputs"]:
+            return node["inputs"][name]
+    return default
+
+
+def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchItem], overrides: workflow.Overrides,
+                output_dir: Path, tiny_models: bool, progress=None, on_item=None) -> list[ItemResult]:
+    """Texture every item with the workflow (resumable, :func:`runner.run_batch`), generate its reference images
+    and measure it. Items that failed are reported by the batch and left out."""
+    batch = runner.run_batch(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress)
+    for key, message in batch.failed:
+        if on_item:
+            on_item(key, f"FAILED: {message.splitlines()[0]}")
+    host = runner.start_engine(comfy_path, output_dir, tiny_models)
+    done = {k for k, _ in batch.done + batch.skipped}
+    results = []
+    for k, item in enumerate(items, start=1):
+        item_dir = output_dir / item.key
+        if item.key not in done:
+            continue
+        marker = item_dir / METRICS_FILE
+        if marker.is_file():
+            results.append(ItemResult.load(marker))
+            continue
+        t0 = time.perf_counter()
+        if on_item:
+            on_item(item.key, f"item {k}/{len(items)}: reference images and measures")
+        info = json.loads((item_dir / runner.DONE_FILE).read_text())
+        glb = Path(info["glb"])
+        mesh = gmesh.load_mesh(str(glb))
+        if mesh.texture is None or mesh.uvs is None:
+            raise ReportError(f"{glb} has no UVs or no base-colour texture; it is not a GenesisTex export")
+        size = int(mesh.texture.shape[0])
+        # What the paper's sampling and inpainting cameras can paint (the workflow's coverage mask is not saved).
+        cams = gcam.make_camera_set(gcam.PAPER_SAMPLING + gcam.PAPER_INPAINTING, EVAL_SIZE, EVAL_SIZE)
+        tg = grender.texel_geometry(mesh, size)
+        coverage = torch.stack([t.visible for t in grender.texel_views(tg, grender.render_geometry(mesh, cams))]
+                               ).any(0)
+        metrics, unseen, files = _texture_measures(mesh, mesh.texture.float(), coverage, item_dir)
+        # reference images
+        tex_prompt = runner.prepare(host, workflow_name, overrides, item.mesh, tiny_models)
+        prompt_text = item.prompt if item.prompt is not None else _node_input(tex_prompt, "CLIPTextEncode", "text", "")
+        negative = item.negative if item.negative is not None else overrides.negative or ""
+        seed = item.seed if item.seed is not None else (overrides.seed or 0)
+        ref = reference_prompt(tex_prompt, _node_input(tex_prompt, "GTexLoadMesh", "mesh_file"), prompt_text,
+                               negative, seed, f"reference/{item.key}")
+        host.set_output_directory(item_dir)
+        try:
+            host.validate_prompt(ref)
+        except Exception as exc:
+            raise ReportError(f"the reference-image graph does not validate in this ComfyUI: {exc}") from None
+        result = runner.execute(host, ref, progress, label=f"item {k}/{len(items)} reference", fresh=False)
+        pngs = [Path(f) for f in runner.written_files(host, result) if f.endswith(".png")]
+        refs = torch.cat([load_png(p) for p in pngs], dim=1) if pngs else None
+        if refs is None:
+            raise ReportError(f"{item.key}: the reference graph saved no images")
+        files["reference"] = save_png(refs, item_dir / "reference.png").name
+        results.append(_finish_item(item_dir, ItemResult(item.key, str(item.mesh), prompt_text, "models", metrics,
+                                                         unseen, files, time.perf_counter() - t0)))
+    return results
+
+
+# ---------------------------------------------------------------------------- FID / KID over the set
+
+
+def split_strip(image: torch.Tensor, n: int) -> torch.Tensor:
+    h, w = image.shape[:2]
+    if w % n:
+        raise ReportError(f"a strip of {w} px does not hold {n} views")
+    return torch.stack(list(image.split(w // n, dim=1)))
+
+
+def dataset_fid_kid(output_dir: Path, results: list[ItemResult], weights: str | None) -> dict:
+    """FID and KID between every item's canonical views and reference images (paper Sec. 4.3)."""
+    model = ginc.load_inception(weights)
+    n = len(gev.CANONICAL_VIEWS)
+    ours = torch.cat([split_strip(load_png(output_dir / r.key / r.files["views"]), n) for r in results])
+    refs = torch.cat([split_strip(load_png(output_dir / r.key / r.files["reference"]), n) for r in results])
+    fa, fb = ginc.extract_features(model, ours), ginc.extract_features(model, refs)
+    k = gfid.kid(fa, fb)
+    return {"fid": gfid.fid(fa, fb), "kid": k.mean, "kid_std": k.std, "images": int(ours.shape[0])}
+
+
+# ---------------------------------------------------------------------------- the report
+
+
+_COLUMNS = (("coverage", "coverage %", lambda v: f"{100 * v:.1f}"),
+            ("seam_ratio", "seam ratio ↓", lambda v: f"{v:.2f}"),
+            ("view_disagreement", "view disagreement ×100 ↓", lambda v: f"{100 * v:.2f}"),
+            ("render_psnr", "render PSNR dB ↑", lambda v: f"{v:.2f}"),
+            ("render_ssim", "render SSIM ↑", lambda v: f"{v:.3f}"),
+            ("texture_psnr", "texture PSNR dB ↑", lambda v: f"{v:.2f}"))
+
+
+def _free_name(folder: Path, stem: str, suffix: str) -> Path:
+    path = folder / f"{stem}{suffix}"
+    k = 2
+    while path.exists():
+        path = folder / f"{stem}_{k}{suffix}"
+        k += 1
+    return path
+
+
+def write_report(output_dir: Path, results: list[ItemResult], dataset: dict | None, note: str = "") -> tuple[Path, Path]:
+    """report.md and report.html (new names when they exist) for ``results``."""
+    cols = [c for c in _COLUMNS if any(c[0] in r.metrics for r in results)]
+    head = ["item", "prompt"] + [c[1] for c in cols] + ["time s"]
+    md = ["# GenesisTex quality report", "", time.strftime("%Y-%m-%d %H:%M"), ""]
+    if dataset:
+        md += [f"**FID {dataset['fid']:.2f} · KID {1000 * dataset['kid']:.2f} × 10⁻³ (± {1000 * dataset['kid_std']:.2f})"
+               f"** over {dataset['images']} canonical views against the reference images (paper Sec. 4.3).", ""]
+    if note:
+        md += [note, ""]
+    md += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for r in results:
+        cells = [r.key, r.prompt or "-"] + [f(r.metrics[k]) if k in r.metrics else "-" for k, _, f in cols]
+        md.append("| " + " | ".join(c.replace("|", "\\|") for c in cells + [f"{r.seconds:.1f}"]) + " |")
+    for r in results:
+        md += ["", f"## {r.key}", "", f"mesh `{r.mesh}` · prompt: {r.prompt or '-'} · mode: {r.mode}", ""]
+        for label in ("turntable", "views", "reference", "texture", "coverage", "seams"):
+            if label in r.files:
+                md.append(f"![{label}]({r.key}/{r.files[label]})")
+        if r.unseen:
+            md += ["", "Unseen areas:"] + [f"- {u}" for u in r.unseen]
+    md_path = _free_name(output_dir, "report", ".md")
+    md_path.write_text("\n".join(md) + "\n", encoding="utf-8")
+
+    e = html.escape
+    rows = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in
+                                    [r.key, r.prompt or "-"] + [f(r.metrics[k]) if k in r.metrics else "-"
+                                                                for k, _, f in cols] + [f"{r.seconds:.1f}"]) + "</tr>"
+                   for r in results)
+    sections = []
+    for r in results:
+        imgs = "".join(f"<figure><img src='{e(r.key)}/{e(r.files[label])}' loading='lazy'><figcaption>{label}"
+                       f"</figcaption></figure>" for label in ("turntable", "views", "reference", "texture",
+                                                               "coverage", "seams") if label in r.files)
+        unseen = "".join(f"<li>{e(u)}</li>" for u in r.unseen)
+        sections.append(f"<section><h2>{e(r.key)}</h2><p>mesh <code>{e(r.mesh)}</code> · prompt: "
+                        f"{e(r.prompt or '-')} · mode: {e(r.mode)}</p>{imgs}"
+                        + (f"<p>Unseen areas:</p><ul>{unseen}</ul>" if unseen else "") + "</section>")
+    summary = (f"<p><b>FID {dataset['fid']:.2f} · KID {1000 * dataset['kid']:.2f} × 10<sup>-3</sup></b> over "
+               f"{dataset['images']} canonical views against the reference images.</p>") if dataset else ""
+    page = ("<!doctype html><meta charset='utf-8'><title>GenesisTex quality report</title><style>"
+            "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
+            "padding:4px 8px}figure{display:inline-block;margin:4px}img{max-height:256px}</style>"
+            f"<h1>GenesisTex quality report</h1>{summary}<p>{e(note)}</p><table><tr>"
+            + "".join(f"<th>{e(h)}</th>" for h in head) + f"</tr>{rows}</table>{''.join(sections)}")
+    html_path = _free_name(output_dir, "report", ".html")
+    html_path.write_text(page, encoding="utf-8")
+    return md_path, html_path
+
+
+def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "oracle",
+               config: gev.PipelineConfig = gev.PipelineConfig(), comfy_path: Path | None = None,
+               workflow_name: str | None = None, overrides: workflow.Overrides = workflow.Overrides(),
+               tiny_models: bool = False, inception_weights: str | None = None, progress=None, log=None) -> dict:
+    """Run, measure and report every item; returns {"results", "markdown", "html", "dataset"}.
+
+    Inception weights are checked before any item runs when given; without them the report says FID/KID were
+    not computed and why."""
+    if not items:
+        raise ReportError("the report has no items: give a CSV with mesh,prompt rows")
+    output_dir = Path(output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    weights_note = ""
+    if inception_weights is not None or os.environ.get(ginc.ENV_WEIGHTS):
+        ginc.find_weights(inception_weights)  # a wrong path fails now, not after hours of texturing
+    log = log or (lambda text: None)
+    if mode == "oracle":
+        results = []
+        for k, item in enumerate(items, start=1):
+            item_dir = output_dir / item.key
+            if (item_dir / METRICS_FILE).is_file():
+                results.append(ItemResult.load(item_dir / METRICS_FILE))
+                log(f"[{k}/{len(items)}] {item.key}: done before, skipped")
+                continue
+            results.append(oracle_item(item, item_dir, config,
+                                       on_stage=lambda s, k=k, key=item.key: log(f"[{k}/{len(items)}] {key}: {s}")))
+            log(f"[{k}/{len(items)}] {item.key}: finished in {results[-1].seconds:.1f} s")
+    elif mode == "models":
+        if comfy_path is None or workflow_name is None:
+            raise ReportError("--models needs a workflow and a ComfyUI installation (--comfyui)")
+        results = model_items(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress,
+                              on_item=lambda key, text: log(f"{key}: {text}"))
+    else:
+        raise ReportError(f"mode must be 'oracle' or 'models', got '{mode}'")
+    dataset = None
+    if results:
+        try:
+            dataset = dataset_fid_kid(output_dir, results, inception_weights)
+        except ginc.InceptionWeightsError as exc:
+            weights_note = f"FID/KID not computed: {exc}"
+    md, page = write_report(output_dir, results, dataset, weights_note)
+    return {"results": results, "markdown": md, "html": page, "dataset": dataset}
