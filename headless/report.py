@@ -164,32 +164,52 @@ def reference_prompt(texture_prompt: dict, mesh_file: str, text: str, negative: 
                           f"{sorted(loaders) or 'neither'}")
     elev = ", ".join(str(e) for e, _ in gev.CANONICAL_VIEWS)
     azim = ", ".join(str(a) for _, a in gev.CANONICAL_VIEWS)
+    # Node ids of their own: the March 2024 executor reuses a cached output when a node id and its inputs match
+    # the previous prompt, whatever the class (the texture workflow's loaders have ids "2", "3", ...).
     return {
-        "1": loaders["ckpt"],
-        "2": loaders["cn"],
-        "3": {"class_type": "CLIPTextEncode", "inputs": {"text": text, "clip": ["1", 1]}},
-        "4": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["1", 1]}},
-        "5": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
-        "6": {"class_type": "GTexCameraSet", "inputs": {
+        "ref1": loaders["ckpt"],
+        "ref2": loaders["cn"],
+        "ref3": {"class_type": "CLIPTextEncode", "inputs": {"text": text, "clip": ["ref1", 1]}},
+        "ref4": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["ref1", 1]}},
+        "ref5": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
+        "ref6": {"class_type": "GTexCameraSet", "inputs": {
             "preset": "custom (lists below)", "elevations": elev, "azimuths": azim, "projection": "perspective",
             "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": size, "height": size}},
-        "7": {"class_type": "GTexRenderViews", "inputs": {"mesh": ["5", 0], "cameras": ["6", 0], "background": 1.0}},
-        "8": {"class_type": "ControlNetApply", "inputs": {"conditioning": ["3", 0], "control_net": ["2", 0],
-                                                         "image": ["7", 0], "strength": 1.0}},
-        "9": {"class_type": "EmptyLatentImage", "inputs": {"width": size, "height": size,
+        "ref7": {"class_type": "GTexRenderViews", "inputs": {"mesh": ["ref5", 0], "cameras": ["ref6", 0], "background": 1.0}},
+        "ref8": {"class_type": "ControlNetApply", "inputs": {"conditioning": ["ref3", 0], "control_net": ["ref2", 0],
+                                                         "image": ["ref7", 0], "strength": 1.0}},
+        "ref9": {"class_type": "EmptyLatentImage", "inputs": {"width": size, "height": size,
                                                           "batch_size": len(gev.CANONICAL_VIEWS)}},
-        "10": {"class_type": "KSampler", "inputs": {
-            "model": ["1", 0], "seed": seed, "steps": steps, "cfg": cfg, "sampler_name": "ddim",
-            "scheduler": "ddim_uniform", "positive": ["8", 0], "negative": ["4", 0], "latent_image": ["9", 0],
+        "ref10": {"class_type": "KSampler", "inputs": {
+            "model": ["ref1", 0], "seed": seed, "steps": steps, "cfg": cfg, "sampler_name": "ddim",
+            "scheduler": "ddim_uniform", "positive": ["ref8", 0], "negative": ["ref4", 0], "latent_image": ["ref9", 0],
             "denoise": 1.0}},
-        "11": {"class_type": "VAEDecode", "inputs": {"samples": ["10", 0], "vae": ["1", 2]}},
-        "12": {"class_type": "EmptyImage", "inputs": {"width": size, "height": size,
+        "ref11": {"class_type": "VAEDecode", "inputs": {"samples": ["ref10", 0], "vae": ["ref1", 2]}},
+        "ref12": {"class_type": "EmptyImage", "inputs": {"width": size, "height": size,
                                                      "batch_size": len(gev.CANONICAL_VIEWS), "color": 0xFFFFFF}},
-        "13": {"class_type": "ImageCompositeMasked", "inputs": {
-            "destination": ["12", 0], "source": ["11", 0], "x": 0, "y": 0, "resize_source": False,
-            "mask": ["7", 2]}},
-        "14": {"class_type": "SaveImage", "inputs": {"images": ["13", 0], "filename_prefix": prefix}},
+        "ref13": {"class_type": "ImageCompositeMasked", "inputs": {
+            "destination": ["ref12", 0], "source": ["ref11", 0], "x": 0, "y": 0, "resize_source": False,
+            "mask": ["ref7", 2]}},
+        "ref14": {"class_type": "SaveImage", "inputs": {"images": ["ref13", 0], "filename_prefix": prefix}},
     }
+
+
+def painting_cameras(host, prompt: dict) -> list[gcam.CameraSet]:
+    """The camera sets feeding the workflow's sampler and inpainting nodes, built by the plugin's own
+    GTexCameraSet (so presets and custom lists mean what they mean in the graph)."""
+    builder = host.nodes.NODE_CLASS_MAPPINGS["GTexCameraSet"]()
+    out = []
+    for node in prompt.values():
+        if node.get("class_type") in ("GTexTextureSpaceSampler", "GTexRefInpaint"):
+            link = node["inputs"].get("cameras")
+            src = prompt.get(str(link[0])) if isinstance(link, list) else None
+            if src is None or src.get("class_type") != "GTexCameraSet":
+                raise ReportError(f"the {node['class_type']} cameras do not come straight from a GTexCameraSet; "
+                                  "the report cannot tell which texels the workflow painted")
+            out.append(builder.build(**src["inputs"])[0])
+    if not out:
+        raise ReportError("the workflow has no GTexTextureSpaceSampler: it does not texture the mesh")
+    return out
 
 
 def _node_input(prompt: dict, class_type: str, name: str, default=None):
@@ -227,14 +247,15 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchIt
         if mesh.texture is None or mesh.uvs is None:
             raise ReportError(f"{glb} has no UVs or no base-colour texture; it is not a GenesisTex export")
         size = int(mesh.texture.shape[0])
-        # What the paper's sampling and inpainting cameras can paint (the workflow's coverage mask is not saved).
-        cams = gcam.make_camera_set(gcam.PAPER_SAMPLING + gcam.PAPER_INPAINTING, EVAL_SIZE, EVAL_SIZE)
+        tex_prompt = runner.prepare(host, workflow_name, overrides, item.mesh, tiny_models)
+        # The workflow does not save its coverage mask: what its sampling and inpainting cameras see is what it
+        # painted (both stages paint exactly the texels their views see).
         tg = grender.texel_geometry(mesh, size)
-        coverage = torch.stack([t.visible for t in grender.texel_views(tg, grender.render_geometry(mesh, cams))]
-                               ).any(0)
+        visible = [t.visible for cams in painting_cameras(host, tex_prompt)
+                   for t in grender.texel_views(tg, grender.render_geometry(mesh, cams))]
+        coverage = torch.stack(visible).any(0)
         metrics, unseen, files = _texture_measures(mesh, mesh.texture.float(), coverage, item_dir)
         # reference images
-        tex_prompt = runner.prepare(host, workflow_name, overrides, item.mesh, tiny_models)
         prompt_text = item.prompt if item.prompt is not None else _node_input(tex_prompt, "CLIPTextEncode", "text", "")
         negative = item.negative if item.negative is not None else overrides.negative or ""
         seed = item.seed if item.seed is not None else (overrides.seed or 0)

@@ -1,0 +1,40 @@
+"""The report's real-model mode in the engine: a shipped workflow textures the item, the paper's reference images
+come from the same (here tiny random-weight) checkpoint and depth ControlNet, and the item is measured."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from comfyui_genesistex.gtex_core import inception as ginc
+from comfyui_genesistex.headless import report, runner, workflow
+
+
+def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp_path):
+    table = tmp_path / "items.csv"
+    table.write_text(f"mesh,prompt,seed\n{mesh_path('fuze.obj')},a soda bottle,3\n")
+    items = runner.batch_items(None, str(table))
+    weights = tmp_path / ginc.WEIGHT_FILE_NAMES[0]
+    torch.save(ginc.random_inception(0).state_dict(), weights)
+    out = tmp_path / "rep"
+    res = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
+                            workflow_name="genesistex_fast_preview", overrides=workflow.Overrides(),
+                            tiny_models=True, inception_weights=str(weights))
+    (r,) = res["results"]
+    d = out / items[0].key
+    m = json.loads((d / report.METRICS_FILE).read_text())
+    assert m["mode"] == "models" and m["prompt"] == "a soda bottle"
+    ref = report.load_png(d / "reference.png")
+    views = report.load_png(d / "views.png")
+    assert ref.shape == views.shape == (report.EVAL_SIZE, 5 * report.EVAL_SIZE, 3)
+    # the reference background is white, the foreground the (tiny) model's image
+    corner = ref[:8, :8]
+    assert float(corner.min()) > 0.99
+    assert 0.5 < m["metrics"]["coverage"] <= 1.0 and m["metrics"]["seam_edges"] > 0
+    assert res["dataset"] is not None and res["dataset"]["images"] == 5
+    assert (d / runner.DONE_FILE).is_file()  # the batch marker of the texture run
+    # a rerun measures nothing again
+    again = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
+                              workflow_name="genesistex_fast_preview", tiny_models=True)
+    assert again["results"][0].seconds == r.seconds
