@@ -169,6 +169,15 @@ def _upsample(latents: torch.Tensor, size: int) -> torch.Tensor:
     return F.interpolate(latents, size=(size, size), mode="bilinear", align_corners=False).permute(0, 2, 3, 1)
 
 
+def _oracle_targets(mesh, views, size, gt, name):
+    """Cameras, depth hints (N, H, W) and ground-truth renders (N, H, W, 3) of a refinement camera set; the
+    oracles recognise the view they are asked about by its depth hint."""
+    cams = gcam.make_camera_set(views, size, size, name=name)
+    geo = grender.render_geometry(mesh, cams)
+    return (cams, torch.stack([grender.depth_hint(v) for v in geo]),
+            torch.stack([grender.render_texture(v, gt, 1.0) for v in geo]))
+
+
 def _identify(hint: torch.Tensor, hints: torch.Tensor) -> int:
     d = (hints - hint[None]).abs().flatten(1).mean(1)
     return int(d.argmin())
@@ -219,10 +228,7 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("inpainting")
         t0 = time.perf_counter()
-        icams = gcam.make_camera_set(gcam.PAPER_INPAINTING, size, size, name="inpainting")
-        ivs = grender.render_geometry(mesh, icams)
-        ihints = torch.stack([grender.depth_hint(v) for v in ivs])
-        igt = torch.stack([grender.render_texture(v, gt, 1.0) for v in ivs])
+        icams, ihints, igt = _oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
 
         def inpaint(image, mask, hint):
             k = _identify(hint[:, size:], ihints)
@@ -239,10 +245,7 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("img2img")
         t0 = time.perf_counter()
-        rcams = gcam.make_camera_set(gcam.PAPER_IMG2IMG, size, size, name="img2img")
-        rvs = grender.render_geometry(mesh, rcams)
-        rhints = torch.stack([grender.depth_hint(v) for v in rvs])
-        rgt = torch.stack([grender.render_texture(v, gt, 1.0) for v in rvs])
+        rcams, rhints, rgt = _oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
         gain, offset = config.img2img_drift
         s = config.img2img_strength
 

@@ -7,21 +7,13 @@ import torch
 
 from comfyui_genesistex.gtex_core import align as galign
 from comfyui_genesistex.gtex_core import cameras as gcam
+from comfyui_genesistex.gtex_core import evaluation as gev
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import sampling as gs
 
 
-def sd_sigma(t):
-    """Stable Diffusion's scaled-linear schedule, sigma(t) interpolated in t."""
-    betas = torch.linspace(0.00085 ** 0.5, 0.012 ** 0.5, 1000, dtype=torch.float64) ** 2
-    ac = torch.cumprod(1 - betas, 0)
-    sig = ((1 - ac) / ac).sqrt()
-    t = torch.as_tensor(t, dtype=torch.float64)
-    lo = t.floor().long().clamp(0, 999)
-    hi = (lo + 1).clamp(max=999)
-    w = t - lo
-    return (sig[lo].log() * (1 - w) + sig[hi].log() * w).exp()
+sd_sigma = gev.sd15_sigma  # Stable Diffusion's scaled-linear schedule, sigma(t) interpolated in t
 
 
 @pytest.fixture(scope="module")
