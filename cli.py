@@ -197,7 +197,6 @@ DEFAULT_ABLATION_MESHES = ("Duck.glb", "fuze.obj")
 def _ablation(args) -> int:
     from .gtex_core import evaluation as gev
     from .gtex_core import mesh as gmesh
-    from .gtex_core import uv as guv
 
     paths = [Path(p) for p in args.meshes]
     if not paths:
@@ -207,7 +206,7 @@ def _ablation(args) -> int:
     for p in paths:
         if not p.is_file():
             raise runner.RunError(f"mesh file not found: {p}")
-        meshes.append((p.name, guv.ensure_uvs(gmesh.load_mesh(str(p)))[0]))
+        meshes.append((p.name, gev.evaluation_mesh(gmesh.load_mesh(str(p)))))
     cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
                              seed=args.seed)
     cfg.validate()

@@ -113,6 +113,15 @@ class PipelineResult:
         return self.stages[-1].coverage
 
 
+def evaluation_mesh(mesh: GTexMesh) -> GTexMesh:
+    """The mesh as the oracles use it. A textured mesh keeps its own UVs, even mirrored or overlapping ones: its
+    texture is the ground truth only in its own layout. Any other mesh gets valid UVs (kept if valid, else
+    xatlas) and no texture, so :func:`ground_truth_texture` gives it the smooth colour field."""
+    if mesh.uvs is not None and mesh.texture is not None:
+        return mesh
+    return guv.ensure_uvs(mesh.replace(texture=None))[0]
+
+
 def ground_truth_texture(mesh: GTexMesh, size: int) -> torch.Tensor:
     """(T, T, 3) ground truth for the oracles: the mesh's own texture resampled to T, else a smooth colour field
     of the surface position (gutters filled), so untextured meshes can be evaluated too."""

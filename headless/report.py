@@ -30,7 +30,6 @@ from ..gtex_core import inception as ginc
 from ..gtex_core import mesh as gmesh
 from ..gtex_core import quality as gq
 from ..gtex_core import render as grender
-from ..gtex_core import uv as guv
 from . import runner
 from . import workflow
 
@@ -126,8 +125,7 @@ def _texture_measures(mesh, texture, coverage, item_dir: Path) -> tuple[dict, li
 def oracle_item(item: runner.BatchItem, item_dir: Path, config: gev.PipelineConfig, on_stage=None) -> ItemResult:
     """Texture one item with the oracle pipeline and measure it (see the module docstring for the files)."""
     t0 = time.perf_counter()
-    mesh = gmesh.load_mesh(str(item.mesh))
-    mesh, _ = guv.ensure_uvs(mesh)
+    mesh = gev.evaluation_mesh(gmesh.load_mesh(str(item.mesh)))
     if item.seed is not None:
         config = dataclasses.replace(config, seed=item.seed)
     gt = gev.ground_truth_texture(mesh, config.texture_size)
@@ -384,17 +382,22 @@ def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "ora
     if inception_weights is not None or os.environ.get(ginc.ENV_WEIGHTS):
         ginc.find_weights(inception_weights)  # a wrong path fails now, not after hours of texturing
     log = log or (lambda text: None)
+
+    def bar(k: int, key: str, text: str) -> str:
+        filled = round(20 * (k - 1) / len(items))
+        return f"[{'#' * filled}{'.' * (20 - filled)}] {k}/{len(items)} {key}: {text}"
+
     if mode == "oracle":
         results = []
         for k, item in enumerate(items, start=1):
             item_dir = output_dir / item.key
             if (item_dir / METRICS_FILE).is_file():
                 results.append(ItemResult.load(item_dir / METRICS_FILE))
-                log(f"[{k}/{len(items)}] {item.key}: done before, skipped")
+                log(bar(k, item.key, "done before, skipped"))
                 continue
             results.append(oracle_item(item, item_dir, config,
-                                       on_stage=lambda s, k=k, key=item.key: log(f"[{k}/{len(items)}] {key}: {s}")))
-            log(f"[{k}/{len(items)}] {item.key}: finished in {results[-1].seconds:.1f} s")
+                                       on_stage=lambda s, k=k, key=item.key: log(bar(k, key, s))))
+            log(bar(k + 1, item.key, f"finished in {results[-1].seconds:.1f} s"))
     elif mode == "models":
         if comfy_path is None or workflow_name is None:
             raise ReportError("--models needs a workflow and a ComfyUI installation (--comfyui)")

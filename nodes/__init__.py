@@ -5,6 +5,7 @@ from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
 from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
+from .quality_nodes import GTexTextureQuality
 from .render_nodes import GTexRenderViews
 from .sampler_nodes import GTexTextureSpaceSampler
 from .schedule_nodes import GTexDynamicAlignSchedule
@@ -21,6 +22,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexImg2ImgRefine": GTexImg2ImgRefine,
     "GTexHistogramMatch": GTexHistogramMatch,
     "GTexExportGLB": GTexExportGLB,
+    "GTexTextureQuality": GTexTextureQuality,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -35,4 +37,5 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexImg2ImgRefine": "GenesisTex Img2Img Refine",
     "GTexHistogramMatch": "GenesisTex Histogram Match",
     "GTexExportGLB": "GenesisTex Export GLB",
+    "GTexTextureQuality": "GenesisTex Texture Quality",
 }

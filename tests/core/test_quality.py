@@ -207,6 +207,13 @@ class TestOraclePipeline:
         assert gt.shape == (128, 128, 3) and 0 <= float(gt.min()) and float(gt.max()) <= 1
         assert gq.seam_report(spot, gt).ratio < 1.5
 
+    def test_evaluation_mesh_keeps_a_textured_layout(self, mesh_path):
+        duck = gmesh.load_mesh(mesh_path("Duck.glb"))  # mirrored UVs: GTexUVUnwrap would re-unwrap it
+        assert gev.evaluation_mesh(duck) is duck
+        raw = gmesh.load_mesh(mesh_path("spot.obj"))  # UVs leave [0, 1], no texture
+        ev = gev.evaluation_mesh(raw)
+        assert ev.texture is None and float(ev.uvs.min()) >= 0 and float(ev.uvs.max()) <= 1
+
     def test_bad_config(self, fuze):
         with pytest.raises(gev.EvaluationError, match="view_size must be a positive multiple of 8, got 100"):
             gev.run_pipeline(fuze, gev.PipelineConfig(view_size=100))

@@ -54,7 +54,7 @@ def test_oracle_report_files_metrics_and_resume(items_csv, tmp_path, weights):
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
     logs.clear()
     again = report.run_report(items, out, "oracle", SMALL, log=logs.append)
-    assert all("skipped" in line for line in logs) and len(logs) == 2
+    assert all("skipped" in line for line in logs) and len(logs) == 2 and logs[1].startswith("[##########")
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.png")} == before
     assert again["markdown"].name == "report_2.md" and res["markdown"].is_file()
     assert again["dataset"] is None and "FID/KID not computed: no Inception weights given" in \
