@@ -218,9 +218,10 @@ def _node_input(prompt: dict, class_type: str, name: str, default=None):
 
 
 def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchItem], overrides: workflow.Overrides,
-                output_dir: Path, tiny_models: bool, progress=None, on_item=None) -> list[ItemResult]:
+                output_dir: Path, tiny_models: bool, progress=None, on_item=None
+                ) -> tuple[list[ItemResult], list[tuple[str, str]]]:
     """Texture every item with the workflow (resumable, :func:`runner.run_batch`), generate its reference images
-    and measure it. Items that failed are reported by the batch and left out."""
+    and measure it. Returns the measured items and the (key, message) of the items whose workflow failed."""
     batch = runner.run_batch(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress)
     for key, message in batch.failed:
         if on_item:
@@ -272,7 +273,7 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchIt
         files["reference"] = save_png(refs, item_dir / "reference.png").name
         results.append(_finish_item(item_dir, ItemResult(item.key, str(item.mesh), prompt_text, "models", metrics,
                                                          unseen, files, time.perf_counter() - t0)))
-    return results
+    return results, batch.failed
 
 
 # ---------------------------------------------------------------------------- FID / KID over the set
@@ -378,7 +379,7 @@ def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "ora
         raise ReportError("the report has no items: give a CSV with mesh,prompt rows")
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
-    weights_note = ""
+    note = ""
     if inception_weights is not None or os.environ.get(ginc.ENV_WEIGHTS):
         ginc.find_weights(inception_weights)  # a wrong path fails now, not after hours of texturing
     log = log or (lambda text: None)
@@ -401,8 +402,11 @@ def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "ora
     elif mode == "models":
         if comfy_path is None or workflow_name is None:
             raise ReportError("--models needs a workflow and a ComfyUI installation (--comfyui)")
-        results = model_items(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress,
-                              on_item=lambda key, text: log(f"{key}: {text}"))
+        results, failed = model_items(comfy_path, workflow_name, items, overrides, output_dir, tiny_models,
+                                      progress, on_item=lambda key, text: log(f"{key}: {text}"))
+        if failed:
+            note = "Failed items (see genesistex_error.txt in their folders; rerun to retry): " + "; ".join(
+                f"{key}: {msg.splitlines()[0][:200]}" for key, msg in failed) + ". "
     else:
         raise ReportError(f"mode must be 'oracle' or 'models', got '{mode}'")
     dataset = None
@@ -410,6 +414,6 @@ def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "ora
         try:
             dataset = dataset_fid_kid(output_dir, results, inception_weights)
         except ginc.InceptionWeightsError as exc:
-            weights_note = f"FID/KID not computed: {exc}"
-    md, page = write_report(output_dir, results, dataset, weights_note)
+            note += f"FID/KID not computed: {exc}"
+    md, page = write_report(output_dir, results, dataset, note)
     return {"results": results, "markdown": md, "html": page, "dataset": dataset}

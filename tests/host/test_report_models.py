@@ -13,7 +13,9 @@ from comfyui_genesistex.headless import report, runner, workflow
 
 def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp_path):
     table = tmp_path / "items.csv"
-    table.write_text(f"mesh,prompt,seed\n{mesh_path('fuze.obj')},a soda bottle,3\n")
+    broken = tmp_path / "broken.obj"
+    broken.write_text("# no faces\nv 0 0 0\n")
+    table.write_text(f"mesh,prompt,seed\n{mesh_path('fuze.obj')},a soda bottle,3\n{broken},nothing,\n")
     items = runner.batch_items(None, str(table))
     weights = tmp_path / ginc.WEIGHT_FILE_NAMES[0]
     torch.save(ginc.random_inception(0).state_dict(), weights)
@@ -21,7 +23,9 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     res = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
                             workflow_name="genesistex_fast_preview", overrides=workflow.Overrides(),
                             tiny_models=True, inception_weights=str(weights))
-    (r,) = res["results"]
+    (r,) = res["results"]  # the broken mesh failed in the workflow: listed in the report, not measured
+    md = res["markdown"].read_text()
+    assert "Failed items" in md and items[1].key in md and f"| {items[0].key} |" in md
     d = out / items[0].key
     m = json.loads((d / report.METRICS_FILE).read_text())
     assert m["mode"] == "models" and m["prompt"] == "a soda bottle"
