@@ -297,6 +297,7 @@ class Measures:
     painted_psnr: float
     seam_ratio: float
     unseen: list = field(default_factory=list)
+    stage_coverage: dict = field(default_factory=dict)  # stage name -> painted share of the surface after it
     seconds: float = 0.0
 
 
@@ -324,6 +325,7 @@ def measure(mesh: GTexMesh, result: PipelineResult, gt_texture: torch.Tensor, re
         painted_psnr=gq.psnr(tex, gt_texture, chart & result.coverage.bool()),
         seam_ratio=gq.seam_report(mesh, tex).ratio,
         unseen=cov.unseen,
+        stage_coverage={s.name: gq.coverage_report(mesh, s.coverage).area_fraction for s in result.stages},
         seconds=sum(s.seconds for s in result.stages),
     )
 

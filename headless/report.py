@@ -136,7 +136,7 @@ def oracle_item(item: runner.BatchItem, item_dir: Path, config: gev.PipelineConf
     item_dir.mkdir(parents=True, exist_ok=True)
     metrics, unseen, files = _texture_measures(mesh, result.texture, result.coverage, item_dir)
     metrics.update(view_disagreement=m.view_disagreement, views_psnr=m.views_psnr, render_psnr=m.render_psnr,
-                   render_ssim=m.render_ssim, texture_psnr=m.texture_psnr)
+                   render_ssim=m.render_ssim, texture_psnr=m.texture_psnr, coverage_stages=m.stage_coverage)
     files["reference"] = save_png(strip(canonical_views(mesh, gt).color), item_dir / "reference.png").name
     return _finish_item(item_dir, ItemResult(item.key, str(item.mesh), item.prompt or "", "oracle", metrics, unseen,
                                              files, time.perf_counter() - t0))
@@ -192,9 +192,12 @@ def reference_prompt(texture_prompt: dict, mesh_file: str, text: str, negative: 
     }
 
 
-def painting_cameras(host, prompt: dict) -> list[gcam.CameraSet]:
-    """The camera sets feeding the workflow's sampler and inpainting nodes, built by the plugin's own
-    GTexCameraSet (so presets and custom lists mean what they mean in the graph)."""
+STAGE_NAMES = {"GTexTextureSpaceSampler": "sampling", "GTexRefInpaint": "inpainting"}
+
+
+def painting_cameras(host, prompt: dict) -> list[tuple[str, gcam.CameraSet]]:
+    """(stage, camera set) feeding the workflow's sampler and inpainting nodes, sampling first, built by the
+    plugin's own GTexCameraSet (so presets and custom lists mean what they mean in the graph)."""
     builder = host.nodes.NODE_CLASS_MAPPINGS["GTexCameraSet"]()
     out = []
     for node in prompt.values():
@@ -204,10 +207,10 @@ def painting_cameras(host, prompt: dict) -> list[gcam.CameraSet]:
             if src is None or src.get("class_type") != "GTexCameraSet":
                 raise ReportError(f"the {node['class_type']} cameras do not come straight from a GTexCameraSet; "
                                   "the report cannot tell which texels the workflow painted")
-            out.append(builder.build(**src["inputs"])[0])
-    if not out:
+            out.append((STAGE_NAMES[node["class_type"]], builder.build(**src["inputs"])[0]))
+    if not any(stage == "sampling" for stage, _ in out):
         raise ReportError("the workflow has no GTexTextureSpaceSampler: it does not texture the mesh")
-    return out
+    return sorted(out, key=lambda sc: sc[0] != "sampling")
 
 
 def _node_input(prompt: dict, class_type: str, name: str, default=None):
@@ -250,10 +253,14 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchIt
         # The workflow does not save its coverage mask: what its sampling and inpainting cameras see is what it
         # painted (both stages paint exactly the texels their views see).
         tg = grender.texel_geometry(mesh, size)
-        visible = [t.visible for cams in painting_cameras(host, tex_prompt)
-                   for t in grender.texel_views(tg, grender.render_geometry(mesh, cams))]
-        coverage = torch.stack(visible).any(0)
+        coverage = torch.zeros((size, size), dtype=torch.bool)
+        stage_coverage = {}
+        for stage, cams in painting_cameras(host, tex_prompt):
+            for t in grender.texel_views(tg, grender.render_geometry(mesh, cams)):
+                coverage |= t.visible
+            stage_coverage[stage] = gq.coverage_report(mesh, coverage).area_fraction
         metrics, unseen, files = _texture_measures(mesh, mesh.texture.float(), coverage, item_dir)
+        metrics["coverage_stages"] = stage_coverage
         # reference images
         prompt_text = item.prompt if item.prompt is not None else _node_input(tex_prompt, "CLIPTextEncode", "text", "")
         negative = item.negative if item.negative is not None else overrides.negative or ""
@@ -300,7 +307,9 @@ def dataset_fid_kid(output_dir: Path, results: list[ItemResult], weights: str | 
 # ---------------------------------------------------------------------------- the report
 
 
-_COLUMNS = (("coverage", "coverage %", lambda v: f"{100 * v:.1f}"),
+_COLUMNS = (("coverage_stages", "coverage % by stage", lambda v: " → ".join(f"{k} {100 * x:.1f}"
+                                                                           for k, x in v.items())),
+            ("coverage", "coverage %", lambda v: f"{100 * v:.1f}"),
             ("seam_ratio", "seam ratio ↓", lambda v: f"{v:.2f}"),
             ("view_disagreement", "view disagreement ×100 ↓", lambda v: f"{100 * v:.2f}"),
             ("render_psnr", "render PSNR dB ↑", lambda v: f"{v:.2f}"),

@@ -42,9 +42,13 @@ def test_oracle_report_files_metrics_and_resume(items_csv, tmp_path, weights):
         for name in ("turntable", "views", "reference", "texture", "coverage", "seams"):
             assert (d / m["files"][name]).is_file(), name
         assert 0.5 < m["metrics"]["coverage"] <= 1.0 and m["metrics"]["render_psnr"] > 8
+        stages = m["metrics"]["coverage_stages"]
+        assert list(stages) == ["sampling", "inpainting", "img2img"]
+        assert stages["sampling"] < stages["inpainting"] == stages["img2img"] == m["metrics"]["coverage"]
         views = report.load_png(d / "views.png")
         assert views.shape == (report.EVAL_SIZE, 5 * report.EVAL_SIZE, 3)  # front, back, top, both sides
     md = res["markdown"].read_text()
+    assert "sampling " in md and " → inpainting " in md
     assert md.count("| fuze-") == 1 and md.count("| Duck-") == 1 and "FID" in md and "coverage %" in md
     assert res["dataset"]["images"] == 10 and res["dataset"]["fid"] >= 0
     assert "<table>" in res["html"].read_text()

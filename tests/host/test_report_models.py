@@ -36,6 +36,8 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     corner = ref[:8, :8]
     assert float(corner.min()) > 0.99
     assert 0.5 < m["metrics"]["coverage"] <= 1.0 and m["metrics"]["seam_edges"] > 0
+    # the fast preview only samples (4 views): coverage is what those cameras see
+    assert m["metrics"]["coverage_stages"] == {"sampling": m["metrics"]["coverage"]}
     assert res["dataset"] is not None and res["dataset"]["images"] == 5
     assert (d / runner.DONE_FILE).is_file()  # the batch marker of the texture run
     # a rerun measures nothing again
