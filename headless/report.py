@@ -368,7 +368,7 @@ def write_report(output_dir: Path, results: list[ItemResult], dataset: dict | No
                f"{dataset['images']} canonical views against the reference images.</p>") if dataset else ""
     page = ("<!doctype html><meta charset='utf-8'><title>GenesisTex quality report</title><style>"
             "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
-            "padding:4px 8px}figure{display:inline-block;margin:4px}img{max-height:256px}</style>"
+            "padding:4px 8px}figure{display:inline-block;margin:4px;max-width:100%}img{max-height:256px;max-width:100%}</style>"
             f"<h1>GenesisTex quality report</h1>{summary}<p>{e(note)}</p><table><tr>"
             + "".join(f"<th>{e(h)}</th>" for h in head) + f"</tr>{rows}</table>{''.join(sections)}")
     html_path = _free_name(output_dir, "report", ".html")
