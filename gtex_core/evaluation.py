@@ -103,6 +103,7 @@ class PipelineResult:
     sampled_views: torch.Tensor  # (N, H, W, 3) decoded sampling views before the merge
     sampling_cameras: gcam.CameraSet
     ground_truth_views: torch.Tensor  # (N, H, W, 3) the ground truth rendered from the sampling cameras
+    sampling_masks: torch.Tensor  # (N, H, W) bool foreground of the sampling views
 
     @property
     def texture(self) -> torch.Tensor:
@@ -265,7 +266,7 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
 
         texture, _ = grefine.img2img_epoch(mesh, rcams, texture, img2img)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))
-    return PipelineResult(config, stages, decoded, cams, gt_views)
+    return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -307,25 +308,25 @@ def canonical_cameras(size: int) -> gcam.CameraSet:
 
 def measure(mesh: GTexMesh, result: PipelineResult, gt_texture: torch.Tensor, render_size: int = 256) -> Measures:
     tex = result.texture.clamp(0, 1)
-    cov = gq.coverage_report(mesh, result.coverage)
+    stage_reports = {s.name: gq.coverage_report(mesh, s.coverage) for s in result.stages}
+    cov = stage_reports[result.stages[-1].name]
     cons = gq.reprojection_consistency(mesh, result.sampling_cameras, result.sampled_views)
     ccams = canonical_cameras(render_size)
     ours = grender.render_view_maps(mesh, ccams, tex, background=1.0)
     ref = grender.render_view_maps(mesh, ccams, gt_texture, background=1.0)
     fg = ours.mask.bool()
     chart = gq.texel_face_ids(mesh, tex.shape[0]) >= 0
-    vfg = torch.stack([v.mask for v in grender.render_geometry(mesh, result.sampling_cameras)])
     return Measures(
         coverage=cov.area_fraction,
         view_disagreement=cons.mean_abs,
-        views_psnr=gq.psnr(result.sampled_views, result.ground_truth_views, vfg),
+        views_psnr=gq.psnr(result.sampled_views, result.ground_truth_views, result.sampling_masks),
         render_psnr=gq.psnr(ours.color, ref.color, fg),
         render_ssim=gq.ssim(ours.color, ref.color, fg),
         texture_psnr=gq.psnr(tex, gt_texture, chart),
         painted_psnr=gq.psnr(tex, gt_texture, chart & result.coverage.bool()),
         seam_ratio=gq.seam_report(mesh, tex).ratio,
         unseen=cov.unseen,
-        stage_coverage={s.name: gq.coverage_report(mesh, s.coverage).area_fraction for s in result.stages},
+        stage_coverage={name: rep.area_fraction for name, rep in stage_reports.items()},
         seconds=sum(s.seconds for s in result.stages),
     )
 

@@ -103,13 +103,15 @@ def reprojection_consistency(mesh: GTexMesh, cameras: CameraSet, images: torch.T
     verts, faces = mesh.vertices, mesh.faces
     fg_eroded = [-F.max_pool2d(-v.mask[None, None].float(), 2 * erode + 1, stride=1, padding=erode)[0, 0] > 0.5
                  for v in views]
+    points = {}  # target view -> (pixel indices, surface points, normals) of its eroded foreground
+    for t in sorted({t for _, t in pairs}):
+        sel = fg_eroded[t].reshape(-1).nonzero().squeeze(1)
+        pos = interpolate(verts, faces, views[t].frags).reshape(-1, 3).index_select(0, sel)
+        points[t] = (sel, pos.double(), views[t].normal.reshape(-1, 3).index_select(0, sel).double())
     out, maps = [], {}
     for s, t in pairs:
-        vt = views[t]
-        sel = fg_eroded[t].reshape(-1).nonzero().squeeze(1)
-        pos = interpolate(verts, faces, vt.frags).reshape(-1, 3).index_select(0, sel)
-        nrm = vt.normal.reshape(-1, 3).index_select(0, sel)
-        ok, xy, _ = grender.visible_points(pos.double(), nrm.double(), views[s], depth_tolerance, erode)
+        sel, pos, nrm = points[t]
+        ok, xy, _ = grender.visible_points(pos, nrm, views[s], depth_tolerance, erode)
         idx = sel[ok]
         if idx.numel() == 0:
             out.append(PairConsistency(s, t, float("nan"), float("nan"), 0))

@@ -25,6 +25,7 @@ import torch
 
 from ..gtex_core import cameras as gcam
 from ..gtex_core import evaluation as gev
+from ..gtex_core import export as gexport
 from ..gtex_core import fid as gfid
 from ..gtex_core import inception as ginc
 from ..gtex_core import mesh as gmesh
@@ -46,12 +47,8 @@ class ReportError(runner.RunError):
 
 def save_png(image: torch.Tensor, path: Path) -> Path:
     """(H, W, 3) in [0, 1] -> PNG at ``path``, written atomically (a temporary name, then renamed)."""
-    from PIL import Image
-
-    arr = (image.detach().float().clamp(0, 1).cpu().numpy() * 255 + 0.5).astype("uint8")
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        Image.fromarray(arr).save(fh, format="PNG")
+    tmp.write_bytes(gexport.texture_to_png(image))
     tmp.replace(path)
     return path
 
@@ -67,11 +64,6 @@ def load_png(path: Path) -> torch.Tensor:
 def strip(images: torch.Tensor) -> torch.Tensor:
     """(N, H, W, 3) -> (H, N * W, 3)."""
     return torch.cat(list(images), dim=1)
-
-
-def turntable_views(mesh: gmesh.GTexMesh, texture: torch.Tensor, size: int = 256, views: int = 8) -> torch.Tensor:
-    cams = gcam.make_camera_set([(15.0, i * 360.0 / views) for i in range(views)], size, size, name="turntable")
-    return grender.render_view_maps(mesh, cams, texture, 1.0).color
 
 
 def canonical_views(mesh: gmesh.GTexMesh, texture: torch.Tensor | None, size: int = EVAL_SIZE) -> grender.ViewMaps:
@@ -113,7 +105,7 @@ def _texture_measures(mesh, texture, coverage, item_dir: Path) -> tuple[dict, li
     files["texture"] = save_png(texture, item_dir / "texture.png").name
     files["coverage"] = save_png(gq.coverage_map(mesh, coverage, texture), item_dir / "coverage.png").name
     files["seams"] = save_png(gq.seam_map(texture, seams), item_dir / "seams.png").name
-    files["turntable"] = save_png(strip(turntable_views(mesh, texture)), item_dir / "turntable.png").name
+    files["turntable"] = save_png(strip(runner.turntable_views(mesh, texture)), item_dir / "turntable.png").name
     views = canonical_views(mesh, texture)
     files["views"] = save_png(strip(views.color), item_dir / "views.png").name
     metrics = {"coverage": cov.area_fraction, "coverage_texels": cov.texel_fraction, "seam_mean": seams.seam_mean,

@@ -397,23 +397,27 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
 # ---------------------------------------------------------------------------- demo
 
 
+def turntable_views(mesh, texture=None, views: int = 8, size: int = 256, elevation: float = 15.0):
+    """(views, size, size, 3) renders of ``mesh`` (its own texture unless ``texture``) from evenly spaced azimuths,
+    white background (our renderer)."""
+    from ..gtex_core import cameras as gcam
+    from ..gtex_core import render as grender
+
+    cams = gcam.make_camera_set([(elevation, i * 360.0 / views) for i in range(views)], size, size,
+                                name="turntable")
+    return grender.render_view_maps(mesh, cams, texture, 1.0).color
+
+
 def turntable(glb_path: Path, out_png: Path, views: int = 8, size: int = 256, elevation: float = 15.0) -> Path:
     """A PNG strip of the exported GLB rendered from ``views`` azimuths (our renderer, the GLB's own texture)."""
     import torch
-    from PIL import Image
 
-    from ..gtex_core import cameras as gcam
+    from ..gtex_core import export as gexport
     from ..gtex_core import mesh as gmesh
-    from ..gtex_core import render as grender
 
-    mesh = gmesh.load_mesh(str(glb_path))
-    cams = gcam.make_camera_set([(elevation, i * 360.0 / views) for i in range(views)], size, size,
-                                name="turntable")
-    maps = grender.render_view_maps(mesh, cams, None, 1.0)
-    strip = torch.cat(list(maps.color), dim=1).clamp(0, 1)
-    arr = (strip.numpy() * 255 + 0.5).astype("uint8")
+    strip = torch.cat(list(turntable_views(gmesh.load_mesh(str(glb_path)), None, views, size, elevation)), dim=1)
     with open(out_png, "xb") as fh:  # never overwrite
-        Image.fromarray(arr).save(fh, format="PNG")
+        fh.write(gexport.texture_to_png(strip))
     return out_png
 
 
