@@ -16,7 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-from .headless import runner
+from .headless import engine, runner
 from .gtex_core.evaluation import EvaluationError
 from .gtex_core.inception import InceptionWeightsError
 from .headless.workflow import WorkflowError
@@ -33,14 +33,51 @@ def _add_common(p: argparse.ArgumentParser, demo: bool = False) -> None:
                    + "); files are never overwritten")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_device(p)
 
 
-def _add_overrides(p: argparse.ArgumentParser) -> None:
+def _add_device(p: argparse.ArgumentParser) -> None:
+    """ComfyUI's own device and precision options, passed to the in-process ComfyUI (default: as it decides)."""
+    g = p.add_argument_group("device and precision (ComfyUI's own options; default: a GPU when there is one)")
+    g.add_argument("--cpu", action="store_true", help="run on the CPU")
+    g.add_argument("--cuda-device", type=int, metavar="N", help="the CUDA device ComfyUI may use")
+    unet = g.add_mutually_exclusive_group()
+    for name in engine.UNET_PRECISIONS:
+        unet.add_argument(f"--{name.replace('_', '-')}-unet", dest="unet_precision", action="store_const",
+                          const=name, help=f"store and run the diffusion model in {name}")
+    vae = g.add_mutually_exclusive_group()
+    for name in engine.VAE_PRECISIONS:
+        vae.add_argument(f"--{name}-vae", dest="vae_precision", action="store_const", const=name,
+                         help="run the VAE on the CPU" if name == "cpu" else f"run the VAE in {name}")
+    vram = g.add_mutually_exclusive_group()
+    for name in engine.VRAM_MODES:
+        vram.add_argument(f"--{name}", dest="vram", action="store_const", const=name,
+                          help=f"ComfyUI's --{name} memory mode")
+
+
+def host_options(args) -> engine.HostOptions:
+    return engine.HostOptions(cpu=bool(getattr(args, "cpu", False)),
+                              unet_precision=getattr(args, "unet_precision", None),
+                              vae_precision=getattr(args, "vae_precision", None), vram=getattr(args, "vram", None),
+                              cuda_device=getattr(args, "cuda_device", None), threads=int(getattr(args, "threads", 0)))
+
+
+def _add_overrides(p: argparse.ArgumentParser, sizes: bool = True) -> None:
     p.add_argument("--prompt", help="positive prompt (the CLIPTextEncode feeding 'positive')")
     p.add_argument("--negative", help="negative prompt")
     p.add_argument("--seed", type=int, help="seed of every sampler/refiner in the workflow")
     p.add_argument("--checkpoint", metavar="NAME", help="checkpoint file in models/checkpoints")
     p.add_argument("--controlnet", metavar="NAME", help="ControlNet file in models/controlnet")
+    p.add_argument("--lora", metavar="NAME", help="LoRA file in models/loras, applied to the checkpoint's model and "
+                                                 "CLIP (core LoraLoader)")
+    p.add_argument("--lora-strength", type=float, default=1.0, help="strength of --lora (default 1)")
+    if sizes:
+        p.add_argument("--steps", dest="steps_all", type=int, metavar="K",
+                       help="steps of every GenesisTex sampler and refiner")
+        p.add_argument("--view-size", dest="view_size_all", type=int, metavar="PX",
+                       help="width and height of every camera set (multiple of 8)")
+        p.add_argument("--texture-size", dest="texture_size_all", type=int, metavar="PX",
+                       help="texture size of the unwrap and the sampler")
     p.add_argument("--tiny-models", action="store_true",
                    help="replace the checkpoint and ControlNet loaders by tiny random-weight models (tests, demos; "
                         "the textures are noise)")
@@ -87,9 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--view-size", type=int, default=512, help="oracle mode: view size (default 512)")
     rep.add_argument("--texture-size", type=int, default=512, help="oracle mode: texture size (default 512)")
     rep.add_argument("--steps", type=int, default=20, help="oracle mode: sampling steps (default 20)")
-    _add_overrides(rep)
+    _add_overrides(rep, sizes=False)
     rep.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     rep.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_device(rep)
 
     abl = sub.add_parser("ablation", help="the paper's ablations (style consistency, dynamic alignment, "
                                           "inpainting, img2img) with oracle models; prints the table")
@@ -144,20 +182,18 @@ def main(argv=None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-            os.environ.setdefault("GTEX_TORCH_THREADS", str(args.threads))
-        elif "GTEX_TORCH_THREADS" not in os.environ:
-            os.environ["GTEX_TORCH_THREADS"] = str(os.cpu_count() or 1)
+        options = host_options(args)
         if args.command == "ablation":
             return _ablation(args)
         if args.command == "fid":
             return _fid(args)
         progress = None if args.quiet else runner.ProgressPrinter(sys.stderr)
         if args.command == "report":
-            return _report(args, progress)
+            return _report(args, progress, options)
         if args.command == "demo":
             path = comfyui_path(args.comfyui, allow_test_host=True)
             out = runner.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
-                                  progress)
+                                  progress, host_options=options)
             print(f"glb:       {out['glb']}\nturntable: {out['turntable']}\ntexture:   {out['texture']}")
             print("The demo used tiny random-weight models, so the texture is structured noise. Real textures need "
                   "real checkpoints: put an SD1.5 checkpoint and control_v11f1p_sd15_depth.pth in your ComfyUI's "
@@ -168,7 +204,8 @@ def main(argv=None) -> int:
         overrides = runner.overrides_from_args(args)
         if args.command == "run":
             out = runner.run_workflow(path, args.workflow, overrides, args.mesh,
-                                      Path(args.output) if args.output else None, args.tiny_models, progress)
+                                      Path(args.output) if args.output else None, args.tiny_models, progress,
+                                      host_options=options)
             for line in out["written"]:
                 print(line)
             return 0
@@ -179,10 +216,10 @@ def main(argv=None) -> int:
                 raise runner.RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
             items = runner.batch_items(args.meshes, args.csv)
             report = runner.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
-                                      progress)
+                                      progress, host_options=options)
             print(report.table())
             return 0 if not report.failed else 1
-    except (runner.RunError, WorkflowError, InceptionWeightsError, EvaluationError) as exc:
+    except (runner.RunError, WorkflowError, InceptionWeightsError, EvaluationError, engine.HarnessError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -248,7 +285,7 @@ def _fid(args) -> int:
     return 0
 
 
-def _report(args, progress) -> int:
+def _report(args, progress, options) -> int:
     from .gtex_core import evaluation as gev
     from .headless import report
 
@@ -258,7 +295,7 @@ def _report(args, progress) -> int:
         out = report.run_report(items, Path(args.output), "models", comfy_path=comfyui_path(args.comfyui),
                                 workflow_name=args.workflow, overrides=runner.overrides_from_args(args),
                                 tiny_models=args.tiny_models, inception_weights=args.inception_weights,
-                                progress=progress, log=log)
+                                progress=progress, log=log, host_options=options)
     else:
         cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
                                  seed=args.seed or 0)

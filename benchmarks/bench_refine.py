@@ -77,7 +77,7 @@ def main():
         def prompt(node, steps):
             common = {"model": ["m", 0], "positive": ["p", 0], "negative": ["n", 0], "vae": ["ckpt", 2],
                       "mesh": ["uv", 0], "texture": ["tex", 0], "cameras": ["cams", 0], "seed": 0, "steps": steps,
-                      "cfg": 7.5, "control_strength": 1.0, "control_net": ["c", 0]}
+                      "cfg": 7.5, "control_strength": 1.0, "control_uncond": True, "control_net": ["c", 0]}
             if node == "GTexRefInpaint":
                 common.update({"coverage": ["cov", 0], "denoise": 1.0, "blur_radius": 8, "reference_index": 0})
             else:

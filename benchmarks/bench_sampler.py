@@ -95,7 +95,7 @@ def node_prompt(steps, model_key=None, cnet_key=None, size=512):
             "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
             "mesh": ["uv", 0], "cameras": ["cams", 0], "schedule": ["sched", 0], "seed": 0, "steps": steps,
             "cfg": 7.5, "eta": 1.0, "control_strength": 1.0, "control_start": 0.0, "control_end": 1.0,
-            "control_uncond": False, "view_size": 0, "latent_texture_size": 0, "texture_size": 1024,
+            "control_uncond": True, "view_size": 0, "latent_texture_size": 0, "texture_size": 1024,
             "merge_temperature": 1.0, "control_net": ["cnet", 0]}},
         "sink": {"class_type": "GTexTestSink", "inputs": {"value": ["gtex", 0]}},
     }

@@ -67,27 +67,31 @@ class InpaintIteration:
 
 def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
                   reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
-                  on_iteration=None) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
+                  on_iteration=None, device=None) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
     blank mask, and calls ``inpaint_fn(image (H, 2W, 3), mask (H, 2W), hint (H, 2W)) -> (H, 2W, 3)`` on the
     reference view's rendering concatenated on the left of the view to inpaint (image, depth hint and mask alike;
     the mask is 0 on the reference half, so it is kept). Only blank texels the view sees are written (Eq. 8);
-    painted texels never change. Stops early when no view shows a blank pixel.
+    painted texels never change. Stops early when no view shows a blank pixel. ``device``: where the geometry and
+    the texture live during the epoch (the model's device; :func:`render.geometry_device` falls back to the CPU);
+    the model sees images there, and the results come back on the texture's device.
 
     Returns the texture, the grown coverage and the iterations.
     """
     size = check_texture(texture, coverage)
     if len(cameras) == 0:
         raise RefineError("the inpainting camera set is empty")
-    texture = texture.clone()
-    coverage = coverage.clone().bool()
-    texels = grender.texel_geometry(mesh, size)
+    home = texture.device
+    dev = grender.geometry_device(device)
+    texture = texture.to(dev, copy=True)
+    coverage = coverage.to(dev, copy=True).bool()
+    texels = grender.texel_geometry(mesh, size).to(dev)
     w, h = cameras.width, cameras.height
-    views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
+    views = [grender.view_geometry(mesh, cam, w, h, dev) for cam in cameras]
     seen = [grender.texel_view(texels, v) for v in views]
-    ref_view = grender.view_geometry(mesh, reference, w, h)
+    ref_view = grender.view_geometry(mesh, reference, w, h, dev)
     ref_hint = grender.depth_hint(ref_view)
     remaining = list(range(len(cameras)))
     iterations: list[InpaintIteration] = []
@@ -107,17 +111,19 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         result = inpaint_fn(model_input, full_mask, hint)
         if result.shape != model_input.shape:
             raise RefineError(f"the inpainting model returned {tuple(result.shape)}, expected {tuple(model_input.shape)}")
+        result = result.to(dev)
         tv = seen[best]
         new = tv.visible & ~coverage
         baked = grender.inverse_render(result[:, w:].float(), tv)
         texture[new] = baked[new].to(texture.dtype)
         coverage |= new
-        it = InpaintIteration(best, n_blank, model_input, full_mask, hint, result, int(new.sum()))
+        it = InpaintIteration(best, n_blank, model_input.to(home), full_mask.to(home), hint.to(home),
+                              result.to(home), int(new.sum()))
         iterations.append(it)
         remaining.remove(best)
         if on_iteration is not None:
             on_iteration(it)
-    return texture, coverage, iterations
+    return texture.to(home), coverage.to(home), iterations
 
 
 def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -128,31 +134,35 @@ def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.
 
 def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img2img_fn,
                   histogram_matching: bool = True, space: str = "rgb", background: float = 1.0,
-                  on_iteration=None) -> tuple[torch.Tensor, list[torch.Tensor]]:
+                  on_iteration=None, device=None) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
 
     ``img2img_fn(image (H, W, 3), hint (H, W), mask (H, W)) -> (H, W, 3)`` re-generates a rendering of the current
     texture; its foreground is histogram-matched to the rendering (the VAE's colour drift) and written back weighted
-    by the view similarity (Eq. 9). Returns the texture and the refined views.
+    by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. Returns the texture and the refined
+    views (on the texture's device).
     """
     size = check_texture(texture)
     if len(cameras) == 0:
         raise RefineError("the img2img camera set is empty")
-    texture = texture.clone()
-    texels = grender.texel_geometry(mesh, size)
+    home = texture.device
+    dev = grender.geometry_device(device)
+    texture = texture.to(dev, copy=True)
+    texels = grender.texel_geometry(mesh, size).to(dev)
     outputs = []
     for i, cam in enumerate(cameras):
-        view = grender.view_geometry(mesh, cam, cameras.width, cameras.height)
+        view = grender.view_geometry(mesh, cam, cameras.width, cameras.height, dev)
         image = grender.render_texture(view, texture, background)
         out = img2img_fn(image, grender.depth_hint(view), view.mask)
         if out.shape != image.shape:
             raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
+        out = out.to(dev)
         if histogram_matching:
             m = view.mask[None].float()
             out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]
         tv = grender.texel_view(texels, view)
         texture = similarity_update(texture, grender.inverse_render(out.float(), tv), tv.similarity)
-        outputs.append(out)
+        outputs.append(out.to(home))
         if on_iteration is not None:
-            on_iteration(i, out)
-    return texture, outputs
+            on_iteration(i, outputs[-1])
+    return texture.to(home), outputs

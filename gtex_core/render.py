@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import logging
 from dataclasses import dataclass
 
 import torch
@@ -139,6 +140,39 @@ class TexelGeometry:
     position: torch.Tensor
     normal: torch.Tensor
     index: torch.Tensor
+
+    def to(self, device) -> "TexelGeometry":
+        """The same layout on ``device`` (the cache keeps the CPU copy)."""
+        return TexelGeometry(self.size, self.mask.to(device), self.position.to(device), self.normal.to(device),
+                             self.index.to(device))
+
+
+_DEVICE_OK: dict[str, bool] = {}
+
+
+def geometry_device(device=None) -> torch.device:
+    """The device geometry work runs on: ``device`` (the model's) when the rasterizer's ops run there, else the
+    CPU with one log line (e.g. int64 ``scatter_reduce`` on Apple MPS). See the README for the op list."""
+    if device is None:
+        return torch.device("cpu")
+    device = torch.device(device)
+    if device.type == "cpu":
+        return device
+    key = str(device)
+    if key not in _DEVICE_OK:
+        try:
+            # one triangle through every op the rasterizer and the texel projection use
+            xy = torch.tensor([[1.0, 1.0], [6.0, 1.0], [1.0, 6.0]], dtype=torch.float64, device=device)
+            faces = torch.tensor([[0, 1, 2]], dtype=torch.int64, device=device)
+            frags = rasterize(xy, torch.ones(3, dtype=torch.float64, device=device), faces, 8, 8, perspective=False)
+            _ = interpolate(xy.float(), faces, frags)
+            _DEVICE_OK[key] = bool(frags.mask.any())
+        except (RuntimeError, NotImplementedError, TypeError) as exc:
+            logging.getLogger("comfyui_genesistex").warning(
+                "GenesisTex: geometry runs on the CPU: %s lacks an op the rasterizer uses (%s)", device,
+                str(exc).splitlines()[0][:160])
+            _DEVICE_OK[key] = False
+    return device if _DEVICE_OK[key] else torch.device("cpu")
 
 
 def uv_pixel_coords(uvs: torch.Tensor, size: int) -> torch.Tensor:

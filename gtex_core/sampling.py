@@ -173,15 +173,69 @@ def ddim_sigma(alpha_prev: float, alpha_cur: float, eta: float) -> float:
 
 
 def linear_time_sigmas(sigma_of_timestep, steps: int, t_max: float = 999.0) -> torch.Tensor:
-    """The paper's linear time schedule: t_k = t_max (1 - k / steps) for k < steps, then sigma 0.
+    """The paper's linear time schedule on a float timestep axis: t_k = t_max (1 - k / steps), then sigma 0.
 
-    ``sigma_of_timestep`` maps a (float) timestep tensor to the model's sigma (ComfyUI: model_sampling.sigma).
+    ``sigma_of_timestep`` maps a (float) timestep tensor to sigma. Used by the oracle harness (a fixed SD1.5
+    schedule); the nodes build their schedule from the host's ``model_sampling`` with :class:`NoiseSchedule`.
     """
     if steps < 1:
         raise SamplingError(f"steps must be >= 1, got {steps}")
     t = torch.linspace(t_max, 0.0, steps + 1, dtype=torch.float64)[:-1]
     s = torch.as_tensor(sigma_of_timestep(t.float())).double().reshape(-1)
     return torch.cat([s, s.new_zeros(1)])
+
+
+@dataclass(frozen=True)
+class NoiseSchedule:
+    """The noise levels a model samples with, as read off the host's ``model_sampling`` (patches included).
+
+    Attributes:
+        name: what the schedule came from (for messages), e.g. ``"ModelSamplingDiscrete + EPS"``.
+        grid: (L,) ascending sigmas of the discrete timesteps the model was trained on (1000 for SD, 50 for
+            LCM), or ``None`` for a continuous-time model.
+        sigma_min, sigma_max: the model's sigma range.
+    """
+
+    name: str
+    grid: torch.Tensor | None
+    sigma_min: float
+    sigma_max: float
+
+    def __post_init__(self):
+        if not (math.isfinite(self.sigma_min) and math.isfinite(self.sigma_max) and 0 < self.sigma_min
+                < self.sigma_max):
+            raise SamplingError(f"{self.name}: sigma range ({self.sigma_min}, {self.sigma_max}) is not a finite "
+                                "positive interval; this model's sampling type is not supported")
+        if self.grid is not None:
+            g = self.grid.double().reshape(-1)
+            if g.numel() < 2 or not bool(torch.isfinite(g).all()) or not bool((g[1:] > g[:-1]).all()):
+                raise SamplingError(f"{self.name}: the discrete sigma grid is not finite and increasing")
+
+    @property
+    def num_timesteps(self) -> int | None:
+        return None if self.grid is None else int(self.grid.numel())
+
+    def linear_time(self, steps: int) -> torch.Tensor:
+        """The paper's linear time schedule (K = ``steps`` model calls), then a final 0: (K + 1,) float64.
+
+        Discrete models: integer timesteps t_k = round(L (1 - k / K)) - 1 on the model's own grid ("trailing"
+        spacing: 999, 749, 499, 249 for K = 4 on SD; the first step is always the model's sigma_max, so sampling
+        starts from pure noise, zero-terminal-SNR included). Continuous models: the same fractions of the way
+        through log-sigma from sigma_max to sigma_min (the host's ``percent_to_sigma``).
+        """
+        if steps < 1:
+            raise SamplingError(f"steps must be >= 1, got {steps}")
+        frac = torch.arange(steps, dtype=torch.float64) / steps
+        if self.grid is not None:
+            length = self.num_timesteps
+            if steps > length:
+                raise SamplingError(f"{self.name} has {length} timesteps; steps must be <= {length}, got {steps}")
+            idx = (torch.floor(length * (1 - frac) + 0.5) - 1).long().clamp(0, length - 1)
+            sig = self.grid.double()[idx]
+        else:
+            lo, hi = math.log(self.sigma_min), math.log(self.sigma_max)
+            sig = torch.exp(hi + (lo - hi) * frac)
+        return torch.cat([sig, sig.new_zeros(1)])
 
 
 def texture_space_sampling(

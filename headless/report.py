@@ -213,15 +213,16 @@ def _node_input(prompt: dict, class_type: str, name: str, default=None):
 
 
 def model_items(comfy_path: Path, workflow_name: str, items: list[runner.BatchItem], overrides: workflow.Overrides,
-                output_dir: Path, tiny_models: bool, progress=None, on_item=None
+                output_dir: Path, tiny_models: bool, progress=None, on_item=None, host_options=None
                 ) -> tuple[list[ItemResult], list[tuple[str, str]]]:
     """Texture every item with the workflow (resumable, :func:`runner.run_batch`), generate its reference images
     and measure it. Returns the measured items and the (key, message) of the items whose workflow failed."""
-    batch = runner.run_batch(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress)
+    batch = runner.run_batch(comfy_path, workflow_name, items, overrides, output_dir, tiny_models, progress,
+                             host_options=host_options)
     for key, message in batch.failed:
         if on_item:
             on_item(key, f"FAILED: {message.splitlines()[0]}")
-    host = runner.start_engine(comfy_path, output_dir, tiny_models)
+    host = runner.start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     done = {k for k, _ in batch.done + batch.skipped}
     results = []
     for k, item in enumerate(items, start=1):
@@ -371,7 +372,8 @@ def write_report(output_dir: Path, results: list[ItemResult], dataset: dict | No
 def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "oracle",
                config: gev.PipelineConfig = gev.PipelineConfig(), comfy_path: Path | None = None,
                workflow_name: str | None = None, overrides: workflow.Overrides = workflow.Overrides(),
-               tiny_models: bool = False, inception_weights: str | None = None, progress=None, log=None) -> dict:
+               tiny_models: bool = False, inception_weights: str | None = None, progress=None, log=None,
+               host_options=None) -> dict:
     """Run, measure and report every item; returns {"results", "markdown", "html", "dataset"}.
 
     Inception weights are checked before any item runs when given; without them the report says FID/KID were
@@ -404,7 +406,8 @@ def run_report(items: list[runner.BatchItem], output_dir: Path, mode: str = "ora
         if comfy_path is None or workflow_name is None:
             raise ReportError("--models needs a workflow and a ComfyUI installation (--comfyui)")
         results, failed = model_items(comfy_path, workflow_name, items, overrides, output_dir, tiny_models,
-                                      progress, on_item=lambda key, text: log(f"{key}: {text}"))
+                                      progress, on_item=lambda key, text: log(f"{key}: {text}"),
+                                      host_options=host_options)
         if failed:
             note = "Failed items (see genesistex_error.txt in their folders; rerun to retry): " + "; ".join(
                 f"{key}: {msg.splitlines()[0][:200]}" for key, msg in failed) + ". "

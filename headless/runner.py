@@ -123,15 +123,20 @@ class ProgressPrinter:
 # ---------------------------------------------------------------------------- the engine
 
 
-def start_engine(comfy_path: Path, output_dir: Path | None, tiny_models: bool, input_dir: Path | None = None):
+def start_engine(comfy_path: Path, output_dir: Path | None, tiny_models: bool, input_dir: Path | None = None,
+                 host_options: engine.HostOptions | None = None):
     """The ComfyUI engine on the installation: its models (and extra_model_paths.yaml), its input folder unless
-    ``input_dir`` is given, our plugin as the only custom node package."""
+    ``input_dir`` is given, our plugin as the only custom node package; device and precision as ComfyUI decides
+    unless ``host_options`` say otherwise."""
     if not (comfy_path / "nodes.py").is_file():
         raise RunError(f"no ComfyUI at {comfy_path}")
     workdir = Path(tempfile.mkdtemp(prefix="genesistex_run_"))
     host = engine.start_host(workdir, comfy_path, load_plugin=True, load_tiny_models=tiny_models,
                              input_dir=input_dir or comfy_path / "input",
-                             output_dir=output_dir or comfy_path / "output")
+                             output_dir=output_dir or comfy_path / "output", options=host_options)
+    if not getattr(host, "_gtex_described", False):
+        sys.stderr.write(host.describe() + "\n")
+        host._gtex_described = True
     extra = comfy_path / "extra_model_paths.yaml"
     if extra.is_file() and not getattr(host, "_gtex_extra_paths", False):
         try:
@@ -208,7 +213,10 @@ def _obj_companions(obj: Path) -> list[Path]:
 
 def overrides_from_args(args) -> workflow.Overrides:
     return workflow.Overrides(prompt=args.prompt, negative=args.negative, seed=args.seed,
-                              checkpoint=args.checkpoint, controlnet=args.controlnet)
+                              checkpoint=args.checkpoint, controlnet=args.controlnet,
+                              steps=getattr(args, "steps_all", None), view_size=getattr(args, "view_size_all", None),
+                              texture_size=getattr(args, "texture_size_all", None), lora=getattr(args, "lora", None),
+                              lora_strength=getattr(args, "lora_strength", 1.0))
 
 
 def prepare(host, workflow_name: str, overrides: workflow.Overrides, mesh: str | Path | None,
@@ -267,8 +275,9 @@ def written_files(host, result) -> list[str]:
 
 
 def run_workflow(comfy_path: Path, workflow_name: str, overrides: workflow.Overrides, mesh=None,
-                 output_dir: Path | None = None, tiny_models: bool = False, progress=None) -> dict:
-    host = start_engine(comfy_path, output_dir, tiny_models)
+                 output_dir: Path | None = None, tiny_models: bool = False, progress=None,
+                 host_options: engine.HostOptions | None = None) -> dict:
+    host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     prompt = prepare(host, workflow_name, overrides, mesh, tiny_models)
     result = execute(host, prompt, progress)
     return {"result": result, "prompt": prompt, "written": written_files(host, result)}
@@ -354,11 +363,12 @@ ERROR_FILE = "genesistex_error.txt"
 
 
 def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], overrides: workflow.Overrides,
-              output_dir: Path, tiny_models: bool = False, progress=None) -> BatchReport:
+              output_dir: Path, tiny_models: bool = False, progress=None,
+              host_options: engine.HostOptions | None = None) -> BatchReport:
     """Run every item into ``output_dir/<item key>/``. An item with a done marker is skipped; a failing item is
     recorded (``genesistex_error.txt``) and the batch goes on; finished items are never touched again."""
     output_dir = Path(output_dir).resolve()
-    host = start_engine(comfy_path, output_dir, tiny_models)
+    host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     prompt0 = load_prompt(workflow_name, host)  # a bad workflow fails the batch before any item runs
     if not tiny_models:
         check_model_files(host, workflow.apply_overrides(prompt0, workflow.Overrides(
@@ -422,7 +432,7 @@ def turntable(glb_path: Path, out_png: Path, views: int = 8, size: int = 256, el
 
 
 def run_demo(comfy_path: Path, output_dir: Path, workflow_name: str = "genesistex_paper_sd15", mesh=None,
-             progress=None) -> dict:
+             progress=None, host_options: engine.HostOptions | None = None) -> dict:
     """The shipped workflow on the bundled mesh with tiny random-weight models, in a private input folder.
     Returns {"glb", "turntable", "texture"} paths."""
     if workflow_name not in shipped.VARIANTS:
@@ -430,7 +440,7 @@ def run_demo(comfy_path: Path, output_dir: Path, workflow_name: str = "genesiste
     variant = shipped.VARIANTS[workflow_name]
     output_dir = Path(output_dir).resolve()
     input_dir = Path(tempfile.mkdtemp(prefix="genesistex_demo_input_"))
-    host = start_engine(comfy_path, output_dir, tiny_models=True, input_dir=input_dir)
+    host = start_engine(comfy_path, output_dir, tiny_models=True, input_dir=input_dir, host_options=host_options)
     prompt = prepare(host, workflow_name, workflow.Overrides(), mesh or DEMO_MESH, tiny_models=True,
                      arch=variant.arch)
     result = execute(host, prompt, progress, label="demo")

@@ -3,6 +3,8 @@
 - ``genesistex_paper_sd15``: the paper's full pipeline, SD1.5 + depth ControlNet v1.1, paper settings.
 - ``genesistex_paper_sdxl``: the same with an SDXL checkpoint and an SDXL depth ControlNet at 1024² views.
 - ``genesistex_fast_preview``: texture-space sampling only (no refinement), for quick looks.
+- ``genesistex_fewstep_sd15``: the full pipeline for few-step models (LCM, Turbo, Hyper-SD, DMD2): 6 sampling steps,
+  low CFG, core ModelSamplingDiscrete in front of every stage.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ class Variant:
     style_consistency: bool
     steps: int
     note: str
+    sampling: str | None = None  # core ModelSamplingDiscrete in front of the model ("lcm", "eps", ...), or none
+    cfg: float | None = None  # sampler and refiners; None keeps the nodes' defaults (paper: 7.5)
+    refine_steps: int | None = None  # inpainting and img2img steps; None keeps the nodes' defaults
 
 
 _SD15_NOTE = """GenesisTex: the paper's full pipeline (SD1.5)
@@ -60,6 +65,15 @@ _FAST_NOTE = """GenesisTex: fast preview (texture-space sampling only)
 
 Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth.pth), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees stay grey: use it to try prompts and seeds, then run the full workflow."""
 
+_FEWSTEP_NOTE = """GenesisTex for few-step models (LCM, SD-Turbo, Hyper-SD, DMD2): the full pipeline in 6 + 4 + 4 steps
+
+Models:
+- Load Checkpoint: an SD1.5 few-step checkpoint in models/checkpoints (an LCM-merged one such as dreamshaper_8LCM.safetensors), or your SD1.5 checkpoint with an LCM-LoRA: add a Load LoRA after Load Checkpoint (CLI: --lora lcm-lora-sdv1-5.safetensors).
+- ModelSamplingDiscrete: "lcm" for LCM checkpoints and LCM-LoRAs; "eps" for Turbo, Hyper-SD and DMD2 models. Every stage samples on the schedule it sets (the sampler reads the patched model).
+- Load ControlNet Model: control_v11f1p_sd15_depth.pth, as in the paper workflow.
+
+CFG 1.5 (few-step models are distilled for little or no guidance). Stages as in the paper workflow; output in output/GenesisTex/."""
+
 VARIANTS = {
     "genesistex_paper_sd15": Variant("genesistex_paper_sd15", "GenesisTex paper pipeline (SD1.5)",
                                      "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
@@ -70,6 +84,10 @@ VARIANTS = {
     "genesistex_fast_preview": Variant("genesistex_fast_preview", "GenesisTex fast preview (SD1.5, sampling only)",
                                        "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
                                        "sd15_lite", False, False, 12, _FAST_NOTE),
+    "genesistex_fewstep_sd15": Variant("genesistex_fewstep_sd15", "GenesisTex for few-step models (SD1.5 LCM/Turbo)",
+                                       "dreamshaper_8LCM.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                       "sd15_lite", True, True, 6, _FEWSTEP_NOTE, sampling="lcm", cfg=1.5,
+                                       refine_steps=4),
 }
 
 GROUP_GAP = 90
@@ -93,6 +111,13 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                 inputs={"clip": ckpt.out("CLIP")}, color="#322")
     model, vae = ckpt.out("MODEL"), ckpt.out("VAE")
     models = [ckpt, cnet, pos, neg]
+    if variant.sampling is not None:
+        msd = g.add("ModelSamplingDiscrete", 0, title="Few-step sampling type", inputs={"model": model},
+                    widgets={"sampling": variant.sampling, "zsnr": False})
+        models.append(msd)
+        model = msd.out("MODEL")
+    guidance = {} if variant.cfg is None else {"cfg": variant.cfg}
+    refine_steps = {} if variant.refine_steps is None else {"steps": variant.refine_steps}
     if variant.style_consistency:
         style = g.add("GTexStyleConsistency", 0, title="Style consistency (UNet + VAE)",
                       inputs={"model": model, "vae": vae})
@@ -123,7 +148,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     sched = g.add("GTexDynamicAlignSchedule", 2, title="Dynamic alignment c(t)",
                   widgets={"preview_steps": variant.steps})
     sampler = g.add("GTexTextureSpaceSampler", 2, title="Texture-space sampler",
-                    widgets={"seed": 0, "steps": variant.steps, "texture_size": variant.texture_size},
+                    widgets={"seed": 0, "steps": variant.steps, "texture_size": variant.texture_size, **guidance},
                     inputs={"model": s_model, "positive": pos.out(0), "negative": neg.out(0), "vae": s_vae,
                             "mesh": mesh, "cameras": sample_cams.out("cameras"), "schedule": sched.out("schedule"),
                             "control_net": cnet.out(0)})
@@ -135,7 +160,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
 
     if variant.refine:
         inpaint = g.add("GTexRefInpaint", 3, title="Reference inpainting",
-                        widgets={"seed": 1},
+                        widgets={"seed": 1, **guidance, **refine_steps},
                         inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                 "mesh": mesh, "texture": texture, "coverage": sampler.out("coverage"),
                                 "cameras": inpaint_cams.out("cameras"), "control_net": cnet.out(0),
@@ -144,7 +169,8 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                              inputs={"images": inpaint.out("inpainted_views")})
         g.group("2 Reference-based inpainting", [inpaint, inpaint_prev], _COLORS["inpaint"])
         g.align_columns([3], GROUP_GAP)
-        refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement", widgets={"seed": 2},
+        refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement",
+                       widgets={"seed": 2, **guidance, **refine_steps},
                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
                                "control_net": cnet.out(0)})

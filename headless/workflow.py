@@ -370,6 +370,15 @@ class Overrides:
     checkpoint: str | None = None
     controlnet: str | None = None
     filename_prefix: str | None = None  # GTexExportGLB / SaveImage
+    steps: int | None = None  # every GenesisTex sampler and refiner
+    view_size: int | None = None  # every GTexCameraSet (width and height)
+    texture_size: int | None = None  # GTexUVUnwrap and GTexTextureSpaceSampler
+    lora: str | None = None  # a LoraLoader between the checkpoint and every MODEL/CLIP user
+    lora_strength: float = 1.0
+
+
+#: The nodes whose ``steps`` the --steps override sets.
+STEP_NODES = ("GTexTextureSpaceSampler", "GTexRefInpaint", "GTexImg2ImgRefine")
 
 
 def _nodes_of(prompt: dict, class_type: str) -> list[tuple[str, dict]]:
@@ -431,6 +440,21 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
             continue
         for nid, n in need(_nodes_of(out, ctype), f"{ctype} node", flag):
             n["inputs"][key] = value
+    for value, targets, flag in ((ov.steps, [(c, ("steps",)) for c in STEP_NODES], "--steps"),
+                                 (ov.view_size, [("GTexCameraSet", ("width", "height"))], "--view-size"),
+                                 (ov.texture_size, [("GTexUVUnwrap", ("texture_size",)),
+                                                    ("GTexTextureSpaceSampler", ("texture_size",))],
+                                  "--texture-size")):
+        if value is None:
+            continue
+        if int(value) < 1:
+            raise WorkflowError(f"{flag} must be a positive number, got {value}")
+        hits = [(n, keys) for ctype, keys in targets for _, n in _nodes_of(out, ctype)]
+        for n, keys in need(hits, " or ".join(c for c, _ in targets) + " node", flag):
+            for key in keys:
+                n["inputs"][key] = int(value)
+    if ov.lora is not None:
+        _insert_lora(out, ov.lora, float(ov.lora_strength), need)
     if ov.filename_prefix is not None:
         for ctype in ("GTexExportGLB", "SaveImage"):
             for nid, n in _nodes_of(out, ctype):
@@ -440,10 +464,25 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     return out
 
 
+def _insert_lora(prompt: dict, lora: str, strength: float, need) -> None:
+    """Put a core LoraLoader after every CheckpointLoaderSimple: its MODEL and CLIP users take the LoRA's."""
+    for nid, _ in need(_nodes_of(prompt, "CheckpointLoaderSimple"), "CheckpointLoaderSimple node", "--lora"):
+        lid = f"{nid}_lora"
+        while lid in prompt:
+            lid += "_"
+        for node in prompt.values():
+            for key, value in node["inputs"].items():
+                if isinstance(value, list) and len(value) == 2 and str(value[0]) == str(nid) and value[1] in (0, 1):
+                    node["inputs"][key] = [lid, value[1]]
+        prompt[lid] = {"class_type": "LoraLoader", "inputs": {
+            "model": [nid, 0], "clip": [nid, 1], "lora_name": lora, "strength_model": strength,
+            "strength_clip": strength}}
+
+
 def model_files_needed(prompt: dict) -> list[tuple[str, str, str]]:
     """(node id, folder name, file name) for every model file the prompt's core loaders read."""
     wanted = {"CheckpointLoaderSimple": ("ckpt_name", "checkpoints"),
-              "ControlNetLoader": ("control_net_name", "controlnet")}
+              "ControlNetLoader": ("control_net_name", "controlnet"), "LoraLoader": ("lora_name", "loras")}
     out = []
     for nid, n in prompt.items():
         if n.get("class_type") in wanted:

@@ -95,25 +95,175 @@ def attach_control(conditionings, control_net, hint, strength, start, end):
     return result
 
 
+#: Tooltip of the ``control_uncond`` input of every node that takes a depth ControlNet.
+CONTROL_UNCOND_TOOLTIP = (
+    "On: the depth hints control both the positive and the negative prompt (the ControlNet authors' default and "
+    "core Apply ControlNet's; the host runs both as one batched model call per step). Off: the positive prompt "
+    "only (the paper's literal wording); the host then makes two model calls per step.")
+
+
+def control_inputs(conditionings_pos_neg, control_net, hint, strength, start, end, both_sides: bool):
+    """(positive, negative) with the depth ControlNet attached to both, or to the positive only."""
+    positive, negative = conditionings_pos_neg
+    if both_sides:
+        return tuple(attach_control([positive, negative], control_net, hint, strength, start, end))
+    (positive,) = attach_control([positive], control_net, hint, strength, start, end)
+    return positive, negative
+
+
+def _log():
+    import logging
+
+    return logging.getLogger("comfyui_genesistex")
+
+
+def is_cross_view_vae(vae) -> bool:
+    """True for a VAE copy made by GTexStyleConsistency (its decoder shares statistics over the batch)."""
+    return bool(getattr(vae, "gtex_cross_view", False))
+
+
+def oom_errors() -> tuple:
+    """The out-of-memory exception types (the host's OOM_EXCEPTION is plain Exception on some builds, which would
+    also catch Cancel: never use that one)."""
+    import comfy.model_management as mm
+    import torch
+
+    types = {t for t in (getattr(torch, "OutOfMemoryError", None), getattr(mm, "OOM_EXCEPTION", None))
+             if isinstance(t, type) and t is not Exception}
+    return tuple(types) or (torch.cuda.OutOfMemoryError,)
+
+
+def decode_memory(vae, shape) -> int:
+    """Bytes the host estimates for decoding latents of ``shape`` (N, 4, h, w) as one batch."""
+    per_image = vae.memory_used_decode((1, *tuple(shape)[1:]), vae.vae_dtype)
+    return int(per_image) * int(shape[0])
+
+
+def check_decode_fits(vae, shape, node: str) -> None:
+    """Refuse, before sampling, a one-batch decode of a cross-view VAE that cannot fit its device at all.
+
+    A plain VAE never needs this (the host's decode slices the batch); a cross-view one must decode the N views
+    together, and the whole device's memory is the most it can get."""
+    import comfy.model_management as mm
+
+    if not is_cross_view_vae(vae):
+        return
+    device = getattr(vae, "device", None) or mm.get_torch_device()
+    if getattr(device, "type", str(device)) == "cpu":
+        return  # system memory: the decode's own fallback handles it
+    need = decode_memory(vae, shape)
+    total = int(mm.get_total_memory(device))
+    if need > 0.95 * total:
+        n, _, h, w = shape
+        raise ModelCompatibilityError(
+            f"{node}: decoding {n} views of {w * 8}x{h * 8} as one batch with the style-consistent VAE needs about "
+            f"{need / 2**30:.1f} GB, and {device} has {total / 2**30:.1f} GB in all. Lower view_size or the number "
+            "of views, start ComfyUI with --fp16-vae or --bf16-vae, or turn vae_decoder off in GenesisTex Style "
+            "Consistency (the host then decodes the views in slices)."
+        )
+
+
 def decode_views(vae, samples):
     """Decode (N, 4, h, w) latents as ONE batch -> (N, H, W, 3) in [0, 1].
 
-    VAE.decode splits batches by free memory and falls back to tiling, which would break cross-view statistics
-    of a style-consistent decoder; so the first-stage model is called on the whole batch (DESIGN.md §6).
+    A style-consistent VAE must see all N views at once (its group norms and mid-block attention span the
+    batch), and VAE.decode splits batches by free memory, so the first-stage model is called on the whole batch
+    after asking the host for the memory it needs (the host's own estimate, DESIGN.md §5). Out of memory: a
+    plain VAE falls back to the host's decode (slices the batch, tiles: each image alone is exact); a
+    cross-view one decodes on the CPU, which keeps its statistics exact, with one log line.
     """
     import comfy.model_management as mm
     import torch
 
-    mm.load_models_gpu([vae.patcher])
-    with torch.no_grad():
-        out = vae.first_stage_model.decode(samples.to(vae.device, vae.vae_dtype))
+    need = decode_memory(vae, samples.shape)
+    try:
+        mm.load_models_gpu([vae.patcher], memory_required=need)
+        with torch.no_grad():
+            out = vae.first_stage_model.decode(samples.to(vae.device, vae.vae_dtype))
+    except oom_errors():
+        out = None
+        mm.soft_empty_cache()
+    if out is None:
+        if not is_cross_view_vae(vae):
+            _log().warning("GenesisTex: out of memory decoding %d views at once; the host decodes them in slices",
+                           samples.shape[0])
+            return vae.decode(samples)[..., :3].to(mm.intermediate_device()).float().contiguous()
+        _log().warning("GenesisTex: out of memory decoding %d views with the style-consistent VAE on %s; decoding "
+                       "them on the CPU (same result, slower)", samples.shape[0], vae.device)
+        out = _decode_on_cpu(vae, samples)
     images = vae.process_output(out.float())
     return images.movedim(1, -1).to(mm.intermediate_device()).contiguous()
 
 
-def sigma_of_timestep(model):
-    ms = model.model.model_sampling
-    return ms.sigma, int(ms.sigmas.shape[0]) - 1
+def _decode_on_cpu(vae, samples):
+    """The one-batch decode on the CPU, with the VAE's patches applied there and removed afterwards."""
+    import comfy.model_management as mm
+    import torch
+
+    mm.unload_all_models()
+    mm.soft_empty_cache()
+    cpu = torch.device("cpu")
+    vae.patcher.patch_model(device_to=cpu)
+    try:
+        with torch.no_grad():
+            return vae.first_stage_model.decode(samples.to(cpu, vae.vae_dtype))
+    finally:
+        vae.patcher.unpatch_model(device_to=vae.patcher.offload_device)
+
+
+def model_sampling_of(model):
+    """The ``model_sampling`` object the host will sample ``model`` with, object patches included (core
+    ModelSamplingDiscrete / ModelSamplingContinuousEDM / ... nodes patch it on a clone)."""
+    get = getattr(model, "get_model_object", None)
+    if get is not None:  # v0.3.64
+        return get("model_sampling")
+    patches = getattr(model, "object_patches", {}) or {}  # March 2024: same lookup by hand
+    return patches.get("model_sampling", model.model.model_sampling)
+
+
+def _sampling_type_name(ms) -> str:
+    bases = [b.__name__ for b in type(ms).__mro__[1:] if b.__module__.startswith("comfy")]
+    return f"{type(ms).__name__} ({', '.join(bases[:3])})" if bases else type(ms).__name__
+
+
+def noise_schedule(model, node: str):
+    """The model's :class:`~gtex_core.sampling.NoiseSchedule`, from the sampling object the host will use.
+
+    Supported: noise added as x = x0 + sigma eps (the host's EPS family: eps, v-prediction, EDM, x0, LCM, zero
+    terminal SNR) on a discrete grid (ModelSamplingDiscrete and its subclasses) or in continuous time
+    (ModelSamplingContinuousEDM / ContinuousV). Flow-matching and other noise forms are refused, naming the type.
+    """
+    import comfy.model_sampling as cms
+
+    from ..gtex_core import sampling as gs
+
+    ms = model_sampling_of(model)
+    refused = tuple(c for c in (getattr(cms, "CONST", None), getattr(cms, "COSMOS_RFLOW", None),
+                                getattr(cms, "StableCascadeSampling", None)) if c is not None)
+    kind = _sampling_type_name(ms)
+    if isinstance(ms, refused) or not isinstance(ms, cms.EPS):
+        raise ModelCompatibilityError(
+            f"{node} samples models whose noise is added as x0 + sigma * noise (eps, v-prediction, EDM, LCM); "
+            f"the MODEL {model_kind(model)} samples with {kind}, a flow-matching or other noise form. Remove the "
+            "ModelSampling node in front of it or use an SD1.x/SD2.x/SDXL model."
+        )
+    continuous = tuple(c for c in (getattr(cms, "ModelSamplingContinuousEDM", None),) if c is not None)
+    if isinstance(ms, continuous):
+        return gs.NoiseSchedule(kind, None, float(ms.sigma_min), float(ms.sigma_max))
+    if isinstance(ms, cms.ModelSamplingDiscrete):
+        grid = ms.sigmas.detach().float().cpu()
+        return gs.NoiseSchedule(kind, grid, float(grid[0]), float(grid[-1]))
+    raise ModelCompatibilityError(
+        f"{node}: the MODEL {model_kind(model)} samples with {kind}, which is neither a discrete-timestep nor a "
+        "continuous EDM schedule; use an SD1.x/SD2.x/SDXL model or remove the ModelSampling node in front of it."
+    )
+
+
+def load_device(model):
+    """The device the host runs ``model`` on (geometry that feeds it each iteration lives there too)."""
+    import comfy.model_management as mm
+
+    return getattr(model, "load_device", None) or mm.get_torch_device()
 
 
 def is_inpaint_model(model) -> bool:
@@ -123,9 +273,9 @@ def is_inpaint_model(model) -> bool:
 
 
 def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, denoise, hint=None, control_net=None,
-                  control_strength=1.0, control_start=0.0, control_end=1.0, mask=None):
+                  control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True, mask=None):
     """One image through the user's model the way core nodes do it: VAE-encode, DDIM (the paper's sampler) from
-    ``denoise``, depth ControlNet on the positive side, optional inpainting mask (latent blending, or the host's
+    ``denoise``, depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting mask (latent blending, or the host's
     inpaint conditioning for 9-channel checkpoints), decode. image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
     import comfy.sample
     import latent_preview
@@ -144,7 +294,8 @@ def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, de
             negative = [[e, {**o, **extra}] for e, o in negative]
     if control_net is not None and hint is not None:
         h = hint.float()[None, None].expand(1, 3, -1, -1)
-        (positive,) = attach_control([positive], control_net, h, control_strength, control_start, control_end)
+        positive, negative = control_inputs((positive, negative), control_net, h, control_strength, control_start,
+                                            control_end, control_uncond)
     noise = comfy.sample.prepare_noise(latent, int(seed))
     callback = latent_preview.prepare_callback(model, int(steps))
     samples = comfy.sample.sample(model, noise, int(steps), float(cfg), "ddim", "ddim_uniform", positive, negative,

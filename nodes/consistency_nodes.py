@@ -156,6 +156,7 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
     parts = [p for p, on in (("decoder.", decoder), ("encoder.", encoder)) if on]
     new = copy.copy(vae)
     new.patcher = vae.patcher.clone()
+    new.gtex_cross_view = bool(parts)  # decode_views keeps its batch whole
     grouping = ViewGrouping(WHOLE_BATCH)
     classes = {}
     found = 0

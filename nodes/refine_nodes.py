@@ -25,6 +25,7 @@ _SAMPLING_INPUTS = {
                       "tooltip": "Classifier-free guidance (paper: 7.5)."}),
     "control_strength": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0, "step": 0.01,
                                    "tooltip": "Depth ControlNet strength."}),
+    "control_uncond": ("BOOLEAN", {"default": True, "tooltip": _models.CONTROL_UNCOND_TOOLTIP}),
 }
 _CONTROL = {"control_net": ("CONTROL_NET", {"tooltip": "Depth ControlNet (hints rendered from the mesh)."})}
 
@@ -68,7 +69,8 @@ class GTexRefInpaint:
     DESCRIPTION = "Reference-based inpainting epoch: fills what the sampling views never saw (paper Sec. 3.4.1)."
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
-                control_strength, denoise, blur_radius, reference_index, control_net=None, reference_cameras=None):
+                control_strength, control_uncond, denoise, blur_radius, reference_index, control_net=None,
+                reference_cameras=None):
         _check_model_inputs(model, control_net, "GTexRefInpaint")
         tex = single_texture(texture)
         if coverage.ndim != 3 or coverage.shape[0] != 1:
@@ -98,13 +100,13 @@ class GTexRefInpaint:
             _host.check_interrupted()
             out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=denoise, hint=hint, control_net=control_net,
-                                        control_strength=control_strength, mask=mask)
+                                        control_strength=control_strength, control_uncond=bool(control_uncond), mask=mask)
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out
 
         out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, coverage[0].bool(), ref, inpaint_fn,
-                                              int(blur_radius))
+                                              int(blur_radius), device=_models.load_device(model))
         views = (torch.stack([it.result for it in its]) if its
                  else torch.zeros((1, cameras.height, 2 * cameras.width, 3)))
         return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
@@ -137,7 +139,7 @@ class GTexImg2ImgRefine:
     DESCRIPTION = "Img2img epoch with histogram matching and similarity-weighted update (paper Sec. 3.4.2)."
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
-               control_strength, histogram_matching, match_space, control_net=None):
+               control_strength, control_uncond, histogram_matching, match_space, control_net=None):
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
         if not 0.0 < strength <= 1.0:
             raise grefine.RefineError(f"strength must lie in (0, 1], got {strength}")
@@ -152,12 +154,13 @@ class GTexImg2ImgRefine:
             _host.check_interrupted()
             out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=strength, hint=hint, control_net=control_net,
-                                        control_strength=control_strength)
+                                        control_strength=control_strength, control_uncond=bool(control_uncond))
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out
 
-        out, views = grefine.img2img_epoch(mesh, cameras, tex, img2img_fn, bool(histogram_matching), match_space)
+        out, views = grefine.img2img_epoch(mesh, cameras, tex, img2img_fn, bool(histogram_matching), match_space,
+                                           device=_models.load_device(model))
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1))
 
 

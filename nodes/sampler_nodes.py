@@ -43,9 +43,7 @@ class GTexTextureSpaceSampler:
                                             "tooltip": "Fraction of the steps where control starts."}),
                 "control_end": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.001,
                                           "tooltip": "Fraction of the steps where control ends."}),
-                "control_uncond": ("BOOLEAN", {"default": False,
-                                               "tooltip": "Also apply depth control to the negative side "
-                                                          "(guess mode); the paper keeps it off."}),
+                "control_uncond": ("BOOLEAN", {"default": True, "tooltip": _models.CONTROL_UNCOND_TOOLTIP}),
                 "view_size": ("INT", {"default": 0, "min": 0, "max": 4096, "step": 8,
                                       "tooltip": "View resolution; 0 = the camera set's size (512 for SD1.5, "
                                                  "1024 for SDXL)."}),
@@ -92,7 +90,9 @@ class GTexTextureSpaceSampler:
         if mesh.uvs is None:
             raise gs.SamplingError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
         c_weights = schedule.weights(int(steps))
+        schedule_sigmas = _models.noise_schedule(model, NODE).linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)
+        _models.check_decode_fits(vae, (len(cameras), 4, cameras.height // 8, cameras.width // 8), NODE)
 
         # --- per-mesh / per-camera geometry, once
         _host.check_interrupted()
@@ -112,15 +112,10 @@ class GTexTextureSpaceSampler:
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
         if control_net is not None:
             hint = hints.movedim(-1, 1)
-            if control_uncond:
-                positive, negative = _models.attach_control([positive, negative], control_net, hint,
-                                                            control_strength, control_start, control_end)
-            else:
-                (positive,) = _models.attach_control([positive], control_net, hint, control_strength,
-                                                     control_start, control_end)
+            positive, negative = _models.control_inputs((positive, negative), control_net, hint, control_strength,
+                                                        control_start, control_end, bool(control_uncond))
 
-        sigma_fn, t_max = _models.sigma_of_timestep(model)
-        sigmas = gs.linear_time_sigmas(sigma_fn, int(steps), float(t_max)).float()
+        sigmas = schedule_sigmas.float()
         noise = gs.SamplerNoise.generate((n, 4, h, w), int(steps), int(seed))
         samples = self._run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w)
 

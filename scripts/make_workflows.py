@@ -32,7 +32,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="only compare with the files in workflows/")
     args = parser.parse_args(argv)
-    host = engine.start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True)
+    host = engine.start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True,
+                             options=engine.HostOptions(cpu=True))
     files = render_all(host)
     stale = [n for n, text in files.items() if not (OUT / n).is_file() or (OUT / n).read_text() != text]
     if args.check:

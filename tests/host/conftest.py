@@ -44,7 +44,10 @@ def host(tmp_path_factory) -> harness.Host:
             pytest.fail(f"{exc} (and ${REQUIRE_ENV} is set, so host tests may not be skipped)", pytrace=False)
         pytest.skip(str(exc))
     workdir = tmp_path_factory.mktemp("comfyui_host")
-    return harness.start_host(workdir, path, load_plugin=False, load_tiny_models=True)
+    # The tests ask for the CPU. One torch thread: tiny models gain nothing from more, and on a small shared
+    # machine a second intra-op thread waiting for a busy core made every op ~10x slower (0.4 s to 30 s).
+    options = harness.HostOptions(cpu=True, threads=int(os.environ.get("GTEX_TORCH_THREADS", "1")))
+    return harness.start_host(workdir, path, load_plugin=False, load_tiny_models=True, options=options)
 
 
 @pytest.fixture(scope="session")

@@ -23,7 +23,10 @@ def comfy(plugin_host):
 
 
 def _main(capsys, *argv):
-    code = cli.main(list(argv))
+    argv = list(argv)
+    if argv and argv[0] in ("run", "batch", "demo", "report"):
+        argv.append("--cpu")  # tests ask for the CPU; the CLI's default is ComfyUI's device choice
+    code = cli.main(argv)
     out = capsys.readouterr()
     return code, out.out, out.err
 

@@ -16,6 +16,8 @@ NAMES = sorted(shipped_workflows.VARIANTS)
 #: Runs whose full-size graphs take minutes on a CPU even with tiny models (SDXL: 1024² views, 13 + 8 refinement
 #: views): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
+#: Workflows whose run uses smaller views than they ship with (same graph as the paper one, other settings).
+REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128}
 
 
 def _load(name, api=False):
@@ -136,6 +138,9 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     prompt = workflow.swap_loaders(_load(name, api=True), variant.arch)
     changed = {k for k in prompt if prompt[k] != _load(name, api=True)[k]}
     assert {prompt[k]["class_type"] for k in changed} == {"GTexTestTinyCheckpoint", "GTexTestTinyControlNet"}
+    view_size = REDUCED_VIEWS.get(name, variant.view_size)
+    if view_size != variant.view_size:  # the graph's structure is under test; the paper run covers full sizes
+        prompt = workflow.apply_overrides(prompt, workflow.Overrides(view_size=view_size))
 
     result = plugin_host.run_prompt(prompt)
     by_type = {}
@@ -160,4 +165,4 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     assert Image.open(png).size == (variant.texture_size, variant.texture_size)
     renders = result.output(by_type["GTexRenderViews"][0], 3)
     assert renders.shape[0] == (8 if variant.refine else 4)
-    assert renders.shape[1:3] == (variant.view_size, variant.view_size)
+    assert renders.shape[1:3] == (view_size, view_size)

@@ -1,0 +1,236 @@
+"""The whole paper pipeline on real-format model files, as one command; prints Markdown tables.
+
+    python benchmarks/bench_gpu.py                 # on the GPU: full-size SD1.5 (fp16) + depth ControlNet,
+                                                   # the shipped paper workflow at paper settings
+    python benchmarks/bench_gpu.py --sdxl          # ... and the SDXL paper workflow at 1024² on a 16 GB budget
+    python benchmarks/bench_gpu.py --cpu --tiny    # smoke run: tiny models, 64² views, 2 steps (CI)
+
+What it measures, per workflow:
+- seconds per stage (model loading, sampling, inpainting, img2img, export), from the executor's node events;
+- the sampler's model step (UNet + ControlNet over 4 views x CFG) as the difference of a 21-step and a 1-step run,
+  and our own per-step work (R, R^-1, alignment, compositing, noise) timed alone on the same device;
+- peak VRAM (``torch.cuda.max_memory_allocated``) of the sampler with and without style consistency (the paper's
+  patches; target <= 1.3x) and of the whole workflow, and the process's peak RSS.
+
+Full mode builds the random-weight files (``tests/host/real_format_models.py``) once into
+``.host/real_format_models`` (SD1.5 ~3 GB on disk, SDXL ~10 GB); weight values do not change time or memory.
+Needs the test host (python scripts/install_host.py) or ``--comfyui``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+MESHES = REPO.parent / "shared" / "meshes"
+sys.path.insert(0, str(REPO))
+
+#: The SDXL budget of the issue: the whole workflow must fit a 16 GB card.
+SDXL_BUDGET_GB = 16.0
+STAGES = {"CheckpointLoaderSimple": "load models", "ControlNetLoader": "load models",
+          "GTexTestTinyCheckpoint": "load models", "GTexTestTinyControlNet": "load models",
+          "GTexTextureSpaceSampler": "1 sampling", "GTexRefInpaint": "2 inpainting", "GTexImg2ImgRefine": "3 img2img",
+          "GTexExportGLB": "4 export", "SaveImage": "4 export"}
+
+
+def _sync():
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
+def _peak_vram_gb() -> float:
+    return torch.cuda.max_memory_allocated() / 2**30 if torch.cuda.is_available() else float("nan")
+
+
+def _reset_vram():
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats()
+
+
+def timed_run(host, prompt):
+    """Run ``prompt``; return (result, {stage: seconds}) from the executor's ``executing`` events."""
+    marks = []
+
+    def listener(event, data):
+        if event == "executing" and isinstance(data, dict):
+            _sync()
+            marks.append((time.perf_counter(), data.get("node")))
+
+    host.server.listeners.append(listener)
+    try:
+        t0 = time.perf_counter()
+        result = host.run_prompt(prompt)
+        _sync()
+        marks.append((time.perf_counter(), None))
+    finally:
+        host.server.listeners.remove(listener)
+    stages = {"whole workflow": marks[-1][0] - t0}
+    for (t, node), (t_next, _) in zip(marks, marks[1:]):
+        if node is None:
+            continue
+        stage = STAGES.get(prompt[str(node)]["class_type"], "other nodes")
+        stages[stage] = stages.get(stage, 0.0) + (t_next - t)
+    return result, stages
+
+
+def our_step_seconds(device, n_views, view_size, texture_latent, steps=20) -> float:
+    """Our per-step work alone (the denoiser is a cheap stand-in) on ``device``."""
+    from comfyui_genesistex.gtex_core import align, cameras, mesh, sampling, uv
+
+    m = mesh.load_mesh(str(MESHES / "spot.obj"))
+    m, _ = uv.ensure_uvs(m, "keep", uv.UnwrapOptions(texture_size=1024))
+    cams = cameras.make_camera_set(cameras.PAPER_SAMPLING[:n_views], view_size, view_size)
+    views = sampling.build_latent_views(m, cams, texture_latent).to(device)
+    h = view_size // 8
+    noise = sampling.SamplerNoise.generate((n_views, 4, h, h), steps, 0).to(device, torch.float32)
+    sigmas = torch.tensor(torch.linspace(14.6, 0.03, steps).tolist() + [0.0])
+    c = align.AlignSchedule().weights(steps)
+
+    def denoiser(x, s):
+        return x * 0.5
+
+    sampling.texture_space_sampling(denoiser, sigmas, views, noise, c)  # warm-up
+    _sync()
+    t = time.perf_counter()
+    sampling.texture_space_sampling(denoiser, sigmas, views, noise, c)
+    _sync()
+    return (time.perf_counter() - t) / steps
+
+
+def workflow_prompt(host, name, tiny, files, view_size=None, steps=None):
+    from comfyui_genesistex.headless import runner, shipped_workflows, workflow
+
+    prompt = runner.load_prompt(name, host)
+    ov = workflow.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
+                            texture_size=256 if tiny else None)
+    if not tiny:
+        ov = dataclasses.replace(ov, checkpoint=files["checkpoint"], controlnet=files["controlnet"])
+    prompt = workflow.apply_overrides(prompt, ov)
+    if tiny:
+        prompt = workflow.swap_loaders(prompt, shipped_workflows.VARIANTS[name].arch)
+    return prompt
+
+
+def sampler_only(prompt, steps, style=True):
+    """The prompt cut down to the sampler (and what feeds it), with ``steps`` and optionally no style patches."""
+    import copy
+
+    p = copy.deepcopy(prompt)
+    sid = next(k for k, n in p.items() if n["class_type"] == "GTexTextureSpaceSampler")
+    p[sid]["inputs"]["steps"] = steps
+    if not style:
+        for k, n in list(p.items()):
+            if n["class_type"] == "GTexStyleConsistency":
+                for node in p.values():
+                    for key, v in node["inputs"].items():
+                        if isinstance(v, list) and len(v) == 2 and str(v[0]) == k:
+                            node["inputs"][key] = list(n["inputs"]["model" if v[1] == 0 else "vae"])
+    keep, todo = set(), [sid]
+    while todo:
+        k = todo.pop()
+        if k in keep:
+            continue
+        keep.add(k)
+        todo += [str(v[0]) for v in p[k]["inputs"].values() if isinstance(v, list) and len(v) == 2]
+    p = {k: v for k, v in p.items() if k in keep}
+    p["bench_sink"] = {"class_type": "GTexTestSink", "inputs": {"value": [sid, 0]}}
+    return p
+
+
+def bench_workflow(host, name, tiny, files, rows):
+    from comfyui_genesistex.headless import shipped_workflows
+
+    variant = shipped_workflows.VARIANTS[name]
+    view = 64 if tiny else variant.view_size
+    steps = 2 if tiny else None
+    prompt = workflow_prompt(host, name, tiny, files, view_size=view if tiny else None, steps=steps)
+    host.run_prompt(sampler_only(prompt, 1))  # warm-up: loads models, compiles kernels
+    _reset_vram()
+    _, stages = timed_run(host, prompt)
+    peak_all = _peak_vram_gb()
+    for stage, sec in stages.items():
+        rows.append((name, stage, f"{sec:.2f} s"))
+    rows.append((name, "peak VRAM, whole workflow", f"{peak_all:.2f} GB"))
+    if name == "genesistex_paper_sdxl" and torch.cuda.is_available():
+        ok = "within" if peak_all <= SDXL_BUDGET_GB else "OVER"
+        rows.append((name, f"{SDXL_BUDGET_GB:.0f} GB budget", ok))
+
+    k = 2 if tiny else 21
+    sampler_steps = {}
+    for n in (1, k):
+        _, st = timed_run(host, sampler_only(prompt, n))
+        sampler_steps[n] = st["1 sampling"]
+    model_step = (sampler_steps[k] - sampler_steps[1]) / (k - 1)
+    device = host.device if str(host.device) != "cpu" else torch.device("cpu")
+    ours = our_step_seconds(device, 4, view, 4 * (view // 8))
+    rows.append((name, "sampler step (model + ours)", f"{model_step * 1000:.1f} ms"))
+    rows.append((name, "our work per step", f"{ours * 1000:.2f} ms ({100 * ours / max(model_step, 1e-9):.1f} %)"))
+
+    peaks = {}
+    for style in (False, True):
+        _reset_vram()
+        host.run_prompt(sampler_only(prompt, 2, style=style))
+        peaks[style] = _peak_vram_gb()
+    rows.append((name, "peak VRAM sampler, unpatched / style-consistent",
+                 f"{peaks[False]:.2f} / {peaks[True]:.2f} GB ({peaks[True] / peaks[False]:.2f}x)"
+                 if torch.cuda.is_available() else "n/a (CPU)"))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cpu", action="store_true", help="run on the CPU")
+    ap.add_argument("--tiny", action="store_true", help="tiny models, 64² views, 2 steps (smoke run)")
+    ap.add_argument("--sdxl", action="store_true", help="also the SDXL paper workflow (full mode: ~10 GB of files)")
+    ap.add_argument("--comfyui", help="ComfyUI folder (default: the test host)")
+    ap.add_argument("--models", default=str(REPO / ".host" / "real_format_models"), help="model file cache")
+    ap.add_argument("--json", help="also write the rows to this JSON file")
+    args = ap.parse_args(argv)
+
+    from comfyui_genesistex.headless import engine
+    from tests.host import real_format_models as rfm
+
+    work = Path(tempfile.mkdtemp(prefix="gtex_bench_gpu_"))
+    host = engine.start_host(work, args.comfyui, load_plugin=True, load_tiny_models=True,
+                             options=engine.HostOptions(cpu=args.cpu))
+    shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
+    names = ["genesistex_paper_sd15"] + (["genesistex_paper_sdxl"] if args.sdxl else [])
+    files = {}
+    if not args.tiny:
+        cache = Path(args.models)
+        for arch in ["sd15"] + (["sdxl"] if args.sdxl else []):
+            if not rfm.is_built(cache, arch):
+                print(f"building the {arch} real-format files in {cache} ...", flush=True)
+                rfm.build(cache, arch)
+            for kind in ("checkpoints", "controlnet", "loras"):
+                host.folder_paths.add_model_folder_path(kind, str(cache))
+        files = {"genesistex_paper_sd15": rfm.FILES["sd15"], "genesistex_paper_sdxl": rfm.FILES["sdxl"]}
+    rows = []
+    for name in names:
+        print(f"{name} ...", flush=True)
+        bench_workflow(host, name, args.tiny, files.get(name, {}), rows)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() and not args.cpu else "none"
+    print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "
+          f"{'tiny models, 64² views, 2 steps' if args.tiny else 'full-size random-weight files, paper settings'}")
+    print("| workflow | measure | value |\n|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]} |")
+    print(f"| all | peak RSS of the process | {rss:.1f} GB |")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "peak_rss_gb": rss, "host": host.describe()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""The user's path with real model files: full-size SD1.5 checkpoint, depth ControlNet and LoRA in their on-disk
+formats (random weights, ``real_format_models.py``), loaded by core CheckpointLoaderSimple / ControlNetLoader /
+LoraLoader, running the shipped workflows through the command line in its own process, in fp32 and in bf16.
+
+Sizes and step counts are reduced (64² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
+models, loaders, dtypes and code paths are those of a real run.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from . import real_format_models as rfm
+
+REPO = Path(__file__).resolve().parents[2]
+CACHE = Path(os.environ.get("GTEX_REAL_MODELS_DIR", REPO / ".host" / "real_format_models"))
+#: Memory a test may use (the CI machine has 24 GB and runs other jobs beside ours).
+RSS_LIMIT_GB = 12.0
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="session")
+def installation(plugin_host):
+    """The test host's ComfyUI folder with the real-format files in models/checkpoints, controlnet, loras
+    (symlinks to the cache, built once in a process of its own)."""
+    comfy = Path(plugin_host.comfy_path)
+    if not rfm.is_built(CACHE):
+        proc = subprocess.run([sys.executable, str(Path(rfm.__file__)), "--comfyui", str(comfy), "--out", str(CACHE)],
+                              capture_output=True, text=True, timeout=1800)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    for folder, name in (("checkpoints", rfm.CHECKPOINT), ("controlnet", rfm.CONTROLNET), ("loras", rfm.LORA)):
+        d = comfy / "models" / folder
+        d.mkdir(parents=True, exist_ok=True)
+        link = d / name
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(CACHE / name)
+    return comfy
+
+
+def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 2400):
+    """Run the CLI in a new process (one host per process: precision flags need a fresh one)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    cmd = [sys.executable, "-m", "comfyui_genesistex", "run", workflow, "--comfyui", str(installation), "--cpu",
+           "--quiet", "--mesh", str(REPO.parent / "shared" / "meshes" / "spot.obj"), "--checkpoint", rfm.CHECKPOINT,
+           "--controlnet", rfm.CONTROLNET, "--view-size", "64", "--steps", "2", "--texture-size", "256",
+           "--output", str(out), *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
+    assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    files = [Path(line) for line in proc.stdout.splitlines() if line.strip()]
+    assert peak_gb < RSS_LIMIT_GB or peak_gb <= before / 2**20, f"peak RSS {peak_gb:.1f} GB"
+    return files, proc
+
+
+def _texture(files):
+    from PIL import Image
+
+    pngs = [f for f in files if f.suffix == ".png" and "_texture" in f.name]
+    assert pngs, files
+    return np.asarray(Image.open(pngs[0]).convert("RGB")).astype(np.float32) / 255.0
+
+
+def _check_outputs(files):
+    import trimesh
+
+    glbs = [f for f in files if f.suffix == ".glb"]
+    assert len(glbs) == 1 and glbs[0].is_file()
+    mesh = trimesh.load(glbs[0], force="mesh")
+    assert mesh.visual.uv is not None
+    tex = _texture(files)
+    assert tex.shape == (256, 256, 3)
+    # NaN/inf anywhere in the run would come out as flat black (or one colour): the texture must vary
+    assert float(tex.std()) > 0.02 and float((tex.max(axis=-1) > 0.02).mean()) > 0.2
+    return tex
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_paper_workflow_with_real_format_files(installation, tmp_path, precision):
+    extra = ["--bf16-unet", "--bf16-vae"] if precision == "bf16" else []
+    files, proc = _cli(installation, tmp_path / precision, "genesistex_paper_sd15", *extra)
+    _check_outputs(files)
+    dtype = "bfloat16" if precision == "bf16" else "float32"
+    assert f"device cpu, UNet {dtype}, VAE {dtype}" in proc.stderr  # the host's own dtype choice
+
+
+def test_lora_file_changes_the_result(installation, tmp_path):
+    plain, _ = _cli(installation, tmp_path / "plain", "genesistex_fast_preview", "--steps", "1")
+    lora, _ = _cli(installation, tmp_path / "lora", "genesistex_fast_preview", "--steps", "1", "--lora", rfm.LORA)
+    a, b = _texture(plain), _texture(lora)
+    assert a.shape == b.shape
+    assert float(np.abs(a - b).mean()) > 0.01
