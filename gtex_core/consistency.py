@@ -94,11 +94,19 @@ def cross_view_group_norm(x: torch.Tensor, num_views: int, num_groups: int, weig
     return out.transpose(1, 2).reshape(x.shape)
 
 
-def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, num_views: int):
+#: Above this many bytes of attention scores, joint attention runs in query chunks of its own (see below).
+JOINT_ATTENTION_SCORE_BUDGET = 512 * 2**20
+
+
+def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, num_views: int,
+                            score_budget: int | None = None):
     """All-view attention for (B, C, H, W) maps (the VAE's mid-block attention): the N views of a group become
     one image of N * H rows, so every query sees every view's keys and no key is duplicated.
 
-    ``attention(q, k, v)`` is the host's own kernel for (B, C, H, W) inputs.
+    ``attention(q, k, v)`` is the host's own kernel for (B, C, H, W) inputs; it runs the joined image when its
+    (N H W)² scores fit ``score_budget`` bytes (default :data:`JOINT_ATTENTION_SCORE_BUDGET`). Larger ones (4 views at 1024²: 65536 tokens, 17 GB of fp32 scores)
+    run as softmax(q k^T / sqrt(C)) v over query chunks of that budget (``scaled_dot_product_attention``), since
+    the host's slicing kernel sizes its slices by the free memory it sees and took 15 GB of RAM on a CPU.
     """
     b, c, h, w = q.shape
     if b % num_views:
@@ -108,5 +116,15 @@ def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torc
     def join(t):
         return t.reshape(g, num_views, t.shape[1], h, w).transpose(1, 2).reshape(g, t.shape[1], num_views * h, w)
 
-    out = attention(join(q), join(k), join(v))
+    score_budget = JOINT_ATTENTION_SCORE_BUDGET if score_budget is None else int(score_budget)
+    tokens = num_views * h * w
+    if tokens * tokens * q.element_size() * g <= score_budget:
+        out = attention(join(q), join(k), join(v))
+    else:
+        qs, ks, vs = (join(t).flatten(2).transpose(1, 2)[:, None] for t in (q, k, v))  # (G, 1, L, C)
+        chunk = max(1, score_budget // (tokens * q.element_size() * g))
+        out = torch.empty_like(qs)
+        for start in range(0, tokens, chunk):
+            out[:, :, start:start + chunk] = F.scaled_dot_product_attention(qs[:, :, start:start + chunk], ks, vs)
+        out = out[:, 0].transpose(1, 2).reshape(g, c, num_views * h, w)
     return out.reshape(g, out.shape[1], num_views, h, w).transpose(1, 2).reshape(b, out.shape[1], h, w)

@@ -60,10 +60,14 @@ def load_prompt(name_or_path: str, host) -> dict:
     data = workflow.load_json(path)
     specs = workflow.node_specs(host.node_class_mappings)
     if workflow.is_ui_format(data):
+        left_out: list[str] = []
         try:
-            return workflow.ui_to_api(data, specs)
+            prompt = workflow.ui_to_api(data, specs, left_out)
         except workflow.WorkflowError as exc:
             raise RunError(f"{path}: {exc}") from None
+        for label in left_out:
+            sys.stderr.write(f"note: {label} is not in this ComfyUI; left out (it only previews the GLB)\n")
+        return prompt
     if not data or not all(isinstance(v, dict) and "class_type" in v for v in data.values()):
         raise RunError(f"{path}: neither a UI workflow (no 'nodes'/'links') nor an API prompt (entries need "
                        "'class_type' and 'inputs'); save it from ComfyUI with Save or Export (API)")

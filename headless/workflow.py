@@ -197,11 +197,16 @@ def _source_of(ui_nodes: dict, links: dict, link_id: int, want_type: str, seen=(
     return origin, slot
 
 
-def ui_to_api(ui: dict, specs: dict[str, NodeSpec]) -> dict:
+#: Output-only preview nodes a headless run may leave out when the host lacks them (March 2024 has no Preview3D).
+PREVIEW_ONLY_NODES = frozenset({"Preview3D"})
+
+
+def ui_to_api(ui: dict, specs: dict[str, NodeSpec], left_out: list | None = None) -> dict:
     """The API-format prompt of a UI-format workflow, as the frontend's "Queue" would send it.
 
     Raises WorkflowError for unknown node types, widget lists that do not fit the node definition, links to
-    missing nodes and missing required inputs.
+    missing nodes and missing required inputs. With ``left_out`` (a list), preview-only nodes the host lacks
+    (:data:`PREVIEW_ONLY_NODES`) whose outputs feed nothing are left out and named there instead.
     """
     nodes = _live_nodes(ui)
     links = _links(ui)
@@ -211,6 +216,10 @@ def ui_to_api(ui: dict, specs: dict[str, NodeSpec]) -> dict:
         if ctype in VIRTUAL_NODES or node.get("mode", 0) == MODE_BYPASSED:
             continue
         spec = specs.get(ctype)
+        feeds_something = any(origin == int(nid) for origin, *_ in links.values())
+        if spec is None and left_out is not None and ctype in PREVIEW_ONLY_NODES and not feeds_something:
+            left_out.append(_node_label(node))
+            continue
         if spec is None:
             raise WorkflowError(f"{_node_label(node)}: node type {ctype!r} is not installed in this ComfyUI "
                                 "(shipped workflows use only core and GenesisTex nodes)")

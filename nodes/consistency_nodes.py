@@ -183,6 +183,41 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
     return new
 
 
+def bounded_attention_vae(vae):
+    """A copy of ``vae`` whose encoder and decoder mid-block attention keep their scores within
+    :data:`~gtex_core.consistency.JOINT_ATTENTION_SCORE_BUDGET` (query chunks above it; the host's kernel below).
+
+    The host's CPU kernel sizes its slices by the free memory it sees: a 1024x2048 inpainting view (32768 latent
+    tokens) then holds ~11 GB of scores at once, and a process beside it can push the machine out of memory.
+    The upstream VAE is never changed; a VAE that is already bounded (or cross-view) keeps its kernels.
+    """
+    first = getattr(vae, "first_stage_model", None)
+    if first is None or not hasattr(vae, "patcher") or getattr(vae, "gtex_bounded_attention", False):
+        return vae
+    new = None
+    for name, mod in first.named_modules():
+        if not (name.endswith("mid.attn_1") and hasattr(mod, "optimized_attention")):
+            continue
+        key = name + ".optimized_attention"
+        holder = new.patcher if new is not None else vae.patcher
+        kernel = _current(holder, key)
+        if getattr(kernel, "gtex_kernel", None) is not None:
+            continue  # our joint kernel: bounded already
+        if new is None:
+            new = copy.copy(vae)
+            new.patcher = vae.patcher.clone()
+
+        def bounded(q, k, v, kernel=kernel):
+            return gcons.joint_spatial_attention(kernel, q, k, v, 1)
+
+        bounded.gtex_kernel = kernel
+        new.patcher.add_object_patch(key, bounded)
+    if new is None:
+        return vae
+    new.gtex_bounded_attention = True
+    return new
+
+
 class GTexStyleConsistency:
     @classmethod
     def INPUT_TYPES(cls):

@@ -8,6 +8,7 @@ from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import refine as grefine
 from . import _host, _models
+from .consistency_nodes import bounded_attention_vae
 from .render_nodes import single_texture
 
 _MODEL_INPUTS = {
@@ -72,6 +73,7 @@ class GTexRefInpaint:
                 control_strength, control_uncond, denoise, blur_radius, reference_index, control_net=None,
                 reference_cameras=None):
         _check_model_inputs(model, control_net, "GTexRefInpaint")
+        vae = bounded_attention_vae(vae)
         tex = single_texture(texture)
         if coverage.ndim != 3 or coverage.shape[0] != 1:
             raise grefine.RefineError(f"coverage must be a MASK of shape (1, T, T), got {tuple(coverage.shape)}")
@@ -141,6 +143,7 @@ class GTexImg2ImgRefine:
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
                control_strength, control_uncond, histogram_matching, match_space, control_net=None):
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
+        vae = bounded_attention_vae(vae)
         if not 0.0 < strength <= 1.0:
             raise grefine.RefineError(f"strength must lie in (0, 1], got {strength}")
         tex = single_texture(texture)

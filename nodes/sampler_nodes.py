@@ -8,6 +8,7 @@ from ..gtex_core import cameras as gcam
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _host, _models
+from .consistency_nodes import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
 
@@ -77,6 +78,7 @@ class GTexTextureSpaceSampler:
         if steps < 1:
             raise gs.SamplingError(f"steps must be >= 1, got {steps}")
         _models.unet_of(model, NODE)
+        vae = bounded_attention_vae(vae)
         if control_net is not None:
             _models.check_control_net(model, control_net, NODE)
         if not 0.0 <= control_start <= control_end <= 1.0:

@@ -365,73 +365,6 @@ class GTexTestSink:
         return {}
 
 
-class GTexTestRecordControlNet:
-    """Passes a CONTROL_NET through and records, on every call of its control model, the hint batch and the
-    batch size it ran on (``RECORDS[key]``: list of (hint (B, 3, H, W), x batch size)).
-
-    The recording wraps the ``forward`` of this ControlNet's own control model instance (copies made by
-    set_cond_hint share it); nothing global is patched.
-    """
-
-    RECORDS: dict = {}
-
-    @classmethod
-    def INPUT_TYPES(cls):
-        return {"required": {"control_net": ("CONTROL_NET",), "key": ("STRING", {"default": "cnet"})}}
-
-    RETURN_TYPES = ("CONTROL_NET",)
-    FUNCTION = "wrap"
-    CATEGORY = "GenesisTex/testing"
-
-    @classmethod
-    def IS_CHANGED(cls, **kwargs):
-        return float("nan")  # always rerun: each run records afresh
-
-    def wrap(self, control_net, key="cnet"):
-        records = self.RECORDS.setdefault(key, [])
-        records.clear()
-        cm = control_net.control_model
-        original = getattr(cm, "_gtex_original_forward", None) or cm.forward
-
-        def recording_forward(x, hint, *args, **kwargs):
-            records.append((hint.detach().float().cpu().clone(), int(x.shape[0])))
-            return original(x, hint, *args, **kwargs)
-
-        cm._gtex_original_forward = original
-        cm.forward = recording_forward
-        return (control_net,)
-
-
-class GTexTestInterruptAfter:
-    """A MODEL clone whose UNet wrapper asks the host to interrupt after ``calls`` model calls (tests that
-    cancelling mid-run works). Uses the host's own interrupt flag, exactly what the Cancel button sets."""
-
-    @classmethod
-    def INPUT_TYPES(cls):
-        return {"required": {"model": ("MODEL",), "calls": ("INT", {"default": 2, "min": 1})}}
-
-    RETURN_TYPES = ("MODEL",)
-    FUNCTION = "patch"
-    CATEGORY = "GenesisTex/testing"
-
-    @classmethod
-    def IS_CHANGED(cls, **kwargs):
-        return float("nan")
-
-    def patch(self, model, calls=2):
-        state = {"n": 0}
-
-        def wrapper(apply_model, args):
-            state["n"] += 1
-            if state["n"] >= calls:
-                comfy.model_management.interrupt_current_processing(True)
-            return apply_model(args["input"], args["timestep"], **args["c"])
-
-        m = model.clone()
-        m.set_model_unet_function_wrapper(wrapper)
-        return (m,)
-
-
 class Preview3DStandIn:
     """Stand-in for core ``Preview3D`` on hosts older than it (ComfyUI added it in 2025; the March 2024 test host
     lacks it), with the same inputs and UI output, so shipped workflows that end in Preview3D run there unchanged.
@@ -456,16 +389,12 @@ NODE_CLASS_MAPPINGS = {
     "GTexTestTinyControlNet": GTexTestTinyControlNet,
     "GTexTestValue": GTexTestValue,
     "GTexTestSink": GTexTestSink,
-    "GTexTestRecordControlNet": GTexTestRecordControlNet,
-    "GTexTestInterruptAfter": GTexTestInterruptAfter,
 }
 NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexTestTinyCheckpoint": "GTex Test: Tiny Checkpoint",
     "GTexTestTinyControlNet": "GTex Test: Tiny ControlNet",
     "GTexTestValue": "GTex Test: Value",
     "GTexTestSink": "GTex Test: Sink",
-    "GTexTestRecordControlNet": "GTex Test: Record ControlNet",
-    "GTexTestInterruptAfter": "GTex Test: Interrupt After",
 }
 
 try:  # the host's own node table: builtins are loaded before custom node packages

@@ -82,3 +82,23 @@ class TestJointSpatialAttention:
             qi = q[i].reshape(3, 4).T
             ref = torch.softmax(qi @ keys[0].T / 3 ** 0.5, -1) @ vals[0]
             assert torch.allclose(out[i].reshape(3, 4).T, ref, atol=1e-5)
+
+    def test_large_maps_run_in_bounded_chunks_with_the_same_result(self):
+        """Above the score budget the joint attention runs its own query chunks (never the host's kernel, whose
+        slices follow the free memory it sees): same values as the host-kernel path."""
+        calls = []
+
+        def attention(q, k, v):
+            calls.append(q.shape)
+            b, c, h, w = q.shape
+            qq, kk, vv = (t.reshape(b, c, h * w).transpose(1, 2) for t in (q, k, v))
+            a = torch.softmax(qq @ kk.transpose(1, 2) / c ** 0.5, dim=-1) @ vv
+            return a.transpose(1, 2).reshape(b, c, h, w)
+
+        torch.manual_seed(2)
+        q, k, v = (torch.randn(8, 5, 4, 3) for _ in range(3))  # 2 groups of 4 views, 48 tokens per group
+        whole = gc.joint_spatial_attention(attention, q, k, v, 4)
+        assert len(calls) == 1
+        chunked = gc.joint_spatial_attention(attention, q, k, v, 4, score_budget=48 * 4 * 2 * 7)  # 7 queries/chunk
+        assert len(calls) == 1  # the host kernel was not called again
+        assert torch.allclose(chunked, whole, atol=1e-5)

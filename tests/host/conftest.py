@@ -47,7 +47,11 @@ def host(tmp_path_factory) -> harness.Host:
     # The tests ask for the CPU. One torch thread: tiny models gain nothing from more, and on a small shared
     # machine a second intra-op thread waiting for a busy core made every op ~10x slower (0.4 s to 30 s).
     options = harness.HostOptions(cpu=True, threads=int(os.environ.get("GTEX_TORCH_THREADS", "1")))
-    return harness.start_host(workdir, path, load_plugin=False, load_tiny_models=True, options=options)
+    host = harness.start_host(workdir, path, load_plugin=False, load_tiny_models=True, options=options)
+    from . import probe_nodes  # after the host: it imports comfy
+
+    probe_nodes.register(host)
+    return host
 
 
 @pytest.fixture(scope="session")

@@ -8,3 +8,71 @@ from comfyui_genesistex.headless.engine import (  # noqa: F401  (names tests use
     REPO_ROOT,
     TINY_MODELS_DIR,
 )
+
+
+# ---------------------------------------------------------------------------- prompt builders of the tests
+
+
+def tiny_txt2img_prompt(
+    *,
+    model_seed: int = 0,
+    arch: str = "sd15",
+    seed: int = 1,
+    steps: int = 2,
+    cfg: float = 5.0,
+    sampler_name: str = "euler",
+    scheduler: str = "normal",
+    width: int = 64,
+    height: int = 64,
+    batch_size: int = 1,
+    positive: str = "a yellow rubber duck",
+    negative: str = "blurry",
+    filename_prefix: str = "gtex_test",
+) -> dict:
+    """An API-format txt2img prompt on the tiny models.
+
+    Node ids: ``ckpt`` (GTexTestTinyCheckpoint: MODEL, CLIP, VAE), ``pos`` and
+    ``neg`` (CLIPTextEncode), ``latent`` (EmptyLatentImage), ``sampler``
+    (KSampler), ``decode`` (VAEDecode: IMAGE) and ``save`` (SaveImage).
+    """
+    return {
+        "ckpt": {"class_type": "GTexTestTinyCheckpoint", "inputs": {"seed": model_seed, "arch": arch}},
+        "pos": {"class_type": "CLIPTextEncode", "inputs": {"text": positive, "clip": ["ckpt", 1]}},
+        "neg": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["ckpt", 1]}},
+        "latent": {"class_type": "EmptyLatentImage",
+                   "inputs": {"width": width, "height": height, "batch_size": batch_size}},
+        "sampler": {"class_type": "KSampler", "inputs": {
+            "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0],
+            "latent_image": ["latent", 0], "seed": seed, "steps": steps, "cfg": cfg,
+            "sampler_name": sampler_name, "scheduler": scheduler, "denoise": 1.0}},
+        "decode": {"class_type": "VAEDecode", "inputs": {"samples": ["sampler", 0], "vae": ["ckpt", 2]}},
+        "save": {"class_type": "SaveImage", "inputs": {"images": ["decode", 0], "filename_prefix": filename_prefix}},
+    }
+
+
+def add_controlnet(
+    prompt: dict,
+    hint: list,
+    *,
+    control_seed: int = 0,
+    strength: float = 1.0,
+    start_percent: float = 0.0,
+    end_percent: float = 1.0,
+) -> dict:
+    """Insert a tiny ControlNet into a :func:`tiny_txt2img_prompt` graph (in place).
+
+    ``hint`` is a link ``[node_id, slot]`` to an IMAGE (one hint per latent
+    in the batch, in batch order). Adds ``cnet`` (GTexTestTinyControlNet) and
+    ``cnet_apply`` (ControlNetApplyAdvanced) and feeds the sampler from it.
+    Returns the prompt.
+    """
+    arch = prompt["ckpt"]["inputs"].get("arch", "sd15")
+    prompt["cnet"] = {"class_type": "GTexTestTinyControlNet", "inputs": {"seed": control_seed, "arch": arch}}
+    prompt["cnet_apply"] = {"class_type": "ControlNetApplyAdvanced", "inputs": {
+        "positive": prompt["sampler"]["inputs"]["positive"],
+        "negative": prompt["sampler"]["inputs"]["negative"],
+        "control_net": ["cnet", 0], "image": list(hint), "strength": strength,
+        "start_percent": start_percent, "end_percent": end_percent}}
+    prompt["sampler"]["inputs"]["positive"] = ["cnet_apply", 0]
+    prompt["sampler"]["inputs"]["negative"] = ["cnet_apply", 1]
+    return prompt

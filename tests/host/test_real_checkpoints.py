@@ -2,7 +2,7 @@
 formats (random weights, ``real_format_models.py``), loaded by core CheckpointLoaderSimple / ControlNetLoader /
 LoraLoader, running the shipped workflows through the command line in its own process, in fp32 and in bf16.
 
-Sizes and step counts are reduced (64² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
+Sizes and step counts are reduced (128² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
 models, loaders, dtypes and code paths are those of a real run.
 """
 
@@ -51,7 +51,7 @@ def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 240
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     cmd = [sys.executable, "-m", "comfyui_genesistex", "run", workflow, "--comfyui", str(installation), "--cpu",
            "--quiet", "--mesh", str(REPO.parent / "shared" / "meshes" / "spot.obj"), "--checkpoint", rfm.CHECKPOINT,
-           "--controlnet", rfm.CONTROLNET, "--view-size", "64", "--steps", "2", "--texture-size", "256",
+           "--controlnet", rfm.CONTROLNET, "--view-size", "128", "--steps", "2", "--texture-size", "256",
            "--output", str(out), *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20

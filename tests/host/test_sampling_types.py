@@ -1,7 +1,7 @@
 """Every sampling type of the host: the schedule comes from the model_sampling the host samples with.
 
-The recorder node below (test-only, registered here) records what the UNet receives on every call: the sigmas,
-the batch size, which chunks (cond/uncond) it holds and whether ControlNet output came with it.
+``GTexTestRecordCalls`` (``probe_nodes.py``) records what the UNet receives on every call: the sigmas, the batch
+size, which chunks (cond/uncond) it holds and whether ControlNet output came with it.
 """
 
 from __future__ import annotations
@@ -12,49 +12,13 @@ import types
 import pytest
 import torch
 
+from .probe_nodes import GTexTestRecordCalls
 from .test_refine_graph import refine_prompt
 from .test_sampler_graph import sampler_prompt
 
 
-class GTexTestRecordCalls:
-    """MODEL -> clone whose UNet wrapper records each call in ``RECORDS[key]`` (after any earlier wrapper)."""
-
-    RECORDS: dict = {}
-
-    @classmethod
-    def INPUT_TYPES(cls):
-        return {"required": {"model": ("MODEL",), "key": ("STRING", {"default": "calls"})}}
-
-    RETURN_TYPES = ("MODEL",)
-    FUNCTION = "patch"
-    CATEGORY = "GenesisTex/testing"
-
-    @classmethod
-    def IS_CHANGED(cls, **kwargs):
-        return float("nan")
-
-    def patch(self, model, key="calls"):
-        records = self.RECORDS.setdefault(key, [])
-        records.clear()
-        m = model.clone()
-        previous = m.model_options.get("model_function_wrapper")
-
-        def wrapper(apply_model, args):
-            records.append({"sigma": args["timestep"].detach().float().cpu().clone(),
-                            "batch": int(args["input"].shape[0]),
-                            "chunks": list(args.get("cond_or_uncond", [])),
-                            "control": args["c"].get("control") is not None})
-            if previous is not None:
-                return previous(apply_model, args)
-            return apply_model(args["input"], args["timestep"], **args["c"])
-
-        m.set_model_unet_function_wrapper(wrapper)
-        return (m,)
-
-
 @pytest.fixture(scope="module")
 def recorder(plugin_host):
-    plugin_host.node_class_mappings["GTexTestRecordCalls"] = GTexTestRecordCalls
     return GTexTestRecordCalls.RECORDS
 
 

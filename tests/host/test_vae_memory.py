@@ -3,6 +3,7 @@ cannot fit the device at all is refused before sampling with the numbers and the
 
 from __future__ import annotations
 
+import sys
 import types
 
 import pytest
@@ -101,21 +102,24 @@ def test_a_decode_that_cannot_fit_is_refused_up_front(models_mod, monkeypatch):
     import comfy.model_management as mm
 
     monkeypatch.setattr(mm, "get_total_memory", lambda dev=None, *a, **k: 16 * 2**30)
-    shape = (4, 4, 128, 128)  # SDXL: 4 views at 1024^2, ~18 GB by the host's estimate
+    shape = (4, 4, 128, 128)  # SDXL: 4 views at 1024^2, 18.3e9 bytes (17.0 GiB) by the host's estimate
     with pytest.raises(models_mod.ModelCompatibilityError) as err:
         models_mod.check_decode_fits(_fake_vae(True), shape, "GTexTextureSpaceSampler")
     msg = str(err.value)
-    assert "18.3 GB" in msg and "16.0 GB" in msg and "1024x1024" in msg
+    assert "17.0 GB" in msg and "16.0 GB" in msg and "1024x1024" in msg
     assert "view_size" in msg and "--fp16-vae" in msg and "vae_decoder" in msg
     models_mod.check_decode_fits(_fake_vae(False), shape, "x")  # a plain VAE decodes in slices: no refusal
     models_mod.check_decode_fits(_fake_vae(True), (2, 4, 128, 128), "x")  # 9 GB fits
 
 
-def test_the_sampler_refuses_before_sampling(plugin_host, inputs, models_mod, monkeypatch):
+def test_the_sampler_refuses_before_sampling(plugin_host, inputs, monkeypatch):
     """The check runs in the node before any model call (the injected sampler would fail the test)."""
     import comfy.sample
 
+    from . import harness
     from .test_sampler_graph import sampler_prompt
+
+    models_mod = sys.modules[f"{harness.PLUGIN_DIR_NAME}.nodes._models"]  # the module the host loaded
 
     calls = []
     monkeypatch.setattr(models_mod, "check_decode_fits",
@@ -124,3 +128,38 @@ def test_the_sampler_refuses_before_sampling(plugin_host, inputs, models_mod, mo
     monkeypatch.setattr(comfy.sample, "sample_custom", lambda *a, **k: pytest.fail("sampling started"))
     r = plugin_host.run_prompt(sampler_prompt(), check=False)
     assert "too big (4, 4, 16, 16)" in r.error_summary() and calls
+
+
+def test_bounded_attention_vae_matches_the_host_kernel(plugin_host, tiny_vae, models_mod, monkeypatch):
+    """The refiners' and the sampler's VAE copy keeps attention scores within the budget (query chunks above it)
+    and decodes/encodes the same images; the upstream VAE is untouched."""
+    from comfyui_genesistex.gtex_core import consistency as gcons
+    from comfyui_genesistex.nodes.consistency_nodes import bounded_attention_vae
+
+    _, vae = tiny_vae
+    if not any(n.endswith("mid.attn_1") for n, _ in vae.first_stage_model.named_modules()):
+        pytest.skip("this VAE has no mid-block attention")
+    z = latents(2, 5, size=8)
+    image = torch.rand(1, 64, 64, 3, generator=torch.Generator().manual_seed(0))
+    def encode(v):  # the host's encode samples the latent distribution: same RNG state for both
+        torch.manual_seed(7)
+        return v.encode(image)
+
+    plain_dec, plain_enc = models_mod.decode_views(vae, z), encode(vae)
+    bounded = bounded_attention_vae(vae)
+    assert bounded is not vae and bounded_attention_vae(bounded) is bounded
+    assert not vae.patcher.object_patches and len(bounded.patcher.object_patches) == 2  # encoder + decoder
+    monkeypatch.setattr(gcons, "JOINT_ATTENTION_SCORE_BUDGET", 64 * 4 * 5)  # 5 queries per chunk
+    calls = []
+    real = torch.nn.functional.scaled_dot_product_attention
+    monkeypatch.setattr(torch.nn.functional, "scaled_dot_product_attention",
+                        lambda *a, **k: calls.append(a[0].shape) or real(*a, **k))
+    dec, enc = models_mod.decode_views(bounded, z), encode(bounded)
+    assert calls and max(s[2] for s in calls) <= 5
+    assert torch.allclose(dec, plain_dec, atol=1e-4) and torch.allclose(enc, plain_enc, atol=1e-4)
+    # a cross-view VAE keeps its own (already bounded) decoder kernel
+    model, _ = tiny_vae
+    _, pv = patched(plugin_host, model, vae)
+    bpv = bounded_attention_vae(pv)
+    key = next(k for k in bpv.patcher.object_patches if k.startswith("decoder.mid.attn_1"))
+    assert bpv.patcher.object_patches[key] is pv.patcher.object_patches[key]

@@ -1,0 +1,125 @@
+"""Test-only probe nodes (never part of the installed package): registered into the test host by ``conftest.py``.
+
+- ``GTexTestRecordControlNet``: records each control-model call's hint batch.
+- ``GTexTestInterruptAfter``: presses Cancel after a number of model calls.
+- ``GTexTestRecordCalls``: records what the UNet receives on every call.
+"""
+
+from __future__ import annotations
+
+
+class GTexTestRecordControlNet:
+    """Passes a CONTROL_NET through and records, on every call of its control model, the hint batch and the
+    batch size it ran on (``RECORDS[key]``: list of (hint (B, 3, H, W), x batch size)).
+
+    The recording wraps the ``forward`` of this ControlNet's own control model instance (copies made by
+    set_cond_hint share it); nothing global is patched.
+    """
+
+    RECORDS: dict = {}
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"control_net": ("CONTROL_NET",), "key": ("STRING", {"default": "cnet"})}}
+
+    RETURN_TYPES = ("CONTROL_NET",)
+    FUNCTION = "wrap"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, **kwargs):
+        return float("nan")  # always rerun: each run records afresh
+
+    def wrap(self, control_net, key="cnet"):
+        records = self.RECORDS.setdefault(key, [])
+        records.clear()
+        cm = control_net.control_model
+        original = getattr(cm, "_gtex_original_forward", None) or cm.forward
+
+        def recording_forward(x, hint, *args, **kwargs):
+            records.append((hint.detach().float().cpu().clone(), int(x.shape[0])))
+            return original(x, hint, *args, **kwargs)
+
+        cm._gtex_original_forward = original
+        cm.forward = recording_forward
+        return (control_net,)
+
+
+class GTexTestInterruptAfter:
+    """A MODEL clone whose UNet wrapper asks the host to interrupt after ``calls`` model calls (tests that
+    cancelling mid-run works). Uses the host's own interrupt flag, exactly what the Cancel button sets."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"model": ("MODEL",), "calls": ("INT", {"default": 2, "min": 1})}}
+
+    RETURN_TYPES = ("MODEL",)
+    FUNCTION = "patch"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, **kwargs):
+        return float("nan")
+
+    def patch(self, model, calls=2):
+        state = {"n": 0}
+
+        def wrapper(apply_model, args):
+            state["n"] += 1
+            if state["n"] >= calls:
+                import comfy.model_management
+
+                comfy.model_management.interrupt_current_processing(True)
+            return apply_model(args["input"], args["timestep"], **args["c"])
+
+        m = model.clone()
+        m.set_model_unet_function_wrapper(wrapper)
+        return (m,)
+
+
+class GTexTestRecordCalls:
+    """MODEL -> clone whose UNet wrapper records each call in ``RECORDS[key]`` (after any earlier wrapper)."""
+
+    RECORDS: dict = {}
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"model": ("MODEL",), "key": ("STRING", {"default": "calls"})}}
+
+    RETURN_TYPES = ("MODEL",)
+    FUNCTION = "patch"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, **kwargs):
+        return float("nan")
+
+    def patch(self, model, key="calls"):
+        records = self.RECORDS.setdefault(key, [])
+        records.clear()
+        m = model.clone()
+        previous = m.model_options.get("model_function_wrapper")
+
+        def wrapper(apply_model, args):
+            records.append({"sigma": args["timestep"].detach().float().cpu().clone(),
+                            "batch": int(args["input"].shape[0]),
+                            "chunks": list(args.get("cond_or_uncond", [])),
+                            "control": args["c"].get("control") is not None})
+            if previous is not None:
+                return previous(apply_model, args)
+            return apply_model(args["input"], args["timestep"], **args["c"])
+
+        m.set_model_unet_function_wrapper(wrapper)
+        return (m,)
+
+
+NODE_CLASS_MAPPINGS = {
+    "GTexTestRecordControlNet": GTexTestRecordControlNet,
+    "GTexTestInterruptAfter": GTexTestInterruptAfter,
+    "GTexTestRecordCalls": GTexTestRecordCalls,
+}
+
+
+def register(host) -> None:
+    """Add the probes to the running host's node table (the executor looks classes up there)."""
+    host.node_class_mappings.update(NODE_CLASS_MAPPINGS)
