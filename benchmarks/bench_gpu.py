@@ -3,7 +3,7 @@
     python benchmarks/bench_gpu.py                 # on the GPU: full-size SD1.5 (fp16) + depth ControlNet,
                                                    # the shipped paper workflow at paper settings
     python benchmarks/bench_gpu.py --sdxl          # ... and the SDXL paper workflow at 1024² on a 16 GB budget
-    python benchmarks/bench_gpu.py --cpu --tiny    # smoke run: tiny models, 64² views, 2 steps (CI)
+    python benchmarks/bench_gpu.py --cpu --tiny    # smoke run: tiny models, 128² views, 2 steps (CI)
 
 What it measures, per workflow:
 - seconds per stage (model loading, sampling, inpainting, img2img, export), from the executor's node events;
@@ -152,7 +152,7 @@ def bench_workflow(host, name, tiny, files, rows):
     from comfyui_genesistex.headless import shipped_workflows
 
     variant = shipped_workflows.VARIANTS[name]
-    view = 64 if tiny else variant.view_size
+    view = 128 if tiny else variant.view_size  # 64² views: spot's 8² latents see no texel
     steps = 2 if tiny else None
     prompt = workflow_prompt(host, name, tiny, files, view_size=view if tiny else None, steps=steps)
     host.run_prompt(sampler_only(prompt, 1))  # warm-up: loads models, compiles kernels
@@ -190,7 +190,7 @@ def bench_workflow(host, name, tiny, files, rows):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cpu", action="store_true", help="run on the CPU")
-    ap.add_argument("--tiny", action="store_true", help="tiny models, 64² views, 2 steps (smoke run)")
+    ap.add_argument("--tiny", action="store_true", help="tiny models, 128² views, 2 steps (smoke run)")
     ap.add_argument("--sdxl", action="store_true", help="also the SDXL paper workflow (full mode: ~10 GB of files)")
     ap.add_argument("--comfyui", help="ComfyUI folder (default: the test host)")
     ap.add_argument("--models", default=str(REPO / ".host" / "real_format_models"), help="model file cache")
@@ -222,7 +222,7 @@ def main(argv=None) -> int:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() and not args.cpu else "none"
     print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "
-          f"{'tiny models, 64² views, 2 steps' if args.tiny else 'full-size random-weight files, paper settings'}")
+          f"{'tiny models, 128² views, 2 steps' if args.tiny else 'full-size random-weight files, paper settings'}")
     print("| workflow | measure | value |\n|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")

@@ -201,8 +201,10 @@ def bounded_attention_vae(vae):
         key = name + ".optimized_attention"
         holder = new.patcher if new is not None else vae.patcher
         kernel = _current(holder, key)
-        if getattr(kernel, "gtex_kernel", None) is not None:
-            continue  # our joint kernel: bounded already
+        if key in holder.object_patches and getattr(kernel, "gtex_kernel", None) is not None:
+            continue  # this VAE's own joint kernel: bounded already
+        # another copy's kernel may be live on the shared module (its patcher is loaded): take what it wraps
+        kernel = getattr(kernel, "gtex_kernel", kernel)
         if new is None:
             new = copy.copy(vae)
             new.patcher = vae.patcher.clone()

@@ -119,3 +119,34 @@ class TestImg2ImgEpoch:
         cams = gcam.make_camera_set([(0, 0)], 64, 64)
         with pytest.raises(grefine.RefineError, match="returned"):
             grefine.img2img_epoch(fuze, cams, torch.zeros(64, 64, 3), lambda i, h, m: i[:32])
+
+
+class TestGeometryDevice:
+    """Refinement geometry runs on the model's device; a device that lacks an op falls back to the CPU once."""
+
+    def test_cpu_and_none(self):
+        assert grender.geometry_device(None) == torch.device("cpu")
+        assert grender.geometry_device("cpu") == torch.device("cpu")
+
+    def test_a_device_that_cannot_rasterize_falls_back_with_one_log_line(self, caplog, monkeypatch):
+        monkeypatch.setattr(grender, "_DEVICE_OK", {})
+        with caplog.at_level("WARNING", logger="comfyui_genesistex"):
+            # meta tensors have no values: the probe's bool() of the coverage fails like a missing op would
+            assert grender.geometry_device("meta") == torch.device("cpu")
+            assert grender.geometry_device("meta") == torch.device("cpu")
+        lines = [r for r in caplog.records if "geometry runs on the CPU" in r.getMessage()]
+        assert len(lines) == 1 and "meta" in lines[0].getMessage()
+
+    def test_epochs_run_on_the_fallback_and_give_the_cpu_result(self, fuze, monkeypatch):
+        monkeypatch.setattr(grender, "_DEVICE_OK", {})
+        size = 128
+        cams = gcam.make_camera_set([(0, 90), (0, 270)], 64, 64)
+        tex = torch.full((size, size, 3), 0.5)
+
+        def model(image, hint, mask):
+            assert image.device.type == "cpu"
+            return image * 0.5 + 0.25
+
+        a, _ = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False)
+        b, _ = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False, device="meta")
+        assert torch.equal(a, b) and b.device.type == "cpu"

@@ -232,3 +232,38 @@ class TestSchedule:
         out2 = galign.dynamic_align(tex, torch.tensor([False, True]).reshape(2, 1, 1, 1),
                                     torch.tensor([0.0, 1.0]).reshape(2, 1, 1, 1), 0.2)
         assert torch.allclose(out2.flatten(), torch.tensor([3.0, 3.0]))
+
+
+class TestNoiseSchedule:
+    """The schedule built from a model's noise levels (the nodes read them off the host's patched model_sampling)."""
+
+    def sd_grid(self):
+        betas = torch.linspace(0.00085 ** 0.5, 0.012 ** 0.5, 1000, dtype=torch.float64) ** 2
+        a = torch.cumprod(1 - betas, 0)
+        return ((1 - a) / a).sqrt()
+
+    def test_trailing_integer_timesteps_on_the_grid(self):
+        grid = self.sd_grid()
+        s = gs.NoiseSchedule("sd", grid, float(grid[0]), float(grid[-1])).linear_time(4)
+        idx = [int((grid - v).abs().argmin()) for v in s[:-1]]
+        assert idx == [999, 749, 499, 249] and float(s[-1]) == 0.0
+        assert torch.allclose(s[:-1], grid[idx])
+
+    def test_short_grid_starts_at_its_sigma_max(self):
+        grid = self.sd_grid()[torch.arange(19, 1000, 20)]  # an LCM-like 50-entry grid
+        s = gs.NoiseSchedule("lcm", grid, float(grid[0]), float(grid[-1])).linear_time(8)
+        assert float(s[0]) == float(grid[-1]) and bool((s[1:] < s[:-1]).all())
+        with pytest.raises(gs.SamplingError, match="has 50 timesteps"):
+            gs.NoiseSchedule("lcm", grid, float(grid[0]), float(grid[-1])).linear_time(51)
+
+    def test_continuous_is_log_linear_from_sigma_max(self):
+        s = gs.NoiseSchedule("edm", None, 0.002, 80.0).linear_time(5)
+        assert float(s[0]) == pytest.approx(80.0) and float(s[-1]) == 0.0
+        r = (s[1:-1] / s[:-2]).log()
+        assert torch.allclose(r, r[0].expand_as(r))
+        assert float(s[-2]) > 0.002
+
+    @pytest.mark.parametrize("lo, hi", [(0.0, 1.0), (1.0, 1.0), (0.1, float("inf")), (float("nan"), 1.0)])
+    def test_bad_ranges_are_refused(self, lo, hi):
+        with pytest.raises(gs.SamplingError, match="sigma range"):
+            gs.NoiseSchedule("bad", None, lo, hi)

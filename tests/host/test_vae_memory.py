@@ -163,3 +163,10 @@ def test_bounded_attention_vae_matches_the_host_kernel(plugin_host, tiny_vae, mo
     bpv = bounded_attention_vae(pv)
     key = next(k for k in bpv.patcher.object_patches if k.startswith("decoder.mid.attn_1"))
     assert bpv.patcher.object_patches[key] is pv.patcher.object_patches[key]
+    # with the cross-view copy loaded, its kernels are live on the shared modules: a new bounded copy of the plain
+    # VAE must still patch both of its own (it once took the live joint kernel for its own and skipped it)
+    models_mod.decode_views(bpv, latents(4, 6, size=8))
+    again = bounded_attention_vae(vae)
+    assert sorted(again.patcher.object_patches) == sorted(bounded.patcher.object_patches)
+    assert all(getattr(f, "gtex_kernel", None) is not None and getattr(f.gtex_kernel, "gtex_kernel", None) is None
+               for f in again.patcher.object_patches.values())
