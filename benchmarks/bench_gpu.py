@@ -122,13 +122,15 @@ def workflow_prompt(host, name, tiny, files, view_size=None, steps=None):
     return prompt
 
 
-def sampler_only(prompt, steps, style=True):
-    """The prompt cut down to the sampler (and what feeds it), with ``steps`` and optionally no style patches."""
+def sampler_only(prompt, steps, style=True, control_uncond=True):
+    """The prompt cut down to the sampler (and what feeds it), with ``steps``, optionally without style patches
+    or with depth control on the positive prompt only."""
     import copy
 
     p = copy.deepcopy(prompt)
     sid = next(k for k, n in p.items() if n["class_type"] == "GTexTextureSpaceSampler")
     p[sid]["inputs"]["steps"] = steps
+    p[sid]["inputs"]["control_uncond"] = control_uncond
     if not style:
         for k, n in list(p.items()):
             if n["class_type"] == "GTexStyleConsistency":
@@ -166,16 +168,20 @@ def bench_workflow(host, name, tiny, files, rows):
         ok = "within" if peak_all <= SDXL_BUDGET_GB else "OVER"
         rows.append((name, f"{SDXL_BUDGET_GB:.0f} GB budget", ok))
 
-    k = 2 if tiny else 21
-    sampler_steps = {}
-    for n in (1, k):
-        _, st = timed_run(host, sampler_only(prompt, n))
-        sampler_steps[n] = st["1 sampling"]
-    model_step = (sampler_steps[k] - sampler_steps[1]) / (k - 1)
+    k = 3 if tiny else 21
+    step = {}
+    for both in (True, False):
+        sampler_steps = {}
+        for n in (1, k):
+            _, st = timed_run(host, sampler_only(prompt, n, control_uncond=both))
+            sampler_steps[n] = st["1 sampling"]
+        step[both] = (sampler_steps[k] - sampler_steps[1]) / (k - 1)
     device = host.device if str(host.device) != "cpu" else torch.device("cpu")
     ours = our_step_seconds(device, 4, view, 4 * (view // 8))
-    rows.append((name, "sampler step (model + ours)", f"{model_step * 1000:.1f} ms"))
-    rows.append((name, "our work per step", f"{ours * 1000:.2f} ms ({100 * ours / max(model_step, 1e-9):.1f} %)"))
+    rows.append((name, "sampler step, control on both prompts (one 2N call)", f"{step[True] * 1000:.1f} ms"))
+    rows.append((name, "sampler step, control on the positive only (two N calls)", f"{step[False] * 1000:.1f} ms"))
+    rows.append((name, "our work per step", f"{ours * 1000:.2f} ms ({100 * ours / max(step[True], 1e-9):.1f} % "
+                                            "of the step)"))
 
     peaks = {}
     for style in (False, True):

@@ -17,6 +17,9 @@ from .conftest import artifacts_dir
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]  # see tests/host
+#: Loaded, rendered and converted in the browser, not queued: the graph is the paper one plus a ModelSamplingDiscrete
+#: node and other settings; tests/host/test_workflows.py runs it (a queued run at 512² costs minutes of CI).
+LOAD_ONLY = {"genesistex_fewstep_sd15"}
 
 _WAIT_APP = """
 const done = arguments[arguments.length - 1];
@@ -177,6 +180,8 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     assert {k: (v["class_type"], {i: x for i, x in v["inputs"].items() if i in defined[k]})
             for k, v in sent.items()} == {k: (v["class_type"], v["inputs"]) for k, v in expected.items()}
 
+    if name in LOAD_ONLY:
+        return
     # queue it from the UI and wait until the server has run it
     before = set(comfy_server.get("/history"))
     queued = page.execute_async_script(_QUEUE)
