@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import resource
 import shutil
@@ -67,6 +68,7 @@ def timed_run(host, prompt):
             _sync()
             marks.append((time.perf_counter(), data.get("node")))
 
+    gc.collect()  # the previous run's models: freed before this one loads its own
     host.server.listeners.append(listener)
     try:
         t0 = time.perf_counter()
@@ -150,20 +152,21 @@ def sampler_only(prompt, steps, style=True, control_uncond=True):
     return p
 
 
-def bench_workflow(host, name, tiny, files, rows):
+def bench_workflow(host, name, tiny, files, rows, view_size=None, steps=None):
     from comfyui_genesistex.headless import shipped_workflows
 
     variant = shipped_workflows.VARIANTS[name]
-    view = 128 if tiny else variant.view_size  # 64² views: spot's 8² latents see no texel
-    steps = 2 if tiny else None
-    prompt = workflow_prompt(host, name, tiny, files, view_size=view if tiny else None, steps=steps)
+    view = view_size or (128 if tiny else variant.view_size)  # 64² views: spot's 8² latents see no texel
+    steps = steps or (2 if tiny else None)
+    prompt = workflow_prompt(host, name, tiny, files, view_size=view if view != variant.view_size else None,
+                             steps=steps)
     host.run_prompt(sampler_only(prompt, 1))  # warm-up: loads models, compiles kernels
     _reset_vram()
     _, stages = timed_run(host, prompt)
     peak_all = _peak_vram_gb()
     for stage, sec in stages.items():
         rows.append((name, stage, f"{sec:.2f} s"))
-    rows.append((name, "peak VRAM, whole workflow", f"{peak_all:.2f} GB"))
+    rows.append((name, "peak VRAM, whole workflow", f"{peak_all:.2f} GB" if torch.cuda.is_available() else "n/a (CPU)"))
     if name == "genesistex_paper_sdxl" and torch.cuda.is_available():
         ok = "within" if peak_all <= SDXL_BUDGET_GB else "OVER"
         rows.append((name, f"{SDXL_BUDGET_GB:.0f} GB budget", ok))
@@ -201,6 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument("--comfyui", help="ComfyUI folder (default: the test host)")
     ap.add_argument("--models", default=str(REPO / ".host" / "real_format_models"), help="model file cache")
     ap.add_argument("--json", help="also write the rows to this JSON file")
+    ap.add_argument("--view-size", type=int, help="override the workflows' view size (e.g. 128 for a CPU run)")
+    ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
     args = ap.parse_args(argv)
 
     from comfyui_genesistex.headless import engine
@@ -224,11 +229,13 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         print(f"{name} ...", flush=True)
-        bench_workflow(host, name, args.tiny, files.get(name, {}), rows)
+        bench_workflow(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() and not args.cpu else "none"
     print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "
-          f"{'tiny models, 128² views, 2 steps' if args.tiny else 'full-size random-weight files, paper settings'}")
+          f"{'tiny models' if args.tiny else 'full-size random-weight files'}, "
+          f"{f'{args.view_size}² views' if args.view_size else 'the workflows view sizes'}, "
+          f"{f'{args.steps} steps' if args.steps else 'their step counts'}")
     print("| workflow | measure | value |\n|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")

@@ -104,9 +104,10 @@ def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torc
     one image of N * H rows, so every query sees every view's keys and no key is duplicated.
 
     ``attention(q, k, v)`` is the host's own kernel for (B, C, H, W) inputs; it runs the joined image when its
-    (N H W)² scores fit ``score_budget`` bytes (default :data:`JOINT_ATTENTION_SCORE_BUDGET`). Larger ones (4 views at 1024²: 65536 tokens, 17 GB of fp32 scores)
-    run as softmax(q k^T / sqrt(C)) v over query chunks of that budget (``scaled_dot_product_attention``), since
-    the host's slicing kernel sizes its slices by the free memory it sees and took 15 GB of RAM on a CPU.
+    (N H W)² scores fit ``score_budget`` bytes (default :data:`JOINT_ATTENTION_SCORE_BUDGET`). Larger ones
+    (4 views at 1024²: 65536 tokens, 17 GB of fp32 scores) run as softmax(q k^T / sqrt(C)) v over query chunks
+    of that budget (``scaled_dot_product_attention``), since the host's slicing kernel sizes its slices by the
+    free memory it sees and took 15 GB of RAM on a CPU.
     """
     b, c, h, w = q.shape
     if b % num_views:

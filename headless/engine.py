@@ -119,6 +119,20 @@ class HostOptions:
         return flags
 
 
+def _accelerator_available(torch) -> bool:
+    """Whether torch sees a device ComfyUI could use instead of the CPU."""
+    checks = (lambda: torch.cuda.is_available(),
+              lambda: torch.backends.mps.is_available(),
+              lambda: hasattr(torch, "xpu") and torch.xpu.is_available())
+    for check in checks:
+        try:
+            if check():
+                return True
+        except Exception:  # noqa: BLE001 - a backend that cannot even be asked is not available
+            continue
+    return False
+
+
 # ---------------------------------------------------------------------------- errors
 
 
@@ -429,6 +443,11 @@ class Host:
         from comfy.cli_args import args
 
         flags = self.options.host_flags()
+        if not flags["cpu"] and not _accelerator_available(torch):
+            # ComfyUI itself fails at start-up here ("Found no NVIDIA driver"); the user asked for "a GPU when
+            # there is one", so run on the CPU and say so.
+            logging.getLogger(__name__).warning("no GPU found (CUDA, ROCm, XPU, MPS): running on the CPU")
+            flags["cpu"] = True
         if "comfy.model_management" in sys.modules:
             raise HostLoadError("comfy.model_management is already imported; the host options cannot apply")
         for name, value in flags.items():

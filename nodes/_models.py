@@ -275,7 +275,8 @@ def is_inpaint_model(model) -> bool:
 def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, denoise, hint=None, control_net=None,
                   control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True, mask=None):
     """One image through the user's model the way core nodes do it: VAE-encode, DDIM (the paper's sampler) from
-    ``denoise``, depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting mask (latent blending, or the host's
+    ``denoise``, depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional
+    inpainting mask (latent blending, or the host's
     inpaint conditioning for 9-channel checkpoints), decode. image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
     import comfy.sample
     import latent_preview

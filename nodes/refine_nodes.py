@@ -102,7 +102,8 @@ class GTexRefInpaint:
             _host.check_interrupted()
             out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=denoise, hint=hint, control_net=control_net,
-                                        control_strength=control_strength, control_uncond=bool(control_uncond), mask=mask)
+                                        control_strength=control_strength, control_uncond=bool(control_uncond),
+                                        mask=mask)
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out

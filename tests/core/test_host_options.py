@@ -66,7 +66,8 @@ class TestRunOverrides:
         for n in out.values():
             kinds.setdefault(n["class_type"], []).append(n["inputs"])
         assert [i["steps"] for c in workflow.STEP_NODES for i in kinds[c]] == [3, 3, 3]
-        assert all(i["width"] == i["height"] == 128 for i in kinds["GTexCameraSet"]) and len(kinds["GTexCameraSet"]) == 3
+        assert len(kinds["GTexCameraSet"]) == 3
+        assert all(i["width"] == i["height"] == 128 for i in kinds["GTexCameraSet"])
         assert kinds["GTexUVUnwrap"][0]["texture_size"] == kinds["GTexTextureSpaceSampler"][0]["texture_size"] == 256
         assert paper != out  # the input prompt is not changed
         assert json.loads((WORKFLOWS / "genesistex_paper_sd15.api.json").read_text()) == paper

@@ -120,7 +120,7 @@ def build(out: Path, arch: str = "sd15") -> None:
         sd = model.state_dict_for_saving(clip.state_dict(), vae.half().state_dict(), None)
         sd = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in sd.items()}
         del clip, vae
-        _atomic(out / names["checkpoint"], lambda p: comfy.utils.save_torch_file(sd, str(p)))
+        _atomic(out / names["checkpoint"], lambda p, data=sd: comfy.utils.save_torch_file(data, str(p)))
         del sd
 
         lora = {}
@@ -140,7 +140,7 @@ def build(out: Path, arch: str = "sd15") -> None:
             lora[f"{lora_name}.alpha"] = torch.tensor(float(LORA_RANK)).half()
         if not lora:
             raise RuntimeError("found no UNet attention projections to put a LoRA on")
-        _atomic(out / names["lora"], lambda p: comfy.utils.save_torch_file(lora, str(p)))
+        _atomic(out / names["lora"], lambda p, data=lora: comfy.utils.save_torch_file(data, str(p)))
         del model, weights
 
         cfg = dict(unet)
@@ -149,7 +149,7 @@ def build(out: Path, arch: str = "sd15") -> None:
                                              device="cpu", dtype=half, **cfg)
         scaled_init(control, 4)
         csd = {f"control_model.{k}": v.half().contiguous() for k, v in control.state_dict().items()}
-        _atomic(out / names["controlnet"], lambda p: torch.save(csd, str(p)))
+        _atomic(out / names["controlnet"], lambda p, data=csd: torch.save(data, str(p)))
     (out / STAMP.format(arch=arch)).write_text(json.dumps({"version": FORMAT_VERSION, "arch": arch,
                                                            "lora_modules": len(lora) // 3}))
 

@@ -23,13 +23,15 @@ def refine_prompt(strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 
     p["inpaint"] = {"class_type": "GTexRefInpaint", "inputs": {
         "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
         "mesh": ["uv", 0], "texture": list(texture_src), "coverage": list(coverage_src), "cameras": ["icams", 0],
-        "seed": 3, "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "denoise": 1.0, "blur_radius": 4,
+        "seed": 3, "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "denoise": 1.0,
+        "blur_radius": 4,
         "reference_index": 0, "control_net": ["cnet", 0], "reference_cameras": ["cams", 0]}}
     p["rcams"] = cams("0, 90")
     p["img2img"] = {"class_type": "GTexImg2ImgRefine", "inputs": {
         "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
         "mesh": ["uv", 0], "texture": ["inpaint", 0], "cameras": ["rcams", 0], "strength": strength, "seed": 4,
-        "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "histogram_matching": True, "match_space": "rgb",
+        "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "histogram_matching": True,
+        "match_space": "rgb",
         "control_net": ["cnet", 0]}}
     p["export"] = {"class_type": "GTexExportGLB", "inputs": {"mesh": ["uv", 0], "texture": ["img2img", 0],
                                                              "filename_prefix": "GenesisTex/refined",

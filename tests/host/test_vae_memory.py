@@ -93,7 +93,9 @@ def test_oom_with_a_cross_view_vae_keeps_the_statistics(plugin_host, tiny_vae, m
 
 
 def _fake_vae(cross_view, dtype=torch.bfloat16):
-    per_image = (lambda shape, dt: 2178 * shape[2] * shape[3] * 64 * 2)  # the host's estimate for SD VAEs, bf16
+    def per_image(shape, dt):  # the host's estimate for SD VAEs, in bf16
+        return 2178 * shape[2] * shape[3] * 64 * 2
+
     return types.SimpleNamespace(gtex_cross_view=cross_view, device=torch.device("cuda", 0), vae_dtype=dtype,
                                  memory_used_decode=per_image)
 
