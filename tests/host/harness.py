@@ -1,5 +1,7 @@
 """The host tests' harness: the package's headless engine (``comfyui_genesistex.headless.engine``)."""
 
+from pathlib import Path
+
 from comfyui_genesistex.headless.engine import *  # noqa: F401,F403
 from comfyui_genesistex.headless.engine import (  # noqa: F401  (names tests use that * does not export)
     CLIENT_ID,
@@ -76,3 +78,18 @@ def add_controlnet(
     prompt["sampler"]["inputs"]["positive"] = ["cnet_apply", 0]
     prompt["sampler"]["inputs"]["negative"] = ["cnet_apply", 1]
     return prompt
+
+
+def plugin_module(host, name: str):
+    """The plugin's module ``name`` (e.g. "nodes._models") as the host loaded it: the object its nodes use.
+
+    The host imports the plugin under a name of its own (the folder name, or its path on newer hosts); the package
+    installed for development (``comfyui_genesistex``) is a different module object from the same files."""
+    import sys
+
+    prefixes = (f"{PLUGIN_DIR_NAME}.", f"{host.custom_nodes_dir / PLUGIN_DIR_NAME}.")  # March 2024, v0.3.64
+    found = [mod for key, mod in list(sys.modules.items()) if key in (p + name for p in prefixes)]
+    if len(found) != 1:
+        raise KeyError(f"expected one host-loaded {name} (as {' or '.join(p + name for p in prefixes)}), "
+                       f"found {len(found)}")
+    return found[0]

@@ -3,7 +3,6 @@ cannot fit the device at all is refused before sampling with the numbers and the
 
 from __future__ import annotations
 
-import sys
 import types
 
 import pytest
@@ -121,7 +120,7 @@ def test_the_sampler_refuses_before_sampling(plugin_host, inputs, monkeypatch):
     from . import harness
     from .test_sampler_graph import sampler_prompt
 
-    models_mod = sys.modules[f"{harness.PLUGIN_DIR_NAME}.nodes._models"]  # the module the host loaded
+    models_mod = harness.plugin_module(plugin_host, "nodes._models")  # the module the host's nodes use
 
     calls = []
     monkeypatch.setattr(models_mod, "check_decode_fits",
