@@ -43,8 +43,9 @@ def _add_device(p: argparse.ArgumentParser) -> None:
     g.add_argument("--cuda-device", type=int, metavar="N", help="the CUDA device ComfyUI may use")
     unet = g.add_mutually_exclusive_group()
     for name in engine.UNET_PRECISIONS:
-        unet.add_argument(f"--{name.replace('_', '-')}-unet", dest="unet_precision", action="store_const",
-                          const=name, help=f"store and run the diffusion model in {name}")
+        spellings = sorted({f"--{name.replace('_', '-')}-unet", f"--{name}-unet"})  # ComfyUI: --fp8_e4m3fn-unet
+        unet.add_argument(*spellings, dest="unet_precision", action="store_const", const=name,
+                          help=f"store and run the diffusion model in {name}")
     vae = g.add_mutually_exclusive_group()
     for name in engine.VAE_PRECISIONS:
         vae.add_argument(f"--{name}-vae", dest="vae_precision", action="store_const", const=name,

@@ -86,3 +86,10 @@ class TestRunOverrides:
                  if isinstance(v, list) and len(v) == 2 and str(v[0]) == ckpt]
         assert all(v[1] == 2 for _, v in users)  # only the VAE still comes straight from the checkpoint
         assert ("loras", "my.safetensors") in {(f, name) for _, f, name in workflow.model_files_needed(out)}
+
+
+def test_comfyuis_own_fp8_spelling_is_accepted():
+    args = cli.build_parser().parse_args(["run", "x", "--fp8_e4m3fn-unet"])
+    assert cli.host_options(args).unet_precision == "fp8_e4m3fn"
+    args = cli.build_parser().parse_args(["run", "x", "--fp8-e5m2-unet"])
+    assert cli.host_options(args).unet_precision == "fp8_e5m2"
