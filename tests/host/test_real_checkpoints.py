@@ -9,9 +9,10 @@ models, loaders, dtypes and code paths are those of a real run.
 from __future__ import annotations
 
 import os
-import resource
 import subprocess
 import sys
+import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -47,18 +48,33 @@ def installation(plugin_host):
 
 
 def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 2400):
-    """Run the CLI in a new process (one host per process: precision flags need a fresh one)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """Run the CLI in a new process (one host per process: precision flags need a fresh one); check its exit code
+    and its own peak RSS (``wait4`` reports the child's, not the largest of all children so far)."""
     cmd = [sys.executable, "-m", "comfyui_genesistex", "run", workflow, "--comfyui", str(installation), "--cpu",
            "--quiet", "--mesh", str(REPO.parent / "shared" / "meshes" / "spot.obj"), "--checkpoint", rfm.CHECKPOINT,
            "--controlnet", rfm.CONTROLNET, "--view-size", "128", "--steps", "2", "--texture-size", "256",
            "--output", str(out), *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
-    assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
-    files = [Path(line) for line in proc.stdout.splitlines() if line.strip()]
-    assert peak_gb < RSS_LIMIT_GB or peak_gb <= before / 2**20, f"peak RSS {peak_gb:.1f} GB"
-    return files, proc
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "stdout.txt", "w+") as so, open(out / "stderr.txt", "w+") as se:
+        proc = subprocess.Popen(cmd, stdout=so, stderr=se, text=True)
+        deadline = time.monotonic() + timeout
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.monotonic() > deadline:
+                proc.kill()
+                pytest.fail(f"{' '.join(cmd)} ran over {timeout} s")
+            time.sleep(0.5)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        so.seek(0)
+        se.seek(0)
+        stdout, stderr = so.read(), se.read()
+    peak_gb = usage.ru_maxrss / 2**20
+    assert proc.returncode == 0, f"{' '.join(cmd)}\n{stdout[-2000:]}\n{stderr[-4000:]}"
+    assert peak_gb < RSS_LIMIT_GB, f"peak RSS {peak_gb:.1f} GB"
+    files = [Path(line) for line in stdout.splitlines() if line.strip() and not line.startswith("note:")]
+    return files, types.SimpleNamespace(stdout=stdout, stderr=stderr, peak_gb=peak_gb)
 
 
 def _texture(files):
