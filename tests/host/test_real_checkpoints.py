@@ -28,23 +28,31 @@ RSS_LIMIT_GB = 12.0
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def installation(plugin_host):
     """The test host's ComfyUI folder with the real-format files in models/checkpoints, controlnet, loras
-    (symlinks to the cache, built once in a process of its own)."""
+    (symlinks to the cache, built once in a process of its own); the links are removed afterwards, so other tests
+    see the folders as they were."""
     comfy = Path(plugin_host.comfy_path)
     if not rfm.is_built(CACHE):
         proc = subprocess.run([sys.executable, str(Path(rfm.__file__)), "--comfyui", str(comfy), "--out", str(CACHE)],
                               capture_output=True, text=True, timeout=1800)
         assert proc.returncode == 0, proc.stderr[-3000:]
+    links = []
     for folder, name in (("checkpoints", rfm.CHECKPOINT), ("controlnet", rfm.CONTROLNET), ("loras", rfm.LORA)):
         d = comfy / "models" / folder
         d.mkdir(parents=True, exist_ok=True)
         link = d / name
-        if link.is_symlink() or link.exists():
+        if link.exists() and not link.is_symlink():
+            pytest.fail(f"{link} exists and is not our link; refusing to replace it")
+        if link.is_symlink():
             link.unlink()
         link.symlink_to(CACHE / name)
-    return comfy
+        links.append(link)
+    yield comfy
+    for link in links:
+        if link.is_symlink():
+            link.unlink()
 
 
 def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 2400):
