@@ -68,22 +68,13 @@ def test_sampler_runs_the_patched_discrete_schedule(plugin_host, inputs, recorde
     steps = 4
     ms = _host_schedule(plugin_host, kind)
     grid = ms.sigmas.detach().cpu()
+    assert len(grid) == (50 if kind == "lcm" else 1000)  # the measured failure: lcm ran the 1000-step eps grid
     r = plugin_host.run_prompt(_sampler_with(kind, steps))
     sig = _sigmas(recorder["calls"])
     assert len(recorder["calls"]) == steps  # cfg 5, no control: cond and uncond batched, one call per step
     assert math.isclose(float(sig[0]), float(grid[-1]), rel_tol=1e-4)  # starts at the patched sigma_max
     assert bool((sig[1:] < sig[:-1]).all()) and _on_grid(sig, grid)
     assert torch.isfinite(r.output("gtex", 0)).all()
-
-
-def test_lcm_schedule_is_lcm_grid(plugin_host, inputs, recorder):
-    """The measured failure: with ModelSamplingDiscrete(lcm) the sampler ran the 1000-step eps schedule."""
-    r = plugin_host.run_prompt(_sampler_with("lcm", 4))
-    grid = _host_schedule(plugin_host, "lcm").sigmas
-    assert len(grid) == 50
-    sig = _sigmas(recorder["calls"])
-    assert _on_grid(sig, grid)
-    assert r.success
 
 
 def test_zero_terminal_snr_starts_from_pure_noise(plugin_host, inputs, recorder):
