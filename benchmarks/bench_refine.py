@@ -41,11 +41,11 @@ def our_costs():
         cov |= render.texel_view(texels, v).visible
     inp = cameras.make_camera_set(cameras.PAPER_INPAINTING, 512, 512)
     t = time.perf_counter()
-    _, _, its = refine.inpaint_epoch(m, inp, tex, cov, sampling[0], lambda image, mask, hint: image, 8)
+    _, _, its = refine.inpaint_epoch(m, inp, tex, cov, sampling[0], lambda r: r.image, 8)
     inpaint = (time.perf_counter() - t) / max(len(its), 1)
     i2i = cameras.make_camera_set(cameras.PAPER_IMG2IMG, 512, 512)
     t = time.perf_counter()
-    refine.img2img_epoch(m, i2i, tex, lambda image, hint, mask: image * 0.9)
+    refine.img2img_epoch(m, i2i, tex, lambda r: r.image * 0.9)
     img2img = (time.perf_counter() - t) / len(i2i)
     return inpaint, len(its), img2img
 

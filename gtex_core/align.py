@@ -7,13 +7,15 @@ weak early, strong mid-term and weak late; :class:`AlignSchedule` makes that sha
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import math
 from dataclasses import dataclass
 
 import torch
 
 
-class ScheduleError(ValueError):
+class ScheduleError(GTexError):
     """Invalid schedule parameters; the message names the input and the fix."""
 
 

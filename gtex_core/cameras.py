@@ -8,6 +8,8 @@ elevation, so top and bottom views have a fixed, continuous orientation.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import math
 from dataclasses import dataclass
 
@@ -28,7 +30,7 @@ PRESETS = {
 }
 
 
-class CameraError(ValueError):
+class CameraError(GTexError):
     """Invalid camera parameters; the message names the input and the fix."""
 
 

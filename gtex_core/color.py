@@ -10,12 +10,14 @@ to equal outputs; an image matched to itself is unchanged.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import torch
 
 SPACES = ("rgb", "lab")
 
 
-class ColorError(ValueError):
+class ColorError(GTexError):
     """Invalid histogram-matching inputs; the message names the input and the fix."""
 
 

@@ -12,13 +12,15 @@ many views.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import torch
 import torch.nn.functional as F
 
 SCOPES = ("all", "neighbours")
 
 
-class ConsistencyError(ValueError):
+class ConsistencyError(GTexError):
     """Inconsistent batch layout or options; the message says what was expected."""
 
 

@@ -18,6 +18,8 @@ Everything is deterministic per seed; see :func:`run_ablation` for the table.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import time
 from dataclasses import dataclass, field, replace
 
@@ -41,7 +43,7 @@ CANONICAL_NAMES = ("front", "back", "top", "right", "left")
 CONSISTENCY_VIEWS = ((0, 0), (0, 15), (0, 35), (0, 45))
 
 
-class EvaluationError(ValueError):
+class EvaluationError(GTexError):
     """Invalid evaluation settings; the message names the setting."""
 
 
@@ -180,17 +182,11 @@ def _upsample(latents: torch.Tensor, size: int) -> torch.Tensor:
 
 
 def _oracle_targets(mesh, views, size, gt, name):
-    """Cameras, depth hints (N, H, W) and ground-truth renders (N, H, W, 3) of a refinement camera set; the
-    oracles recognise the view they are asked about by its depth hint."""
+    """Cameras and ground-truth renders (N, H, W, 3) of a refinement camera set; the oracles paint the view a
+    request names (``PaintRequest.index``) from its ground-truth render."""
     cams = gcam.make_camera_set(views, size, size, name=name)
     geo = grender.render_geometry(mesh, cams)
-    return (cams, torch.stack([grender.depth_hint(v) for v in geo]),
-            torch.stack([grender.render_texture(v, gt, 1.0) for v in geo]))
-
-
-def _identify(hint: torch.Tensor, hints: torch.Tensor) -> int:
-    d = (hints - hint[None]).abs().flatten(1).mean(1)
-    return int(d.argmin())
+    return cams, torch.stack([grender.render_texture(v, gt, 1.0) for v in geo])
 
 
 def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_texture: torch.Tensor | None = None,
@@ -238,13 +234,12 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("inpainting")
         t0 = time.perf_counter()
-        icams, ihints, igt = _oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
+        icams, igt = _oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
 
-        def inpaint(image, mask, hint):
-            k = _identify(hint[:, size:], ihints)
-            out = image.clone()
-            m = mask[:, size:, None]
-            out[:, size:] = image[:, size:] * (1 - m) + igt[k] * m
+        def inpaint(request: grefine.PaintRequest) -> torch.Tensor:
+            out = request.image.clone()
+            m = request.mask[:, size:, None]
+            out[:, size:] = request.image[:, size:] * (1 - m) + igt[request.index] * m
             return out
 
         texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint)
@@ -255,14 +250,14 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("img2img")
         t0 = time.perf_counter()
-        rcams, rhints, rgt = _oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
+        rcams, rgt = _oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
         gain, offset = config.img2img_drift
         s = config.img2img_strength
 
-        def img2img(image, hint, mask):
-            k = _identify(hint, rhints)
-            out = (1 - s) * image + s * rgt[k]
-            return torch.where(mask[..., None], (out * gain + offset).clamp(0, 1), image)
+        def img2img(request: grefine.PaintRequest) -> torch.Tensor:
+            image = request.image
+            out = (1 - s) * image + s * rgt[request.index]
+            return torch.where(request.mask[..., None], (out * gain + offset).clamp(0, 1), image)
 
         texture, _ = grefine.img2img_epoch(mesh, rcams, texture, img2img)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))

@@ -7,6 +7,8 @@ partial file under the final name.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import io
 import os
 import re
@@ -19,7 +21,7 @@ import torch
 from .mesh import GTexMesh
 
 
-class ExportError(ValueError):
+class ExportError(GTexError):
     """Invalid export request; the message names the input and the fix."""
 
 

@@ -9,12 +9,14 @@ torch-fidelity and torchmetrics use, so numbers computed with the same Inception
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 from dataclasses import dataclass
 
 import torch
 
 
-class MetricError(ValueError):
+class MetricError(GTexError):
     """Feature sets that cannot be compared; the message says what was wrong."""
 
 

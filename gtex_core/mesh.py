@@ -7,6 +7,8 @@ convention) and the file's own base-colour texture, plus the transform back to t
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import dataclasses
 import functools
 import hashlib
@@ -26,8 +28,12 @@ SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 MAX_FACES = 5_000_000
 
 
-class MeshError(ValueError):
+class MeshError(GTexError):
     """A mesh file or mesh object that cannot be used; the message names the input and the fix."""
+
+
+class MissingUVsError(MeshError):
+    """A mesh without UVs reached a step that needs a UV layout (bake, texture render, export, evaluation)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,9 +79,20 @@ class GTexMesh:
         return h.hexdigest()
 
     @functools.cached_property
+    def welded_vertex_ids(self) -> torch.Tensor:
+        """(V,) int64 id of each vertex's position: vertices split along UV seams share an id."""
+        return torch.unique(self.vertices, dim=0, return_inverse=True)[1]
+
+    @functools.cached_property
     def vertex_normals(self) -> torch.Tensor:
         """(V, 3) unit, area-weighted normals, welded by position so UV seams do not split them."""
-        return _welded_vertex_normals(self.vertices, self.faces)
+        return _welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
+
+    def require_uvs(self, purpose: str = "this step") -> torch.Tensor:
+        """The (V, 2) UVs; raises :class:`MissingUVsError` naming ``purpose`` when the mesh has none."""
+        if self.uvs is None:
+            raise MissingUVsError(f"{self.source} has no UVs, which {purpose} needs; unwrap it first (uv.unwrap).")
+        return self.uvs
 
     def original_vertices(self) -> torch.Tensor:
         """(V, 3) float64 vertices in the user's units."""
@@ -92,8 +109,7 @@ class GTexMesh:
         return f"{self.source}: {self.num_vertices} vertices, {self.num_faces} faces, {uv}{tex}"
 
 
-def _welded_vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    _, weld = torch.unique(vertices, dim=0, return_inverse=True)
+def _welded_vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, weld: torch.Tensor) -> torch.Tensor:
     v0, v1, v2 = (vertices[faces[:, k]].double() for k in range(3))
     face_n = torch.cross(v1 - v0, v2 - v0, dim=1)  # length = 2 * area: area weighting for free
     acc = torch.zeros((int(weld.max()) + 1, 3), dtype=torch.float64)

@@ -15,6 +15,8 @@ Images are channel-last: views (N, H, W, 3), textures (T, T, 3), masks (..., H, 
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import math
 from dataclasses import dataclass, field
 
@@ -27,7 +29,7 @@ from .mesh import GTexMesh
 from .raster import interpolate, rasterize
 
 
-class QualityError(ValueError):
+class QualityError(GTexError):
     """Inputs a measure cannot use; the message names the input and the expected shape."""
 
 

@@ -1,10 +1,13 @@
 """Texture refinement (paper Sec. 3.4): the reference-based inpainting epoch and the img2img epoch.
 
-Both loops are host-agnostic: the diffusion model enters as a callable working on one (image, mask, depth hint),
-so tests drive them with analytic "models" and the nodes with the user's checkpoint.
+Both loops are host-agnostic: the diffusion model enters as a callable that takes one :class:`PaintRequest` (which
+view, its camera, image, mask and depth hint) and returns the painted image, so tests drive them with analytic
+"models" and the nodes with the user's checkpoint.
 """
 
 from __future__ import annotations
+
+from .errors import GTexError
 
 from dataclasses import dataclass
 
@@ -16,7 +19,7 @@ from .cameras import Camera, CameraSet
 from .mesh import GTexMesh
 
 
-class RefineError(ValueError):
+class RefineError(GTexError):
     """Invalid refinement inputs; the message names the input and the fix."""
 
 
@@ -52,6 +55,29 @@ def blank_pixels(view: grender.ViewGeometry, coverage: torch.Tensor, seen: torch
     return view.mask & (grender.render_texture(view, paintable, background=0.0)[..., 0] >= 0.5)
 
 
+@dataclass(frozen=True)
+class PaintRequest:
+    """One view a refinement epoch hands to the model.
+
+    Attributes:
+        index: the view's index in the epoch's camera set.
+        camera: that view's camera.
+        image: (H, W', 3) what to repaint: the rendering (img2img, W' = W), or reference | rendering (inpainting,
+            W' = 2W, the reference on the left).
+        mask: (H, W') where to paint (inpainting: the blurred blank area, 0 on the reference half; img2img: the
+            view's foreground).
+        hint: (H, W') depth hint of the same layout (near = 1, background = 0), for a depth ControlNet.
+        reference: the reference view's camera (inpainting) or None.
+    """
+
+    index: int
+    camera: Camera
+    image: torch.Tensor
+    mask: torch.Tensor
+    hint: torch.Tensor
+    reference: Camera | None = None
+
+
 @dataclass
 class InpaintIteration:
     """What one inpainting iteration did (for inspection and tests)."""
@@ -71,9 +97,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
-    blank mask, and calls ``inpaint_fn(image (H, 2W, 3), mask (H, 2W), hint (H, 2W)) -> (H, 2W, 3)`` on the
-    reference view's rendering concatenated on the left of the view to inpaint (image, depth hint and mask alike;
-    the mask is 0 on the reference half, so it is kept). Only blank texels the view sees are written (Eq. 8);
+    blank mask, and calls ``inpaint_fn(PaintRequest) -> (H, 2W, 3)`` with the reference view's rendering
+    concatenated on the left of the view to inpaint (image, depth hint and mask alike; the mask is 0 on the
+    reference half, so it is kept). Only blank texels the view sees are written (Eq. 8);
     painted texels never change. Stops early when no view shows a blank pixel. ``device``: where the geometry and
     the texture live during the epoch (the model's device; :func:`render.geometry_device` falls back to the CPU);
     the model sees images there, and the results come back on the texture's device.
@@ -108,7 +134,7 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         model_input = torch.cat([ref_image, image], dim=1)
         full_mask = torch.cat([torch.zeros_like(mask), mask], dim=1)
         hint = torch.cat([ref_hint, grender.depth_hint(view)], dim=1)
-        result = inpaint_fn(model_input, full_mask, hint)
+        result = inpaint_fn(PaintRequest(best, cameras[best], model_input, full_mask, hint, reference))
         if result.shape != model_input.shape:
             raise RefineError(f"the inpainting model returned {tuple(result.shape)}, expected {tuple(model_input.shape)}")
         result = result.to(dev)
@@ -137,8 +163,8 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
                   on_iteration=None, device=None) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
 
-    ``img2img_fn(image (H, W, 3), hint (H, W), mask (H, W)) -> (H, W, 3)`` re-generates a rendering of the current
-    texture; its foreground is histogram-matched to the rendering (the VAE's colour drift) and written back weighted
+    ``img2img_fn(PaintRequest) -> (H, W, 3)`` re-generates a rendering of the current texture (the request's mask
+    is the view's foreground); its foreground is histogram-matched to the rendering (the VAE's colour drift) and written back weighted
     by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. Returns the texture and the refined
     views (on the texture's device).
     """
@@ -153,7 +179,7 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     for i, cam in enumerate(cameras):
         view = grender.view_geometry(mesh, cam, cameras.width, cameras.height, dev)
         image = grender.render_texture(view, texture, background)
-        out = img2img_fn(image, grender.depth_hint(view), view.mask)
+        out = img2img_fn(PaintRequest(i, cam, image, view.mask, grender.depth_hint(view)))
         if out.shape != image.shape:
             raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
         out = out.to(dev)

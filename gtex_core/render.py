@@ -9,6 +9,8 @@ decouples the texture size from the view size.
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import collections
 import hashlib
 import logging
@@ -22,7 +24,7 @@ from .mesh import GTexMesh
 from .raster import Fragments, interpolate, rasterize, rasterize_view
 
 
-class RenderError(ValueError):
+class RenderError(GTexError):
     """Invalid render inputs; the message names the input and the fix."""
 
 

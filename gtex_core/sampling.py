@@ -18,6 +18,8 @@ tests/core/test_sampling.py checks this against a literal VP-form implementation
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import math
 from dataclasses import dataclass, fields
 
@@ -30,7 +32,7 @@ from .cameras import CameraSet
 from .mesh import GTexMesh
 
 
-class SamplingError(ValueError):
+class SamplingError(GTexError):
     """Invalid sampling inputs; the message names the input and the fix."""
 
 

@@ -7,6 +7,8 @@ meshes (~1 s for 12k faces, ~2 min for 300k), so unwraps are cached by a hash of
 
 from __future__ import annotations
 
+from .errors import GTexError
+
 import collections
 import logging
 import math
@@ -29,7 +31,7 @@ MAX_XATLAS_FACES = 1_000_000
 OVERLAP_TOLERANCE = 1e-3
 
 
-class UVError(ValueError):
+class UVError(GTexError):
     """UVs cannot be produced or used; the message names the input and the fix."""
 
 

@@ -98,12 +98,13 @@ class GTexRefInpaint:
         bar = _host.progress_bar(len(cameras))
         count = {"n": 0}
 
-        def inpaint_fn(image, mask, hint):
+        def inpaint_fn(request: grefine.PaintRequest) -> torch.Tensor:
             _host.check_interrupted()
-            out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
-                                        steps=steps, cfg=cfg, denoise=denoise, hint=hint, control_net=control_net,
-                                        control_strength=control_strength, control_uncond=bool(control_uncond),
-                                        mask=mask)
+            # Seeds follow the call order (the epoch paints views by blank area, not by index).
+            out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
+                                        steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
+                                        control_net=control_net, control_strength=control_strength,
+                                        control_uncond=bool(control_uncond), mask=request.mask)
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out
@@ -154,11 +155,12 @@ class GTexImg2ImgRefine:
         bar = _host.progress_bar(len(cameras))
         count = {"n": 0}
 
-        def img2img_fn(image, hint, mask):
+        def img2img_fn(request: grefine.PaintRequest) -> torch.Tensor:
             _host.check_interrupted()
-            out = _models.diffuse_image(model, positive, negative, vae, image, seed=int(seed) + count["n"],
-                                        steps=steps, cfg=cfg, denoise=strength, hint=hint, control_net=control_net,
-                                        control_strength=control_strength, control_uncond=bool(control_uncond))
+            out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
+                                        steps=steps, cfg=cfg, denoise=strength, hint=request.hint,
+                                        control_net=control_net, control_strength=control_strength,
+                                        control_uncond=bool(control_uncond))
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out

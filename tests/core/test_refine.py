@@ -35,9 +35,10 @@ class TestInpaintEpoch:
         target = torch.tensor([0.2, 0.7, 0.4])
         seen = []
 
-        def oracle(image, mask, hint):
-            seen.append((image.clone(), mask.clone(), hint.clone()))
-            out = image.clone()
+        def oracle(request):
+            seen.append((request.image.clone(), request.mask.clone(), request.hint.clone()))
+            assert request.camera is cams[request.index] and request.reference is front[0]
+            out = request.image.clone()
             out[:, 128:] = target  # paints the right half a known colour; the reference half is kept
             return out
 
@@ -65,7 +66,7 @@ class TestInpaintEpoch:
         cams = gcam.make_camera_set([(0, 0), (0, 90), (0, 180)], 96, 96, projection="orthographic")
         cov = coverage_from(m, cams.subset([0]), 128)
         tex = torch.where(cov[..., None], torch.ones(128, 128, 3), torch.zeros(128, 128, 3))
-        _, _, its = grefine.inpaint_epoch(m, cams, tex, cov, cams[0], lambda i, mk, h: i, blur_radius=0)
+        _, _, its = grefine.inpaint_epoch(m, cams, tex, cov, cams[0], lambda r: r.image, blur_radius=0)
         assert [it.view for it in its] == [2, 1]  # back (largest blank), side; the front has none: early stop
         assert its[0].blank_pixels > its[1].blank_pixels
 
@@ -86,7 +87,7 @@ class TestImg2ImgEpoch:
         tex = torch.nn.functional.interpolate(fuze.texture.permute(2, 0, 1)[None], size=size, mode="area")[0]
         tex = tex.permute(1, 2, 0).contiguous()
         cams = gcam.make_camera_set(gcam.PAPER_IMG2IMG, 256, 256)
-        out, views = grefine.img2img_epoch(fuze, cams, tex, lambda image, hint, mask: image)
+        out, views = grefine.img2img_epoch(fuze, cams, tex, lambda r: r.image)
         assert len(views) == 8
         charts = grender.texel_geometry(fuze, size).mask
         err = (out - tex).abs()[charts]
@@ -107,18 +108,33 @@ class TestImg2ImgEpoch:
         tex = torch.full((size, size, 3), 0.5)
         cams = gcam.make_camera_set([(0, 0)], 128, 128)
 
-        def drifting_vae(image, hint, mask):  # D(E(x)) with a colour cast
-            return (image * torch.tensor([1.2, 0.9, 0.8])).clamp(0, 1)
+        def drifting_vae(request):  # D(E(x)) with a colour cast
+            return (request.image * torch.tensor([1.2, 0.9, 0.8])).clamp(0, 1)
 
         matched, _ = grefine.img2img_epoch(fuze, cams, tex, drifting_vae, histogram_matching=True)
         raw, _ = grefine.img2img_epoch(fuze, cams, tex, drifting_vae, histogram_matching=False)
         assert float((matched - tex).abs().max()) < 1e-5
         assert float((raw - tex).abs().max()) > 0.05
 
+    def test_each_request_names_its_view(self, fuze):
+        cams = gcam.make_camera_set([(0, 0), (0, 90), (0, 180)], 64, 64)
+        requests = []
+
+        def model(request):
+            requests.append(request)
+            return request.image
+
+        grefine.img2img_epoch(fuze, cams, torch.full((64, 64, 3), 0.5), model)
+        assert [r.index for r in requests] == [0, 1, 2]
+        for r in requests:
+            assert r.camera is cams[r.index] and r.reference is None
+            assert r.image.shape == (64, 64, 3) and r.mask.shape == r.hint.shape == (64, 64)
+            assert r.mask.dtype == torch.bool and bool(r.mask.any())
+
     def test_bad_model_output(self, fuze):
         cams = gcam.make_camera_set([(0, 0)], 64, 64)
         with pytest.raises(grefine.RefineError, match="returned"):
-            grefine.img2img_epoch(fuze, cams, torch.zeros(64, 64, 3), lambda i, h, m: i[:32])
+            grefine.img2img_epoch(fuze, cams, torch.zeros(64, 64, 3), lambda r: r.image[:32])
 
 
 class TestGeometryDevice:
@@ -143,9 +159,9 @@ class TestGeometryDevice:
         cams = gcam.make_camera_set([(0, 90), (0, 270)], 64, 64)
         tex = torch.full((size, size, 3), 0.5)
 
-        def model(image, hint, mask):
-            assert image.device.type == "cpu"
-            return image * 0.5 + 0.25
+        def model(request):
+            assert request.image.device.type == "cpu"
+            return request.image * 0.5 + 0.25
 
         a, _ = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False)
         b, _ = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False, device="meta")
