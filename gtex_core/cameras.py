@@ -118,13 +118,30 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class CameraSettings:
+    """The user's parameters of a camera set, as given to :func:`make_camera_set` (before the per-size
+    conversion): ``fov`` applies to the smaller image side, ``distance`` 0 means automatic framing."""
+
+    projection: str = "perspective"
+    fov: float = 40.0
+    distance: float = 0.0
+    ortho_half_height: float = 1.1
+
+
+@dataclass(frozen=True)
 class CameraSet:
-    """An ordered set of cameras sharing an image size (the GTEX_CAMERAS value)."""
+    """An ordered set of cameras sharing an image size (the GTEX_CAMERAS value).
+
+    ``settings`` are the parameters the set was made from, so :meth:`resized` and :meth:`with_views` rebuild it
+    for another image size or other views without feeding the converted per-camera values back in as inputs.
+    A set built from bare :class:`Camera` objects has ``settings`` None and is resized camera by camera.
+    """
 
     cameras: tuple[Camera, ...]
     width: int
     height: int
     name: str = "custom"
+    settings: CameraSettings | None = None
 
     def __len__(self) -> int:
         return len(self.cameras)
@@ -136,7 +153,35 @@ class CameraSet:
         return self.cameras[i]
 
     def subset(self, indices) -> "CameraSet":
-        return CameraSet(tuple(self.cameras[i] for i in indices), self.width, self.height, self.name)
+        return CameraSet(tuple(self.cameras[i] for i in indices), self.width, self.height, self.name, self.settings)
+
+    @property
+    def views(self) -> tuple[tuple[float, float], ...]:
+        """The (elevation, azimuth) pairs in degrees, in order."""
+        return tuple((c.elevation, c.azimuth) for c in self.cameras)
+
+    def with_views(self, views, name: str | None = None) -> "CameraSet":
+        """Other (elevation, azimuth) views with this set's image size and settings."""
+        settings = self.settings or _settings_of(self.cameras[0], self.width, self.height)
+        return make_camera_set(views, self.width, self.height, settings.projection, settings.fov, settings.distance,
+                               settings.ortho_half_height, self.name if name is None else name)
+
+    def resized(self, width: int, height: int) -> "CameraSet":
+        """The same views at ``width`` x ``height``, from the user's settings (the smaller side keeps its fov)."""
+        if (width, height) == (self.width, self.height):
+            return self
+        settings = self.settings or _settings_of(self.cameras[0], self.width, self.height)
+        return make_camera_set(self.views, width, height, settings.projection, settings.fov, settings.distance,
+                               settings.ortho_half_height, self.name)
+
+
+def _settings_of(camera: Camera, width: int, height: int) -> CameraSettings:
+    """Settings that reproduce ``camera`` at ``width`` x ``height`` (for sets built from bare cameras)."""
+    fov, ortho = camera.fov, camera.ortho_half_height
+    if width < height:  # undo make_camera_set's conversion to the vertical side
+        fov = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * width / height))
+        ortho = ortho * width / height
+    return CameraSettings(camera.projection, fov, camera.distance, ortho)
 
 
 def framing_distance(fov: float, margin: float = 1.0) -> float:
@@ -197,6 +242,7 @@ def make_camera_set(
     vfov = fov
     if projection == "perspective" and width < height:
         vfov = math.degrees(2 * math.atan(math.tan(math.radians(fov) / 2) * height / width))
+    given_distance = distance
     if distance == 0:
         distance = framing_distance(fov) if projection == "perspective" else 3.0
     if projection == "perspective" and distance <= 1.0:
@@ -209,7 +255,8 @@ def make_camera_set(
         if not (-90.0 <= float(e) <= 90.0):
             raise CameraError(f"view {i}: elevation must lie in [-90, 90] degrees, got {e}.")
         cams.append(Camera(float(e), float(a) % 360.0, float(distance), projection, vfov, ortho_h))
-    return CameraSet(tuple(cams), int(width), int(height), name)
+    settings = CameraSettings(projection, float(fov), float(given_distance), float(ortho_half_height))
+    return CameraSet(tuple(cams), int(width), int(height), name, settings)
 
 
 def preset_views(preset: str) -> tuple[tuple[float, float], ...]:

@@ -20,20 +20,12 @@ import torch
 import torch.nn.functional as F
 
 from .cameras import Camera, CameraSet
-from .mesh import GTexMesh
+from .mesh import GTexMesh, MissingUVsError
 from .raster import Fragments, interpolate, rasterize, rasterize_view
 
 
 class RenderError(GTexError):
     """Invalid render inputs; the message names the input and the fix."""
-
-
-def _require_uvs(mesh: GTexMesh) -> torch.Tensor:
-    if mesh.uvs is None:
-        raise RenderError(
-            f"{mesh.source} has no UVs; connect it through GTexUVUnwrap (uv.unwrap) before texturing or baking."
-        )
-    return mesh.uvs
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -115,7 +107,7 @@ def sample_texture(texture: torch.Tensor, uv: torch.Tensor, mode: str = "bilinea
 def render_texture(view: ViewGeometry, texture: torch.Tensor, background=0.0) -> torch.Tensor:
     """R: (T, T, C) texture -> (H, W, C) view; background pixels get ``background`` (scalar or (C,))."""
     if view.uv is None:
-        raise RenderError("the mesh has no UVs; connect it through GTexUVUnwrap before rendering a texture")
+        raise MissingUVsError("the mesh has no UVs, which rendering a texture needs; unwrap it first (uv.unwrap).")
     img = sample_texture(texture, view.uv)
     bg = torch.as_tensor(background, dtype=img.dtype, device=img.device).expand_as(img)
     return torch.where(view.mask[..., None], img, bg)
@@ -190,7 +182,7 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
     """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size)."""
     if int(size) != size or size <= 0:
         raise RenderError(f"texture size must be a positive integer, got {size}")
-    uvs = _require_uvs(mesh)
+    uvs = mesh.require_uvs("texturing or baking")
     key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size))
     hit = _TEXEL_CACHE.get(key)
     if hit is not None:
@@ -374,8 +366,8 @@ def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor |
     else the mesh's own texture, else grey shading. ``on_view(i)`` is called after each view (progress)."""
     if texture is None and mesh.uvs is not None:
         texture = mesh.texture
-    if texture is not None and mesh.uvs is None:
-        raise RenderError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap to render a texture.")
+    if texture is not None:
+        mesh.require_uvs("rendering a texture")
     out = {k: [] for k in ("depth", "normal", "mask", "similarity", "color")}
     for i, cam in enumerate(cameras):
         v = view_geometry(mesh, cam, cameras.width, cameras.height)

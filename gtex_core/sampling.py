@@ -99,8 +99,7 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
             f"view size {cameras.width}x{cameras.height} must be a multiple of {downscale} (latents are 1/"
             f"{downscale} of the image); set the camera width/height to multiples of {downscale}."
         )
-    if mesh.uvs is None:
-        raise SamplingError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
+    mesh.require_uvs("texture-space sampling")
     h, w = cameras.height // downscale, cameras.width // downscale
     texels = grender.texel_geometry(mesh, latent_texture_size)
     size = latent_texture_size

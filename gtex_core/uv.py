@@ -221,8 +221,7 @@ def chart_mask(mesh: GTexMesh, height: int, width: int) -> torch.Tensor:
     """(H, W) bool: texels whose centre lies inside a UV chart of ``mesh`` (row 0 is v = 1)."""
     from .raster import rasterize
 
-    if mesh.uvs is None:
-        raise UVError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
+    mesh.require_uvs("a chart mask")
     xy = torch.stack([mesh.uvs[:, 0] * width, (1.0 - mesh.uvs[:, 1]) * height], dim=1).double()
     frags = rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height,
                       perspective=False)

@@ -95,13 +95,6 @@ def attach_control(conditionings, control_net, hint, strength, start, end):
     return result
 
 
-#: Tooltip of the ``control_uncond`` input of every node that takes a depth ControlNet.
-CONTROL_UNCOND_TOOLTIP = (
-    "On: the depth hints control both the positive and the negative prompt (the ControlNet authors' default and "
-    "core Apply ControlNet's; the host runs both as one batched model call per step). Off: the positive prompt "
-    "only (the paper's literal wording); the host then makes two model calls per step.")
-
-
 def control_inputs(conditionings_pos_neg, control_net, hint, strength, start, end, both_sides: bool):
     """(positive, negative) with the depth ControlNet attached to both, or to the positive only."""
     positive, negative = conditionings_pos_neg

@@ -7,28 +7,26 @@ import torch
 from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import refine as grefine
-from . import _host, _models
-from .consistency_nodes import bounded_attention_vae
-from .render_nodes import single_texture
+from . import _host, _inputs, _models
+from ._checks import require_uvs, single_texture
+from ._style_patches import bounded_attention_vae
 
 _MODEL_INPUTS = {
-    "model": ("MODEL", {"tooltip": "SD1.x / SD2.x / SDXL model (style-consistent or plain)."}),
-    "positive": ("CONDITIONING", {"tooltip": "Prompt conditioning."}),
-    "negative": ("CONDITIONING", {"tooltip": "Negative prompt conditioning."}),
-    "vae": ("VAE", {"tooltip": "VAE for encoding renderings and decoding results."}),
-    "mesh": ("GTEX_MESH", {"tooltip": "The mesh the texture belongs to."}),
-    "texture": ("IMAGE", {"tooltip": "Texture (1, T, T, 3) in the mesh's UVs; never modified in place."}),
+    "model": _inputs.described(_inputs.MODEL, "SD1.x / SD2.x / SDXL model (style-consistent or plain)."),
+    "positive": _inputs.POSITIVE,
+    "negative": _inputs.NEGATIVE,
+    "vae": _inputs.VAE,
+    "mesh": _inputs.MESH,
+    "texture": _inputs.TEXTURE,
 }
 _SAMPLING_INPUTS = {
-    "seed": ("INT", {"default": 0, "min": 0, "max": 0xFFFFFFFFFFFFFFFF, "tooltip": "Seed (per view: seed + view)."}),
-    "steps": ("INT", {"default": 20, "min": 1, "max": 1000, "tooltip": "DDIM steps (paper: 20)."}),
-    "cfg": ("FLOAT", {"default": 7.5, "min": 0.0, "max": 100.0, "step": 0.1, "round": 0.01,
-                      "tooltip": "Classifier-free guidance (paper: 7.5)."}),
-    "control_strength": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0, "step": 0.01,
-                                   "tooltip": "Depth ControlNet strength."}),
-    "control_uncond": ("BOOLEAN", {"default": True, "tooltip": _models.CONTROL_UNCOND_TOOLTIP}),
+    "seed": _inputs.described(_inputs.SEED, "Seed (per view: seed + view)."),
+    "steps": _inputs.STEPS,
+    "cfg": _inputs.CFG,
+    "control_strength": _inputs.CONTROL_STRENGTH,
+    "control_uncond": _inputs.CONTROL_UNCOND,
 }
-_CONTROL = {"control_net": ("CONTROL_NET", {"tooltip": "Depth ControlNet (hints rendered from the mesh)."})}
+_CONTROL = {"control_net": _inputs.CONTROL_NET}
 
 
 def _check_model_inputs(model, control_net, node):
@@ -74,6 +72,7 @@ class GTexRefInpaint:
                 reference_cameras=None):
         _check_model_inputs(model, control_net, "GTexRefInpaint")
         vae = bounded_attention_vae(vae)
+        require_uvs(mesh, "GTexRefInpaint", "inpainting a texture")
         tex = single_texture(texture)
         if coverage.ndim != 3 or coverage.shape[0] != 1:
             raise grefine.RefineError(f"coverage must be a MASK of shape (1, T, T), got {tuple(coverage.shape)}")
@@ -81,17 +80,11 @@ class GTexRefInpaint:
         if len(cameras) == 0:
             raise grefine.RefineError("the inpainting camera set is empty")
         if reference_cameras is None:
-            c0 = cameras[0]
-            reference_cameras = gcam.make_camera_set(gcam.PAPER_SAMPLING, cameras.width, cameras.height,
-                                                     c0.projection, c0.fov, c0.distance, c0.ortho_half_height)
+            reference_cameras = cameras.with_views(gcam.PAPER_SAMPLING, name="sampling")
         if not 0 <= reference_index < len(reference_cameras):
             raise grefine.RefineError(f"reference_index {reference_index} is outside the reference camera set "
                                       f"(0..{len(reference_cameras) - 1})")
-        ref = reference_cameras[reference_index]
-        if reference_cameras.width != cameras.width or reference_cameras.height != cameras.height:
-            ref_set = gcam.make_camera_set([(ref.elevation, ref.azimuth)], cameras.width, cameras.height,
-                                           ref.projection, ref.fov, ref.distance, ref.ortho_half_height)
-            ref = ref_set[0]
+        ref = reference_cameras.subset([reference_index]).resized(cameras.width, cameras.height)[0]
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
                 if _models.is_inpaint_model(model) else
                 f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
@@ -148,6 +141,7 @@ class GTexImg2ImgRefine:
         vae = bounded_attention_vae(vae)
         if not 0.0 < strength <= 1.0:
             raise grefine.RefineError(f"strength must lie in (0, 1], got {strength}")
+        require_uvs(mesh, "GTexImg2ImgRefine", "refining a texture")
         tex = single_texture(texture)
         grefine.check_texture(tex)
         if len(cameras) == 0:

@@ -3,19 +3,8 @@
 from __future__ import annotations
 
 from ..gtex_core import render as grender
-from . import _host
-
-
-def single_texture(image, name: str = "texture"):
-    """(1, T, T, 3) IMAGE -> (T, T, 3); refuses batches instead of silently taking the first."""
-    if image.ndim != 4 or image.shape[-1] < 3:
-        raise grender.RenderError(f"{name} must be an IMAGE of shape (1, H, W, 3), got {tuple(image.shape)}")
-    if image.shape[0] != 1:
-        raise grender.RenderError(
-            f"{name} holds a batch of {image.shape[0]} images; connect a single texture (e.g. pick one with "
-            "ImageFromBatch)."
-        )
-    return image[0, ..., :3].float()
+from . import _host, _inputs
+from ._checks import require_uvs, single_texture
 
 
 class GTexRenderViews:
@@ -24,7 +13,7 @@ class GTexRenderViews:
         return {
             "required": {
                 "mesh": ("GTEX_MESH", {"tooltip": "Mesh to render."}),
-                "cameras": ("GTEX_CAMERAS", {"tooltip": "Cameras from GTexCameraSet."}),
+                "cameras": _inputs.CAMERAS,
                 "background": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                                          "tooltip": "Grey level of the background in the textured render."}),
             },
@@ -48,6 +37,8 @@ class GTexRenderViews:
 
     def render(self, mesh, cameras, background, texture=None):
         tex = None if texture is None else single_texture(texture)
+        if tex is not None:
+            require_uvs(mesh, "GTexRenderViews", "rendering a texture")
         bar = _host.progress_bar(len(cameras))
 
         def on_view(i):

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import torch
 
-from ..gtex_core import cameras as gcam
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
-from . import _host, _models
-from .consistency_nodes import bounded_attention_vae
+from . import _host, _inputs, _models
+from ._checks import require_uvs
+from ._style_patches import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
 
@@ -23,28 +23,24 @@ class GTexTextureSpaceSampler:
     def INPUT_TYPES(cls):
         return {
             "required": {
-                "model": ("MODEL", {"tooltip": "SD1.x / SD2.x / SDXL model (LoRAs and other patches apply)."}),
-                "positive": ("CONDITIONING", {"tooltip": "Prompt conditioning."}),
-                "negative": ("CONDITIONING", {"tooltip": "Negative prompt conditioning."}),
-                "vae": ("VAE", {"tooltip": "Decodes the N views as one batch."}),
-                "mesh": ("GTEX_MESH", {"tooltip": "Mesh with UVs (GTexUVUnwrap)."}),
-                "cameras": ("GTEX_CAMERAS", {"tooltip": "Sampling views (paper: 4 at elevation 0)."}),
+                "model": _inputs.MODEL,
+                "positive": _inputs.POSITIVE,
+                "negative": _inputs.NEGATIVE,
+                "vae": _inputs.described(_inputs.VAE, "Decodes the N views as one batch."),
+                "mesh": _inputs.described(_inputs.MESH, "Mesh with UVs (GTexUVUnwrap)."),
+                "cameras": _inputs.described(_inputs.CAMERAS, "Sampling views (paper: 4 at elevation 0)."),
                 "schedule": ("GTEX_ALIGN_SCHEDULE", {"tooltip": "Dynamic alignment c(t) (GTexDynamicAlignSchedule)."}),
-                "seed": ("INT", {"default": 0, "min": 0, "max": 0xFFFFFFFFFFFFFFFF,
-                                 "tooltip": "Seed of all noise of the run."}),
-                "steps": ("INT", {"default": 20, "min": 1, "max": 1000,
-                                  "tooltip": "DDIM steps on a linear time schedule (paper: 20)."}),
-                "cfg": ("FLOAT", {"default": 7.5, "min": 0.0, "max": 100.0, "step": 0.1, "round": 0.01,
-                                  "tooltip": "Classifier-free guidance scale (paper: 7.5)."}),
+                "seed": _inputs.described(_inputs.SEED, "Seed of all noise of the run."),
+                "steps": _inputs.described(_inputs.STEPS, "DDIM steps on a linear time schedule (paper: 20)."),
+                "cfg": _inputs.CFG,
                 "eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                                   "tooltip": "DDIM eta (paper: 1)."}),
-                "control_strength": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0, "step": 0.01,
-                                               "tooltip": "Depth ControlNet strength."}),
+                "control_strength": _inputs.CONTROL_STRENGTH,
                 "control_start": ("FLOAT", {"default": 0.0, "min": 0.0, "max": 1.0, "step": 0.001,
                                             "tooltip": "Fraction of the steps where control starts."}),
                 "control_end": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.001,
                                           "tooltip": "Fraction of the steps where control ends."}),
-                "control_uncond": ("BOOLEAN", {"default": True, "tooltip": _models.CONTROL_UNCOND_TOOLTIP}),
+                "control_uncond": _inputs.CONTROL_UNCOND,
                 "view_size": ("INT", {"default": 0, "min": 0, "max": 4096, "step": 8,
                                       "tooltip": "View resolution; 0 = the camera set's size (512 for SD1.5, "
                                                  "1024 for SDXL)."}),
@@ -58,8 +54,8 @@ class GTexTextureSpaceSampler:
                                                            "1); lower favours the most frontal view."}),
             },
             "optional": {
-                "control_net": ("CONTROL_NET", {"tooltip": "Depth ControlNet; hints come from the mesh, one per "
-                                                           "view in camera order."}),
+                "control_net": _inputs.described(_inputs.CONTROL_NET, "Depth ControlNet; hints come from the mesh, "
+                                                                             "one per view in camera order."),
             },
         }
 
@@ -84,13 +80,10 @@ class GTexTextureSpaceSampler:
         if not 0.0 <= control_start <= control_end <= 1.0:
             raise gs.SamplingError(f"need 0 <= control_start <= control_end <= 1, got {control_start}, {control_end}")
         if view_size:
-            cameras = gcam.make_camera_set([(c.elevation, c.azimuth) for c in cameras], view_size, view_size,
-                                           cameras[0].projection, cameras[0].fov, cameras[0].distance,
-                                           cameras[0].ortho_half_height, cameras.name)
+            cameras = cameras.resized(view_size, view_size)
         if cameras.width % 8 or cameras.height % 8:
             raise gs.SamplingError(f"view size {cameras.width}x{cameras.height} must be a multiple of 8")
-        if mesh.uvs is None:
-            raise gs.SamplingError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap first.")
+        require_uvs(mesh, NODE, "texture-space sampling")
         c_weights = schedule.weights(int(steps))
         schedule_sigmas = _models.noise_schedule(model, NODE).linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)

@@ -107,3 +107,39 @@ class TestBadInput:
     def test_empty(self):
         with pytest.raises(gcam.CameraError, match="empty"):
             gcam.make_camera_set([])
+
+
+class TestResized:
+    """A resized set keeps the user's settings: the smaller side keeps its fov whatever the aspect."""
+
+    def test_resizing_keeps_the_users_fov(self):
+        tall = gcam.make_camera_set(gcam.PAPER_SAMPLING, 512, 768, fov=40.0)
+        assert tall[0].fov > 40.0  # vertical fov of a tall image is wider than the smaller side's
+        square = tall.resized(256, 256)
+        assert (square.width, square.height) == (256, 256)
+        assert square[0].fov == pytest.approx(40.0)
+        assert square.views == tall.views and square.name == tall.name
+        assert square.settings == tall.settings
+        # and back: a round trip gives the original cameras
+        assert tall.resized(256, 256).resized(512, 768) == tall
+
+    def test_ortho_and_distance_kept(self):
+        s = gcam.make_camera_set([(30, 45)], 256, 512, projection="orthographic", ortho_half_height=1.2, distance=4)
+        r = s.resized(512, 512)
+        assert r[0].ortho_half_height == pytest.approx(1.2) and r[0].distance == 4.0
+        assert r[0].projection == "orthographic"
+
+    def test_with_views_shares_size_and_settings(self):
+        s = gcam.make_camera_set([(0, 0)], 512, 768, fov=30.0)
+        other = s.with_views(gcam.PAPER_INPAINTING, name="inpainting")
+        assert len(other) == 13 and (other.width, other.height) == (512, 768)
+        assert other.settings == s.settings and other[0].fov == s[0].fov
+
+    def test_bare_camera_set_resizes_camera_by_camera(self):
+        made = gcam.make_camera_set([(0, 0), (0, 90)], 512, 768, fov=40.0)
+        bare = gcam.CameraSet(made.cameras, 512, 768)
+        assert bare.resized(256, 256)[0].fov == pytest.approx(40.0)
+
+    def test_subset_keeps_settings(self):
+        s = gcam.make_camera_set(gcam.PAPER_SAMPLING, 512, 768, fov=50.0)
+        assert s.subset([2]).resized(512, 512)[0].fov == pytest.approx(50.0)

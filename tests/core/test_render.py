@@ -105,8 +105,9 @@ class TestMaps:
     def test_texture_needs_uvs(self):
         s = trimesh.creation.icosphere(1)
         m = gmesh.mesh_from_arrays(s.vertices, s.faces)
-        with pytest.raises(grender.RenderError, match="GTexUVUnwrap"):
+        with pytest.raises(gmesh.MissingUVsError, match=r"no UVs.*uv\.unwrap") as info:
             grender.render_view_maps(m, gcam.make_camera_set([(0, 0)], 32, 32), torch.zeros(8, 8, 3))
+        assert "GTex" not in str(info.value)  # core messages do not name UI nodes
 
 
 class TestMerge:

@@ -135,7 +135,7 @@ def test_bounded_attention_vae_matches_the_host_kernel(plugin_host, tiny_vae, mo
     """The refiners' and the sampler's VAE copy keeps attention scores within the budget (query chunks above it)
     and decodes/encodes the same images; the upstream VAE is untouched."""
     from comfyui_genesistex.gtex_core import consistency as gcons
-    from comfyui_genesistex.nodes.consistency_nodes import bounded_attention_vae
+    from comfyui_genesistex.nodes._style_patches import bounded_attention_vae
 
     _, vae = tiny_vae
     if not any(n.endswith("mid.attn_1") for n, _ in vae.first_stage_model.named_modules()):
