@@ -99,7 +99,7 @@ def uniform_texture(textures: torch.Tensor, weights: torch.Tensor) -> torch.Tens
         (C, T, T)
     """
     if textures.ndim != 4 or weights.shape != (textures.shape[0], 1, *textures.shape[2:]):
-        raise ValueError(f"textures (N, C, T, T) and weights (N, 1, T, T) must match, got {tuple(textures.shape)} "
+        raise ScheduleError(f"textures (N, C, T, T) and weights (N, 1, T, T) must match, got {tuple(textures.shape)} "
                          f"and {tuple(weights.shape)}")
     return (textures * weights).sum(dim=0)
 

@@ -18,12 +18,17 @@ from dataclasses import dataclass
 import torch
 
 from .cameras import Camera
+from .errors import GTexError
 
 _NEAR = 1e-6
 _KEY_EMPTY = torch.iinfo(torch.int64).max
 # Quantised depth fits 31 bits with headroom: float32 rounding at the top level can never overflow the key.
 _DEPTH_LEVELS = 1 << 30
 DEFAULT_CHUNK = 1 << 22  # candidate pixels per chunk; ~0.4 GB of temporaries at most
+
+
+class RasterError(GTexError):
+    """Rasterizer inputs of the wrong shape; the message names the input and the expected shape."""
 
 
 @dataclass
@@ -164,29 +169,6 @@ def _exact_bary(xy, depth, faces, face_id, width, height, perspective):
     return bary_full.reshape(height, width, 3), depth_full.reshape(height, width)
 
 
-def _nvdiffrast_face_ids(xy, depth, faces, width, height, perspective):
-    import nvdiffrast.torch as dr  # optional; only reached when importable and asked for
-
-    ndc_x = xy[:, 0] / width * 2.0 - 1.0
-    ndc_y = 1.0 - xy[:, 1] / height * 2.0
-    zmin, zmax = float(depth.min()), float(depth.max())
-    ndc_z = (depth - zmin) / max(zmax - zmin, 1e-9) * 1.8 - 0.9
-    w = depth if perspective else torch.ones_like(depth)
-    clip = torch.stack([ndc_x * w, ndc_y * w, ndc_z * w, w], dim=1).float().contiguous()[None]
-    ctx = dr.RasterizeCudaContext(device=xy.device)
-    out, _ = dr.rasterize(ctx, clip, faces.int().contiguous(), resolution=[height, width])
-    # nvdiffrast's row 0 is clip y = -1 (OpenGL, bottom); ours is the top.
-    return (out[0, :, :, 3].flip(0).long() - 1)
-
-
-def nvdiffrast_available() -> bool:
-    try:
-        import nvdiffrast.torch  # noqa: F401
-    except Exception:
-        return False
-    return True
-
-
 def rasterize(
     xy: torch.Tensor,
     depth: torch.Tensor,
@@ -195,7 +177,6 @@ def rasterize(
     height: int,
     perspective: bool = True,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "torch",
 ) -> Fragments:
     """Rasterize projected triangles.
 
@@ -205,28 +186,15 @@ def rasterize(
         faces: (F, 3) int64.
         width, height: image size.
         perspective: perspective-correct barycentrics (False for orthographic / UV-space rasterization).
-        backend: "torch" (default), "nvdiffrast" (CUDA only, if importable) or "auto".
     """
     if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ValueError(f"xy must have shape (V, 2), got {tuple(xy.shape)}")
+        raise RasterError(f"xy must have shape (V, 2), got {tuple(xy.shape)}")
     if depth.shape != (xy.shape[0],):
-        raise ValueError(f"depth must have shape ({xy.shape[0]},), got {tuple(depth.shape)}")
+        raise RasterError(f"depth must have shape ({xy.shape[0]},), got {tuple(depth.shape)}")
     if faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
-    if backend == "auto":
-        backend = "nvdiffrast" if xy.is_cuda and nvdiffrast_available() else "torch"
-    device = xy.device
-    faces = faces.to(device)
-    if backend == "nvdiffrast":
-        if not xy.is_cuda:
-            raise ValueError("the nvdiffrast backend needs CUDA tensors; use backend='torch' on CPU")
-        if not nvdiffrast_available():
-            raise ValueError("backend 'nvdiffrast' was asked for but nvdiffrast is not installed; use 'torch'")
-        face_id = _nvdiffrast_face_ids(xy, depth, faces, width, height, perspective)
-    elif backend == "torch":
-        face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective)
-    else:
-        raise ValueError(f"unknown rasterizer backend '{backend}' (use 'torch', 'nvdiffrast' or 'auto')")
+        raise RasterError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
+    faces = faces.to(xy.device)
+    face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective)
     bary, zbuf = _exact_bary(xy, depth, faces, face_id, width, height, perspective)
     return Fragments(face_id=face_id, bary=bary, depth=zbuf)
 
@@ -260,12 +228,11 @@ def coverage_count(xy: torch.Tensor, faces: torch.Tensor, width: int, height: in
     return counts.reshape(height, width)
 
 
-def rasterize_view(vertices: torch.Tensor, faces: torch.Tensor, camera: Camera, width: int, height: int,
-                   backend: str = "torch") -> Fragments:
+def rasterize_view(vertices: torch.Tensor, faces: torch.Tensor, camera: Camera, width: int,
+                   height: int) -> Fragments:
     """Project world-space vertices (V, 3) through ``camera`` and rasterize at (height, width)."""
     xy, depth = camera.project(vertices.double(), width, height)
-    return rasterize(xy, depth, faces, width, height, perspective=camera.projection == "perspective",
-                     backend=backend)
+    return rasterize(xy, depth, faces, width, height, perspective=camera.projection == "perspective")
 
 
 def interpolate(attributes: torch.Tensor, faces: torch.Tensor, frags: Fragments) -> torch.Tensor:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from . import grid as ggrid
 from .cameras import Camera, CameraSet
 from .mesh import GTexMesh, MissingUVsError
 from .raster import Fragments, interpolate, rasterize, rasterize_view
@@ -98,7 +99,7 @@ def sample_texture(texture: torch.Tensor, uv: torch.Tensor, mode: str = "bilinea
     if texture.ndim != 3:
         raise RenderError(f"texture must have shape (T, T, C), got {tuple(texture.shape)}")
     shape = uv.shape[:-1]
-    grid = torch.stack([uv[..., 0] * 2.0 - 1.0, 1.0 - uv[..., 1] * 2.0], dim=-1).reshape(1, 1, -1, 2)
+    grid = ggrid.uv_to_grid(uv).reshape(1, 1, -1, 2)
     tex = texture.permute(2, 0, 1)[None].to(uv.device, torch.float32)
     out = F.grid_sample(tex, grid.float(), mode=mode, padding_mode="border", align_corners=False)
     return out[0, :, 0].T.reshape(*shape, texture.shape[-1])
@@ -169,9 +170,13 @@ def geometry_device(device=None) -> torch.device:
     return device if _DEVICE_OK[key] else torch.device("cpu")
 
 
-def uv_pixel_coords(uvs: torch.Tensor, size: int) -> torch.Tensor:
-    """(V, 2) v-up UVs -> (V, 2) pixel coordinates of a (size, size) image whose row 0 is v = 1."""
-    return torch.stack([uvs[:, 0] * size, (1.0 - uvs[:, 1]) * size], dim=1).double()
+def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragments:
+    """Rasterize the UV layout of ``mesh`` into a ``width`` x ``height`` texture (row 0 is v = 1): the fragments
+    say which face (and where in it) each texel centre lies in."""
+    uvs = mesh.require_uvs("a UV-space raster")
+    height = width if height is None else height
+    xy = ggrid.uv_to_pixels(uvs, width, height)
+    return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height, perspective=False)
 
 
 _TEXEL_CACHE: "collections.OrderedDict[tuple, TexelGeometry]" = collections.OrderedDict()
@@ -188,9 +193,7 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
     if hit is not None:
         _TEXEL_CACHE.move_to_end(key)
         return hit
-    xy = uv_pixel_coords(uvs, size)
-    depth = torch.ones(xy.shape[0], dtype=torch.float64)
-    frags = rasterize(xy, depth, mesh.faces, size, size, perspective=False)
+    frags = rasterize_uv(mesh, size)
     pos = interpolate(mesh.vertices, mesh.faces, frags)
     n = interpolate(mesh.vertex_normals, mesh.faces, frags)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]
@@ -213,11 +216,9 @@ def visible_points(points: torch.Tensor, normals: torch.Tensor, view: ViewGeomet
     xy, z = cam.project(points, w, h)
     sim = (normals * cam.direction_to_camera(points)).sum(-1)
     depth = view.frags.depth
-    k = 2 * erode + 1
-    # min-pool of depth = nearest surface in the window (background is +inf and never wins)...
-    near = -F.max_pool2d(-depth[None, None].nan_to_num(posinf=1e9), k, stride=1, padding=erode)[0, 0]
-    # ...and the eroded mask: every pixel of the window must be foreground.
-    fg = -F.max_pool2d(-view.mask[None, None].float(), k, stride=1, padding=erode)[0, 0] > 0.5
+    # the nearest surface in the window (background is +inf and never wins) and the eroded foreground
+    near = ggrid.min_filter(depth, erode)
+    fg = ggrid.erode(view.mask, erode)
     px = xy[:, 0].floor().long()
     py = xy[:, 1].floor().long()
     inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
@@ -276,7 +277,7 @@ def texel_view(
     xy_full[idx] = xy.float()
     vis_idx = visible.nonzero().squeeze(1)
     vxy = xy_full[vis_idx]
-    grid = torch.stack([vxy[:, 0] / w * 2.0 - 1.0, vxy[:, 1] / h * 2.0 - 1.0], dim=1)
+    grid = ggrid.pixels_to_grid(vxy, w, h)
     return TexelView(visible.reshape(size, size), sim_full.reshape(size, size), xy_full.reshape(size, size, 2),
                      (h, w), vis_idx, grid)
 

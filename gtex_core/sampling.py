@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from . import align as galign
+from . import grid as ggrid
 from . import render as grender
 from .cameras import CameraSet
 from .mesh import GTexMesh
@@ -109,18 +110,17 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
     for cam, full in zip(cameras, full_views):
         lat = grender.view_geometry(mesh, cam, w, h)
         masks.append(lat.mask.float())
-        grids.append(torch.stack([lat.uv[..., 0] * 2 - 1, 1 - lat.uv[..., 1] * 2], dim=-1))
+        grids.append(ggrid.uv_to_grid(lat.uv))
         # Visibility from the full-resolution depth map (a depth test at latent resolution rejects almost every
         # inclined surface), then restricted to texels whose bilinear footprint in the latent is all foreground.
         tv = grender.texel_view(texels, full)
-        inner = -F.max_pool2d(-lat.mask[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0.5
-        gx = tv.xy[..., 0] / cameras.width * 2 - 1
-        gy = tv.xy[..., 1] / cameras.height * 2 - 1
-        px = ((gx + 1) * 0.5 * w).floor().long().clamp(0, w - 1)
-        py = ((gy + 1) * 0.5 * h).floor().long().clamp(0, h - 1)
+        inner = ggrid.erode(lat.mask, 1)
+        g = ggrid.pixels_to_grid(tv.xy, cameras.width, cameras.height)
+        px = ((g[..., 0] + 1) * 0.5 * w).floor().long().clamp(0, w - 1)
+        py = ((g[..., 1] + 1) * 0.5 * h).floor().long().clamp(0, h - 1)
         visible.append(tv.visible & inner[py, px])
         similarity.append(tv.similarity)
-        inverse_grid.append(torch.stack([gx, gy], dim=-1))
+        inverse_grid.append(g)
     weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible), temperature)[:, None]
     visible = torch.stack(visible)[:, None]
     return LatentViews(

@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from . import LOGGER_NAME
 from .mesh import GTexMesh
 from .raster import coverage_count
-from .render import uv_pixel_coords
+from .grid import uv_to_pixels
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -59,7 +59,7 @@ def check_existing_uvs(mesh: GTexMesh, resolution: int = 1024) -> UVCheck:
             f"UVs leave [0, 1] (u in [{lo[0]:.3g}, {hi[0]:.3g}], v in [{lo[1]:.3g}, {hi[1]:.3g}]): the texture "
             "repeats, so one texel would be painted from several places",
         )
-    counts = coverage_count(uv_pixel_coords(uv.clamp(0, 1), resolution), mesh.faces, resolution, resolution)
+    counts = coverage_count(uv_to_pixels(uv.clamp(0, 1), resolution), mesh.faces, resolution, resolution)
     covered = int((counts > 0).sum())
     if covered == 0:
         return UVCheck(False, "the UV charts have zero area")
@@ -182,7 +182,7 @@ def fill_gutters(texture: torch.Tensor, mask: torch.Tensor, dilate: int = 8) -> 
         (T, T, C) texture, unchanged on ``mask``.
     """
     if texture.ndim != 3 or mask.shape != texture.shape[:2]:
-        raise ValueError(f"texture (T, T, C) and mask (T, T) must match, got {tuple(texture.shape)} and "
+        raise UVError(f"texture (T, T, C) and mask (T, T) must match, got {tuple(texture.shape)} and "
                          f"{tuple(mask.shape)}")
     if not bool(mask.any()):
         return texture.clone()
@@ -219,10 +219,6 @@ def _push_pull(img: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
 
 def chart_mask(mesh: GTexMesh, height: int, width: int) -> torch.Tensor:
     """(H, W) bool: texels whose centre lies inside a UV chart of ``mesh`` (row 0 is v = 1)."""
-    from .raster import rasterize
+    from .render import rasterize_uv
 
-    mesh.require_uvs("a chart mask")
-    xy = torch.stack([mesh.uvs[:, 0] * width, (1.0 - mesh.uvs[:, 1]) * height], dim=1).double()
-    frags = rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height,
-                      perspective=False)
-    return frags.mask
+    return rasterize_uv(mesh, width, height).mask

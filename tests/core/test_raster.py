@@ -117,12 +117,6 @@ def test_coverage_count_detects_overlap():
     assert int(stacked.max()) == 2
 
 
-def test_nvdiffrast_backend_requires_cuda_or_install():
-    xy = torch.zeros(3, 2, dtype=torch.float64)
-    with pytest.raises(ValueError, match="nvdiffrast"):
-        raster.rasterize(xy, torch.ones(3), torch.tensor([[0, 1, 2]]), 8, 8, backend="nvdiffrast")
-
-
 def test_bad_shapes():
     with pytest.raises(ValueError, match=r"xy must have shape \(V, 2\)"):
         raster.rasterize(torch.zeros(3, 3), torch.ones(3), torch.tensor([[0, 1, 2]]), 8, 8)
