@@ -14,6 +14,7 @@ import functools
 import hashlib
 import logging
 import os
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,7 +149,7 @@ def mesh_from_arrays(
     Raises:
         MeshError: no faces, non-finite vertices, indices out of range, too many faces, all faces degenerate.
     """
-    notes = list(notes)
+    note_list = list(notes)
     v = np.asarray(vertices.detach().cpu() if isinstance(vertices, torch.Tensor) else vertices, dtype=np.float64)
     f = np.asarray(faces.detach().cpu() if isinstance(faces, torch.Tensor) else faces)
     if v.ndim != 2 or v.shape[1] != 3:
@@ -179,7 +180,7 @@ def mesh_from_arrays(
     if f.shape[1] > 3:
         n_poly, k = f.shape
         f = _fan_triangulate(f)
-        notes.append(f"triangulated {n_poly} {k}-sided polygons into {f.shape[0]} triangles")
+        note_list.append(f"triangulated {n_poly} {k}-sided polygons into {f.shape[0]} triangles")
     if f.shape[0] > MAX_FACES:
         raise MeshError(
             f"{source}: {f.shape[0]} faces is more than the supported {MAX_FACES}. Decimate the mesh "
@@ -199,16 +200,16 @@ def mesh_from_arrays(
     if degenerate.any():
         n_bad = int(degenerate.sum())
         f = f[~degenerate]
-        notes.append(f"dropped {n_bad} degenerate faces")
+        note_list.append(f"dropped {n_bad} degenerate faces")
         log.info("%s: dropped %d degenerate faces (zero area or repeated vertices)", source, n_bad)
 
     uv_t = None
     if uvs is not None:
         uv = np.asarray(uvs.detach().cpu() if isinstance(uvs, torch.Tensor) else uvs, dtype=np.float64)
         if uv.shape != (v.shape[0], 2):
-            notes.append(f"ignored UVs of shape {tuple(uv.shape)} (expected ({v.shape[0]}, 2))")
+            note_list.append(f"ignored UVs of shape {tuple(uv.shape)} (expected ({v.shape[0]}, 2))")
         elif not np.isfinite(uv).all():
-            notes.append("ignored UVs with NaN/inf values")
+            note_list.append("ignored UVs with NaN/inf values")
         else:
             uv_t = torch.from_numpy(uv).float()
     tex_t = None if texture is None else texture_to_tensor(texture)
@@ -226,7 +227,7 @@ def mesh_from_arrays(
         scale=scale,
         source=source,
         geometry_count=geometry_count,
-        notes=tuple(notes),
+        notes=tuple(note_list),
     )
 
 
@@ -287,7 +288,7 @@ def load_mesh(path: str) -> GTexMesh:
     if not os.access(path, os.R_OK):
         raise MeshError(f"mesh file is not readable: {path} (check its permissions).")
     try:
-        scene = trimesh.load(path, force="scene")
+        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene"))
     except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"
         raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
 
@@ -302,7 +303,7 @@ def load_mesh(path: str) -> GTexMesh:
     notes = []
     if len(meshes) == 1:
         m = meshes[0]
-        uvs = getattr(m.visual, "uv", None) if m.visual.kind == "texture" else None
+        uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = _material_image(m.visual) if uvs is not None else None
         return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name)
     notes.append(f"merged {len(meshes)} geometries; their UVs are not kept (unwrap to get one atlas)")

@@ -369,7 +369,7 @@ def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor |
         texture = mesh.texture
     if texture is not None:
         mesh.require_uvs("rendering a texture")
-    out = {k: [] for k in ("depth", "normal", "mask", "similarity", "color")}
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in ("depth", "normal", "mask", "similarity", "color")}
     for i, cam in enumerate(cameras):
         v = view_geometry(mesh, cam, cameras.width, cameras.height)
         out["depth"].append(depth_hint(v))

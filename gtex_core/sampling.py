@@ -104,12 +104,17 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
     h, w = cameras.height // downscale, cameras.width // downscale
     texels = grender.texel_geometry(mesh, latent_texture_size)
     size = latent_texture_size
-    masks, grids, inverse_grid, visible, similarity = [], [], [], [], []
+    masks: list[torch.Tensor] = []
+    grids: list[torch.Tensor] = []
+    inverse_grid: list[torch.Tensor] = []
+    visible_views: list[torch.Tensor] = []
+    similarity: list[torch.Tensor] = []
     if full_views is None:
         full_views = grender.render_geometry(mesh, cameras)
     for cam, full in zip(cameras, full_views):
         lat = grender.view_geometry(mesh, cam, w, h)
         masks.append(lat.mask.float())
+        assert lat.uv is not None  # the mesh has UVs (checked above)
         grids.append(ggrid.uv_to_grid(lat.uv))
         # Visibility from the full-resolution depth map (a depth test at latent resolution rejects almost every
         # inclined surface), then restricted to texels whose bilinear footprint in the latent is all foreground.
@@ -118,11 +123,11 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
         g = ggrid.pixels_to_grid(tv.xy, cameras.width, cameras.height)
         px = ((g[..., 0] + 1) * 0.5 * w).floor().long().clamp(0, w - 1)
         py = ((g[..., 1] + 1) * 0.5 * h).floor().long().clamp(0, h - 1)
-        visible.append(tv.visible & inner[py, px])
+        visible_views.append(tv.visible & inner[py, px])
         similarity.append(tv.similarity)
         inverse_grid.append(g)
-    weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible), temperature)[:, None]
-    visible = torch.stack(visible)[:, None]
+    weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible_views), temperature)[:, None]
+    visible = torch.stack(visible_views)[:, None]
     return LatentViews(
         mask=torch.stack(masks)[:, None],
         render_grid=torch.stack(grids).float(),
@@ -228,7 +233,7 @@ class NoiseSchedule:
             raise SamplingError(f"steps must be >= 1, got {steps}")
         frac = torch.arange(steps, dtype=torch.float64) / steps
         if self.grid is not None:
-            length = self.num_timesteps
+            length = int(self.grid.shape[0])
             if steps > length:
                 raise SamplingError(f"{self.name} has {length} timesteps; steps must be <= {length}, got {steps}")
             idx = (torch.floor(length * (1 - frac) + 0.5) - 1).long().clamp(0, length - 1)
@@ -271,8 +276,8 @@ def texture_space_sampling(
     if bool((sigmas[:-1] <= 0).any()):
         raise SamplingError("sigmas must be positive except the last")
     m = views.mask
-    textures = None
-    x0_prev = eps_prev = None
+    # x0, eps and the aligned textures of the previous step (set by step 0, read from step 1 on)
+    textures = x0_prev = eps_prev = torch.empty(0)
     alpha_prev = 1.0
     for k in range(k_steps):
         if check_interrupt is not None:
