@@ -1,16 +1,23 @@
-"""Host-agnostic GenesisTex core: geometry engine and (later) the sampling math.
+"""Host-agnostic GenesisTex core: the geometry engine, the sampling math and the evaluation.
 
-Pure torch (+ numpy, trimesh, xatlas); never imports ComfyUI. Modules, one concern each:
+Pure torch (+ numpy, trimesh, xatlas, kornia); never imports ComfyUI or the headless layer. Modules, one concern
+each:
 
-- :mod:`.mesh`     load, validate and normalise meshes (`GTexMesh`)
-- :mod:`.uv`       keep-existing-UV rules, xatlas unwrap with cache, gutter fill
-- :mod:`.cameras`  orbit cameras and the paper's camera sets (`Camera`, `CameraSet`)
+- :mod:`.errors`   the one base error (`GTexError`) every module's errors derive from
+- :mod:`.mesh`     load, validate and normalise meshes (`GTexMesh`, `require_uvs`)
+- :mod:`.uv`       keep-existing-UV rules, xatlas unwrap with cache, chart mask, gutter fill
+- :mod:`.cameras`  orbit cameras and the paper's camera sets (`Camera`, `CameraSet`, `resized`)
+- :mod:`.grid`     UV -> pixel -> grid_sample conversions and window filters (one convention)
 - :mod:`.raster`   exact pure-torch rasterizer
-- :mod:`.render`   R, R^-1, depth hints, normals, similarity, softmax merge
-- :mod:`.export`   GLB / OBJ export that never overwrites and never escapes its folder
-- :mod:`.sampling` Algorithm 1 (texture-space sampling) over any denoiser, k-diffusion form
+- :mod:`.render`   R, R^-1, depth hints, normals, similarity, softmax merge, bake
+- :mod:`.sampling` Algorithm 1 (texture-space sampling) over any denoiser, k-diffusion form; noise schedules
 - :mod:`.align`    dynamic alignment (Eq. 7-8) and its c(t) schedules
 - :mod:`.consistency` cross-view attention / group-norm math (style consistency)
+- :mod:`.refine`   the inpainting and img2img epochs (Sec. 3.4) over a paint callback (`PaintRequest`)
+- :mod:`.color`    histogram matching (RGB, Lab)
+- :mod:`.export`   GLB / OBJ export that never overwrites and never escapes its folder
+- :mod:`.evaluation` measures (coverage, seams, view disagreement, PSNR/SSIM, FID/KID), the oracle pipeline,
+  ablations and reports
 """
 
 LOGGER_NAME = "genesistex"

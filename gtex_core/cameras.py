@@ -1,6 +1,6 @@
 """Orbit cameras around the normalised mesh and the paper's camera sets.
 
-Convention (DESIGN.md §3): a camera at elevation e, azimuth a, distance r sits at r·(cos e·sin a, sin e, cos e·cos a)
+Convention (the whole package): a camera at elevation e, azimuth a, distance r sits at r·(cos e·sin a, sin e, cos e·cos a)
 and looks at the origin; azimuth 0 is the front (+Z), 90 the +X side, elevation 90 the top. Camera space is
 x right, y up, looking down -z (OpenGL); image row 0 is the top. The right vector is (cos a, 0, -sin a) at every
 elevation, so top and bottom views have a fixed, continuous orientation.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 # Supplementary Tab. "Viewpoints settings". Each set is printed as two column pairs; we read the left pair top to
-# bottom, then the right pair, which gives the sampling set as azimuth 0/90/180/270 (the order DESIGN.md records).
+# bottom, then the right pair, which gives the sampling set as azimuth 0/90/180/270 (front, right, back, left).
 PAPER_SAMPLING = ((0, 0), (0, 90), (0, 180), (0, 270))
 PAPER_INPAINTING = (
     (90, 0), (0, 45), (0, 315), (0, 135), (0, 225), (60, 0), (60, 45),

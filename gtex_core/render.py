@@ -1,10 +1,10 @@
 """Rendering R (texture -> view), inverse rendering R^-1 (view -> texture) and the maps built on them.
 
 Textures are channel-last ``(T, T, C)`` tensors (any C: RGB images or 4-channel latent textures); row 0 is v = 1.
-R^-1 works in texel space, not by scattering pixels (DESIGN.md §4): the UV layout is rasterized once per
-(mesh, texture size) into a :class:`TexelGeometry` (each texel's surface point and normal), and for each view the
-texels are projected, tested against the view's depth map and bilinearly sample the image. It leaves no holes and
-decouples the texture size from the view size.
+R^-1 works in texel space, not by scattering pixels (scattering leaves holes wherever a view is magnified): the UV
+layout is rasterized once per (mesh, texture size) into a :class:`TexelGeometry` (each texel's surface point and
+normal), and for each view the texels are projected, tested against the view's depth map and bilinearly sample the
+image. It leaves no holes and decouples the texture size from the view size.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Texture-space sampling (paper Sec. 3.2, Algorithm 1) over any denoiser, in k-diffusion form.
 
 ComfyUI samplers see ``x = z / sqrt(alpha)`` and ``sigma = sqrt((1 - alpha) / alpha)`` and a model returning the
-denoised x0 (DESIGN.md §5). Algorithm 1's mapping (Eq. 2) in that form, with s the DDIM noise of the previous
+denoised x0 (the host's k-diffusion convention for eps models). Algorithm 1's mapping (Eq. 2) in that form, with s the DDIM noise of the previous
 step (paper: sigma_{i+1}) and alpha the current cumulative alpha:
 
     x_i = M (R(z_tex) + c eps_prev) + (1 - M) (x0_prev + c eps_prev) + d eps,

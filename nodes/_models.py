@@ -161,7 +161,7 @@ def decode_views(vae, samples):
 
     A style-consistent VAE must see all N views at once (its group norms and mid-block attention span the
     batch), and VAE.decode splits batches by free memory, so the first-stage model is called on the whole batch
-    after asking the host for the memory it needs (the host's own estimate, DESIGN.md §5). Out of memory: a
+    after asking the host for the memory it needs (the host's own ``memory_used_decode`` estimate). Out of memory: a
     plain VAE falls back to the host's decode (slices the batch, tiles: each image alone is exact); a
     cross-view one decodes on the CPU, which keeps its statistics exact, with one log line.
     """

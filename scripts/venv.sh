@@ -5,5 +5,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 . .venv/bin/activate
 python -m pip install -q --upgrade pip
-# Pinned: a bare `torch` pulls a multi-GB build (see ../shared/DESIGN.md §7).
+# Pinned: a bare `torch` pulls a multi-GB build (torch's default index serves the multi-GB CUDA build).
 python -m pip install -q torch==2.14.1 torchvision==0.29.1
