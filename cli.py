@@ -16,10 +16,11 @@ import os
 import sys
 from pathlib import Path
 
-from .headless import engine, runner
-from .gtex_core.evaluation import EvaluationError
-from .gtex_core.inception import InceptionWeightsError
-from .headless.workflow import WorkflowError
+from .gtex_core.errors import GTexError
+from .headless import batch, demo, locate, runs
+from .headless.errors import RunError
+from .headless.host_options import UNET_PRECISIONS, VAE_PRECISIONS, VRAM_MODES, HostOptions
+from .headless.progress import ProgressPrinter
 
 ENV_COMFYUI = ("COMFYUI_PATH", "GTEX_COMFYUI_PATH")
 
@@ -42,25 +43,25 @@ def _add_device(p: argparse.ArgumentParser) -> None:
     g.add_argument("--cpu", action="store_true", help="run on the CPU")
     g.add_argument("--cuda-device", type=int, metavar="N", help="the CUDA device ComfyUI may use")
     unet = g.add_mutually_exclusive_group()
-    for name in engine.UNET_PRECISIONS:
+    for name in UNET_PRECISIONS:
         spellings = sorted({f"--{name.replace('_', '-')}-unet", f"--{name}-unet"})  # ComfyUI: --fp8_e4m3fn-unet
         unet.add_argument(*spellings, dest="unet_precision", action="store_const", const=name,
                           help=f"store and run the diffusion model in {name}")
     vae = g.add_mutually_exclusive_group()
-    for name in engine.VAE_PRECISIONS:
+    for name in VAE_PRECISIONS:
         vae.add_argument(f"--{name}-vae", dest="vae_precision", action="store_const", const=name,
                          help="run the VAE on the CPU" if name == "cpu" else f"run the VAE in {name}")
     vram = g.add_mutually_exclusive_group()
-    for name in engine.VRAM_MODES:
+    for name in VRAM_MODES:
         vram.add_argument(f"--{name}", dest="vram", action="store_const", const=name,
                           help=f"ComfyUI's --{name} memory mode")
 
 
-def host_options(args) -> engine.HostOptions:
-    return engine.HostOptions(cpu=bool(getattr(args, "cpu", False)),
-                              unet_precision=getattr(args, "unet_precision", None),
-                              vae_precision=getattr(args, "vae_precision", None), vram=getattr(args, "vram", None),
-                              cuda_device=getattr(args, "cuda_device", None), threads=int(getattr(args, "threads", 0)))
+def host_options(args) -> HostOptions:
+    """The device, precision and thread options of the parsed command line, passed on to the engine."""
+    return HostOptions(cpu=bool(getattr(args, "cpu", False)), unet_precision=getattr(args, "unet_precision", None),
+                       vae_precision=getattr(args, "vae_precision", None), vram=getattr(args, "vram", None),
+                       cuda_device=getattr(args, "cuda_device", None), threads=int(getattr(args, "threads", 0)))
 
 
 def _add_overrides(p: argparse.ArgumentParser, sizes: bool = True) -> None:
@@ -132,8 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     abl = sub.add_parser("ablation", help="the paper's ablations (style consistency, dynamic alignment, "
                                           "inpainting, img2img) with oracle models; prints the table")
-    abl.add_argument("meshes", nargs="*", help="textured meshes (default: Duck.glb and fuze.obj from the "
-                                                "shared meshes folder)")
+    abl.add_argument("meshes", nargs="*", help="meshes to evaluate (default: the spot.obj example shipped with the "
+                                                "package)")
     abl.add_argument("--view-size", type=int, default=512)
     abl.add_argument("--texture-size", type=int, default=512)
     abl.add_argument("--steps", type=int, default=20)
@@ -159,15 +160,15 @@ def comfyui_path(arg: str | None, allow_test_host: bool = False) -> Path:
                 candidates.append((Path(os.environ[var]).expanduser(), f"${var}"))
                 break
         if not candidates and allow_test_host:
-            candidates.append((runner.TEST_HOST, "the default test host"))
+            candidates.append((locate.DEFAULT_COMFYUI_PATH, "the default test host"))
     if not candidates:
-        raise runner.RunError(
+        raise RunError(
             "no ComfyUI given: pass --comfyui /path/to/ComfyUI (the folder with main.py) or set $COMFYUI_PATH")
     path, source = candidates[0]
     if not (path / "nodes.py").is_file() or not (path / "execution.py").is_file():
         hint = ("install the test host with `python scripts/install_host.py`, or pass --comfyui"
                 if source == "the default test host" else "point it at the folder that holds main.py and nodes.py")
-        raise runner.RunError(f"no ComfyUI at {path} ({source}): {hint}")
+        raise RunError(f"no ComfyUI at {path} ({source}): {hint}")
     return path.resolve()
 
 
@@ -175,7 +176,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.command == "workflows":
-        for name, path, title in runner.shipped_workflows():
+        for name, path, title in runs.shipped_workflows():
             print(f"{name:28s} {title}\n{'':28s} {path}")
         return 0
     try:
@@ -188,13 +189,13 @@ def main(argv=None) -> int:
             return _ablation(args)
         if args.command == "fid":
             return _fid(args)
-        progress = None if args.quiet else runner.ProgressPrinter(sys.stderr)
+        progress = None if args.quiet else ProgressPrinter(sys.stderr)
         if args.command == "report":
             return _report(args, progress, options)
         if args.command == "demo":
             path = comfyui_path(args.comfyui, allow_test_host=True)
-            out = runner.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
-                                  progress, host_options=options)
+            out = demo.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
+                                progress, host_options=options)
             print(f"glb:       {out['glb']}\nturntable: {out['turntable']}\ntexture:   {out['texture']}")
             print("The demo used tiny random-weight models, so the texture is structured noise. Real textures need "
                   "real checkpoints: put an SD1.5 checkpoint and control_v11f1p_sd15_depth.pth in your ComfyUI's "
@@ -202,25 +203,25 @@ def main(argv=None) -> int:
                   "genesistex_paper_sd15 --comfyui /path/to/ComfyUI --mesh your_mesh.glb --prompt \"...\"")
             return 0
         path = comfyui_path(args.comfyui)
-        overrides = runner.overrides_from_args(args)
+        overrides = runs.overrides_from_args(args)
         if args.command == "run":
-            out = runner.run_workflow(path, args.workflow, overrides, args.mesh,
-                                      Path(args.output) if args.output else None, args.tiny_models, progress,
-                                      host_options=options)
+            out = runs.run_workflow(path, args.workflow, overrides, args.mesh,
+                                    Path(args.output) if args.output else None, args.tiny_models, progress,
+                                    host_options=options)
             for line in out["written"]:
                 print(line)
             return 0
         if args.command == "batch":
             if not args.meshes and not args.csv:
-                raise runner.RunError("batch needs --meshes DIR and/or --csv FILE")
+                raise RunError("batch needs --meshes DIR and/or --csv FILE")
             if not args.output:
-                raise runner.RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
-            items = runner.batch_items(args.meshes, args.csv)
-            report = runner.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
-                                      progress, host_options=options)
+                raise RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
+            items = batch.batch_items(args.meshes, args.csv)
+            report = batch.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
+                                     progress, host_options=options)
             print(report.table())
             return 0 if not report.failed else 1
-    except (runner.RunError, WorkflowError, InceptionWeightsError, EvaluationError, engine.HarnessError) as exc:
+    except GTexError as exc:  # raised on purpose (bad input, a failed run): the message says what to fix
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -229,52 +230,45 @@ def main(argv=None) -> int:
     return 2
 
 
-DEFAULT_ABLATION_MESHES = ("Duck.glb", "fuze.obj")
-
-
 def _ablation(args) -> int:
-    from .gtex_core import evaluation as gev
     from .gtex_core import mesh as gmesh
+    from .gtex_core.evaluation import ablation, oracle
 
-    paths = [Path(p) for p in args.meshes]
-    if not paths:
-        shared = Path(__file__).resolve().parent.parent / "shared" / "meshes"
-        paths = [shared / n for n in DEFAULT_ABLATION_MESHES]
-    meshes = []
-    for p in paths:
+    meshes = [] if args.meshes else ablation.default_meshes()
+    for p in map(Path, args.meshes):
         if not p.is_file():
-            raise runner.RunError(f"mesh file not found: {p}")
-        meshes.append((p.name, gev.evaluation_mesh(gmesh.load_mesh(str(p)))))
-    cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
-                             seed=args.seed)
+            raise RunError(f"mesh file not found: {p}")
+        meshes.append((p.name, oracle.evaluation_mesh(gmesh.load_mesh(str(p)))))
+    cfg = oracle.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
+                                seed=args.seed)
     cfg.validate()
-    rows = gev.run_ablation(meshes, cfg, on_row=lambda r: print(f"  {r.mesh}: {r.study} / {r.variant} "
-                                                                 f"({r.measures.seconds:.1f} s)", file=sys.stderr))
-    print(gev.ablation_table(rows))
+    rows = ablation.run_ablation(meshes, cfg, on_row=lambda r: print(f"  {r.mesh}: {r.study} / {r.variant} "
+                                                                      f"({r.measures.seconds:.1f} s)", file=sys.stderr))
+    print(ablation.ablation_table(rows))
     return 0
 
 
 def _image_folder(folder: str):
     import torch
 
-    from .headless.report import load_png
+    from .gtex_core.evaluation.report import load_png
 
     d = Path(folder).expanduser()
     if not d.is_dir():
-        raise runner.RunError(f"{d} is not a folder of images")
+        raise RunError(f"{d} is not a folder of images")
     files = sorted(p for p in d.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
     if len(files) < 2:
-        raise runner.RunError(f"{d} holds {len(files)} PNG/JPEG images; FID needs at least 2")
+        raise RunError(f"{d} holds {len(files)} PNG/JPEG images; FID needs at least 2")
     images = [load_png(p) for p in files]
     sizes = {tuple(i.shape) for i in images}
     if len(sizes) > 1:
-        raise runner.RunError(f"{d}: the images have different sizes {sorted(sizes)[:3]}; resize them to one size")
+        raise RunError(f"{d}: the images have different sizes {sorted(sizes)[:3]}; resize them to one size")
     return torch.stack(images)
 
 
 def _fid(args) -> int:
-    from .gtex_core import fid as gfid
-    from .gtex_core import inception as ginc
+    from .gtex_core.evaluation import inception as ginc
+    from .gtex_core.evaluation import metrics as gfid
 
     model = ginc.load_inception(args.inception_weights)  # before reading any image
     feats = []
@@ -287,19 +281,19 @@ def _fid(args) -> int:
 
 
 def _report(args, progress, options) -> int:
-    from .gtex_core import evaluation as gev
+    from .gtex_core.evaluation import oracle
     from .headless import report
 
-    items = runner.batch_items(None, args.csv)
+    items = batch.batch_items(None, args.csv)
     log = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     if args.workflow:
         out = report.run_report(items, Path(args.output), "models", comfy_path=comfyui_path(args.comfyui),
-                                workflow_name=args.workflow, overrides=runner.overrides_from_args(args),
+                                workflow_name=args.workflow, overrides=runs.overrides_from_args(args),
                                 tiny_models=args.tiny_models, inception_weights=args.inception_weights,
                                 progress=progress, log=log, host_options=options)
     else:
-        cfg = gev.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
-                                 seed=args.seed or 0)
+        cfg = oracle.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
+                                    seed=args.seed or 0)
         out = report.run_report(items, Path(args.output), "oracle", cfg, inception_weights=args.inception_weights,
                                 log=log)
     print(f"report: {out['markdown']}\n        {out['html']}")

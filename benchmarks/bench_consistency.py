@@ -91,7 +91,8 @@ def main():
                 row = {"views": views, "latent": size, "variant": variant, "s": float("nan"),
                        "peak": float("nan"), "extra": float("nan"), "failed": f"exit code {p.exitcode}"}
             rows.append(row)
-            print(f"  N={views} {size}² {variant}: {row['s']:.1f} s, peak {row['peak']:.0f} MB, extra {row['extra']:.0f} MB",
+            print(f"  N={views} {size}² {variant}: {row['s']:.1f} s, peak {row['peak']:.0f} MB, "
+                  f"extra {row['extra']:.0f} MB",
                   flush=True)
     import torch
 

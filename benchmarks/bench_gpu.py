@@ -111,16 +111,16 @@ def our_step_seconds(device, n_views, view_size, texture_latent, steps=20) -> fl
 
 
 def workflow_prompt(host, name, tiny, files, view_size=None, steps=None):
-    from comfyui_genesistex.headless import runner, shipped_workflows, workflow
+    from comfyui_genesistex.headless import overrides, runs, shipped_workflows
 
-    prompt = runner.load_prompt(name, host)
-    ov = workflow.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
+    prompt = runs.load_prompt(name, host)
+    ov = overrides.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
                             texture_size=256 if tiny else None)
     if not tiny:
         ov = dataclasses.replace(ov, checkpoint=files["checkpoint"], controlnet=files["controlnet"])
-    prompt = workflow.apply_overrides(prompt, ov)
+    prompt = overrides.apply_overrides(prompt, ov)
     if tiny:
-        prompt = workflow.swap_loaders(prompt, shipped_workflows.VARIANTS[name].arch)
+        prompt = overrides.swap_loaders(prompt, shipped_workflows.VARIANTS[name].arch)
     return prompt
 
 
@@ -208,12 +208,12 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
     args = ap.parse_args(argv)
 
-    from comfyui_genesistex.headless import engine
+    from comfyui_genesistex.headless.host import HostOptions, start_host
     from tests.host import real_format_models as rfm
 
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_gpu_"))
-    host = engine.start_host(work, args.comfyui, load_plugin=True, load_tiny_models=True,
-                             options=engine.HostOptions(cpu=args.cpu))
+    host = start_host(work, args.comfyui, load_plugin=True, load_tiny_models=True,
+                             options=HostOptions(cpu=args.cpu))
     shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
     names = ["genesistex_paper_sd15"] + (["genesistex_paper_sdxl"] if args.sdxl else [])
     files = {}

@@ -63,22 +63,23 @@ def measure(host, prompt) -> tuple[float, list[tuple[str, str, float, float]]]:
 
 
 def main(argv=None) -> int:
-    from comfyui_genesistex.headless import engine, runner, shipped_workflows, workflow
+    from comfyui_genesistex.headless import overrides, runs, shipped_workflows
+    from comfyui_genesistex.headless.host import HostOptions, start_host
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workflows", nargs="*", default=list(shipped_workflows.VARIANTS))
     ap.add_argument("--steps", type=int, default=1)
     ap.add_argument("--top", type=int, default=4, help="nodes listed per workflow")
     args = ap.parse_args(argv)
-    host = engine.start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_mem_")), load_plugin=True,
-                             load_tiny_models=True, options=engine.HostOptions(cpu=True))
+    host = start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_mem_")), load_plugin=True,
+                             load_tiny_models=True, options=HostOptions(cpu=True))
     shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
     summary, details = [], []
     for name in args.workflows:
         variant = shipped_workflows.VARIANTS[name]
-        prompt = runner.load_prompt(name, host)
-        prompt = workflow.apply_overrides(prompt, workflow.Overrides(mesh="spot.obj", steps=args.steps))
-        prompt = workflow.swap_loaders(prompt, variant.arch)
+        prompt = runs.load_prompt(name, host)
+        prompt = overrides.apply_overrides(prompt, overrides.Overrides(mesh="spot.obj", steps=args.steps))
+        prompt = overrides.swap_loaders(prompt, variant.arch)
         print(f"{name} ...", file=sys.stderr, flush=True)
         t = time.perf_counter()
         peak, rows = measure(host, prompt)

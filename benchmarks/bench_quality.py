@@ -30,22 +30,23 @@ def timed(fn):
 
 
 def main() -> None:
-    from comfyui_genesistex.gtex_core import cameras, evaluation, inception, mesh, quality, render
+    from comfyui_genesistex.gtex_core import cameras, mesh, render
+    from comfyui_genesistex.gtex_core.evaluation import coverage, inception, metrics, oracle, reprojection, seams
 
     rows = []
     for name in ("Duck.glb", "fuze.obj", "spot.obj", "trimesh-bunny.ply"):
-        m = evaluation.evaluation_mesh(mesh.load_mesh(str(MESHES / name)))
-        tex = evaluation.ground_truth_texture(m, 1024)
+        m = oracle.evaluation_mesh(mesh.load_mesh(str(MESHES / name)))
+        tex = oracle.ground_truth_texture(m, 1024)
         cams = cameras.make_camera_set(cameras.PAPER_SAMPLING, 512, 512)
         views = render.render_view_maps(m, cams, tex, 1.0).color
         _, cov = render.bake_views(m, cams, views, 1024)
-        cons, t_cons = timed(lambda: quality.reprojection_consistency(m, cams, views))
-        covr, t_cov = timed(lambda: quality.coverage_report(m, cov))
-        seams, t_seam = timed(lambda: quality.seam_report(m, tex))
-        canon = render.render_view_maps(m, evaluation.canonical_cameras(512), tex, 1.0)
-        _, t_ssim = timed(lambda: quality.ssim(canon.color, canon.color, canon.mask.bool()))
+        cons, t_cons = timed(lambda: reprojection.reprojection_consistency(m, cams, views))
+        covr, t_cov = timed(lambda: coverage.coverage_report(m, cov))
+        seam, t_seam = timed(lambda: seams.seam_report(m, tex))
+        canon = render.render_view_maps(m, oracle.canonical_cameras(512), tex, 1.0)
+        _, t_ssim = timed(lambda: metrics.ssim(canon.color, canon.color, canon.mask.bool()))
         rows.append((f"{name} ({m.num_faces} faces)", t_cons, t_cov, t_seam, t_ssim,
-                     f"{covr.area_fraction * 100:.1f} %, {len(covr.unseen)} areas", f"{seams.seam_edges}"))
+                     f"{covr.area_fraction * 100:.1f} %, {len(covr.unseen)} areas", f"{seam.seam_edges}"))
     print("| mesh | consistency (12 pairs) s | coverage s | seams s | SSIM (5 views) s | coverage | seam edges |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

@@ -32,7 +32,7 @@ from tests.host.real_format_models import SD15_UNET as SD15_FULL_UNET  # noqa: E
 def build_full_sd15(control_net: bool = True):
     """A full-size SD1.5-architecture MODEL (and ControlNet) with random weights, built by the test host's
     tiny-model code with the full config (the host must be started)."""
-    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels")][0]]
+    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels.models")][0]]
     saved = tiny.SD15_UNET, tiny.SD15_HEADS
     tiny.SD15_UNET, tiny.SD15_HEADS = SD15_FULL_UNET, {"num_heads": 8, "num_head_channels": -1}
     try:

@@ -7,12 +7,12 @@ weak early, strong mid-term and weak late; :class:`AlignSchedule` makes that sha
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import math
 from dataclasses import dataclass
 
 import torch
+
+from .errors import GTexError
 
 
 class ScheduleError(GTexError):

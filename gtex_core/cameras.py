@@ -1,19 +1,19 @@
 """Orbit cameras around the normalised mesh and the paper's camera sets.
 
-Convention (the whole package): a camera at elevation e, azimuth a, distance r sits at r·(cos e·sin a, sin e, cos e·cos a)
-and looks at the origin; azimuth 0 is the front (+Z), 90 the +X side, elevation 90 the top. Camera space is
+Convention (the whole package): a camera at elevation e, azimuth a, distance r sits at r·(cos e·sin a, sin e, cos
+e·cos a) and looks at the origin; azimuth 0 is the front (+Z), 90 the +X side, elevation 90 the top. Camera space is
 x right, y up, looking down -z (OpenGL); image row 0 is the top. The right vector is (cos a, 0, -sin a) at every
 elevation, so top and bottom views have a fixed, continuous orientation.
 """
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import math
 from dataclasses import dataclass
 
 import torch
+
+from .errors import GTexError
 
 # Supplementary Tab. "Viewpoints settings". Each set is printed as two column pairs; we read the left pair top to
 # bottom, then the right pair, which gives the sampling set as azimuth 0/90/180/270 (front, right, back, left).
@@ -152,7 +152,7 @@ class CameraSet:
     def __getitem__(self, i):
         return self.cameras[i]
 
-    def subset(self, indices) -> "CameraSet":
+    def subset(self, indices) -> CameraSet:
         return CameraSet(tuple(self.cameras[i] for i in indices), self.width, self.height, self.name, self.settings)
 
     @property
@@ -160,13 +160,13 @@ class CameraSet:
         """The (elevation, azimuth) pairs in degrees, in order."""
         return tuple((c.elevation, c.azimuth) for c in self.cameras)
 
-    def with_views(self, views, name: str | None = None) -> "CameraSet":
+    def with_views(self, views, name: str | None = None) -> CameraSet:
         """Other (elevation, azimuth) views with this set's image size and settings."""
         settings = self.settings or _settings_of(self.cameras[0], self.width, self.height)
         return make_camera_set(views, self.width, self.height, settings.projection, settings.fov, settings.distance,
                                settings.ortho_half_height, self.name if name is None else name)
 
-    def resized(self, width: int, height: int) -> "CameraSet":
+    def resized(self, width: int, height: int) -> CameraSet:
         """The same views at ``width`` x ``height``, from the user's settings (the smaller side keeps its fov)."""
         if (width, height) == (self.width, self.height):
             return self

@@ -10,9 +10,9 @@ to equal outputs; an image matched to itself is unchanged.
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import torch
+
+from .errors import GTexError
 
 SPACES = ("rgb", "lab")
 

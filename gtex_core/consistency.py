@@ -12,10 +12,10 @@ many views.
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import torch
 import torch.nn.functional as F
+
+from .errors import GTexError
 
 SCOPES = ("all", "neighbours")
 

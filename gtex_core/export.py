@@ -3,22 +3,39 @@
 Files are written under an output folder only, with a ComfyUI-style counter (``prefix_00001_.glb``); an existing
 file is never overwritten (the final name is claimed atomically with a hard link) and a crash mid-write leaves no
 partial file under the final name.
+
+Beside the GLB an export can write a small JSON sidecar, ``prefix_00001_.genesistex.json`` (same counter, same
+never-overwrite rule), recording how the texture was painted: the texture size and the camera sets of the painting
+stages (sampling first, then inpainting), so a quality report can rebuild the coverage without the workflow
+(:func:`sidecar_data`, :func:`read_sidecar`)::
+
+    {"format": "genesistex-export", "version": 1, "texture_size": [T, T],
+     "painting_cameras": [{"stage": "sampling", "name": "paper", "width": 512, "height": 512,
+                           "views": [[0.0, 0.0], [0.0, 90.0], ...], "projection": "perspective",
+                           "fov": 40.0, "distance": 0.0, "ortho_half_height": 1.1}, ...]}
 """
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import io
+import json
 import os
 import re
 import tempfile
+import typing
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from .cameras import CameraSet, make_camera_set
+from .errors import GTexError
 from .mesh import GTexMesh
+
+SIDECAR_EXT = "genesistex.json"
+SIDECAR_FORMAT = "genesistex-export"
+SIDECAR_VERSION = 1
 
 
 class ExportError(GTexError):
@@ -83,7 +100,7 @@ def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, lis
         written: list[str] = []
         temps: list[str] = []
         try:
-            for ext, data in payloads.items():
+            for data in payloads.values():
                 fd, tmp = tempfile.mkstemp(prefix=".gtex-", suffix=".part", dir=folder)
                 temps.append(tmp)
                 with os.fdopen(fd, "wb") as fh:
@@ -120,24 +137,21 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor) -> bytes:
     import trimesh
     from PIL import Image
 
-    if mesh.uvs is None:
-        raise ExportError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap before exporting.")
+    uvs = mesh.require_uvs("export")
     arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     material = trimesh.visual.material.PBRMaterial(
         baseColorTexture=Image.fromarray(arr, "RGB"), metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
     )
     # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
-    visual = trimesh.visual.TextureVisuals(uv=mesh.uvs.numpy().astype(np.float64), material=material)
+    visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=material)
     tm = trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual, process=False)
-    return tm.export(file_type="glb")
+    return typing.cast(bytes, tm.export(file_type="glb"))
 
 
 def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
     """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem)."""
-    if mesh.uvs is None:
-        raise ExportError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap before exporting.")
+    uv = mesh.require_uvs("export").numpy()
     v = mesh.original_vertices().numpy()
-    uv = mesh.uvs.numpy()
     f = mesh.faces.numpy() + 1
     lines = [f"# GenesisTex export of {mesh.source}", f"mtllib {base}.mtl", "usemtl genesistex"]
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
@@ -148,12 +162,15 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
 
 
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
-                formats: tuple[str, ...] = ("glb",)) -> ExportResult:
+                formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None) -> ExportResult:
     """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
 
     Args:
         texture: (T, T, 3) or (1, T, T, 3) in [0, 1].
         formats: any of "glb", "obj".
+        sidecar: :func:`sidecar_data` to write beside the GLB as ``<prefix>_NNNNN_.genesistex.json`` (needs "glb").
+
+    The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
     """
     if texture.ndim == 4:
         if texture.shape[0] != 1:
@@ -165,6 +182,8 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
     for fmt in formats:
         if fmt not in ("glb", "obj"):
             raise ExportError(f"unknown export format '{fmt}' (use 'glb' and/or 'obj')")
+    if sidecar is not None and "glb" not in formats:
+        raise ExportError("the export sidecar describes a GLB; add 'glb' to the formats")
     subfolder, name = validate_prefix(filename_prefix)
     output_dir = os.path.abspath(output_dir)
     folder = os.path.join(output_dir, subfolder)
@@ -180,12 +199,82 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite.
         counter = _next_counter(folder, name)
         payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_"))
+        if sidecar is not None:
+            payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
         claimed, paths = _claim(folder, name, payloads)
         if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
             for p in paths:
                 os.unlink(p)
-            return export_mesh(mesh, texture, output_dir, filename_prefix, formats)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar)
     else:
+        if sidecar is not None:
+            payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
         _, paths = _claim(folder, name, payloads)
     rel = tuple(os.path.relpath(p, output_dir).replace(os.sep, "/") for p in paths)
     return ExportResult(tuple(paths), rel, subfolder, tuple(os.path.basename(p) for p in paths))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The sidecar
+
+
+@dataclass(frozen=True)
+class ExportSidecar:
+    """What an export recorded beside its GLB.
+
+    Attributes:
+        texture_size: (height, width) of the exported texture.
+        painting_cameras: (stage, camera set) of the painting stages, sampling first; empty when the exporter did
+            not know them.
+    """
+
+    texture_size: tuple[int, int]
+    painting_cameras: tuple[tuple[str, CameraSet], ...]
+
+
+def _camera_record(stage: str, cameras: CameraSet) -> dict:
+    settings = cameras.settings or cameras.with_views(cameras.views).settings
+    assert settings is not None  # with_views always records the settings it used
+    return {"stage": str(stage), "name": cameras.name, "width": cameras.width, "height": cameras.height,
+            "views": [[float(e), float(a)] for e, a in cameras.views], "projection": settings.projection,
+            "fov": settings.fov, "distance": settings.distance, "ortho_half_height": settings.ortho_half_height}
+
+
+def sidecar_data(texture_size: tuple[int, int], painting_cameras=()) -> dict:
+    """The sidecar of an export (JSON-ready): the (height, width) texture size and the (stage, camera set) pairs
+    of the painting stages, sampling first."""
+    return {"format": SIDECAR_FORMAT, "version": SIDECAR_VERSION,
+            "texture_size": [int(texture_size[0]), int(texture_size[1])],
+            "painting_cameras": [_camera_record(stage, cams) for stage, cams in painting_cameras]}
+
+
+def _sidecar_bytes(data: dict) -> bytes:
+    return (json.dumps(data, indent=1) + "\n").encode()
+
+
+def sidecar_path(glb_path) -> Path:
+    """``<dir>/<stem>.genesistex.json`` beside ``<dir>/<stem>.glb``."""
+    glb = Path(glb_path)
+    return glb.with_name(f"{glb.stem}.{SIDECAR_EXT}")
+
+
+def read_sidecar(glb_path) -> ExportSidecar | None:
+    """The sidecar written beside ``glb_path``, or None when there is none (GLBs from older exports or other
+    tools). A sidecar that exists but cannot be read raises :class:`ExportError`."""
+    path = sidecar_path(glb_path)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if data.get("format") != SIDECAR_FORMAT or int(data.get("version", 0)) > SIDECAR_VERSION:
+            raise ValueError(f"format {data.get('format')!r} version {data.get('version')!r}")
+        cams = tuple((str(r["stage"]), make_camera_set([tuple(v) for v in r["views"]], int(r["width"]),
+                                                       int(r["height"]), r["projection"], float(r["fov"]),
+                                                       float(r["distance"]), float(r["ortho_half_height"]),
+                                                       r["name"]))
+                     for r in data.get("painting_cameras", []))
+        h, w = data["texture_size"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ExportError(f"{path} is not a GenesisTex export sidecar this version reads ({exc}); delete it to "
+                          "measure the GLB without it") from None
+    return ExportSidecar((int(h), int(w)), cams)

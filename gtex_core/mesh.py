@@ -7,8 +7,6 @@ convention) and the file's own base-colour texture, plus the transform back to t
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import dataclasses
 import functools
 import hashlib
@@ -21,6 +19,7 @@ import numpy as np
 import torch
 
 from . import LOGGER_NAME
+from .errors import GTexError
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -100,7 +99,7 @@ class GTexMesh:
         c = torch.tensor(self.center, dtype=torch.float64)
         return self.vertices.double() / self.scale + c
 
-    def replace(self, **changes) -> "GTexMesh":
+    def replace(self, **changes) -> GTexMesh:
         """A copy with some fields changed (meshes are immutable: nodes never alter their inputs)."""
         return dataclasses.replace(self, **changes)
 

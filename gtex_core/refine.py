@@ -7,8 +7,6 @@ view, its camera, image, mask and depth hint) and returns the painted image, so 
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 from dataclasses import dataclass
 
 import torch
@@ -16,6 +14,7 @@ import torch
 from . import color as gcolor
 from . import render as grender
 from .cameras import Camera, CameraSet
+from .errors import GTexError
 from .mesh import GTexMesh
 
 
@@ -136,7 +135,8 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         hint = torch.cat([ref_hint, grender.depth_hint(view)], dim=1)
         result = inpaint_fn(PaintRequest(best, cameras[best], model_input, full_mask, hint, reference))
         if result.shape != model_input.shape:
-            raise RefineError(f"the inpainting model returned {tuple(result.shape)}, expected {tuple(model_input.shape)}")
+            raise RefineError(f"the inpainting model returned {tuple(result.shape)}, "
+                              f"expected {tuple(model_input.shape)}")
         result = result.to(dev)
         tv = seen[best]
         new = tv.visible & ~coverage
@@ -164,7 +164,8 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
 
     ``img2img_fn(PaintRequest) -> (H, W, 3)`` re-generates a rendering of the current texture (the request's mask
-    is the view's foreground); its foreground is histogram-matched to the rendering (the VAE's colour drift) and written back weighted
+    is the view's foreground); its foreground is histogram-matched to the rendering (the VAE's colour drift) and
+    written back weighted
     by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. Returns the texture and the refined
     views (on the texture's device).
     """

@@ -9,8 +9,6 @@ image. It leaves no holes and decouples the texture size from the view size.
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import collections
 import hashlib
 import logging
@@ -19,8 +17,10 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from . import LOGGER_NAME
 from . import grid as ggrid
 from .cameras import Camera, CameraSet
+from .errors import GTexError
 from .mesh import GTexMesh, MissingUVsError
 from .raster import Fragments, interpolate, rasterize, rasterize_view
 
@@ -136,7 +136,7 @@ class TexelGeometry:
     normal: torch.Tensor
     index: torch.Tensor
 
-    def to(self, device) -> "TexelGeometry":
+    def to(self, device) -> TexelGeometry:
         """The same layout on ``device`` (the cache keeps the CPU copy)."""
         return TexelGeometry(self.size, self.mask.to(device), self.position.to(device), self.normal.to(device),
                              self.index.to(device))
@@ -163,7 +163,7 @@ def geometry_device(device=None) -> torch.device:
             _ = interpolate(xy.float(), faces, frags)
             _DEVICE_OK[key] = bool(frags.mask.any())
         except (RuntimeError, NotImplementedError, TypeError) as exc:
-            logging.getLogger("comfyui_genesistex").warning(
+            logging.getLogger(LOGGER_NAME).warning(
                 "GenesisTex: geometry runs on the CPU: %s lacks an op the rasterizer uses (%s)", device,
                 str(exc).splitlines()[0][:160])
             _DEVICE_OK[key] = False
@@ -179,7 +179,7 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragm
     return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height, perspective=False)
 
 
-_TEXEL_CACHE: "collections.OrderedDict[tuple, TexelGeometry]" = collections.OrderedDict()
+_TEXEL_CACHE: collections.OrderedDict[tuple, TexelGeometry] = collections.OrderedDict()
 _TEXEL_CACHE_SIZE = 8
 
 

@@ -1,8 +1,8 @@
 """Texture-space sampling (paper Sec. 3.2, Algorithm 1) over any denoiser, in k-diffusion form.
 
 ComfyUI samplers see ``x = z / sqrt(alpha)`` and ``sigma = sqrt((1 - alpha) / alpha)`` and a model returning the
-denoised x0 (the host's k-diffusion convention for eps models). Algorithm 1's mapping (Eq. 2) in that form, with s the DDIM noise of the previous
-step (paper: sigma_{i+1}) and alpha the current cumulative alpha:
+denoised x0 (the host's k-diffusion convention for eps models). Algorithm 1's mapping (Eq. 2) in that form, with s
+the DDIM noise of the previous step (paper: sigma_{i+1}) and alpha the current cumulative alpha:
 
     x_i = M (R(z_tex) + c eps_prev) + (1 - M) (x0_prev + c eps_prev) + d eps,
     c = sqrt((1 - alpha - s^2) / alpha),   d = s / sqrt(alpha)
@@ -18,8 +18,6 @@ tests/core/test_sampling.py checks this against a literal VP-form implementation
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import math
 from dataclasses import dataclass, fields
 
@@ -30,6 +28,7 @@ from . import align as galign
 from . import grid as ggrid
 from . import render as grender
 from .cameras import CameraSet
+from .errors import GTexError
 from .mesh import GTexMesh
 
 
@@ -62,7 +61,7 @@ class LatentViews:
     def num_views(self) -> int:
         return int(self.mask.shape[0])
 
-    def to(self, device=None, dtype=None) -> "LatentViews":
+    def to(self, device=None, dtype=None) -> LatentViews:
         out = {}
         for f in fields(self):
             t = getattr(self, f.name)
@@ -153,14 +152,14 @@ class SamplerNoise:
     steps: torch.Tensor
 
     @staticmethod
-    def generate(shape: tuple[int, int, int, int], steps: int, seed: int) -> "SamplerNoise":
+    def generate(shape: tuple[int, int, int, int], steps: int, seed: int) -> SamplerNoise:
         g = torch.Generator(device="cpu").manual_seed(int(seed))
         bg = torch.randn(shape, generator=g)
         eps0 = torch.randn(shape, generator=g)
         per_step = torch.randn((steps, *shape), generator=g)
         return SamplerNoise(bg, eps0, per_step)
 
-    def to(self, device, dtype) -> "SamplerNoise":
+    def to(self, device, dtype) -> SamplerNoise:
         return SamplerNoise(self.background.to(device, dtype), self.eps_init.to(device, dtype),
                             self.steps.to(device, dtype))
 
@@ -175,7 +174,8 @@ def ddim_sigma(alpha_prev: float, alpha_cur: float, eta: float) -> float:
     """DDIM noise of the step alpha_prev (noisier) -> alpha_cur: eta sqrt((1-a_cur)/(1-a_prev)) sqrt(1-a_prev/a_cur)."""
     if alpha_prev >= 1.0:
         return 0.0
-    return eta * math.sqrt(max((1 - alpha_cur) / (1 - alpha_prev), 0.0)) * math.sqrt(max(1 - alpha_prev / alpha_cur, 0.0))
+    return (eta * math.sqrt(max((1 - alpha_cur) / (1 - alpha_prev), 0.0))
+            * math.sqrt(max(1 - alpha_prev / alpha_cur, 0.0)))
 
 
 def linear_time_sigmas(sigma_of_timestep, steps: int, t_max: float = 999.0) -> torch.Tensor:

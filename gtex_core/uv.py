@@ -7,8 +7,6 @@ meshes (~1 s for 12k faces, ~2 min for 300k), so unwraps are cached by a hash of
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import collections
 import logging
 import math
@@ -18,9 +16,10 @@ import torch
 import torch.nn.functional as F
 
 from . import LOGGER_NAME
+from .errors import GTexError
+from .grid import uv_to_pixels
 from .mesh import GTexMesh
 from .raster import coverage_count
-from .grid import uv_to_pixels
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -96,7 +95,7 @@ class UnwrapOptions:
             raise UVError(f"chart_iterations must be >= 1, got {self.chart_iterations}")
 
 
-_UNWRAP_CACHE: "collections.OrderedDict[tuple, tuple]" = collections.OrderedDict()
+_UNWRAP_CACHE: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
 _UNWRAP_CACHE_SIZE = 16
 
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .workflow import NodeSpec, WorkflowError, ui_to_api
+from .errors import WorkflowError
+from .workflow import NodeSpec, ui_to_api
 
 NODE_WIDTH = 340
 COLUMN_GAP = 80
@@ -29,7 +30,7 @@ class BuiltNode:
     spec: NodeSpec | None
     data: dict = field(default_factory=dict)
 
-    def out(self, name_or_slot) -> tuple["BuiltNode", int]:
+    def out(self, name_or_slot) -> tuple[BuiltNode, int]:
         """An output slot, by name or index, to link from."""
         if isinstance(name_or_slot, int):
             return self, name_or_slot

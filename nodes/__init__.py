@@ -4,8 +4,8 @@ from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
-from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
 from .quality_nodes import GTexTextureQuality
+from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
 from .render_nodes import GTexRenderViews
 from .sampler_nodes import GTexTextureSpaceSampler
 from .schedule_nodes import GTexDynamicAlignSchedule

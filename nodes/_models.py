@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..gtex_core import LOGGER_NAME
+
 
 class ModelCompatibilityError(TypeError):
     """The given model, VAE or ControlNet cannot be used together; the message names both."""
@@ -107,7 +109,7 @@ def control_inputs(conditionings_pos_neg, control_net, hint, strength, start, en
 def _log():
     import logging
 
-    return logging.getLogger("comfyui_genesistex")
+    return logging.getLogger(LOGGER_NAME)
 
 
 def is_cross_view_vae(vae) -> bool:

@@ -5,7 +5,56 @@ from __future__ import annotations
 from ..gtex_core import export as gexport
 from ..gtex_core import uv as guv
 from . import _host
-from .render_nodes import single_texture
+from ._checks import require_uvs, single_texture
+
+# The nodes that paint texels from a camera set, and the stage name the export sidecar records for each.
+PAINTING_STAGES = {"GTexTextureSpaceSampler": "sampling", "GTexRefInpaint": "inpainting"}
+
+
+def _upstream(prompt: dict, node_id) -> list[str]:
+    """Ids of every node the node ``node_id`` depends on, nearest first (all nodes when it is unknown)."""
+    if node_id is None or str(node_id) not in prompt:
+        return list(prompt)
+    seen, order, todo = {str(node_id)}, [], [str(node_id)]
+    while todo:
+        for value in (prompt.get(todo.pop(0), {}).get("inputs") or {}).values():
+            if isinstance(value, list) and len(value) == 2 and str(value[0]) in prompt and str(value[0]) not in seen:
+                seen.add(str(value[0]))
+                order.append(str(value[0]))
+                todo.append(str(value[0]))
+    return order
+
+
+def painting_cameras(prompt, node_id=None) -> list:
+    """(stage, camera set) of the sampler and inpainting nodes upstream of ``node_id`` in the API ``prompt``,
+    sampling first, built by GTexCameraSet as the graph did. Empty when they cannot be told for sure (a camera
+    set that does not come straight from a GTexCameraSet with plain values, no sampler): the sidecar then records
+    none and a report falls back to reading the workflow."""
+    if not isinstance(prompt, dict):
+        return []
+    from .camera_nodes import GTexCameraSet
+
+    out = []
+    for nid in reversed(_upstream(prompt, node_id)):  # graph order: the sampler before the refinement
+        node = prompt[nid]
+        stage = PAINTING_STAGES.get(node.get("class_type"))
+        if stage is None:
+            continue
+        link = (node.get("inputs") or {}).get("cameras")
+        src = prompt.get(str(link[0])) if isinstance(link, list) and link else None
+        if not src or src.get("class_type") != "GTexCameraSet":
+            return []
+        try:
+            cams = GTexCameraSet().build(**src["inputs"])[0]
+        except Exception:  # linked widget values, inputs of another plugin version: not known for sure
+            return []
+        view_size = (node.get("inputs") or {}).get("view_size", 0)
+        if not isinstance(view_size, int):
+            return []
+        out.append((stage, cams.resized(view_size, view_size) if view_size else cams))
+    if not any(stage == "sampling" for stage, _ in out):
+        return []
+    return sorted(out, key=lambda sc: sc[0] != "sampling")
 
 
 class GTexExportGLB:
@@ -23,7 +72,8 @@ class GTexExportGLB:
                                                         "filtering shows no seams."}),
                 "also_obj": ("BOOLEAN", {"default": False,
                                          "tooltip": "Also write OBJ + MTL + PNG next to the GLB."}),
-            }
+            },
+            "hidden": {"prompt": "PROMPT", "unique_id": "UNIQUE_ID"},
         }
 
     RETURN_TYPES = ("STRING",)
@@ -32,18 +82,19 @@ class GTexExportGLB:
     OUTPUT_NODE = True
     FUNCTION = "export"
     CATEGORY = "GenesisTex/export"
-    DESCRIPTION = "Write the textured mesh as GLB in its original units."
+    DESCRIPTION = ("Write the textured mesh as GLB in its original units, with a small <name>.genesistex.json "
+                   "beside it recording the painting cameras (for quality reports).")
 
-    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj):
+    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, prompt=None, unique_id=None):
         gexport.validate_prefix(filename_prefix)  # before any work
         tex = single_texture(texture)
-        if mesh.uvs is None:
-            raise gexport.ExportError(f"{mesh.source} has no UVs; connect it through GTexUVUnwrap before export.")
+        require_uvs(mesh, "GTexExportGLB", "export")
         if fill_gutters:
             charts = guv.chart_mask(mesh, tex.shape[0], tex.shape[1])
             tex = guv.fill_gutters(tex, charts)
         formats = ("glb", "obj") if also_obj else ("glb",)
-        result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats)
+        sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
+        result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar)
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
         return {"ui": {"3d": ui}, "result": (glb,)}

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import torch
 
-from ..gtex_core import quality as gq
+from ..gtex_core.evaluation import coverage as gcov
+from ..gtex_core.evaluation import reprojection as greproj
+from ..gtex_core.evaluation import seams as gseams
 from . import _host
-from .render_nodes import single_texture
+from ._checks import require_uvs, single_texture
 
 
 class GTexTextureQuality:
@@ -40,30 +42,31 @@ class GTexTextureQuality:
 
     def measure(self, mesh, texture, coverage=None, views=None, cameras=None):
         tex = single_texture(texture)
+        require_uvs(mesh, "GTexTextureQuality", "measuring a texture")
         if (views is None) != (cameras is None):
-            raise gq.QualityError("connect both 'views' and 'cameras' (the cameras the views were rendered "
-                                  "from) to measure view disagreement, or neither")
+            raise gcov.QualityError("connect both 'views' and 'cameras' (the cameras the views were rendered "
+                                    "from) to measure view disagreement, or neither")
         if coverage is not None:
             if coverage.ndim != 3 or coverage.shape[0] != 1 or tuple(coverage.shape[1:]) != tuple(tex.shape[:2]):
-                raise gq.QualityError(f"coverage must be a MASK of shape (1, {tex.shape[0]}, {tex.shape[1]}) like "
-                                      f"the texture, got {tuple(coverage.shape)}")
+                raise gcov.QualityError(f"coverage must be a MASK of shape (1, {tex.shape[0]}, {tex.shape[1]}) "
+                                        f"like the texture, got {tuple(coverage.shape)}")
             cov = coverage[0] > 0.5
         _host.check_interrupted()
         lines = []
         if coverage is not None:
-            rep = gq.coverage_report(mesh, cov)
+            rep = gcov.coverage_report(mesh, cov)
             lines.append(f"coverage: {100 * rep.area_fraction:.1f} % of the surface "
                          f"({100 * rep.texel_fraction:.1f} % of chart texels)")
             lines += [f"unseen: {u.describe()}" for u in rep.unseen[:8]]
-            cov_map = gq.coverage_map(mesh, cov, tex)
+            cov_map = gcov.coverage_map(mesh, cov, tex)
         else:
-            cov_map = gq.coverage_map(mesh, torch.ones(tex.shape[:2], dtype=torch.bool), tex)
-        seams = gq.seam_report(mesh, tex)
+            cov_map = gcov.coverage_map(mesh, torch.ones(tex.shape[:2], dtype=torch.bool), tex)
+        seams = gseams.seam_report(mesh, tex)
         lines.append(f"seams: ratio {seams.ratio:.2f} (1 = invisible), mean jump {seams.seam_mean:.3f} over "
                      f"{seams.seam_edges} seam edges")
         if views is not None:
             _host.check_interrupted()
-            cons = gq.reprojection_consistency(mesh, cameras, views[..., :3].float())
+            cons = greproj.reprojection_consistency(mesh, cameras, views[..., :3].float())
             lines.append(f"view disagreement: {cons.mean_abs:.4f} mean |difference| on co-visible pixels "
                          f"({len(cons.pairs)} view pairs)")
-        return (cov_map[None].contiguous(), gq.seam_map(tex, seams)[None].contiguous(), "\n".join(lines))
+        return (cov_map[None].contiguous(), gseams.seam_map(tex, seams)[None].contiguous(), "\n".join(lines))

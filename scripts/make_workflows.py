@@ -14,7 +14,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from comfyui_genesistex.headless import engine, shipped_workflows, workflow
+from comfyui_genesistex.headless import shipped_workflows, workflow
+from comfyui_genesistex.headless.host import HostOptions, start_host
 
 OUT = Path(__file__).resolve().parents[1] / "workflows"
 
@@ -32,8 +33,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="only compare with the files in workflows/")
     args = parser.parse_args(argv)
-    host = engine.start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True,
-                             options=engine.HostOptions(cpu=True))
+    host = start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True,
+                             options=HostOptions(cpu=True))
     files = render_all(host)
     stale = [n for n, text in files.items() if not (OUT / n).is_file() or (OUT / n).read_text() != text]
     if args.check:

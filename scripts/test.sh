@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up everything the test suite needs on a fresh machine, then run it (idempotent; `.ci/run` calls this).
+# Set up everything the test suite needs on a fresh machine, lint, then run it (idempotent; `.ci/run` calls this).
 #   bash scripts/test.sh            # all tests (core + real ComfyUI host)
 #   bash scripts/test.sh -k raster  # extra arguments go to pytest
 #   GTEX_SKIP_BROWSER=1 bash scripts/test.sh   # without the headless-Chromium UI tests
@@ -14,4 +14,5 @@ else
   bash scripts/install_browser.sh
   export GTEX_REQUIRE_BROWSER=1
 fi
+bash scripts/lint.sh
 GTEX_REQUIRE_HOST=1 python -m pytest -q "$@"

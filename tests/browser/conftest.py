@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import engine
+from comfyui_genesistex.headless import locate
+from comfyui_genesistex.headless.errors import HostNotFoundError
 
 REPO = Path(__file__).resolve().parents[2]
 REQUIRE_ENV = "GTEX_REQUIRE_BROWSER"
@@ -61,15 +62,15 @@ class Server:
 @pytest.fixture(scope="session")
 def comfy_server(tmp_path_factory, mesh_path):
     try:
-        comfy = engine.find_comfyui_path()
-    except engine.HostNotFoundError as exc:
+        comfy = locate.find_comfyui_path()
+    except HostNotFoundError as exc:
         _missing(str(exc))
     work = tmp_path_factory.mktemp("comfy_server")
     for d in ("input/3d", "output", "temp", "custom_nodes", "user"):
         (work / d).mkdir(parents=True, exist_ok=True)
     shutil.copy(mesh_path("spot.obj"), work / "input" / "3d" / "spot.obj")
-    (work / "custom_nodes" / engine.PLUGIN_DIR_NAME).symlink_to(engine.REPO_ROOT, target_is_directory=True)
-    (work / "custom_nodes" / engine.TINY_MODELS_DIR_NAME).symlink_to(engine.TINY_MODELS_DIR, target_is_directory=True)
+    (work / "custom_nodes" / locate.PLUGIN_DIR_NAME).symlink_to(locate.REPO_ROOT, target_is_directory=True)
+    (work / "custom_nodes" / locate.TINY_MODELS_DIR_NAME).symlink_to(locate.TINY_MODELS_DIR, target_is_directory=True)
     # extra_model_paths.yaml's custom_nodes entry adds our folder to the host's custom node search path
     (work / "extra_paths.yaml").write_text(f"gtex:\n  base_path: {work}\n  custom_nodes: custom_nodes\n")
     port = _free_port()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import shipped_workflows, workflow
+from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
 
 from .conftest import artifacts_dir
 
@@ -134,7 +134,7 @@ def _wait_for_history(server, before: set, timeout: float) -> tuple[str, dict]:
 
 @pytest.mark.parametrize("name", RUNS)
 def test_workflow_loads_renders_and_runs(page, comfy_server, name):
-    ui = workflow.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
+    ui = overrides.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
     state = page.execute_async_script(_LOAD, ui)
     assert "error" not in state, state.get("error")
     assert not _missing_node_dialog(state["text"]), state["text"][:2000]
@@ -173,7 +173,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     # the prompt the frontend sends is our API twin (tiny loaders swapped the same way)
     sent = page.execute_async_script(_TO_PROMPT)
     assert "error" not in sent, sent
-    expected = workflow.swap_loaders(json.loads((WORKFLOWS / f"{name}.api.json").read_text()),
+    expected = overrides.swap_loaders(json.loads((WORKFLOWS / f"{name}.api.json").read_text()),
                                      shipped_workflows.VARIANTS[name].arch)
     # (inputs the node does not define are dropped by the server: v0.3.64's frontend adds Preview3D's "image")
     defined = {k: _input_names(comfy_server, v["class_type"]) for k, v in sent.items()}

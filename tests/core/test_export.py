@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
 
@@ -84,5 +85,81 @@ class TestPrefix:
 
     def test_no_uvs(self, tmp_path):
         m = gmesh.mesh_from_arrays([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
-        with pytest.raises(gexport.ExportError, match="GTexUVUnwrap"):
+        with pytest.raises(gmesh.MissingUVsError, match=r"no UVs, which export needs.*uv\.unwrap"):
             gexport.export_mesh(m, torch.zeros(4, 4, 3), str(tmp_path), "m")
+        assert os.listdir(tmp_path) == []
+
+
+class TestSidecar:
+    CAMS = (("sampling", gcam.make_camera_set(gcam.PAPER_SAMPLING, 256, 256, name="sampling")),
+            ("inpainting", gcam.make_camera_set([(20, 10), (-30, 300)], 128, 192, "perspective", 50.0, 4.0, 1.1,
+                                                "mine")))
+
+    def test_written_beside_the_glb_and_read_back(self, fuze, tmp_path):
+        res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "s/m", sidecar=gexport.sidecar_data((32, 32),
+                                                                                                       self.CAMS))
+        assert res.relative == ("s/m_00001_.glb", "s/m_00001_.genesistex.json")
+        side = gexport.sidecar_path(res.paths[0])
+        assert str(side) == res.paths[1]
+        data = json.loads(side.read_text())
+        assert data["format"] == "genesistex-export" and data["version"] == 1 and data["texture_size"] == [32, 32]
+        assert [r["stage"] for r in data["painting_cameras"]] == ["sampling", "inpainting"]
+        back = gexport.read_sidecar(res.paths[0])
+        assert back.texture_size == (32, 32)
+        for (stage, cams), (stage2, cams2) in zip(self.CAMS, back.painting_cameras):
+            assert stage == stage2 and cams2.cameras == cams.cameras and cams2.settings == cams.settings
+            assert (cams2.name, cams2.width, cams2.height) == (cams.name, cams.width, cams.height)
+
+    def test_never_overwrites_and_shares_the_counter(self, fuze, tmp_path):
+        (tmp_path / "m_00001_.genesistex.json").write_text("{}")  # a leftover sidecar claims counter 1
+        res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "m", ("glb", "obj"),
+                                  sidecar=gexport.sidecar_data((8, 8)))
+        assert sorted(res.filenames) == ["m_00002_.genesistex.json", "m_00002_.glb", "m_00002_.mtl",
+                                         "m_00002_.obj", "m_00002_.png"]
+        assert res.filenames[0] == "m_00002_.glb"
+        assert (tmp_path / "m_00001_.genesistex.json").read_text() == "{}"
+
+    def test_missing_and_unreadable(self, fuze, tmp_path):
+        plain = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "p")
+        assert len(plain.paths) == 1 and gexport.read_sidecar(plain.paths[0]) is None
+        gexport.sidecar_path(plain.paths[0]).write_text('{"format": "something else"}')
+        with pytest.raises(gexport.ExportError, match="not a GenesisTex export sidecar"):
+            gexport.read_sidecar(plain.paths[0])
+        with pytest.raises(gexport.ExportError, match="add 'glb'"):
+            gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "o", ("obj",), sidecar=gexport.sidecar_data((8, 8)))
+
+
+class TestExportNode:
+    """GTexExportGLB outside ComfyUI: it finds the painting cameras upstream of itself in the API prompt."""
+
+    PROMPT = {
+        "cams": {"class_type": "GTexCameraSet", "inputs": {
+            "preset": "paper sampling (4 views)", "elevations": "0", "azimuths": "0", "projection": "perspective",
+            "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": 256, "height": 256}},
+        "icams": {"class_type": "GTexCameraSet", "inputs": {
+            "preset": "custom (lists below)", "elevations": "30", "azimuths": "0, 120, 240",
+            "projection": "orthographic", "fov": 40.0, "distance": 0.0, "ortho_scale": 1.2, "width": 128,
+            "height": 128}},
+        "sampler": {"class_type": "GTexTextureSpaceSampler", "inputs": {"cameras": ["cams", 0]}},
+        "inpaint": {"class_type": "GTexRefInpaint", "inputs": {"cameras": ["icams", 0], "texture": ["sampler", 0]}},
+        "export": {"class_type": "GTexExportGLB", "inputs": {"texture": ["inpaint", 0]}},
+        "other": {"class_type": "GTexTextureSpaceSampler", "inputs": {"cameras": ["icams", 0]}},  # not upstream
+    }
+
+    def test_sidecar_records_the_upstream_cameras(self, fuze, tmp_path, monkeypatch):
+        from comfyui_genesistex.nodes import _host, export_nodes
+
+        monkeypatch.setattr(_host, "output_directory", lambda: str(tmp_path))
+        out = export_nodes.GTexExportGLB().export(fuze, fuze.texture[None], "n/m", False, False,
+                                                  prompt=self.PROMPT, unique_id="export")
+        assert out["result"] == ("n/m_00001_.glb",)
+        side = gexport.read_sidecar(tmp_path / "n" / "m_00001_.glb")
+        assert [(s, c.views, c.width) for s, c in side.painting_cameras] == [
+            ("sampling", gcam.PAPER_SAMPLING, 256), ("inpainting", ((30, 0), (30, 120), (30, 240)), 128)]
+        assert side.painting_cameras[1][1].settings.ortho_half_height == 1.2
+        # without a prompt (or cameras it cannot tell for sure) the sidecar records none
+        export_nodes.GTexExportGLB().export(fuze, fuze.texture[None], "n/m", False, False)
+        assert gexport.read_sidecar(tmp_path / "n" / "m_00002_.glb").painting_cameras == ()
+        linked = {**self.PROMPT, "cams": {**self.PROMPT["cams"], "inputs": {**self.PROMPT["cams"]["inputs"],
+                                                                           "width": ["int", 0]}}}
+        assert export_nodes.painting_cameras(linked, "export") == []

@@ -5,8 +5,9 @@ import math
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import fid as gfid
-from comfyui_genesistex.gtex_core import inception as ginc
+from comfyui_genesistex.gtex_core.errors import GTexError
+from comfyui_genesistex.gtex_core.evaluation import inception as ginc
+from comfyui_genesistex.gtex_core.evaluation import metrics as gfid
 
 
 def exact_gaussian_sample(mean, cov, n, seed=0):
@@ -21,8 +22,9 @@ def exact_gaussian_sample(mean, cov, n, seed=0):
 
 class TestFrechetDistance:
     def test_one_dimensional_closed_form(self):
-        a = exact_gaussian_sample(torch.tensor([1.0], dtype=torch.float64), torch.tensor([[4.0]], dtype=torch.float64), 50)
-        b = exact_gaussian_sample(torch.tensor([-2.0], dtype=torch.float64), torch.tensor([[1.0]], dtype=torch.float64), 80, 1)
+        f64 = torch.float64
+        a = exact_gaussian_sample(torch.tensor([1.0], dtype=f64), torch.tensor([[4.0]], dtype=f64), 50)
+        b = exact_gaussian_sample(torch.tensor([-2.0], dtype=f64), torch.tensor([[1.0]], dtype=f64), 80, 1)
         # (mu_a - mu_b)² + (sigma_a - sigma_b)²
         assert gfid.fid(a, b) == pytest.approx(9.0 + 1.0, abs=1e-9)
 
@@ -173,12 +175,14 @@ class TestInception:
         monkeypatch.delenv(ginc.ENV_WEIGHTS)
         with pytest.raises(ginc.InceptionWeightsError, match="no Inception weights given.*pt_inception-2015-12-05"):
             ginc.load_inception()
-        with pytest.raises(ginc.InceptionWeightsError, match="weights file not found: .*nothere.pth"):
+        with pytest.raises(ginc.InceptionWeightsError, match="weights file not found: .*nothere.pth") as info:
             ginc.load_inception(str(tmp_path / "nothere.pth"))
+        assert isinstance(info.value, GTexError) and isinstance(info.value, FileNotFoundError)
         wrong = tmp_path / "classifier.pth"
         tv = torchvision.models.inception_v3(weights=None, aux_logits=False, init_weights=False)  # 1000 classes
         torch.save(tv.state_dict(), wrong)
-        with pytest.raises(ginc.InceptionWeightsError, match=r"2 keys with other shapes \(e.g. fc.bias: file \(1000,\), expected \(1008,\)\)"):
+        expected = r"2 keys with other shapes \(e.g. fc.bias: file \(1000,\), expected \(1008,\)\)"
+        with pytest.raises(ginc.InceptionWeightsError, match=expected):
             ginc.load_inception(str(wrong))
         junk = tmp_path / "junk.pth"
         junk.write_bytes(b"not a torch file")

@@ -45,8 +45,9 @@ class TestLoadFormats:
     def test_scene_with_instances_and_transforms(self, tmp_path):
         scene = trimesh.Scene()
         box = trimesh.creation.box()
-        scene.add_geometry(box, node_name="a", geom_name="box", transform=trimesh.transformations.translation_matrix([5, 0, 0]))
-        scene.add_geometry(box, node_name="b", geom_name="box", transform=trimesh.transformations.translation_matrix([-5, 0, 0]))
+        move = trimesh.transformations.translation_matrix
+        scene.add_geometry(box, node_name="a", geom_name="box", transform=move([5, 0, 0]))
+        scene.add_geometry(box, node_name="b", geom_name="box", transform=move([-5, 0, 0]))
         scene.add_geometry(trimesh.creation.icosphere(1), node_name="c", geom_name="ball")
         path = tmp_path / "scene.glb"
         scene.export(path)

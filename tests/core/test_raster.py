@@ -36,7 +36,8 @@ def ray_cast(mesh, camera, width, height):
 
 def small_meshes():
     sphere = trimesh.creation.icosphere(2)
-    two = trimesh.util.concatenate([trimesh.creation.icosphere(1), trimesh.creation.box(extents=(0.6, 0.6, 0.6)).apply_translation((0.3, 0.2, 0.9))])
+    box = trimesh.creation.box(extents=(0.6, 0.6, 0.6)).apply_translation((0.3, 0.2, 0.9))
+    two = trimesh.util.concatenate([trimesh.creation.icosphere(1), box])
     torus = trimesh.creation.torus(1.0, 0.35, major_sections=24, minor_sections=12)
     return {"icosphere": sphere, "occluding pair": two, "torus": torus}
 

@@ -146,7 +146,7 @@ class TestGeometryDevice:
 
     def test_a_device_that_cannot_rasterize_falls_back_with_one_log_line(self, caplog, monkeypatch):
         monkeypatch.setattr(grender, "_DEVICE_OK", {})
-        with caplog.at_level("WARNING", logger="comfyui_genesistex"):
+        with caplog.at_level("WARNING", logger="genesistex"):
             # meta tensors have no values: the probe's bool() of the coverage fails like a missing op would
             assert grender.geometry_device("meta") == torch.device("cpu")
             assert grender.geometry_device("meta") == torch.device("cpu")

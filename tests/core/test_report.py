@@ -8,9 +8,13 @@ import pytest
 import torch
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.gtex_core import evaluation as gev
-from comfyui_genesistex.gtex_core import inception as ginc
-from comfyui_genesistex.headless import report, runner
+from comfyui_genesistex.gtex_core import cameras as gcam
+from comfyui_genesistex.gtex_core import export as gexport
+from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core.evaluation import inception as ginc
+from comfyui_genesistex.gtex_core.evaluation import oracle as gev
+from comfyui_genesistex.gtex_core.evaluation import report as erep
+from comfyui_genesistex.headless import batch, report
 
 SMALL = gev.PipelineConfig(view_size=128, texture_size=128, steps=4)
 
@@ -31,22 +35,22 @@ def items_csv(tmp_path, mesh_path):
 
 
 def test_oracle_report_files_metrics_and_resume(items_csv, tmp_path, weights):
-    items = runner.batch_items(None, str(items_csv))
+    items = batch.batch_items(None, str(items_csv))
     out = tmp_path / "rep"
     logs = []
     res = report.run_report(items, out, "oracle", SMALL, inception_weights=weights, log=logs.append)
     assert len(res["results"]) == 2
     for item in items:
         d = out / item.key
-        m = json.loads((d / report.METRICS_FILE).read_text())
+        m = json.loads((d / erep.METRICS_FILE).read_text())
         for name in ("turntable", "views", "reference", "texture", "coverage", "seams"):
             assert (d / m["files"][name]).is_file(), name
         assert 0.5 < m["metrics"]["coverage"] <= 1.0 and m["metrics"]["render_psnr"] > 8
         stages = m["metrics"]["coverage_stages"]
         assert list(stages) == ["sampling", "inpainting", "img2img"]
         assert stages["sampling"] < stages["inpainting"] == stages["img2img"] == m["metrics"]["coverage"]
-        views = report.load_png(d / "views.png")
-        assert views.shape == (report.EVAL_SIZE, 5 * report.EVAL_SIZE, 3)  # front, back, top, both sides
+        views = erep.load_png(d / "views.png")
+        assert views.shape == (erep.EVAL_SIZE, 5 * erep.EVAL_SIZE, 3)  # front, back, top, both sides
     md = res["markdown"].read_text()
     assert "sampling " in md and " → inpainting " in md
     assert md.count("| fuze-") == 1 and md.count("| Duck-") == 1 and "FID" in md and "coverage %" in md
@@ -65,8 +69,29 @@ def test_oracle_report_files_metrics_and_resume(items_csv, tmp_path, weights):
         again["markdown"].read_text()
 
 
+def test_report_reads_the_painting_cameras_the_export_recorded(mesh_path, tmp_path):
+    fuze = gmesh.load_mesh(mesh_path("fuze.obj"))
+    painted = [("sampling", gcam.make_camera_set(gcam.PAPER_SAMPLING, 128, 128, name="sampling")),
+               ("inpainting", gcam.make_camera_set([(30, 45), (-20, 200)], 128, 96, "orthographic", name="extra"))]
+    res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "m", sidecar=gexport.sidecar_data((64, 64), painted))
+    glb = res.paths[0]
+    cams = erep.export_painting_cameras(glb)
+    assert [(stage, c.views, c.width, c.height, c.settings) for stage, c in cams] == \
+        [(stage, c.views, c.width, c.height, c.settings) for stage, c in painted]
+    back = gmesh.load_mesh(glb)
+    cov, stages = erep.painted_coverage(back, 64, cams)
+    expected, expected_stages = erep.painted_coverage(back, 64, painted)
+    assert torch.equal(cov, expected) and stages == expected_stages and list(stages) == ["sampling", "inpainting"]
+    assert 0 < stages["sampling"] < stages["inpainting"] <= 1
+    # a GLB without a sidecar (older exports, other tools) or with no sampling stage recorded: the caller falls back
+    plain = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "plain").paths[0]
+    assert erep.export_painting_cameras(plain) == []
+    none = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "none", sidecar=gexport.sidecar_data((64, 64)))
+    assert erep.export_painting_cameras(none.paths[0]) == []
+
+
 def test_bad_weights_fail_before_any_item(items_csv, tmp_path):
-    items = runner.batch_items(None, str(items_csv))
+    items = batch.batch_items(None, str(items_csv))
     with pytest.raises(ginc.InceptionWeightsError, match="weights file not found"):
         report.run_report(items, tmp_path / "rep", "oracle", SMALL, inception_weights=str(tmp_path / "none.pth"))
     assert not any((tmp_path / "rep").iterdir())
@@ -98,7 +123,7 @@ def test_fid_cli(capsys, tmp_path, weights, monkeypatch):
         d.mkdir()
         for k in range(4):
             img = torch.rand(40, 40, 3, generator=torch.Generator().manual_seed(k + (10 if name == "b" else 0)))
-            report.save_png(img * scale, d / f"{k}.png")
+            erep.save_png(img * scale, d / f"{k}.png")
     code = cli.main(["fid", str(tmp_path / "a"), str(tmp_path / "b"), "--inception-weights", weights])
     out = capsys.readouterr().out
     assert code == 0 and out.startswith("FID ") and "KID" in out

@@ -7,11 +7,10 @@ import torch
 
 from comfyui_genesistex.gtex_core import align as galign
 from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import evaluation as gev
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import sampling as gs
-
+from comfyui_genesistex.gtex_core.evaluation import oracle as gev
 
 sd_sigma = gev.sd15_sigma  # Stable Diffusion's scaled-linear schedule, sigma(t) interpolated in t
 

@@ -1,16 +1,31 @@
-"""The host tests' harness: the package's headless engine (``comfyui_genesistex.headless.engine``)."""
+"""The host tests' harness: the package's headless engine, re-exported in one namespace, plus prompt builders.
 
-from pathlib import Path
+The engine itself is in ``comfyui_genesistex.headless``: ``host`` (``start_host``, ``Host``), ``execution``
+(``PromptResult``), ``errors``, ``locate`` (where ComfyUI is). Tests import this module only, so they do not
+depend on how those modules are cut.
+"""
 
-from comfyui_genesistex.headless.engine import *  # noqa: F401,F403
-from comfyui_genesistex.headless.engine import (  # noqa: F401  (names tests use that * does not export)
-    CLIENT_ID,
+from comfyui_genesistex.headless.errors import (  # noqa: F401  (re-exported for the tests)
+    HarnessError,
+    HostLoadError,
+    HostNotFoundError,
+    PromptExecutionError,
+    PromptValidationError,
+)
+from comfyui_genesistex.headless.execution import CLIENT_ID, PromptResult  # noqa: F401
+from comfyui_genesistex.headless.host import REQUIRED_CORE_NODES, Host, current_host, start_host  # noqa: F401
+from comfyui_genesistex.headless.host_options import HostOptions  # noqa: F401
+from comfyui_genesistex.headless.locate import (  # noqa: F401
     DEFAULT_COMFYUI_PATH,
     ENV_COMFYUI_PATH,
+    PLUGIN_DIR_NAME,
     REPO_ROOT,
     TINY_MODELS_DIR,
+    TINY_MODELS_DIR_NAME,
+    find_comfyui_path,
+    host_version,
 )
-
+from comfyui_genesistex.headless.server_stub import StubServer  # noqa: F401
 
 # ---------------------------------------------------------------------------- prompt builders of the tests
 

@@ -101,10 +101,13 @@ class GTexTestRecordCalls:
         previous = m.model_options.get("model_function_wrapper")
 
         def wrapper(apply_model, args):
+            c = args["c"]
             records.append({"sigma": args["timestep"].detach().float().cpu().clone(),
                             "batch": int(args["input"].shape[0]),
                             "chunks": list(args.get("cond_or_uncond", [])),
-                            "control": args["c"].get("control") is not None})
+                            "control": c.get("control") is not None,
+                            "context": tuple(c["c_crossattn"].shape) if "c_crossattn" in c else None,
+                            "y": tuple(c["y"].shape) if c.get("y") is not None else None})
             if previous is not None:
                 return previous(apply_model, args)
             return apply_model(args["input"], args["timestep"], **args["c"])

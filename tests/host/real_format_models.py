@@ -89,8 +89,6 @@ def scaled_init(module, seed: int) -> None:
 def build(out: Path, arch: str = "sd15") -> None:
     """Write the three files of ``arch`` into ``out`` (a host must be importable: comfy.* on sys.path, CPU
     chosen). Built in fp16 from the start: the SDXL files then need about 8 GB of memory, not 20."""
-    import torch
-
     import comfy.cldm.cldm
     import comfy.lora
     import comfy.ops
@@ -98,6 +96,7 @@ def build(out: Path, arch: str = "sd15") -> None:
     import comfy.sdxl_clip
     import comfy.supported_models
     import comfy.utils
+    import torch
     from comfy.ldm.models.autoencoder import AutoencoderKL
 
     if arch not in FILES:
@@ -177,10 +176,10 @@ def main(argv=None) -> int:
     out = Path(a.out).resolve()
     if is_built(out, a.arch):
         return 0
-    from comfyui_genesistex.headless import engine
+    from comfyui_genesistex.headless.host import HostOptions, start_host
 
-    engine.start_host(Path(tempfile.mkdtemp(prefix="gtex_real_format_")), Path(a.comfyui), load_plugin=False,
-                      load_tiny_models=False, options=engine.HostOptions(cpu=True))
+    start_host(Path(tempfile.mkdtemp(prefix="gtex_real_format_")), Path(a.comfyui), load_plugin=False,
+                      load_tiny_models=False, options=HostOptions(cpu=True))
     build(out, a.arch)
     return 0
 

@@ -6,13 +6,17 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
+import uuid
+from pathlib import Path
 
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import runner
+from comfyui_genesistex.headless import batch, runs, staging
+from comfyui_genesistex.headless.overrides import Overrides
 
 FAST = "genesistex_fast_preview"
 
@@ -69,7 +73,7 @@ class TestErrors:
         code, _, err = _main(capsys, "run", str(foreign), "--comfyui", comfy)
         assert code == 2 and "SomePackNode" in err and "not installed" in err
 
-        ui = json.loads((runner.WORKFLOWS_DIR / f"{FAST}.json").read_text())
+        ui = json.loads((runs.WORKFLOWS_DIR / f"{FAST}.json").read_text())
         next(n for n in ui["nodes"] if n["type"] == "GTexTextureSpaceSampler")["widgets_values"] = [1, 2]
         stale = tmp_path / "stale.json"
         stale.write_text(json.dumps(ui))
@@ -90,12 +94,36 @@ class TestErrors:
                              str(tmp_path / "nope.obj"))
         assert code == 2 and "mesh file not found" in err
 
+    def test_a_file_that_is_not_a_mesh_is_one_error_line(self, comfy, tmp_path):
+        """The core's MeshError reaches the user as its own message and exit code 2: no traceback, neither from
+        the CLI nor from the engine's log of the failing node."""
+        bad = tmp_path / "not_a_mesh.obj"
+        bad.write_text(f"this is a text file named .obj ({uuid.uuid4().hex}), not a mesh\n")
+        staged_dir = Path(comfy) / "input" / staging.STAGED_MESHES
+        before = set(staged_dir.iterdir()) if staged_dir.is_dir() else set()
+        env = {k: v for k, v in os.environ.items() if k not in cli.ENV_COMFYUI}
+        try:
+            proc = subprocess.run([sys.executable, "-m", "comfyui_genesistex", "run", FAST, "--comfyui", comfy,
+                                   "--tiny-models", "--cpu", "--threads", "1", "--quiet", "--mesh", str(bad),
+                                   "--output", str(tmp_path / "out")],
+                                  capture_output=True, text=True, env=env, timeout=300)
+        finally:  # the run copied the file into the installation's input folder: remove that copy
+            for d in (set(staged_dir.iterdir()) if staged_dir.is_dir() else set()) - before:
+                shutil.rmtree(d)
+        assert proc.returncode == 2, proc.stderr[-3000:]
+        assert "Traceback" not in proc.stderr and '  File "' not in proc.stderr, proc.stderr[-3000:]
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1, proc.stderr[-3000:]
+        assert "GTexLoadMesh" in errors[0] and "MeshError: not_a_mesh.obj" in errors[0]
+        assert "no triangles" in errors[0]  # the core's message, whole
+        assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.glb"))
+
 
 def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host, inputs, mesh_path, tmp_path):
     out_dir = tmp_path / "out"
-    code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh", str(mesh_path("fuze.obj")),
-                           "--prompt", "a bottle of fuze tea", "--negative", "dark", "--seed", "7", "--output",
-                           str(out_dir))
+    code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models",
+                           "--mesh", str(mesh_path("fuze.obj")), "--prompt", "a bottle of fuze tea",
+                           "--negative", "dark", "--seed", "7", "--output", str(out_dir))
     assert code == 0, err
     written = out.split()
     glbs = [w for w in written if w.endswith(".glb")]
@@ -103,12 +131,12 @@ def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host,
     assert all(w.startswith(str(out_dir)) for w in written)
     assert "[" in err and "Texture-space sampler" in err  # the progress lines name the nodes
     # the OBJ was copied into the input folder with its MTL and texture; the source is untouched
-    staged = list((plugin_host.input_dir / runner.STAGED_MESHES).glob("*/fuze.obj"))
+    staged = list((plugin_host.input_dir / staging.STAGED_MESHES).glob("*/fuze.obj"))
     assert len(staged) == 1
     assert {p.name for p in staged[0].parent.iterdir()} == {"fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"}
     # the overrides reached the graph
-    prompt = runner.prepare(plugin_host, FAST, runner.workflow.Overrides(prompt="a bottle of fuze tea", seed=7),
-                            mesh_path("fuze.obj"), tiny_models=True)
+    prompt = runs.prepare(plugin_host, FAST, Overrides(prompt="a bottle of fuze tea", seed=7),
+                          mesh_path("fuze.obj"), tiny_models=True)
     texts = [n["inputs"]["text"] for n in prompt.values() if n["class_type"] == "CLIPTextEncode"]
     assert "a bottle of fuze tea" in texts
     assert all(n["inputs"]["seed"] == 7 for n in prompt.values() if n["class_type"] == "GTexTextureSpaceSampler")
@@ -125,8 +153,6 @@ def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host,
 
 
 def test_batch_skips_finished_items_and_keeps_going_after_a_failure(capsys, comfy, inputs, mesh_path, tmp_path):
-    import shutil
-
     meshes = tmp_path / "meshes"
     meshes.mkdir()
     shutil.copy(mesh_path("spot.obj"), meshes / "spot.obj")
@@ -142,11 +168,11 @@ def test_batch_skips_finished_items_and_keeps_going_after_a_failure(capsys, comf
                            "--output", str(out_dir))
     assert code == 1, err  # one item failed
     assert "1 done, 0 skipped, 1 failed" in out
-    done = list(out_dir.glob(f"*/{runner.DONE_FILE}"))
+    done = list(out_dir.glob(f"*/{batch.DONE_FILE}"))
     assert len(done) == 1
     record = json.loads(done[0].read_text())
     assert record["prompt"] == "a spotted cow" and os.path.isfile(record["glb"])
-    error = next(out_dir.glob(f"broken-*/{runner.ERROR_FILE}")).read_text()
+    error = next(out_dir.glob(f"broken-*/{batch.ERROR_FILE}")).read_text()
     assert "broken.obj" in error and "index" in error.lower()
     finished = {p: p.stat().st_mtime_ns for p in done[0].parent.rglob("*") if p.is_file()}
 

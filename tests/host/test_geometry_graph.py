@@ -10,9 +10,9 @@ import pytest
 import torch
 from PIL import Image
 
-from . import harness
-
 from comfyui_genesistex.gtex_core import mesh as gmesh
+
+from . import harness
 
 NODE_IDS = ("GTexLoadMesh", "GTexUVUnwrap", "GTexCameraSet", "GTexRenderViews", "GTexExportGLB")
 
@@ -45,8 +45,9 @@ def test_nodes_registered_with_categories(plugin_host):
         assert node_id in mappings
         cls = mappings[node_id]
         assert cls.CATEGORY.startswith("GenesisTex/")
-        # every input has a tooltip
-        for section in cls.INPUT_TYPES().values():
+        # every input a user sees has a tooltip (hidden inputs such as PROMPT are the host's)
+        types = cls.INPUT_TYPES()
+        for section in (types.get("required", {}), types.get("optional", {})):
             for name, spec in section.items():
                 assert len(spec) > 1 and spec[1].get("tooltip"), f"{node_id}.{name} has no tooltip"
 

@@ -16,8 +16,8 @@ def cams(azimuths, elevations="0", size=128):
                                                       "width": size, "height": size}}
 
 
-def refine_prompt(strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 1)):
-    p = sampler_prompt(steps=2, views="0, 180")  # two sampling views leave the sides blank
+def refine_prompt(host, strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 1)):
+    p = sampler_prompt(host, steps=2, views="0, 180")  # two sampling views leave the sides blank
     del p["sink"]
     p["icams"] = cams("90, 270, 0", "0, 0, 60")
     p["inpaint"] = {"class_type": "GTexRefInpaint", "inputs": {
@@ -40,7 +40,7 @@ def refine_prompt(strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 
 
 
 def test_refinement_graph(plugin_host, inputs):
-    r = plugin_host.run_prompt(refine_prompt())
+    r = plugin_host.run_prompt(refine_prompt(plugin_host))
     sampled, sampled_cov = r.output("gtex", 0), r.output("gtex", 1)
     tex, cov, views, mode = (r.output("inpaint", k) for k in range(4))
     assert tex.shape == sampled.shape and cov.shape == sampled_cov.shape
@@ -80,21 +80,21 @@ def test_histogram_match_node(plugin_host):
 class TestBadInput:
     def test_mismatched_texture_and_coverage(self, plugin_host, inputs):
         plugin_host.put_value("small_cov", torch.ones(1, 64, 64))
-        p = refine_prompt(coverage_src=("cov", 0))
+        p = refine_prompt(plugin_host, coverage_src=("cov", 0))
         p["cov"] = {"class_type": "GTexTestValue", "inputs": {"key": "small_cov"}}
         r = plugin_host.run_prompt(p, check=False)
         assert "coverage mask is (64, 64) but the texture is (128, 128)" in r.error_summary()
 
     def test_non_square_texture(self, plugin_host, inputs):
         plugin_host.put_value("wide_tex", torch.rand(1, 128, 256, 3))
-        p = refine_prompt(texture_src=("tex", 0))
+        p = refine_prompt(plugin_host, texture_src=("tex", 0))
         p["tex"] = {"class_type": "GTexTestValue", "inputs": {"key": "wide_tex"}}
         r = plugin_host.run_prompt(p, check=False)
         assert "must be square" in r.error_summary()
 
     def test_strength_outside_range(self, plugin_host, inputs):
         with pytest.raises(harness.PromptValidationError) as e:
-            plugin_host.run_prompt(refine_prompt(strength=0.0))
+            plugin_host.run_prompt(refine_prompt(plugin_host, strength=0.0))
         assert "strength" in str(e.value)
 
 
@@ -105,7 +105,7 @@ def test_inpainting_checkpoint_uses_host_inpaint_conditioning(plugin_host, input
     cov[:, :, :64] = 1
     plugin_host.put_value("ip_tex", tex)
     plugin_host.put_value("ip_cov", cov)
-    p = refine_prompt(texture_src=("tex", 0), coverage_src=("cov", 0))
+    p = refine_prompt(plugin_host, texture_src=("tex", 0), coverage_src=("cov", 0))
     p["ckpt"]["inputs"]["arch"] = "sd15_inpaint"
     p["cnet"]["inputs"]["arch"] = "sd15_inpaint"
     p["tex"] = {"class_type": "GTexTestValue", "inputs": {"key": "ip_tex"}}

@@ -7,8 +7,11 @@ import json
 
 import torch
 
-from comfyui_genesistex.gtex_core import inception as ginc
-from comfyui_genesistex.headless import report, runner, workflow
+from comfyui_genesistex.gtex_core import export as gexport
+from comfyui_genesistex.gtex_core.evaluation import inception as ginc
+from comfyui_genesistex.gtex_core.evaluation import report as erep
+from comfyui_genesistex.headless import batch, report
+from comfyui_genesistex.headless.overrides import Overrides
 
 
 def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp_path):
@@ -16,22 +19,22 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     broken = tmp_path / "broken.obj"
     broken.write_text("# no faces\nv 0 0 0\n")
     table.write_text(f"mesh,prompt,seed\n{mesh_path('fuze.obj')},a soda bottle,3\n{broken},nothing,\n")
-    items = runner.batch_items(None, str(table))
+    items = batch.batch_items(None, str(table))
     weights = tmp_path / ginc.WEIGHT_FILE_NAMES[0]
     torch.save(ginc.random_inception(0).state_dict(), weights)
     out = tmp_path / "rep"
     res = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
-                            workflow_name="genesistex_fast_preview", overrides=workflow.Overrides(),
+                            workflow_name="genesistex_fast_preview", overrides=Overrides(),
                             tiny_models=True, inception_weights=str(weights))
     (r,) = res["results"]  # the broken mesh failed in the workflow: listed in the report, not measured
     md = res["markdown"].read_text()
     assert "Failed items" in md and items[1].key in md and f"| {items[0].key} |" in md
     d = out / items[0].key
-    m = json.loads((d / report.METRICS_FILE).read_text())
+    m = json.loads((d / erep.METRICS_FILE).read_text())
     assert m["mode"] == "models" and m["prompt"] == "a soda bottle"
-    ref = report.load_png(d / "reference.png")
-    views = report.load_png(d / "views.png")
-    assert ref.shape == views.shape == (report.EVAL_SIZE, 5 * report.EVAL_SIZE, 3)
+    ref = erep.load_png(d / "reference.png")
+    views = erep.load_png(d / "views.png")
+    assert ref.shape == views.shape == (erep.EVAL_SIZE, 5 * erep.EVAL_SIZE, 3)
     # the reference background is white, the foreground the (tiny) model's image
     corner = ref[:8, :8]
     assert float(corner.min()) > 0.99
@@ -39,7 +42,11 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     # the fast preview only samples (4 views): coverage is what those cameras see
     assert m["metrics"]["coverage_stages"] == {"sampling": m["metrics"]["coverage"]}
     assert res["dataset"] is not None and res["dataset"]["images"] == 5
-    assert (d / runner.DONE_FILE).is_file()  # the batch marker of the texture run
+    assert (d / batch.DONE_FILE).is_file()  # the batch marker of the texture run
+    # the export recorded the painting cameras beside the GLB, and the report read them there
+    glb = json.loads((d / batch.DONE_FILE).read_text())["glb"]
+    ((stage, cams),) = erep.export_painting_cameras(glb)
+    assert stage == "sampling" and len(cams) == 4 and gexport.read_sidecar(glb).texture_size[0] > 0
     # a rerun measures nothing again
     again = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
                               workflow_name="genesistex_fast_preview", tiny_models=True)

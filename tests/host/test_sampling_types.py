@@ -45,8 +45,8 @@ def _host_schedule(plugin_host, kind):
     return _models.model_sampling_of(patched)
 
 
-def _sampler_with(kind, steps, recorder_key="calls"):
-    p = sampler_prompt(steps=steps, control=False)
+def _sampler_with(host, kind, steps, recorder_key="calls"):
+    p = sampler_prompt(host, steps=steps, control=False)
     cls, inputs = SAMPLING_PATCHES[kind]
     src = _patched(p, "ms", ["ckpt", 0], cls, inputs)
     p["rec"] = {"class_type": "GTexTestRecordCalls", "inputs": {"model": src, "key": recorder_key}}
@@ -69,7 +69,7 @@ def test_sampler_runs_the_patched_discrete_schedule(plugin_host, inputs, recorde
     ms = _host_schedule(plugin_host, kind)
     grid = ms.sigmas.detach().cpu()
     assert len(grid) == (50 if kind == "lcm" else 1000)  # the measured failure: lcm ran the 1000-step eps grid
-    r = plugin_host.run_prompt(_sampler_with(kind, steps))
+    r = plugin_host.run_prompt(_sampler_with(plugin_host, kind, steps))
     sig = _sigmas(recorder["calls"])
     assert len(recorder["calls"]) == steps  # cfg 5, no control: cond and uncond batched, one call per step
     assert math.isclose(float(sig[0]), float(grid[-1]), rel_tol=1e-4)  # starts at the patched sigma_max
@@ -78,12 +78,12 @@ def test_sampler_runs_the_patched_discrete_schedule(plugin_host, inputs, recorde
 
 
 def test_zero_terminal_snr_starts_from_pure_noise(plugin_host, inputs, recorder):
-    plugin_host.run_prompt(_sampler_with("v_zsnr", 3))
+    plugin_host.run_prompt(_sampler_with(plugin_host, "v_zsnr", 3))
     assert float(_sigmas(recorder["calls"])[0]) > 4000  # 4518.8: alpha_T ~ 0, not 14.6
 
 
 def test_continuous_edm_schedule(plugin_host, inputs, recorder):
-    r = plugin_host.run_prompt(_sampler_with("edm_v", 5))
+    r = plugin_host.run_prompt(_sampler_with(plugin_host, "edm_v", 5))
     sig = _sigmas(recorder["calls"])
     assert math.isclose(float(sig[0]), 120.0, rel_tol=1e-4)
     assert bool((sig[1:] < sig[:-1]).all()) and float(sig[-1]) >= 0.002
@@ -94,7 +94,7 @@ def test_continuous_edm_schedule(plugin_host, inputs, recorder):
 
 
 def test_refinement_uses_the_patched_schedule(plugin_host, inputs, recorder):
-    p = refine_prompt()
+    p = refine_prompt(plugin_host)
     cls, inp = SAMPLING_PATCHES["lcm"]
     src = _patched(p, "ms", ["ckpt", 0], cls, inp)
     p["rec"] = {"class_type": "GTexTestRecordCalls", "inputs": {"model": src, "key": "refine"}}
@@ -160,7 +160,7 @@ def test_flow_models_are_refused(plugin_host):
 
 
 def test_too_many_steps_for_the_grid(plugin_host, inputs):
-    p = _sampler_with("lcm", 60)
+    p = _sampler_with(plugin_host, "lcm", 60)
     r = plugin_host.run_prompt(p, check=False)
     assert "has 50 timesteps" in r.error_summary()
 
@@ -171,7 +171,7 @@ def test_too_many_steps_for_the_grid(plugin_host, inputs):
 @pytest.mark.parametrize("control_uncond", [True, False])
 def test_control_sides_and_batching(plugin_host, inputs, recorder, control_uncond):
     steps, n = 2, 4
-    p = sampler_prompt(steps=steps, control_uncond=control_uncond)
+    p = sampler_prompt(plugin_host, steps=steps, control_uncond=control_uncond)
     p["rec"] = {"class_type": "GTexTestRecordCalls", "inputs": {"model": ["ckpt", 0], "key": "sides"}}
     p["gtex"]["inputs"]["model"] = ["rec", 0]
     plugin_host.run_prompt(p)

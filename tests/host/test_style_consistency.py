@@ -9,6 +9,8 @@ import sys
 import pytest
 import torch
 
+from . import harness
+
 SCOPE_ALL = "all views (paper)"
 
 
@@ -29,8 +31,9 @@ def node(plugin_host):
     return plugin_host.node_class_mappings["GTexStyleConsistency"]()
 
 
-def module_of(plugin_host):
-    return sys.modules[type(node(plugin_host)).__module__]
+def patches_module(plugin_host):
+    """The host-loaded ``nodes._style_patches`` (the module the host's GTexStyleConsistency uses)."""
+    return harness.plugin_module(plugin_host, "nodes._style_patches")
 
 
 def patched(plugin_host, model, vae=None, attention=True, group_norm=True, scope=SCOPE_ALL, scope_views=4):
@@ -134,7 +137,7 @@ class TestUNet:
 
     def test_attention_equals_concatenated_kv_reference(self, plugin_host, models, arch):
         model, _, _ = models[arch]
-        mod = module_of(plugin_host)
+        mod = patches_module(plugin_host)
         attn = next(m for name, m in model.model.diffusion_model.named_modules() if name.endswith("attn1"))
         patch = mod.make_attn1_patch("all", 4)
         x = torch.randn(8, 6, attn.to_q.in_features)  # 2 chunks x 4 views, 6 tokens
@@ -199,8 +202,8 @@ class TestReversibilityAndComposition:
                 base.add_patches(lora, 1.0)
             return patched(plugin_host, base)[0]
 
-        plain, with_other, with_lora, both = (eps(build(o, l), x, cond, [0])
-                                              for o, l in ((False, False), (True, False), (False, True), (True, True)))
+        variants = ((False, False), (True, False), (False, True), (True, True))  # (other patch, LoRA)
+        plain, with_other, with_lora, both = (eps(build(o, lo), x, cond, [0]) for o, lo in variants)
         assert not torch.allclose(plain, with_other) and not torch.allclose(plain, with_lora)
         assert not torch.allclose(both, with_other) and not torch.allclose(both, with_lora)
         # and cross-view coupling is still there with both
@@ -237,14 +240,19 @@ class TestVAE:
 
 
 def test_whole_graph_with_style_consistency(plugin_host, inputs):
+    """Style consistency in the sampler graph changes the texture (the patches are live in the real sampling), and
+    the upstream model and VAE sample exactly as before afterwards (nothing was patched in place)."""
     from .test_sampler_graph import sampler_prompt
 
-    p = sampler_prompt()
+    plain_before = plugin_host.run_prompt(sampler_prompt(plugin_host)).output("gtex", 0)
+    p = sampler_prompt(plugin_host)
     p["style"] = {"class_type": "GTexStyleConsistency", "inputs": {
         "model": ["ckpt", 0], "vae": ["ckpt", 2], "cross_view_attention": True, "cross_view_group_norm": True,
         "attention_scope": SCOPE_ALL, "scope_views": 4, "vae_decoder": True, "vae_encoder": False}}
     p["gtex"]["inputs"]["model"] = ["style", 0]
     p["gtex"]["inputs"]["vae"] = ["style", 1]
-    r = plugin_host.run_prompt(p)
-    tex = r.output("gtex", 0)
+    tex = plugin_host.run_prompt(p).output("gtex", 0)
     assert tex.shape == (1, 128, 128, 3) and torch.isfinite(tex).all()
+    assert float((tex - plain_before).abs().mean()) > 1e-3  # the cross-view patches changed the result
+    # the same seed without the patch node: bit-identical to the first plain run
+    assert torch.equal(plugin_host.run_prompt(sampler_prompt(plugin_host)).output("gtex", 0), plain_before)

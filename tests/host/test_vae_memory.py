@@ -127,7 +127,7 @@ def test_the_sampler_refuses_before_sampling(plugin_host, inputs, monkeypatch):
                         lambda vae, shape, node: calls.append(shape) or (_ for _ in ()).throw(
                             models_mod.ModelCompatibilityError(f"{node}: too big {shape}")))
     monkeypatch.setattr(comfy.sample, "sample_custom", lambda *a, **k: pytest.fail("sampling started"))
-    r = plugin_host.run_prompt(sampler_prompt(), check=False)
+    r = plugin_host.run_prompt(sampler_prompt(plugin_host), check=False)
     assert "too big (4, 4, 16, 16)" in r.error_summary() and calls
 
 

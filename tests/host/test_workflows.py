@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import shipped_workflows, workflow
+from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
@@ -87,7 +87,7 @@ def test_api_twin_is_the_ui_workflow_converted(name, specs):
 def test_api_twin_validates_in_the_host(plugin_host, name, inputs):
     """The real validator accepts the API twin once the model loaders are the tiny ones."""
     variant = shipped_workflows.VARIANTS[name]
-    outputs = plugin_host.validate_prompt(workflow.swap_loaders(_load(name, api=True), variant.arch))
+    outputs = plugin_host.validate_prompt(overrides.swap_loaders(_load(name, api=True), variant.arch))
     types = {_load(name, api=True)[o]["class_type"] for o in outputs}
     assert {"GTexExportGLB", "Preview3D", "SaveImage", "PreviewImage"} <= types
 
@@ -135,12 +135,12 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     from PIL import Image
 
     variant = shipped_workflows.VARIANTS[name]
-    prompt = workflow.swap_loaders(_load(name, api=True), variant.arch)
+    prompt = overrides.swap_loaders(_load(name, api=True), variant.arch)
     changed = {k for k in prompt if prompt[k] != _load(name, api=True)[k]}
     assert {prompt[k]["class_type"] for k in changed} == {"GTexTestTinyCheckpoint", "GTexTestTinyControlNet"}
     view_size = REDUCED_VIEWS.get(name, variant.view_size)
     if view_size != variant.view_size:  # the graph's structure is under test; the paper run covers full sizes
-        prompt = workflow.apply_overrides(prompt, workflow.Overrides(view_size=view_size))
+        prompt = overrides.apply_overrides(prompt, overrides.Overrides(view_size=view_size))
 
     result = plugin_host.run_prompt(prompt)
     by_type = {}

@@ -13,7 +13,8 @@ padding, and a max pool in the last block's pool branch.
 
 Images go in as (B, H, W, 3) floats in [0, 1] (ComfyUI's IMAGE layout) and are quantised to 8 bits like the
 saved PNGs the tools read, resized to 299² and mapped to [-1, 1]. ``resize="tf1"`` (default) resizes like
-TensorFlow 1 (torch-fidelity, torchmetrics); ``"bilinear"`` like pytorch-fid.
+TensorFlow 1 (torch-fidelity, torchmetrics); ``"bilinear"`` like pytorch-fid. The distances themselves are in
+:mod:`gtex_core.evaluation.metrics`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..errors import GTexError
+from .metrics import MetricError
+
 WEIGHT_FILE_NAMES = ("pt_inception-2015-12-05-6726825d.pth", "weights-inception-2015-12-05-6726825d.pth")
 ENV_WEIGHTS = "GTEX_INCEPTION_WEIGHTS"
 FEATURE_DIM = 2048
@@ -31,7 +35,7 @@ INPUT_SIZE = 299
 RESIZE_MODES = ("tf1", "bilinear")
 
 
-class InceptionWeightsError(FileNotFoundError):
+class InceptionWeightsError(GTexError, FileNotFoundError):
     """The Inception weights file is missing or is not the FID Inception; the message says what to provide."""
 
 
@@ -282,9 +286,9 @@ def _resize_tf1(x: torch.Tensor, size: int) -> torch.Tensor:
 def preprocess(images: torch.Tensor, resize: str = "tf1") -> torch.Tensor:
     """(B, H, W, 3) in [0, 1] -> (B, 3, 299, 299) network input in [-1, 1]."""
     if images.ndim != 4 or images.shape[-1] != 3:
-        raise ValueError(f"images must have shape (B, H, W, 3), got {tuple(images.shape)}")
+        raise MetricError(f"images must have shape (B, H, W, 3), got {tuple(images.shape)}")
     if resize not in RESIZE_MODES:
-        raise ValueError(f"resize must be one of {RESIZE_MODES}, got '{resize}'")
+        raise MetricError(f"resize must be one of {RESIZE_MODES}, got '{resize}'")
     x = (images.clamp(0, 1) * 255).round().permute(0, 3, 1, 2).float()
     if tuple(x.shape[-2:]) != (INPUT_SIZE, INPUT_SIZE):
         if resize == "tf1":

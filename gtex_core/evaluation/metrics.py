@@ -1,23 +1,71 @@
-"""Fréchet Inception Distance and Kernel Inception Distance from feature sets (paper Sec. 4.3).
+"""Image metrics: masked reconstruction quality (PSNR, SSIM) and the set distances FID and KID (paper Sec. 4.3).
 
-The math only: features come from :mod:`gtex_core.inception` (or any extractor). Both follow the definitions that
-torch-fidelity and torchmetrics use, so numbers computed with the same Inception weights are comparable:
-
-* FID = ||mu_a - mu_b||² + tr(S_a + S_b - 2 (S_a S_b)^½), with unbiased (N - 1) covariances.
-* KID = unbiased MMD² with the polynomial kernel k(x, y) = (x·y / d + 1)³, averaged over random subsets.
+:func:`psnr` and :func:`ssim` compare channel-last (..., H, W, 3) images in [0, 1] on the pixels of a mask (the
+foreground of renders, the chart texels of a texture). :func:`fid` and :func:`kid` compare two (N, D) feature sets
+(from :mod:`gtex_core.evaluation.inception` or any extractor) and follow the definitions torch-fidelity and
+torchmetrics use, so numbers computed with the same Inception weights are comparable:
+FID = ||mu_a - mu_b||² + tr(S_a + S_b - 2 (S_a S_b)^½) with unbiased (N - 1) covariances; KID = unbiased MMD² with
+the polynomial kernel k(x, y) = (x·y / d + 1)³, averaged over random subsets. Inputs they cannot compare raise
+:class:`MetricError`.
 """
 
 from __future__ import annotations
 
-from .errors import GTexError
-
+import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
+
+from ..errors import GTexError
 
 
 class MetricError(GTexError):
-    """Feature sets that cannot be compared; the message says what was wrong."""
+    """Images or feature sets that cannot be compared; the message says what was wrong."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Reconstruction (PSNR, SSIM)
+
+
+def _pair_check(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None):
+    if a.shape != b.shape or a.shape[-1] != 3:
+        raise MetricError(f"images must have the same (..., H, W, 3) shape, got {tuple(a.shape)} and "
+                          f"{tuple(b.shape)}")
+    if mask is not None and tuple(mask.shape) != tuple(a.shape[:-1]):
+        raise MetricError(f"mask must have shape {tuple(a.shape[:-1])}, got {tuple(mask.shape)}")
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """PSNR in dB (peak 1) over the masked pixels of (..., H, W, 3) images; inf when identical."""
+    _pair_check(a, b, mask)
+    d = (a.float() - b.float()) ** 2
+    mse = float(d[mask.bool()].mean()) if mask is not None else float(d.mean())
+    return float("inf") if mse == 0 else 10 * math.log10(1.0 / mse)
+
+
+def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, window: int = 11) -> float:
+    """Mean SSIM (Gaussian window 11, sigma 1.5, K1 0.01, K2 0.03, peak 1) over masked pixels of (H, W, 3) or
+    (B, H, W, 3) images. The mask is eroded by the window radius, so windows that straddle its edge (background,
+    unpainted texels) do not count."""
+    import kornia
+
+    _pair_check(a, b, mask)
+    x = (a if a.ndim == 4 else a[None]).permute(0, 3, 1, 2).float()
+    y = (b if b.ndim == 4 else b[None]).permute(0, 3, 1, 2).float()
+    smap = kornia.metrics.ssim(x, y, window, max_val=1.0, padding="same").mean(1)  # (B, H, W)
+    if mask is None:
+        return float(smap.mean())
+    m = (mask if mask.ndim == 3 else mask[None]).float()[:, None]
+    r = window // 2
+    inner = (-F.max_pool2d(-m, 2 * r + 1, stride=1, padding=r))[:, 0] > 0.5
+    if not bool(inner.any()):
+        inner = m[:, 0] > 0.5
+    return float(smap[inner].mean())
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Set distances (FID, KID)
 
 
 def _check_features(features: torch.Tensor, name: str, min_count: int = 2) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The whole GenesisTex pipeline on analytic "oracle" models, and the paper's ablations with weight-free measures.
+"""The whole GenesisTex pipeline on analytic "oracle" models, and the weight-free measures of its result.
 
 The oracle models know the ground-truth texture (a textured mesh's own texture, or a smooth colour field for
 meshes without one) and reproduce the failure modes the method exists to fix, so the measures show what each part
@@ -13,34 +13,37 @@ buys without any network weights:
 * Img2img: moves the rendering ``strength`` of the way to the ground truth, with a colour drift (the VAE's) that
   histogram matching removes.
 
-Everything is deterministic per seed; see :func:`run_ablation` for the table.
+:func:`run_pipeline` runs the stages a :class:`PipelineConfig` switches on, :func:`measure` gives a result's
+:class:`Measures` (coverage, view disagreement, PSNR/SSIM against the ground truth, seams). Everything is
+deterministic per seed; :mod:`gtex_core.evaluation.ablation` builds the paper's ablation tables from it.
 """
+
 
 from __future__ import annotations
 
-from .errors import GTexError
-
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 
-from . import align as galign
-from . import cameras as gcam
-from . import consistency as gcons
-from . import quality as gq
-from . import refine as grefine
-from . import render as grender
-from . import sampling as gs
-from . import uv as guv
-from .mesh import GTexMesh
+from .. import align as galign
+from .. import cameras as gcam
+from .. import consistency as gcons
+from .. import refine as grefine
+from .. import render as grender
+from .. import sampling as gs
+from .. import uv as guv
+from ..errors import GTexError
+from ..mesh import GTexMesh
+from .coverage import coverage_report, texel_face_ids
+from .metrics import psnr, ssim
+from .reprojection import reprojection_consistency
+from .seams import seam_report
 
 # The paper's protocol renders front, back, top and both sides (Sec. 4.3); (elevation, azimuth).
 CANONICAL_VIEWS = ((0, 0), (0, 180), (90, 0), (0, 90), (0, 270))
 CANONICAL_NAMES = ("front", "back", "top", "right", "left")
-# The paper's consistency ablation views (Sec. 4.4): close azimuths, so the views share content.
-CONSISTENCY_VIEWS = ((0, 0), (0, 15), (0, 35), (0, 45))
 
 
 class EvaluationError(GTexError):
@@ -128,8 +131,7 @@ def evaluation_mesh(mesh: GTexMesh) -> GTexMesh:
 def ground_truth_texture(mesh: GTexMesh, size: int) -> torch.Tensor:
     """(T, T, 3) ground truth for the oracles: the mesh's own texture resampled to T, else a smooth colour field
     of the surface position (gutters filled), so untextured meshes can be evaluated too."""
-    if mesh.uvs is None:
-        raise EvaluationError(f"{mesh.source} has no UVs; unwrap it (uv.ensure_uvs) before evaluating")
+    mesh.require_uvs("the ground-truth texture of an evaluation")
     if mesh.texture is not None:
         tex = mesh.texture.float()
         if tex.shape[0] != size or tex.shape[1] != size:
@@ -216,7 +218,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
                          config.attention_mix, config.attention_temperature, gamma, beta).clamp(0, 1)
     views = gs.build_latent_views(mesh, cams, 4 * (size // 8), config.merge_temperature, full_views=full_views)
     sigmas = gs.linear_time_sigmas(sd15_sigma, config.steps)
-    noise = gs.SamplerNoise.generate(tuple(gt_lat.shape), config.steps, config.seed)
+    n_views, channels, lat_h, lat_w = gt_lat.shape
+    noise = gs.SamplerNoise.generate((n_views, channels, lat_h, lat_w), config.steps, config.seed)
     schedule = galign.AlignSchedule() if config.dynamic_alignment else galign.AlignSchedule("constant", high=0.0)
     tau2 = config.prior_tau ** 2
 
@@ -281,7 +284,7 @@ class Measures:
             (white background, foreground pixels).
         texture_psnr: texture vs ground truth on all chart texels (unpainted texels count).
         painted_psnr: the same on painted texels only.
-        seam_ratio: :func:`quality.seam_report`.
+        seam_ratio: :func:`gtex_core.evaluation.seams.seam_report`.
     """
 
     coverage: float
@@ -298,97 +301,32 @@ class Measures:
 
 
 def canonical_cameras(size: int) -> gcam.CameraSet:
+    """The paper's five evaluation views (:data:`CANONICAL_VIEWS`) at ``size`` x ``size`` pixels."""
     return gcam.make_camera_set(CANONICAL_VIEWS, size, size, name="canonical")
 
 
 def measure(mesh: GTexMesh, result: PipelineResult, gt_texture: torch.Tensor, render_size: int = 256) -> Measures:
+    """The :class:`Measures` of ``result`` against the (T, T, 3) ground-truth texture, the canonical views rendered
+    at ``render_size``² pixels."""
     tex = result.texture.clamp(0, 1)
-    stage_reports = {s.name: gq.coverage_report(mesh, s.coverage) for s in result.stages}
+    stage_reports = {s.name: coverage_report(mesh, s.coverage) for s in result.stages}
     cov = stage_reports[result.stages[-1].name]
-    cons = gq.reprojection_consistency(mesh, result.sampling_cameras, result.sampled_views)
+    cons = reprojection_consistency(mesh, result.sampling_cameras, result.sampled_views)
     ccams = canonical_cameras(render_size)
     ours = grender.render_view_maps(mesh, ccams, tex, background=1.0)
     ref = grender.render_view_maps(mesh, ccams, gt_texture, background=1.0)
     fg = ours.mask.bool()
-    chart = gq.texel_face_ids(mesh, tex.shape[0]) >= 0
+    chart = texel_face_ids(mesh, tex.shape[0]) >= 0
     return Measures(
         coverage=cov.area_fraction,
         view_disagreement=cons.mean_abs,
-        views_psnr=gq.psnr(result.sampled_views, result.ground_truth_views, result.sampling_masks),
-        render_psnr=gq.psnr(ours.color, ref.color, fg),
-        render_ssim=gq.ssim(ours.color, ref.color, fg),
-        texture_psnr=gq.psnr(tex, gt_texture, chart),
-        painted_psnr=gq.psnr(tex, gt_texture, chart & result.coverage.bool()),
-        seam_ratio=gq.seam_report(mesh, tex).ratio,
+        views_psnr=psnr(result.sampled_views, result.ground_truth_views, result.sampling_masks),
+        render_psnr=psnr(ours.color, ref.color, fg),
+        render_ssim=ssim(ours.color, ref.color, fg),
+        texture_psnr=psnr(tex, gt_texture, chart),
+        painted_psnr=psnr(tex, gt_texture, chart & result.coverage.bool()),
+        seam_ratio=seam_report(mesh, tex).ratio,
         unseen=cov.unseen,
         stage_coverage={name: rep.area_fraction for name, rep in stage_reports.items()},
         seconds=sum(s.seconds for s in result.stages),
     )
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Ablations (paper Sec. 4.4: consistency in texture-space sampling; texture refinement, Tab. 3)
-
-CONSISTENCY_ABLATIONS: tuple[tuple[str, dict], ...] = tuple(
-    (label, {"style_consistency": sc, "dynamic_alignment": da, "inpainting": False, "img2img": False,
-             "sampling_views": CONSISTENCY_VIEWS})
-    for label, sc, da in (("no consistency", False, False), ("style consistency", True, False),
-                          ("dynamic alignment", False, True), ("style consistency + dynamic alignment", True, True)))
-REFINEMENT_ABLATIONS: tuple[tuple[str, dict], ...] = tuple(
-    (label, {"inpainting": ip, "img2img": i2i})
-    for label, ip, i2i in (("sampling only", False, False), ("+ img2img", False, True),
-                           ("+ inpainting", True, False), ("+ inpainting + img2img (full)", True, True)))
-
-
-@dataclass
-class AblationRow:
-    mesh: str
-    study: str  # "consistency" or "refinement"
-    variant: str
-    measures: Measures
-
-
-def run_ablation(meshes: list[tuple[str, GTexMesh]], base: PipelineConfig = PipelineConfig(),
-                 studies=(("consistency", CONSISTENCY_ABLATIONS), ("refinement", REFINEMENT_ABLATIONS)),
-                 on_row=None) -> list[AblationRow]:
-    """The paper's two ablations on each mesh: consistency in texture-space sampling (on its 0/15/35/45° views,
-    sampling only) and texture refinement (the paper's sampling views, Tab. 3)."""
-    rows = []
-    for name, mesh in meshes:
-        gt = ground_truth_texture(mesh, base.texture_size)
-        for study, variants in studies:
-            for label, changes in variants:
-                result = run_pipeline(mesh, replace(base, **changes), gt)
-                row = AblationRow(name, study, label, measure(mesh, result, gt))
-                rows.append(row)
-                if on_row is not None:
-                    on_row(row)
-    return rows
-
-
-_COLUMNS = {
-    "consistency": (("view disagreement ×100 ↓", lambda m: f"{100 * m.view_disagreement:.2f}"),
-                    ("views PSNR dB ↑", lambda m: f"{m.views_psnr:.2f}"),
-                    ("painted-texel PSNR dB ↑", lambda m: f"{m.painted_psnr:.2f}"),
-                    ("coverage %", lambda m: f"{100 * m.coverage:.1f}")),
-    "refinement": (("coverage %", lambda m: f"{100 * m.coverage:.1f}"),
-                   ("render PSNR dB ↑", lambda m: f"{m.render_psnr:.2f}"),
-                   ("render SSIM ↑", lambda m: f"{m.render_ssim:.3f}"),
-                   ("texture PSNR dB ↑", lambda m: f"{m.texture_psnr:.2f}"),
-                   ("seam ratio ↓", lambda m: f"{m.seam_ratio:.2f}")),
-}
-
-
-def ablation_table(rows: list[AblationRow]) -> str:
-    """Markdown tables (one per study) of :func:`run_ablation` rows."""
-    out = []
-    for study in dict.fromkeys(r.study for r in rows):
-        cols = _COLUMNS[study]
-        head = ["mesh", "variant"] + [c for c, _ in cols] + ["time s"]
-        lines = [f"**{study}**", "", "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-        for r in rows:
-            if r.study == study:
-                cells = [r.mesh, r.variant] + [f(r.measures) for _, f in cols] + [f"{r.measures.seconds:.1f}"]
-                lines.append("| " + " | ".join(cells) + " |")
-        out.append("\n".join(lines))
-    return "\n\n".join(out)

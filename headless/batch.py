@@ -1,0 +1,147 @@
+"""``batch``: one workflow over many meshes or (mesh, prompt) items, resumable, one output folder per item.
+
+:func:`batch_items` reads the items (a folder of meshes and/or a CSV), :func:`run_batch` runs each into
+``<output>/<item key>/``: a finished item has a done marker (``genesistex_done.json``, written last) and is
+skipped on a rerun; a failing item gets ``genesistex_error.txt`` and the batch goes on. A single run is
+:mod:`.runs`'s; this module only loops, records and skips.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import HarnessError, RunError, WorkflowError
+from .host_options import HostOptions
+from .overrides import Overrides, apply_overrides
+from .runs import check_model_files, execute, load_prompt, prepare, start_engine, written_files
+from .staging import MESH_SUFFIXES
+
+
+@dataclass(frozen=True)
+class BatchItem:
+    """One item of a batch: a mesh and what to change for it (None: the batch's overrides or the workflow's)."""
+
+    mesh: Path
+    prompt: str | None = None
+    negative: str | None = None
+    seed: int | None = None
+
+    @property
+    def key(self) -> str:
+        """Folder name of the item: the mesh's name plus a hash of everything that defines the item."""
+        h = hashlib.sha256(json.dumps([str(self.mesh), self.prompt, self.negative, self.seed]).encode())
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.mesh.stem)[:40] or "mesh"
+        return f"{stem}-{h.hexdigest()[:8]}"
+
+
+def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]:
+    """The items of ``--meshes DIR`` (every mesh file in it) and ``--csv FILE`` (header mesh,prompt[,negative][,seed];
+    mesh paths relative to the CSV's folder); RunError names the bad line or the repeated item."""
+    items = []
+    if meshes_dir:
+        d = Path(meshes_dir).expanduser()
+        if not d.is_dir():
+            raise RunError(f"--meshes: {d} is not a folder")
+        found = sorted(p for p in d.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+        if not found:
+            raise RunError(f"--meshes: no mesh files ({', '.join(MESH_SUFFIXES)}) in {d}")
+        items += [BatchItem(p.resolve()) for p in found]
+    if csv_file:
+        path = Path(csv_file).expanduser()
+        if not path.is_file():
+            raise RunError(f"--csv: file not found: {path}")
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            cols = [c.strip().lower() for c in (reader.fieldnames or [])]
+            if "mesh" not in cols or "prompt" not in cols:
+                raise RunError(f"{path}: the header must name the columns mesh,prompt (optional: negative,seed); "
+                               f"got {reader.fieldnames}")
+            for row_no, row in enumerate(reader, start=2):
+                row = {k.strip().lower(): (v or "").strip() for k, v in row.items() if k}
+                if not row.get("mesh"):
+                    raise RunError(f"{path} line {row_no}: empty mesh")
+                mesh = (path.parent / row["mesh"]).resolve()
+                if not mesh.is_file():
+                    raise RunError(f"{path} line {row_no}: mesh file not found: {mesh}")
+                seed = row.get("seed") or None
+                try:
+                    seed = int(seed) if seed is not None else None
+                except ValueError:
+                    raise RunError(f"{path} line {row_no}: seed {seed!r} is not an integer") from None
+                items.append(BatchItem(mesh, row.get("prompt") or None, row.get("negative") or None, seed))
+    keys = [i.key for i in items]
+    dupes = sorted({k for k in keys if keys.count(k) > 1})
+    if dupes:
+        raise RunError(f"the batch lists the same item twice: {dupes}")
+    return items
+
+
+@dataclass
+class BatchReport:
+    """What a batch did, per item key; :meth:`table` is what the CLI prints."""
+
+    done: list = field(default_factory=list)  # (key, glb)
+    skipped: list = field(default_factory=list)  # (key, glb)
+    failed: list = field(default_factory=list)  # (key, message)
+
+    def table(self) -> str:
+        rows = [("item", "status", "result")]
+        rows += [(k, "done", g) for k, g in self.done] + [(k, "skipped (done before)", g) for k, g in self.skipped]
+        rows += [(k, "FAILED", m.splitlines()[0][:120]) for k, m in self.failed]
+        w = [max(len(r[i]) for r in rows) for i in range(3)]
+        lines = [" | ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
+        lines.insert(1, "-+-".join("-" * x for x in w))
+        lines.append(f"{len(self.done)} done, {len(self.skipped)} skipped, {len(self.failed)} failed")
+        return "\n".join(lines)
+
+
+DONE_FILE = "genesistex_done.json"
+ERROR_FILE = "genesistex_error.txt"
+
+
+def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], overrides: Overrides,
+              output_dir: Path, tiny_models: bool = False, progress=None,
+              host_options: HostOptions | None = None) -> BatchReport:
+    """Run every item into ``output_dir/<item key>/``. An item with a done marker is skipped; a failing item is
+    recorded (``genesistex_error.txt``) and the batch goes on; finished items are never touched again."""
+    output_dir = Path(output_dir).resolve()
+    host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
+    prompt0 = load_prompt(workflow_name, host)  # a bad workflow fails the batch before any item runs
+    if not tiny_models:
+        check_model_files(host, apply_overrides(prompt0, Overrides(
+            checkpoint=overrides.checkpoint, controlnet=overrides.controlnet)))
+    report = BatchReport()
+    for k, item in enumerate(items, start=1):
+        item_dir = output_dir / item.key
+        marker = item_dir / DONE_FILE
+        if marker.is_file():
+            report.skipped.append((item.key, json.loads(marker.read_text()).get("glb", "")))
+            continue
+        ov = Overrides(prompt=item.prompt if item.prompt is not None else overrides.prompt,
+                       negative=item.negative if item.negative is not None else overrides.negative,
+                       seed=item.seed if item.seed is not None else overrides.seed,
+                       checkpoint=overrides.checkpoint, controlnet=overrides.controlnet)
+        try:
+            host.set_output_directory(item_dir)
+            prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)
+            result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}", fresh=False)
+            files = written_files(host, result)
+            glb = next((f for f in files if f.endswith(".glb")), "")
+            tmp = marker.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative,
+                                       "seed": item.seed, "glb": glb, "files": files,
+                                       "finished": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
+            tmp.replace(marker)  # the marker appears only complete
+            (item_dir / ERROR_FILE).unlink(missing_ok=True)
+            report.done.append((item.key, glb))
+        except (RunError, WorkflowError, HarnessError) as exc:
+            item_dir.mkdir(parents=True, exist_ok=True)
+            (item_dir / ERROR_FILE).write_text(f"{item}\n{exc}\n")
+            report.failed.append((item.key, str(exc)))
+    return report

@@ -1,0 +1,193 @@
+"""One headless run of a workflow, as the CLI's ``run`` does it: load, override, check, validate, execute.
+
+Everything is checked before the engine works: the workflow file (format, node types, inputs), the model files
+the loaders name (with the list of what is available), and the mesh. Outputs go only under the chosen output
+folder; exports never overwrite; input meshes are copied, never moved or changed (:mod:`.staging`). The pieces
+(:func:`prepare`, :func:`execute`, :func:`written_files`) are shared by :mod:`.batch`, :mod:`.demo` and the report.
+This module does not parse command lines (``cli.py`` does) and does not start ComfyUI itself (:mod:`.host` does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+from pathlib import Path
+
+from . import shipped_workflows as shipped
+from . import workflow
+from .errors import PromptValidationError, RunError, WorkflowError
+from .host import start_host
+from .host_options import HostOptions
+from .logs import errors_held_back
+from .overrides import Overrides, apply_overrides, model_files_needed, swap_loaders
+from .progress import ProgressPrinter
+from .staging import stage_mesh
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+WORKFLOWS_DIR = PACKAGE_ROOT / "workflows"
+
+# ---------------------------------------------------------------------------- workflows
+
+
+def shipped_workflows() -> list[tuple[str, Path, str]]:
+    """(name, UI file, title) of every shipped workflow."""
+    return [(n, WORKFLOWS_DIR / f"{n}.json", v.title) for n, v in shipped.VARIANTS.items()]
+
+
+def resolve_workflow(name_or_path: str) -> Path:
+    """A workflow file path, or the UI file of a shipped workflow (``genesistex_paper_sd15``)."""
+    path = Path(name_or_path).expanduser()
+    if path.is_file():
+        return path
+    candidate = WORKFLOWS_DIR / f"{name_or_path}.json"
+    if "/" not in name_or_path and candidate.is_file():
+        return candidate
+    names = ", ".join(n for n, _, _ in shipped_workflows())
+    raise RunError(f"workflow not found: {name_or_path} (not a file; shipped workflows are: {names})")
+
+
+def load_prompt(name_or_path: str, host) -> dict:
+    """The API prompt of a workflow file in either format, checked against the host's node definitions."""
+    path = resolve_workflow(name_or_path)
+    data = workflow.load_json(path)
+    specs = workflow.node_specs(host.node_class_mappings)
+    if workflow.is_ui_format(data):
+        left_out: list[str] = []
+        try:
+            prompt = workflow.ui_to_api(data, specs, left_out)
+        except WorkflowError as exc:
+            raise RunError(f"{path}: {exc}") from None
+        for label in left_out:
+            sys.stderr.write(f"note: {label} is not in this ComfyUI; left out (it only previews the GLB)\n")
+        return prompt
+    if not data or not all(isinstance(v, dict) and "class_type" in v for v in data.values()):
+        raise RunError(f"{path}: neither a UI workflow (no 'nodes'/'links') nor an API prompt (entries need "
+                       "'class_type' and 'inputs'); save it from ComfyUI with Save or Export (API)")
+    unknown = sorted({v["class_type"] for v in data.values() if v["class_type"] not in specs})
+    if unknown:
+        raise RunError(f"{path}: node types {unknown} are not installed in this ComfyUI")
+    return data
+
+
+# ---------------------------------------------------------------------------- the engine
+
+
+def start_engine(comfy_path: Path, output_dir: Path | None, tiny_models: bool, input_dir: Path | None = None,
+                 host_options: HostOptions | None = None):
+    """The ComfyUI engine on the installation: its models (and extra_model_paths.yaml), its input folder unless
+    ``input_dir`` is given, our plugin as the only custom node package; device and precision as ComfyUI decides
+    unless ``host_options`` say otherwise."""
+    if not (comfy_path / "nodes.py").is_file():
+        raise RunError(f"no ComfyUI at {comfy_path}")
+    workdir = Path(tempfile.mkdtemp(prefix="genesistex_run_"))
+    host = start_host(workdir, comfy_path, load_plugin=True, load_tiny_models=tiny_models,
+                      input_dir=input_dir or comfy_path / "input", output_dir=output_dir or comfy_path / "output",
+                      options=host_options)
+    if not getattr(host, "_gtex_described", False):
+        sys.stderr.write(host.describe() + "\n")
+        host._gtex_described = True
+    extra = comfy_path / "extra_model_paths.yaml"
+    if extra.is_file() and not getattr(host, "_gtex_extra_paths", False):
+        try:
+            from utils.extra_config import load_extra_path_config  # ComfyUI 2024-09+
+        except ImportError:
+            load_extra_path_config = None
+        if load_extra_path_config is not None:
+            load_extra_path_config(str(extra))
+        host._gtex_extra_paths = True
+    if output_dir is not None:
+        host.set_output_directory(output_dir)
+    return host
+
+
+def check_model_files(host, prompt: dict) -> None:
+    """Every model file the loaders name exists; otherwise say which is missing and what is there."""
+    problems = []
+    for nid, folder, name in model_files_needed(prompt):
+        available = host.folder_paths.get_filename_list(folder)
+        if name not in available:
+            shown = ", ".join(available[:20]) + (" ..." if len(available) > 20 else "") if available else "none"
+            flag = "--checkpoint" if folder == "checkpoints" else "--controlnet"
+            problems.append(f"node {nid}: {folder} file '{name}' not found in "
+                            f"{host.folder_paths.get_folder_paths(folder)}; available: {shown} (pick one with "
+                            f"{flag} NAME)")
+    if problems:
+        raise RunError("missing model files:\n  " + "\n  ".join(problems))
+
+
+def overrides_from_args(args) -> Overrides:
+    """The :class:`~.overrides.Overrides` the ``run``/``batch``/``report`` command-line arguments ask for."""
+    return Overrides(prompt=args.prompt, negative=args.negative, seed=args.seed,
+                     checkpoint=args.checkpoint, controlnet=args.controlnet,
+                     steps=getattr(args, "steps_all", None), view_size=getattr(args, "view_size_all", None),
+                     texture_size=getattr(args, "texture_size_all", None), lora=getattr(args, "lora", None),
+                     lora_strength=getattr(args, "lora_strength", 1.0))
+
+
+def prepare(host, workflow_name: str, overrides: Overrides, mesh: str | Path | None,
+            tiny_models: bool, arch: str | None = None) -> dict:
+    """The API prompt to run: loaded, overridden, loaders swapped (tiny models), model files checked, validated
+    by the host's own validator. Raises RunError before any work."""
+    prompt = load_prompt(workflow_name, host)
+    ov = dataclasses.replace(overrides, mesh=stage_mesh(host, mesh)) if mesh is not None else overrides
+    try:
+        prompt = apply_overrides(prompt, ov)
+    except WorkflowError as exc:
+        raise RunError(str(exc)) from None
+    if tiny_models:
+        prompt = swap_loaders(prompt, arch or _guess_arch(prompt))
+    else:
+        check_model_files(host, prompt)
+    try:
+        host.validate_prompt(prompt)
+    except PromptValidationError as exc:
+        raise RunError(f"the workflow does not validate in this ComfyUI:\n{exc}") from None
+    return prompt
+
+
+def _guess_arch(prompt: dict) -> str:
+    """The tiny-model architecture for a workflow: SDXL when its checkpoint name says so; the "lite" tiny models
+    since workflows render full-size views."""
+    names = " ".join(str(n["inputs"].get("ckpt_name", "")) for n in prompt.values()).lower()
+    return "sdxl_lite" if "xl" in names else "sd15_lite"
+
+
+def execute(host, prompt: dict, progress: ProgressPrinter | None, label: str = "", fresh: bool = True):
+    """Run a prepared prompt; RunError (naming the failing node: a GTexError's message only, other exceptions with
+    their traceback) when it did not finish. ``fresh``: no node outputs cached from earlier runs (batches pass
+    False so loaded models are reused between items)."""
+    if progress is not None:
+        progress.start(prompt, label)
+        host.server.listeners.append(progress)
+    try:
+        # The executor logs a failing node's traceback; the RunError below reports it (one line for a GTexError).
+        with errors_held_back(host.execution.__file__):
+            result = host.run_prompt(prompt, fresh_executor=fresh, check=False)
+    finally:
+        if progress is not None:
+            host.server.listeners.remove(progress)
+    if not result.success or result.errors:
+        raise RunError(f"the workflow failed: {result.error_summary(brief_gtex_errors=True).strip()}")
+    return result
+
+
+def written_files(host, result) -> list[str]:
+    """Absolute paths of what the output nodes wrote (GLBs, saved images) in this run."""
+    out = []
+    for node in result.outputs.values():
+        for key in ("3d", "images"):
+            for item in node.get(key, []) or []:
+                if isinstance(item, dict) and item.get("type", "output") == "output":
+                    out.append(str(Path(host.output_dir) / item.get("subfolder", "") / item["filename"]))
+    return out
+
+
+def run_workflow(comfy_path: Path, workflow_name: str, overrides: Overrides, mesh=None,
+                 output_dir: Path | None = None, tiny_models: bool = False, progress=None,
+                 host_options: HostOptions | None = None) -> dict:
+    """``run``: one workflow on the installation; {"result", "prompt", "written" (absolute paths)}."""
+    host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
+    prompt = prepare(host, workflow_name, overrides, mesh, tiny_models)
+    result = execute(host, prompt, progress)
+    return {"result": result, "prompt": prompt, "written": written_files(host, result)}

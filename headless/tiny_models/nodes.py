@@ -1,0 +1,125 @@
+"""The tiny-model package's node classes and ``NODE_CLASS_MAPPINGS`` (V1 API), re-exported by ``__init__.py``.
+
+- ``GTexTestTinyCheckpoint`` (like CheckpointLoaderSimple) -> MODEL, CLIP, VAE, and ``GTexTestTinyControlNet``
+  (like ControlNetLoader) -> CONTROL_NET: the models of :mod:`.models`, from a seed and an architecture.
+- ``GTexTestValue`` outputs a Python object the caller registered (any type; ``Host.put_value`` fills it), and
+  ``GTexTestSink`` is an output node taking anything (graphs must end in one); the tests and benchmarks use both.
+- ``Preview3D``: :mod:`.preview3d`'s stand-in, only on hosts without their own.
+
+These nodes build or pass values; they never read or write files.
+"""
+
+from __future__ import annotations
+
+from .models import ARCHS, build_clip, build_controlnet, build_model, build_vae
+from .preview3d import register_preview3d_stand_in
+
+_SEED = ("INT", {"default": 0, "min": 0, "max": 2**31 - 1})
+_ARCH = (list(ARCHS), {"default": "sd15"})
+
+
+class GTexTestTinyCheckpoint:
+    """Tiny random-weight checkpoint (MODEL, CLIP, VAE), like CheckpointLoaderSimple."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"seed": _SEED, "arch": _ARCH}}
+
+    RETURN_TYPES = ("MODEL", "CLIP", "VAE")
+    FUNCTION = "load"
+    CATEGORY = "GenesisTex/testing"
+
+    def load(self, seed=0, arch="sd15"):
+        # Independent seeds per component, all derived from ``seed``.
+        return (build_model(seed, arch), build_clip(seed + 1), build_vae(seed + 2, lite=arch.endswith("_lite")))
+
+
+class GTexTestTinyControlNet:
+    """Tiny random-weight ControlNet (e.g. stands in for a depth ControlNet)."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"seed": _SEED, "arch": _ARCH}}
+
+    RETURN_TYPES = ("CONTROL_NET",)
+    FUNCTION = "load"
+    CATEGORY = "GenesisTex/testing"
+
+    def load(self, seed=0, arch="sd15"):
+        return (build_controlnet(seed, arch),)
+
+
+class AnyType(str):
+    """A type string that matches every other type in ComfyUI's validation.
+
+    Both hosts compare types with ``received != expected``; this subclass's
+    ``__ne__`` takes priority and always says "equal".
+    """
+
+    def __ne__(self, other):
+        return False
+
+    __hash__ = str.__hash__
+
+
+ANY = AnyType("*")
+
+
+class GTexTestValue:
+    """Outputs a Python object that the test put in ``REGISTRY[key]``.
+
+    Lets a graph take exact tensors (IMAGE batches, MASKs, LATENT dicts, ...)
+    from the test; the harness's ``Host.put_value`` fills the registry.
+    """
+
+    REGISTRY: dict = {}
+    VERSIONS: dict = {}
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"key": ("STRING", {"default": "value"})}}
+
+    RETURN_TYPES = (ANY,)
+    RETURN_NAMES = ("value",)
+    FUNCTION = "get"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, key="value", **kwargs):
+        return cls.VERSIONS.get(key, 0)
+
+    def get(self, key="value"):
+        if key not in self.REGISTRY:
+            raise KeyError(f"GTexTestValue: no value registered under {key!r} (use host.put_value)")
+        return (self.REGISTRY[key],)
+
+
+class GTexTestSink:
+    """An output node that accepts anything, so a graph can end at any node."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"value": (ANY,)}}
+
+    RETURN_TYPES = ()
+    FUNCTION = "consume"
+    OUTPUT_NODE = True
+    CATEGORY = "GenesisTex/testing"
+
+    def consume(self, value=None):
+        return {}
+
+
+NODE_CLASS_MAPPINGS = {
+    "GTexTestTinyCheckpoint": GTexTestTinyCheckpoint,
+    "GTexTestTinyControlNet": GTexTestTinyControlNet,
+    "GTexTestValue": GTexTestValue,
+    "GTexTestSink": GTexTestSink,
+}
+NODE_DISPLAY_NAME_MAPPINGS = {
+    "GTexTestTinyCheckpoint": "GTex Test: Tiny Checkpoint",
+    "GTexTestTinyControlNet": "GTex Test: Tiny ControlNet",
+    "GTexTestValue": "GTex Test: Value",
+    "GTexTestSink": "GTex Test: Sink",
+}
+register_preview3d_stand_in(NODE_CLASS_MAPPINGS, NODE_DISPLAY_NAME_MAPPINGS)
