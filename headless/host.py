@@ -386,7 +386,3 @@ def start_host(
         _HOST.load_plugin()
     return _HOST
 
-
-def current_host() -> Host | None:
-    """The host started in this process, if any."""
-    return _HOST

@@ -5,6 +5,7 @@ The engine itself is in ``comfyui_genesistex.headless``: ``host`` (``start_host`
 depend on how those modules are cut.
 """
 
+from comfyui_genesistex.headless.api_prompt import PromptBuilder
 from comfyui_genesistex.headless.errors import (  # noqa: F401  (re-exported for the tests)
     HarnessError,
     HostLoadError,
@@ -13,7 +14,7 @@ from comfyui_genesistex.headless.errors import (  # noqa: F401  (re-exported for
     PromptValidationError,
 )
 from comfyui_genesistex.headless.execution import CLIENT_ID, PromptResult  # noqa: F401
-from comfyui_genesistex.headless.host import REQUIRED_CORE_NODES, Host, current_host, start_host  # noqa: F401
+from comfyui_genesistex.headless.host import REQUIRED_CORE_NODES, Host, start_host  # noqa: F401
 from comfyui_genesistex.headless.host_options import HostOptions  # noqa: F401
 from comfyui_genesistex.headless.locate import (  # noqa: F401
     DEFAULT_COMFYUI_PATH,
@@ -31,6 +32,7 @@ from comfyui_genesistex.headless.server_stub import StubServer  # noqa: F401
 
 
 def tiny_txt2img_prompt(
+    host,
     *,
     model_seed: int = 0,
     arch: str = "sd15",
@@ -46,25 +48,22 @@ def tiny_txt2img_prompt(
     negative: str = "blurry",
     filename_prefix: str = "gtex_test",
 ) -> dict:
-    """An API-format txt2img prompt on the tiny models.
+    """An API-format txt2img prompt on the tiny models, built from ``host``'s node definitions.
 
     Node ids: ``ckpt`` (GTexTestTinyCheckpoint: MODEL, CLIP, VAE), ``pos`` and
     ``neg`` (CLIPTextEncode), ``latent`` (EmptyLatentImage), ``sampler``
     (KSampler), ``decode`` (VAEDecode: IMAGE) and ``save`` (SaveImage).
     """
-    return {
-        "ckpt": {"class_type": "GTexTestTinyCheckpoint", "inputs": {"seed": model_seed, "arch": arch}},
-        "pos": {"class_type": "CLIPTextEncode", "inputs": {"text": positive, "clip": ["ckpt", 1]}},
-        "neg": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["ckpt", 1]}},
-        "latent": {"class_type": "EmptyLatentImage",
-                   "inputs": {"width": width, "height": height, "batch_size": batch_size}},
-        "sampler": {"class_type": "KSampler", "inputs": {
-            "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0],
-            "latent_image": ["latent", 0], "seed": seed, "steps": steps, "cfg": cfg,
-            "sampler_name": sampler_name, "scheduler": scheduler, "denoise": 1.0}},
-        "decode": {"class_type": "VAEDecode", "inputs": {"samples": ["sampler", 0], "vae": ["ckpt", 2]}},
-        "save": {"class_type": "SaveImage", "inputs": {"images": ["decode", 0], "filename_prefix": filename_prefix}},
-    }
+    g = PromptBuilder.for_nodes(host.node_class_mappings)
+    ckpt = g.add("ckpt", "GTexTestTinyCheckpoint", seed=model_seed, arch=arch)
+    pos = g.add("pos", "CLIPTextEncode", text=positive, clip=ckpt[1])
+    neg = g.add("neg", "CLIPTextEncode", text=negative, clip=ckpt[1])
+    latent = g.add("latent", "EmptyLatentImage", width=width, height=height, batch_size=batch_size)
+    sampler = g.add("sampler", "KSampler", model=ckpt[0], positive=pos, negative=neg, latent_image=latent,
+                    seed=seed, steps=steps, cfg=cfg, sampler_name=sampler_name, scheduler=scheduler, denoise=1.0)
+    decode = g.add("decode", "VAEDecode", samples=sampler, vae=ckpt[2])
+    g.add("save", "SaveImage", images=decode, filename_prefix=filename_prefix)
+    return g.prompt()
 
 
 def add_controlnet(

@@ -11,32 +11,28 @@ import torch
 from PIL import Image
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.headless.api_prompt import PromptBuilder
 
 from . import harness
 
 NODE_IDS = ("GTexLoadMesh", "GTexUVUnwrap", "GTexCameraSet", "GTexRenderViews", "GTexExportGLB")
 
 
-def geometry_prompt(mesh_file="3d/fuze.obj", mode="keep existing if valid", width=64, height=64,
+def geometry_prompt(host, mesh_file="3d/fuze.obj", mode="keep existing if valid", width=64, height=64,
                     prefix="GenesisTex/fuze", fill_gutters=False, texture_image="fuze_texture.jpg", preset=None):
-    return {
-        "1": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
-        "2": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["1", 0], "mode": mode, "texture_size": 512,
-                                                        "padding": 2, "resolution": 0, "brute_force": False,
-                                                        "chart_iterations": 1}},
-        "3": {"class_type": "GTexCameraSet", "inputs": {"preset": preset or "paper sampling (4 views)",
-                                                         "elevations": "0", "azimuths": "0, 90",
-                                                         "projection": "perspective", "fov": 40.0,
-                                                         "distance": 0.0, "ortho_scale": 1.1,
-                                                         "width": width, "height": height}},
-        "4": {"class_type": "LoadImage", "inputs": {"image": texture_image}},
-        "5": {"class_type": "GTexRenderViews", "inputs": {"mesh": ["2", 0], "cameras": ["3", 0],
-                                                           "background": 1.0, "texture": ["4", 0]}},
-        "6": {"class_type": "PreviewImage", "inputs": {"images": ["5", 3]}},
-        "7": {"class_type": "GTexExportGLB", "inputs": {"mesh": ["2", 0], "texture": ["4", 0],
-                                                         "filename_prefix": prefix, "fill_gutters": fill_gutters,
-                                                         "also_obj": False}},
-    }
+    g = PromptBuilder.for_nodes(host.node_class_mappings)
+    mesh = g.add("1", "GTexLoadMesh")
+    uv = g.add("2", "GTexUVUnwrap", mesh=mesh, mode=mode, texture_size=512, padding=2)
+    cams = g.add("3", "GTexCameraSet", preset=preset or "paper sampling (4 views)", azimuths="0, 90",
+                 width=width, height=height)
+    image = g.add("4", "LoadImage", image=texture_image)
+    views = g.add("5", "GTexRenderViews", mesh=uv, cameras=cams, texture=image)
+    g.add("6", "PreviewImage", images=views[3])
+    g.add("7", "GTexExportGLB", mesh=uv, texture=image, filename_prefix=prefix, fill_gutters=fill_gutters)
+    prompt = g.prompt()
+    # set after building: the tests give names outside the node's list on purpose (the host and node refuse them)
+    prompt["1"]["inputs"]["mesh_file"] = mesh_file
+    return prompt
 
 
 def test_nodes_registered_with_categories(plugin_host):
@@ -53,7 +49,7 @@ def test_nodes_registered_with_categories(plugin_host):
 
 
 def test_geometry_graph_runs_and_glb_round_trips(plugin_host, inputs):
-    result = plugin_host.run_prompt(geometry_prompt())
+    result = plugin_host.run_prompt(geometry_prompt(plugin_host))
     depth, normal, mask, textured = (result.output("5", k) for k in range(4))
     assert depth.shape == (4, 64, 64, 3) and normal.shape == (4, 64, 64, 3)
     assert mask.shape == (4, 64, 64) and textured.shape == (4, 64, 64, 3)
@@ -80,13 +76,14 @@ def test_geometry_graph_runs_and_glb_round_trips(plugin_host, inputs):
     assert torch.allclose(back.original_vertices(), src.original_vertices(), atol=1e-5)
 
     # Running again never overwrites: a new counter.
-    again = plugin_host.run_prompt(geometry_prompt())
+    again = plugin_host.run_prompt(geometry_prompt(plugin_host))
     assert again.output("7", 0) == "GenesisTex/fuze_00002_.glb"
 
 
 def test_xatlas_path_and_gutters(plugin_host, inputs):
     """Duck's own UVs overlap (mirrored halves): the graph unwraps and the export fills the gutters."""
-    result = plugin_host.run_prompt(geometry_prompt("3d/Duck.glb", prefix="GenesisTex/duck", fill_gutters=True))
+    prompt = geometry_prompt(plugin_host, "3d/Duck.glb", prefix="GenesisTex/duck", fill_gutters=True)
+    result = plugin_host.run_prompt(prompt)
     assert "overlap" in result.output("2", 1)
     back = gmesh.load_mesh(str(plugin_host.output_dir / result.output("7", 0)))
     assert back.num_faces == gmesh.load_mesh(str(inputs / "Duck.glb")).num_faces
@@ -98,7 +95,7 @@ def test_xatlas_path_and_gutters(plugin_host, inputs):
 class TestBadInputInTheEngine:
     def test_prefix_escaping_output_folder(self, plugin_host, inputs):
         outside = plugin_host.output_dir.parent / "escape_00001_.glb"
-        result = plugin_host.run_prompt(geometry_prompt(prefix="../escape"), check=False)
+        result = plugin_host.run_prompt(geometry_prompt(plugin_host, prefix="../escape"), check=False)
         assert not result.success
         msg = result.error_summary()
         assert "filename_prefix" in msg and "'..'" in msg
@@ -108,28 +105,28 @@ class TestBadInputInTheEngine:
         secret = plugin_host.input_dir.parent / "secret.obj"
         shutil.copy(inputs / "fuze.obj", secret)
         with pytest.raises(harness.PromptValidationError) as e:
-            plugin_host.run_prompt(geometry_prompt(mesh_file="../secret.obj"))
+            plugin_host.run_prompt(geometry_prompt(plugin_host, mesh_file="../secret.obj"))
         assert "outside ComfyUI's input folder" in str(e.value)
 
     def test_missing_mesh(self, plugin_host, inputs):
         with pytest.raises(harness.PromptValidationError) as e:
-            plugin_host.run_prompt(geometry_prompt(mesh_file="3d/missing.obj"))
+            plugin_host.run_prompt(geometry_prompt(plugin_host, mesh_file="3d/missing.obj"))
         assert "not found" in str(e.value)
 
     def test_size_not_multiple_of_8(self, plugin_host, inputs):
-        result = plugin_host.run_prompt(geometry_prompt(width=100), check=False)
+        result = plugin_host.run_prompt(geometry_prompt(plugin_host, width=100), check=False)
         assert not result.success
         assert "width must be a multiple of 8" in result.error_summary()
 
     def test_mismatched_custom_lists(self, plugin_host, inputs):
-        p = geometry_prompt(preset="custom (lists below)")
+        p = geometry_prompt(plugin_host, preset="custom (lists below)")
         p["3"]["inputs"]["elevations"] = "0, 10, 20"
         result = plugin_host.run_prompt(p, check=False)
         assert "3 elevations and 2 azimuths" in result.error_summary()
 
     def test_texture_batch_refused(self, plugin_host, inputs):
         plugin_host.put_value("two_textures", torch.rand(2, 32, 32, 3))
-        p = geometry_prompt()
+        p = geometry_prompt(plugin_host)
         p["4"] = {"class_type": "GTexTestValue", "inputs": {"key": "two_textures"}}
         result = plugin_host.run_prompt(p, check=False)
         assert "batch of 2" in result.error_summary()

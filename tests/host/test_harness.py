@@ -32,12 +32,13 @@ def test_host_version_and_core_nodes(host):
     assert harness.host_version(host.comfy_path) == host.version
     for name in harness.REQUIRED_CORE_NODES + ("GTexTestTinyCheckpoint", "GTexTestTinyControlNet"):
         assert host.has_node(name), name
-    assert harness.current_host() is host
+    # one engine per process: starting again returns it (the workdir of a later call is ignored)
+    assert harness.start_host("/nonexistent", host.comfy_path, load_plugin=False, load_tiny_models=False) is host
 
 
 @pytest.mark.parametrize("arch", ["sd15", "sdxl"])
 def test_ksampler_graph(host, arch):
-    result = host.run_prompt(harness.tiny_txt2img_prompt(arch=arch, filename_prefix=f"ks_{arch}"))
+    result = host.run_prompt(harness.tiny_txt2img_prompt(host, arch=arch, filename_prefix=f"ks_{arch}"))
     assert result.success and not result.errors
 
     image = result.output("decode")
@@ -72,19 +73,19 @@ def test_ksampler_graph(host, arch):
 
 
 def test_same_seed_same_image(host):
-    prompt = harness.tiny_txt2img_prompt()
+    prompt = harness.tiny_txt2img_prompt(host)
     first = host.run_prompt(prompt).output("decode")
     again = host.run_prompt(prompt).output("decode")
     assert torch.equal(first, again)
 
-    other_noise = harness.tiny_txt2img_prompt(seed=2)
+    other_noise = harness.tiny_txt2img_prompt(host, seed=2)
     assert not torch.equal(first, host.run_prompt(other_noise).output("decode"))
-    other_model = harness.tiny_txt2img_prompt(model_seed=5)
+    other_model = harness.tiny_txt2img_prompt(host, model_seed=5)
     assert not torch.equal(first, host.run_prompt(other_model).output("decode"))
 
 
 def test_prompt_dict_is_not_modified(host):
-    prompt = harness.tiny_txt2img_prompt()
+    prompt = harness.tiny_txt2img_prompt(host)
     before = repr(prompt)
     host.run_prompt(prompt)
     assert repr(prompt) == before
@@ -96,10 +97,10 @@ def test_controlnet_with_per_item_hints(host):
     host.put_value("hints_ab", hints)
     host.put_value("hints_aa", hints[[0, 0]])
 
-    plain = host.run_prompt(harness.tiny_txt2img_prompt(batch_size=2)).output("decode")
+    plain = host.run_prompt(harness.tiny_txt2img_prompt(host, batch_size=2)).output("decode")
 
     def controlled(key: str) -> torch.Tensor:
-        prompt = harness.tiny_txt2img_prompt(batch_size=2)
+        prompt = harness.tiny_txt2img_prompt(host, batch_size=2)
         prompt["hint"] = {"class_type": "GTexTestValue", "inputs": {"key": key}}
         harness.add_controlnet(prompt, ["hint", 0])
         result = host.run_prompt(prompt)
@@ -130,7 +131,7 @@ def test_load_image_from_input_dir(host):
 
 
 def test_missing_input_is_a_clear_error(host):
-    prompt = harness.tiny_txt2img_prompt()
+    prompt = harness.tiny_txt2img_prompt(host)
     del prompt["sampler"]["inputs"]["seed"]
     with pytest.raises(harness.PromptValidationError) as info:
         host.run_prompt(prompt)
@@ -140,7 +141,7 @@ def test_missing_input_is_a_clear_error(host):
 
 
 def test_unknown_node_is_a_clear_error(host):
-    prompt = harness.tiny_txt2img_prompt()
+    prompt = harness.tiny_txt2img_prompt(host)
     prompt["decode"]["class_type"] = "NoSuchNode"
     with pytest.raises(harness.PromptValidationError, match="NoSuchNode"):
         host.run_prompt(prompt)
@@ -162,7 +163,7 @@ def test_node_exception_is_reported(host):
 
 
 def test_reused_executor_serves_cached_outputs(host):
-    prompt = harness.tiny_txt2img_prompt()
+    prompt = harness.tiny_txt2img_prompt(host)
     first = host.run_prompt(prompt, fresh_executor=False)
     image = first.output("decode")
     second = host.run_prompt(prompt, fresh_executor=False)
@@ -210,7 +211,6 @@ def test_custom_node_import_failure_raises_with_traceback(host, tmp_path):
     assert "gtex_probe_broken" not in host.loaded_packages
 
 
-@pytest.mark.skipif(not (harness.REPO_ROOT / "__init__.py").is_file(), reason="the plugin has no __init__.py yet")
 def test_plugin_loads_as_custom_node(plugin_host):
     assert harness.PLUGIN_DIR_NAME in plugin_host.loaded_packages
     link = plugin_host.custom_nodes_dir / harness.PLUGIN_DIR_NAME

@@ -8,8 +8,8 @@ from .harness import PromptExecutionError
 from .test_geometry_graph import geometry_prompt
 
 
-def quality_prompt(coverage_size=None, views=True):
-    p = geometry_prompt(preset="custom (lists below)")  # 2 views: azimuth 0 and 90
+def quality_prompt(host, coverage_size=None, views=True):
+    p = geometry_prompt(host, preset="custom (lists below)")  # 2 views: azimuth 0 and 90
     p["3"]["inputs"]["elevations"] = "0"
     p["3"]["inputs"]["azimuths"] = "0, 30"
     p["8"] = {"class_type": "GTexTextureQuality", "inputs": {"mesh": ["2", 0], "texture": ["4", 0]}}
@@ -26,7 +26,7 @@ def quality_prompt(coverage_size=None, views=True):
 def test_quality_node_maps_and_report(plugin_host, inputs):
     cls = plugin_host.node_class_mappings["GTexTextureQuality"]
     assert cls.CATEGORY == "GenesisTex/quality"
-    result = plugin_host.run_prompt(quality_prompt(coverage_size=1024))
+    result = plugin_host.run_prompt(quality_prompt(plugin_host, coverage_size=1024))
     cov_map, seam_map, text = (result.output("8", k) for k in range(3))
     assert cov_map.shape == seam_map.shape == (1, 1024, 1024, 3)
     assert "coverage: 100.0 % of the surface" in text and "seams: ratio" in text
@@ -36,11 +36,11 @@ def test_quality_node_maps_and_report(plugin_host, inputs):
 
 def test_quality_node_refuses_a_mask_of_another_size(plugin_host, inputs):
     with pytest.raises(PromptExecutionError, match=r"coverage must be a MASK of shape \(1, 1024, 1024\)"):
-        plugin_host.run_prompt(quality_prompt(coverage_size=64))
+        plugin_host.run_prompt(quality_prompt(plugin_host, coverage_size=64))
 
 
 def test_quality_node_needs_views_and_cameras_together(plugin_host, inputs):
-    p = quality_prompt(views=False)
+    p = quality_prompt(plugin_host, views=False)
     p["8"]["inputs"]["views"] = ["5", 3]
     with pytest.raises(PromptExecutionError, match="connect both 'views' and 'cameras'"):
         plugin_host.run_prompt(p)

@@ -5,37 +5,31 @@ from __future__ import annotations
 import pytest
 import torch
 
+from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+
 from . import harness
 from .test_sampler_graph import sampler_prompt
 
 
-def cams(azimuths, elevations="0", size=128):
-    return {"class_type": "GTexCameraSet", "inputs": {"preset": "custom (lists below)", "elevations": elevations,
-                                                      "azimuths": azimuths, "projection": "perspective",
-                                                      "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1,
-                                                      "width": size, "height": size}}
-
-
 def refine_prompt(host, strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 1)):
-    p = sampler_prompt(host, steps=2, views="0, 180")  # two sampling views leave the sides blank
+    """The sampler graph (two views leave the sides blank) -> inpainting -> img2img -> export."""
+    p = sampler_prompt(host, steps=2, views="0, 180")
     del p["sink"]
-    p["icams"] = cams("90, 270, 0", "0, 0, 60")
-    p["inpaint"] = {"class_type": "GTexRefInpaint", "inputs": {
-        "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
-        "mesh": ["uv", 0], "texture": list(texture_src), "coverage": list(coverage_src), "cameras": ["icams", 0],
-        "seed": 3, "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "denoise": 1.0,
-        "blur_radius": 4,
-        "reference_index": 0, "control_net": ["cnet", 0], "reference_cameras": ["cams", 0]}}
-    p["rcams"] = cams("0, 90")
-    p["img2img"] = {"class_type": "GTexImg2ImgRefine", "inputs": {
-        "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],
-        "mesh": ["uv", 0], "texture": ["inpaint", 0], "cameras": ["rcams", 0], "strength": strength, "seed": 4,
-        "steps": 2, "cfg": 5.0, "control_strength": 1.0, "control_uncond": True, "histogram_matching": True,
-        "match_space": "rgb",
-        "control_net": ["cnet", 0]}}
-    p["export"] = {"class_type": "GTexExportGLB", "inputs": {"mesh": ["uv", 0], "texture": ["img2img", 0],
-                                                             "filename_prefix": "GenesisTex/refined",
-                                                             "fill_gutters": True, "also_obj": False}}
+    g = PromptBuilder.for_nodes(host.node_class_mappings)
+    icams = g.add("icams", "GTexCameraSet", preset="custom (lists below)", elevations="0, 0, 60",
+                  azimuths="90, 270, 0", width=128, height=128)
+    models = {"model": Output("ckpt", 0), "positive": Output("pos", 0), "negative": Output("neg", 0),
+              "vae": Output("ckpt", 2), "mesh": Output("uv", 0), "control_net": Output("cnet", 0)}
+    inpaint = g.add("inpaint", "GTexRefInpaint", **models, texture=Output(*texture_src),
+                    coverage=Output(*coverage_src), cameras=icams, seed=3, steps=2, cfg=5.0, blur_radius=4,
+                    reference_cameras=Output("cams", 0))
+    rcams = g.add("rcams", "GTexCameraSet", preset="custom (lists below)", azimuths="0, 90", width=128,
+                  height=128)
+    img2img = g.add("img2img", "GTexImg2ImgRefine", **models, texture=inpaint, cameras=rcams, strength=strength,
+                    seed=4, steps=2, cfg=5.0)
+    g.add("export", "GTexExportGLB", mesh=Output("uv", 0), texture=img2img, filename_prefix="GenesisTex/refined",
+          fill_gutters=True)
+    p.update(g.prompt())
     return p
 
 
