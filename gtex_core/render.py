@@ -5,6 +5,8 @@ R^-1 works in texel space, not by scattering pixels (scattering leaves holes whe
 layout is rasterized once per (mesh, texture size) into a :class:`TexelGeometry` (each texel's surface point and
 normal), and for each view the texels are projected, tested against the view's depth map and bilinearly sample the
 image. It leaves no holes and decouples the texture size from the view size.
+
+The module is about 400 lines on purpose: R, R^-1 and the cached texel/view geometry they share are one unit.
 """
 
 from __future__ import annotations

@@ -15,8 +15,8 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
+from .. import grid as ggrid
 from ..errors import GTexError
 
 
@@ -56,11 +56,10 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, win
     smap = kornia.metrics.ssim(x, y, window, max_val=1.0, padding="same").mean(1)  # (B, H, W)
     if mask is None:
         return float(smap.mean())
-    m = (mask if mask.ndim == 3 else mask[None]).float()[:, None]
-    r = window // 2
-    inner = (-F.max_pool2d(-m, 2 * r + 1, stride=1, padding=r))[:, 0] > 0.5
+    m = (mask if mask.ndim == 3 else mask[None]) > 0.5
+    inner = ggrid.erode(m, window // 2)  # windows wholly inside the mask
     if not bool(inner.any()):
-        inner = m[:, 0] > 0.5
+        inner = m
     return float(smap[inner].mean())
 
 
