@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the full shipped pipeline on the bundled mesh with tiny random-weight models")
     demo.add_argument("--workflow", default="genesistex_paper_sd15", help="shipped workflow to run")
-    demo.add_argument("--mesh", metavar="FILE", help="mesh file (default: the bundled examples/spot.obj)")
+    demo.add_argument("--mesh", metavar="FILE", help="mesh file (default: the bundled assets/spot.obj)")
     _add_common(demo, demo=True)
 
     sub.add_parser("workflows", help="list the shipped workflows")

@@ -20,4 +20,10 @@ each:
   ablations and reports
 """
 
+from pathlib import Path
+
 LOGGER_NAME = "genesistex"
+#: Files shipped in the package beside the code: the demo mesh (``spot.obj``, CC0; see its README). Not named
+#: ``examples``: ComfyUI's template browser would take such a folder for the workflow templates.
+ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets"
+DEMO_MESH = ASSETS_DIR / "spot.obj"

@@ -92,10 +92,19 @@ def _next_counter(folder: str, name: str) -> int:
     return best + 1
 
 
+def _file_mode() -> int:
+    """The mode ``open()`` would give a new file under the process umask (0644 for the usual 022)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, list[str]]:
     """Write ``payloads`` (extension -> bytes) as ``name_NNNNN_.<ext>`` with one counter for all, never
-    replacing an existing file. Each file is written to a temp file first and hard-linked to its final name."""
+    replacing an existing file. Each file is written to a temp file first and hard-linked to its final name; the
+    files get the umask's mode like any file the host writes (``mkstemp`` alone would leave them 0600)."""
     counter = _next_counter(folder, name)
+    mode = _file_mode()
     while True:
         written: list[str] = []
         temps: list[str] = []
@@ -103,6 +112,7 @@ def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, lis
             for data in payloads.values():
                 fd, tmp = tempfile.mkstemp(prefix=".gtex-", suffix=".part", dir=folder)
                 temps.append(tmp)
+                os.fchmod(fd, mode)
                 with os.fdopen(fd, "wb") as fh:
                     fh.write(data)
                     fh.flush()
@@ -132,8 +142,10 @@ def texture_to_png(texture: torch.Tensor) -> bytes:
     return buf.getvalue()
 
 
-def glb_bytes(mesh: GTexMesh, texture: torch.Tensor) -> bytes:
-    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes."""
+def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None) -> bytes:
+    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
+    e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
+    frontends look for a graph to restore."""
     import trimesh
     from PIL import Image
 
@@ -145,7 +157,25 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor) -> bytes:
     # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
     visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=material)
     tm = trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual, process=False)
-    return typing.cast(bytes, tm.export(file_type="glb"))
+    def add_extras(tree: dict) -> None:
+        if metadata:
+            tree.setdefault("asset", {})["extras"] = {str(k): str(v) for k, v in metadata.items()}
+
+    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(trimesh.Scene(tm), tree_postprocessor=add_extras))
+
+
+def read_glb_metadata(path: str) -> dict:
+    """``asset.extras`` of a GLB file ({} when it has none); raises :class:`ExportError` for a file that is not GLB."""
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if len(head) < 20 or head[:4] != b"glTF":
+            raise ExportError(f"{path} is not a GLB file")
+        length = int.from_bytes(head[12:16], "little")
+        if head[16:20] != b"JSON":
+            raise ExportError(f"{path}: the first GLB chunk is not JSON")
+        tree = json.loads(fh.read(length))
+    extras = tree.get("asset", {}).get("extras")
+    return extras if isinstance(extras, dict) else {}
 
 
 def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
@@ -162,13 +192,15 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
 
 
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
-                formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None) -> ExportResult:
+                formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None,
+                metadata: dict[str, str] | None = None) -> ExportResult:
     """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
 
     Args:
         texture: (T, T, 3) or (1, T, T, 3) in [0, 1].
         formats: any of "glb", "obj".
         sidecar: :func:`sidecar_data` to write beside the GLB as ``<prefix>_NNNNN_.genesistex.json`` (needs "glb").
+        metadata: string values for the GLB's ``asset.extras`` (provenance: prompt, workflow).
 
     The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
     """
@@ -194,7 +226,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         raise ExportError(f"'{subfolder}' links outside the output folder {output_dir}; choose another prefix.")
     payloads: dict[str, bytes] = {}
     if "glb" in formats:
-        payloads["glb"] = glb_bytes(mesh, texture)
+        payloads["glb"] = glb_bytes(mesh, texture, metadata)
     if "obj" in formats:
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite.
         counter = _next_counter(folder, name)
@@ -205,7 +237,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
             for p in paths:
                 os.unlink(p)
-            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata)
     else:
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)

@@ -10,13 +10,12 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+from ..gtex_core import DEMO_MESH
 from . import shipped_workflows as shipped
 from .errors import RunError
 from .host_options import HostOptions
 from .overrides import Overrides
-from .runs import PACKAGE_ROOT, execute, prepare, start_engine, written_files
-
-DEMO_MESH = PACKAGE_ROOT / "examples" / "spot.obj"
+from .runs import execute, prepare, start_engine, written_files
 
 
 def turntable(glb_path: Path, out_png: Path, views: int = 8, size: int = 256, elevation: float = 15.0) -> Path:

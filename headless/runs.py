@@ -25,6 +25,8 @@ from .progress import ProgressPrinter
 from .staging import stage_mesh
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+#: The UI workflows (what ComfyUI's template browser lists: ``workflows/*.json``); their API twins are in ``api/``
+#: below it, so the browser does not list them as templates.
 WORKFLOWS_DIR = PACKAGE_ROOT / "workflows"
 
 # ---------------------------------------------------------------------------- workflows

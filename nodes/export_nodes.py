@@ -57,6 +57,19 @@ def painting_cameras(prompt, node_id=None) -> list:
     return sorted(out, key=lambda sc: sc[0] != "sampling")
 
 
+def provenance(prompt, extra_pnginfo) -> dict[str, str]:
+    """What core SaveGLB / SaveImage record: the API prompt and each EXTRA_PNGINFO entry (the UI workflow), as
+    JSON strings."""
+    import json
+
+    out = {}
+    if prompt is not None:
+        out["prompt"] = json.dumps(prompt)
+    for key, value in (extra_pnginfo or {}).items():
+        out[str(key)] = json.dumps(value)
+    return out
+
+
 class GTexExportGLB:
     @classmethod
     def INPUT_TYPES(cls):
@@ -72,8 +85,13 @@ class GTexExportGLB:
                                                         "filtering shows no seams."}),
                 "also_obj": ("BOOLEAN", {"default": False,
                                          "tooltip": "Also write OBJ + MTL + PNG next to the GLB."}),
+                "save_metadata": ("BOOLEAN", {"default": True,
+                                              "tooltip": "Write the prompt and the workflow into the GLB (asset."
+                                                         "extras, like core SaveGLB), so dropping it on the "
+                                                         "canvas restores the graph and seed. ComfyUI's "
+                                                         "--disable-metadata turns it off too."}),
             },
-            "hidden": {"prompt": "PROMPT", "unique_id": "UNIQUE_ID"},
+            "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
 
     RETURN_TYPES = ("STRING",)
@@ -85,7 +103,8 @@ class GTexExportGLB:
     DESCRIPTION = ("Write the textured mesh as GLB in its original units, with a small <name>.genesistex.json "
                    "beside it recording the painting cameras (for quality reports).")
 
-    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, prompt=None, unique_id=None):
+    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, prompt=None,
+               extra_pnginfo=None, unique_id=None):
         gexport.validate_prefix(filename_prefix)  # before any work
         tex = single_texture(texture)
         require_uvs(mesh, "GTexExportGLB", "export")
@@ -94,7 +113,9 @@ class GTexExportGLB:
             tex = guv.fill_gutters(tex, charts)
         formats = ("glb", "obj") if also_obj else ("glb",)
         sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
-        result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar)
+        metadata = provenance(prompt, extra_pnginfo) if save_metadata and not _host.metadata_disabled() else None
+        result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar,
+                                     metadata)
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
         return {"ui": {"3d": ui}, "result": (glb,)}

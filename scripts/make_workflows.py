@@ -1,7 +1,9 @@
-"""Write the shipped workflows (UI format + API twin) into workflows/ from headless/shipped_workflows.py.
+"""Write the shipped workflows into workflows/ (UI format) and workflows/api/ (API twins) from
+headless/shipped_workflows.py.
 
     python scripts/make_workflows.py            # uses $GTEX_COMFYUI_PATH or .host/comfyui
     python scripts/make_workflows.py --check    # exit 1 when the files differ from what would be written
+    python scripts/make_workflows.py --thumbnails   # also (re)write workflows/<name>.jpg, the template pictures
 
 The node definitions (widget lists, sockets) come from the host's loaded nodes, so the files always match the code;
 each UI workflow is also checked against them (``workflow.check_ui_workflow``, the frontend's view) before it is
@@ -31,14 +33,45 @@ def render_all(host) -> dict[str, str]:
             raise SystemExit(f"{name}: the built workflow disagrees with the node definitions:\n  "
                              + "\n  ".join(problems))
         files[f"{name}.json"] = json.dumps(ui, indent=2) + "\n"
-        files[f"{name}.api.json"] = json.dumps(api, indent=2) + "\n"
+        files[f"api/{name}.api.json"] = json.dumps(api, indent=2) + "\n"
     return files
+
+
+def write_thumbnails(size: int = 384) -> list[Path]:
+    """``workflows/<name>.jpg`` for every shipped workflow: the bundled cow textured by the oracle pipeline with the
+    workflow's stages (sampling only for the fast preview), its head three-quarters towards the camera. Real
+    checkpoints paint from the prompt; the picture shows what the workflow's stages produce on a known texture."""
+    from PIL import Image
+
+    from comfyui_genesistex.gtex_core import DEMO_MESH
+    from comfyui_genesistex.gtex_core import cameras as gcam
+    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import render as grender
+    from comfyui_genesistex.gtex_core.evaluation import oracle
+
+    mesh = oracle.evaluation_mesh(gmesh.load_mesh(str(DEMO_MESH)))
+    hero = gcam.make_camera_set([(15.0, 125.0)], size, size, name="thumbnail")
+    written = []
+    for name, variant in shipped_workflows.VARIANTS.items():
+        config = oracle.PipelineConfig(view_size=256, texture_size=512, steps=20, inpainting=variant.refine,
+                                       img2img=variant.refine, style_consistency=variant.style_consistency)
+        texture = oracle.run_pipeline(mesh, config).stages[-1].texture
+        image = grender.render_view_maps(mesh, hero, texture, 1.0).color[0]
+        arr = (image.clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
+        path = OUT / f"{name}.jpg"
+        Image.fromarray(arr, "RGB").save(path, quality=88)
+        written.append(path)
+    return written
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="only compare with the files in workflows/")
+    parser.add_argument("--thumbnails", action="store_true", help="also write the template thumbnails (.jpg)")
     args = parser.parse_args(argv)
+    if args.thumbnails and not args.check:
+        for path in write_thumbnails():
+            print(f"wrote workflows/{path.name}")
     host = start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True,
                       options=HostOptions(cpu=True))
     files = render_all(host)
@@ -48,6 +81,7 @@ def main(argv=None) -> int:
             print(f"out of date: workflows/{n}")
         return 1 if stale else 0
     for n in stale:
+        (OUT / n).parent.mkdir(parents=True, exist_ok=True)
         (OUT / n).write_text(files[n])
         print(f"wrote workflows/{n}")
     return 0

@@ -4,15 +4,15 @@ Two studies per mesh: consistency in texture-space sampling (style consistency a
 and off, sampling only, on the close 0/15/35/45° views of :data:`CONSISTENCY_VIEWS`) and texture refinement
 (inpainting and img2img switched on and off on the paper's sampling views, Tab. 3). :func:`run_ablation` runs them
 with :mod:`gtex_core.evaluation.oracle` and its weight-free measures, :func:`ablation_table` formats the rows, and
-:func:`default_meshes` gives the meshes used when none are named: the examples shipped in the package (their
-files are listed in :data:`DEFAULT_MESHES`, the one place that knows where they are).
+:func:`default_meshes` gives the meshes used when none are named: the demo mesh shipped in the package
+(:data:`DEFAULT_MESHES`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from pathlib import Path
 
+from .. import DEMO_MESH
 from ..mesh import GTexMesh, load_mesh
 from .oracle import (
     EvaluationError,
@@ -24,9 +24,8 @@ from .oracle import (
     run_pipeline,
 )
 
-# The ablation's default meshes: files shipped in the package (package data ``examples/*``). The only place that
-# knows where they are; move them, change this.
-DEFAULT_MESHES = (Path(__file__).resolve().parents[2] / "examples" / "spot.obj",)
+# The ablation's default meshes: the package's own (``gtex_core.ASSETS_DIR`` is the one place that knows where).
+DEFAULT_MESHES = (DEMO_MESH,)
 
 # The paper's consistency ablation views (Sec. 4.4): close azimuths, so the views share content.
 CONSISTENCY_VIEWS = ((0, 0), (0, 15), (0, 35), (0, 45))

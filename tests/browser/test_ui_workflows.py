@@ -173,7 +173,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     # the prompt the frontend sends is our API twin (tiny loaders swapped the same way)
     sent = page.execute_async_script(_TO_PROMPT)
     assert "error" not in sent, sent
-    expected = overrides.swap_loaders(json.loads((WORKFLOWS / f"{name}.api.json").read_text()),
+    expected = overrides.swap_loaders(json.loads((WORKFLOWS / "api" / f"{name}.api.json").read_text()),
                                      shipped_workflows.VARIANTS[name].arch)
     # (inputs the node does not define are dropped by the server: v0.3.64's frontend adds Preview3D's "image")
     defined = {k: _input_names(comfy_server, v["class_type"]) for k, v in sent.items()}

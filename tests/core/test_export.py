@@ -53,6 +53,16 @@ class TestGLB:
         assert open(a.paths[0], "rb").read() == before
         assert not [f for f in os.listdir(tmp_path) if f.endswith(".part")]  # no temp files left
 
+    @pytest.mark.parametrize("umask", [0o022, 0o077])
+    def test_files_follow_the_umask(self, fuze, tmp_path, umask):
+        old = os.umask(umask)
+        try:
+            res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "m", ("glb", "obj"))
+        finally:
+            os.umask(old)
+        for path in res.paths:
+            assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask, path
+
     def test_obj_mtl_png(self, fuze, tmp_path):
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "both", ("glb", "obj"))
         assert sorted(res.filenames) == ["both_00001_.glb", "both_00001_.mtl", "both_00001_.obj", "both_00001_.png"]
@@ -163,3 +173,34 @@ class TestExportNode:
         linked = {**self.PROMPT, "cams": {**self.PROMPT["cams"], "inputs": {**self.PROMPT["cams"]["inputs"],
                                                                            "width": ["int", 0]}}}
         assert export_nodes.painting_cameras(linked, "export") == []
+
+    def test_provenance_in_the_glb_reads_back(self, fuze, tmp_path, monkeypatch):
+        from comfyui_genesistex.nodes import _host, export_nodes
+
+        monkeypatch.setattr(_host, "output_directory", lambda: str(tmp_path))
+        workflow = {"nodes": [{"id": 1, "type": "GTexExportGLB"}], "links": []}
+        node = export_nodes.GTexExportGLB()
+        node.export(fuze, fuze.texture[None], "p/m", False, False, True, prompt=self.PROMPT,
+                    extra_pnginfo={"workflow": workflow}, unique_id="export")
+        meta = gexport.read_glb_metadata(str(tmp_path / "p" / "m_00001_.glb"))
+        assert json.loads(meta["prompt"]) == self.PROMPT and json.loads(meta["workflow"]) == workflow
+        # the option leaves it out; the mesh and texture are the same either way
+        node.export(fuze, fuze.texture[None], "p/m", False, False, False, prompt=self.PROMPT,
+                    extra_pnginfo={"workflow": workflow}, unique_id="export")
+        assert gexport.read_glb_metadata(str(tmp_path / "p" / "m_00002_.glb")) == {}
+        a, b = (gmesh.load_mesh(str(tmp_path / "p" / f"m_0000{k}_.glb")) for k in (1, 2))
+        assert torch.equal(a.vertices, b.vertices) and torch.equal(a.texture, b.texture)
+
+    def test_host_disable_metadata_wins(self, fuze, tmp_path, monkeypatch):
+        from comfyui_genesistex.nodes import _host, export_nodes
+
+        monkeypatch.setattr(_host, "output_directory", lambda: str(tmp_path))
+        monkeypatch.setattr(_host, "metadata_disabled", lambda: True)
+        export_nodes.GTexExportGLB().export(fuze, fuze.texture[None], "q/m", False, False, True,
+                                            prompt=self.PROMPT, unique_id="export")
+        assert gexport.read_glb_metadata(str(tmp_path / "q" / "m_00001_.glb")) == {}
+
+    def test_not_a_glb(self, tmp_path):
+        (tmp_path / "x.glb").write_bytes(b"not a glb at all, just text")
+        with pytest.raises(gexport.ExportError, match="is not a GLB file"):
+            gexport.read_glb_metadata(str(tmp_path / "x.glb"))

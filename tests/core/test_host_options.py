@@ -59,7 +59,7 @@ class TestCliFlags:
 class TestRunOverrides:
     @pytest.fixture
     def paper(self):
-        return json.loads((WORKFLOWS / "genesistex_paper_sd15.api.json").read_text())
+        return json.loads((WORKFLOWS / "api" / "genesistex_paper_sd15.api.json").read_text())
 
     def test_sizes_and_steps(self, paper):
         out = overrides.apply_overrides(paper, overrides.Overrides(steps=3, view_size=128, texture_size=256))
@@ -71,7 +71,7 @@ class TestRunOverrides:
         assert all(i["width"] == i["height"] == 128 for i in kinds["GTexCameraSet"])
         assert kinds["GTexUVUnwrap"][0]["texture_size"] == kinds["GTexTextureSpaceSampler"][0]["texture_size"] == 256
         assert paper != out  # the input prompt is not changed
-        assert json.loads((WORKFLOWS / "genesistex_paper_sd15.api.json").read_text()) == paper
+        assert json.loads((WORKFLOWS / "api" / "genesistex_paper_sd15.api.json").read_text()) == paper
 
     def test_bad_size(self, paper):
         with pytest.raises(WorkflowError, match="--view-size must be a positive number"):

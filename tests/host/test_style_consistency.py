@@ -9,6 +9,8 @@ import sys
 import pytest
 import torch
 
+from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+
 from . import harness
 
 SCOPE_ALL = "all views (paper)"
@@ -246,9 +248,10 @@ def test_whole_graph_with_style_consistency(plugin_host, inputs):
 
     plain_before = plugin_host.run_prompt(sampler_prompt(plugin_host)).output("gtex", 0)
     p = sampler_prompt(plugin_host)
-    p["style"] = {"class_type": "GTexStyleConsistency", "inputs": {
-        "model": ["ckpt", 0], "vae": ["ckpt", 2], "cross_view_attention": True, "cross_view_group_norm": True,
-        "attention_scope": SCOPE_ALL, "scope_views": 4, "vae_decoder": True, "vae_encoder": False}}
+    g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
+    g.add("style", "GTexStyleConsistency", model=Output("ckpt", 0), vae=Output("ckpt", 2),
+          attention_scope=SCOPE_ALL)  # the other widgets at their defaults: attention, group norm, VAE decoder on
+    p.update(g.prompt())
     p["gtex"]["inputs"]["model"] = ["style", 0]
     p["gtex"]["inputs"]["vae"] = ["style", 1]
     tex = plugin_host.run_prompt(p).output("gtex", 0)

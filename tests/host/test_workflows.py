@@ -21,7 +21,7 @@ REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128}
 
 
 def _load(name, api=False):
-    return json.loads((WORKFLOWS / f"{name}{'.api' if api else ''}.json").read_text())
+    return json.loads((WORKFLOWS / "api" / f"{name}.api.json" if api else WORKFLOWS / f"{name}.json").read_text())
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +43,8 @@ def allowed_types(plugin_host):
 
 
 def test_every_variant_is_shipped_in_both_formats():
-    shipped = sorted(p.name for p in WORKFLOWS.glob("*.json"))
-    assert shipped == sorted([f"{n}.json" for n in NAMES] + [f"{n}.api.json" for n in NAMES])
+    assert sorted(p.name for p in WORKFLOWS.glob("*.json")) == sorted(f"{n}.json" for n in NAMES)
+    assert sorted(p.name for p in (WORKFLOWS / "api").glob("*.json")) == sorted(f"{n}.api.json" for n in NAMES)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -58,7 +58,7 @@ def test_files_are_what_the_generator_writes(plugin_host, name):
     spec.loader.exec_module(mod)
     files = mod.render_all(plugin_host)
     assert files[f"{name}.json"] == (WORKFLOWS / f"{name}.json").read_text()
-    assert files[f"{name}.api.json"] == (WORKFLOWS / f"{name}.api.json").read_text()
+    assert files[f"api/{name}.api.json"] == (WORKFLOWS / "api" / f"{name}.api.json").read_text()
 
 
 @pytest.mark.parametrize("name", NAMES)
