@@ -3,7 +3,7 @@
 from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
-from .mesh_nodes import GTexLoadMesh, GTexUVUnwrap
+from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
 from .quality_nodes import GTexTextureQuality
 from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
 from .render_nodes import GTexRenderViews
@@ -23,6 +23,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexHistogramMatch": GTexHistogramMatch,
     "GTexExportGLB": GTexExportGLB,
     "GTexTextureQuality": GTexTextureQuality,
+    "GTexToCoreMesh": GTexToCoreMesh,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -38,4 +39,5 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexHistogramMatch": "GenesisTex Histogram Match",
     "GTexExportGLB": "GenesisTex Export GLB",
     "GTexTextureQuality": "GenesisTex Texture Quality",
+    "GTexToCoreMesh": "GenesisTex To Core MESH",
 }

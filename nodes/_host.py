@@ -49,3 +49,46 @@ def metadata_disabled() -> bool:
     except ImportError:
         return False
     return bool(getattr(args, "disable_metadata", False))
+
+
+class _PlainMesh:
+    """A MESH for hosts without one (before core's 3D nodes): the fields of newer hosts' MESH, by name."""
+
+    def __init__(self, vertices, faces, uvs=None, vertex_colors=None, texture=None, vertex_counts=None,
+                 face_counts=None):
+        self.vertices, self.faces, self.uvs = vertices, faces, uvs
+        self.vertex_colors, self.texture = vertex_colors, texture
+        self.vertex_counts, self.face_counts = vertex_counts, face_counts
+
+
+def core_mesh_class():
+    """The host's own MESH class: ``comfy_api``'s geometry type on newer hosts, ``comfy_extras.nodes_hunyuan3d``'s
+    on v0.3.x, or a plain one with the same field names on hosts that have no 3D nodes."""
+    import importlib
+
+    for module, name in (("comfy_api.latest._util.geometry_types", "MESH"), ("comfy_extras.nodes_hunyuan3d", "MESH")):
+        try:
+            cls = getattr(importlib.import_module(module), name, None)
+        except Exception:  # an optional host module that fails to import is as good as absent
+            cls = None
+        if cls is not None:
+            return cls
+    return _PlainMesh
+
+
+def make_core_mesh(fields: dict):
+    """An instance of :func:`core_mesh_class` from ``fields``; fields its constructor does not take (UVs and
+    texture on v0.3.x) are set as attributes, which core nodes ignore and our loader reads back."""
+    import inspect
+
+    cls = core_mesh_class()
+    try:
+        params = inspect.signature(cls).parameters
+    except (TypeError, ValueError):
+        params = {}
+    accepted = {k: v for k, v in fields.items() if k in params}
+    obj = cls(**accepted)
+    for key, value in fields.items():
+        if key not in accepted:
+            setattr(obj, key, value)
+    return obj

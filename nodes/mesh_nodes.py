@@ -1,4 +1,4 @@
-"""GTexLoadMesh and GTexUVUnwrap."""
+"""GTexLoadMesh, GTexUVUnwrap and GTexToCoreMesh (core MESH in and out)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import os
 from ..gtex_core import mesh as gmesh
 from ..gtex_core import uv as guv
 from . import _host
+from ._checks import require_uvs, single_texture
 
 _MODE_KEEP = "keep existing if valid"
 _MODE_XATLAS = "always xatlas"
@@ -51,7 +52,8 @@ class GTexLoadMesh:
             },
             "optional": {
                 "mesh": ("MESH", {"tooltip": "A core MESH (e.g. from a 3D generation node); used instead of "
-                                             "mesh_file when connected."}),
+                                             "mesh_file when connected. Its UVs and texture are kept where the "
+                                             "host's MESH carries them."}),
             },
         }
 
@@ -81,8 +83,13 @@ class GTexLoadMesh:
             return mesh_file
 
     @classmethod
-    def VALIDATE_INPUTS(cls, mesh_file):
-        # ComfyUI's contract: True, or a message shown on the node.
+    def VALIDATE_INPUTS(cls, mesh_file, input_types=None):
+        # ComfyUI's contract: True, or a message shown on the node. ``input_types`` (the types of linked inputs,
+        # on hosts that pass it) tells a connected MESH, which makes mesh_file unused: nothing to check then.
+        if input_types and "mesh" in input_types:
+            if input_types["mesh"] not in ("MESH", "*"):
+                return f"mesh: expected a MESH, got {input_types['mesh']}"
+            return True
         try:
             path = resolve_input_mesh(mesh_file)
         except gmesh.MeshError as exc:
@@ -130,3 +137,41 @@ class GTexUVUnwrap:
                                     int(chart_iterations))
         out, report = guv.ensure_uvs(mesh, "keep" if mode == _MODE_KEEP else "xatlas", options)
         return (out, report)
+
+
+class GTexToCoreMesh:
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "mesh": ("GTEX_MESH", {"tooltip": "Mesh from GTexLoadMesh / GTexUVUnwrap."}),
+            },
+            "optional": {
+                "texture": ("IMAGE", {"tooltip": "Texture (1, T, T, 3) in the mesh's UVs (e.g. the sampler's or "
+                                                 "a refiner's); without it the mesh's own texture, if any."}),
+            },
+        }
+
+    RETURN_TYPES = ("MESH", "STRING")
+    RETURN_NAMES = ("mesh", "info")
+    OUTPUT_TOOLTIPS = ("A core MESH in the mesh's original units, with UVs (glTF convention) and the texture "
+                       "on hosts whose MESH carries them: connect core SaveGLB or other 3D nodes.",
+                       "What the MESH holds.")
+    FUNCTION = "convert"
+    CATEGORY = "GenesisTex/mesh"
+    DESCRIPTION = "Hand a GenesisTex mesh (and its texture) to core 3D nodes as a MESH."
+
+    def convert(self, mesh, texture=None):
+        tex = None
+        if texture is not None:
+            tex = single_texture(texture)
+            require_uvs(mesh, "GTexToCoreMesh", "a texture on the MESH")
+        fields = gmesh.comfy_mesh_fields(mesh, tex)
+        out = _host.make_core_mesh(fields)
+        parts = [f"{mesh.num_vertices} vertices", f"{mesh.num_faces} faces"]
+        if "uvs" in fields:
+            parts.append("UVs")
+        if "texture" in fields:
+            h, w = fields["texture"].shape[1:3]
+            parts.append(f"{w}x{h} texture")
+        return (out, f"{type(out).__module__}.{type(out).__name__}: " + ", ".join(parts))

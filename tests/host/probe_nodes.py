@@ -3,6 +3,7 @@
 - ``GTexTestRecordControlNet``: records each control-model call's hint batch.
 - ``GTexTestInterruptAfter``: presses Cancel after a number of model calls.
 - ``GTexTestRecordCalls``: records what the UNet receives on every call.
+- ``GTexTestSphereVoxel``: a core VOXEL of a ball (hosts with core 3D nodes), the start of a core 3D chain.
 """
 
 from __future__ import annotations
@@ -116,10 +117,33 @@ class GTexTestRecordCalls:
         return (m,)
 
 
+class GTexTestSphereVoxel:
+    """A core VOXEL (``comfy_extras.nodes_hunyuan3d.VOXEL``, batch of one) holding a ball of occupancy 1 in an
+    ``R``-cube of 0: what a 3D generator's VAEDecodeHunyuan3D hands to core VoxelToMesh."""
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"resolution": ("INT", {"default": 24, "min": 8, "max": 128})}}
+
+    RETURN_TYPES = ("VOXEL",)
+    FUNCTION = "make"
+    CATEGORY = "GenesisTex/testing"
+
+    def make(self, resolution=24):
+        import torch
+        from comfy_extras.nodes_hunyuan3d import VOXEL
+
+        r = torch.linspace(-1, 1, resolution)
+        z, y, x = torch.meshgrid(r, r, r, indexing="ij")
+        ball = ((x**2 + y**2 + z**2) < 0.7**2).float()
+        return (VOXEL(ball[None]),)
+
+
 NODE_CLASS_MAPPINGS = {
     "GTexTestRecordControlNet": GTexTestRecordControlNet,
     "GTexTestInterruptAfter": GTexTestInterruptAfter,
     "GTexTestRecordCalls": GTexTestRecordCalls,
+    "GTexTestSphereVoxel": GTexTestSphereVoxel,
 }
 
 
