@@ -76,7 +76,7 @@ class GraphBuilder:
             self._column_bottom[c] = y
 
     def add(self, class_type: str, column: int, *, title: str | None = None, widgets: dict | None = None,
-            inputs: dict | None = None, color: str | None = None) -> BuiltNode:
+            inputs: dict | None = None, color: str | None = None, properties: dict | None = None) -> BuiltNode:
         spec = self.specs.get(class_type)
         if spec is None:
             raise WorkflowError(f"node type {class_type!r} is not defined on this host")
@@ -113,7 +113,7 @@ class GraphBuilder:
             "flags": {}, "order": 0, "mode": 0, "inputs": sockets,
             "outputs": [{"name": n, "type": t, "links": [], "slot_index": i}
                         for i, (n, t) in enumerate(spec.outputs)],
-            "properties": {"Node name for S&R": class_type}, "widgets_values": values,
+            "properties": {"Node name for S&R": class_type, **(properties or {})}, "widgets_values": values,
         }
         if title:
             node.data["title"] = title

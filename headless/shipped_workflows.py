@@ -18,6 +18,21 @@ from .workflow import NodeSpec
 DEFAULT_MESH = "3d/spot.obj"
 DEFAULT_PROMPT = "a cow with black and white patches, pink nose, photorealistic, highly detailed"
 DEFAULT_NEGATIVE = "blurry, low quality, strong shadows, text, watermark"
+SD15_CHECKPOINT = "v1-5-pruned-emaonly-fp16.safetensors"  # the name ComfyUI's own default graph loads
+SD15_DEPTH_CONTROLNET = "control_v11f1p_sd15_depth_fp16.safetensors"
+#: Where the frontend's missing-models dialog may download the workflows' public model files from
+#: (``properties.models`` of a loader node: name, url, directory). Its rules: huggingface.co or civitai.com,
+#: ``.safetensors``/``.sft`` only; the name must equal the loader's value.
+MODEL_SOURCES = {
+    SD15_CHECKPOINT: ("checkpoints", "https://huggingface.co/Comfy-Org/stable-diffusion-v1-5-archive/resolve/main/"
+                                     "v1-5-pruned-emaonly-fp16.safetensors"),
+    SD15_DEPTH_CONTROLNET: ("controlnet", "https://huggingface.co/comfyanonymous/ControlNet-v1-1_fp16_safetensors/"
+                                          "resolve/main/control_v11f1p_sd15_depth_fp16.safetensors"),
+    "sd_xl_base_1.0.safetensors": ("checkpoints", "https://huggingface.co/stabilityai/stable-diffusion-xl-base-1.0/"
+                                                  "resolve/main/sd_xl_base_1.0.safetensors"),
+    "diffusers_xl_depth_full.safetensors": ("controlnet", "https://huggingface.co/lllyasviel/sd_control_collection/"
+                                                          "resolve/main/diffusers_xl_depth_full.safetensors"),
+}
 #: (class, input) COMBOs listing the machine's files: their values are names the user must have.
 MACHINE_LISTS = (("CheckpointLoaderSimple", "ckpt_name"), ("ControlNetLoader", "control_net_name"),
                  ("GTexLoadMesh", "mesh_file"))
@@ -43,9 +58,9 @@ class Variant:
 
 _SD15_NOTE = """GenesisTex: the paper's full pipeline (SD1.5)
 
-Models (pick yours in the two loaders):
-- Load Checkpoint: any Stable Diffusion 1.5 checkpoint in models/checkpoints (e.g. v1-5-pruned-emaonly.safetensors).
-- Load ControlNet Model: the depth ControlNet v1.1 for SD1.5 in models/controlnet (control_v11f1p_sd15_depth.pth). It must match the checkpoint's family; the sampler refuses a mismatch before it starts.
+Models (pick yours in the two loaders; when a file is missing, ComfyUI offers to download the named one):
+- Load Checkpoint: any Stable Diffusion 1.5 checkpoint in models/checkpoints (e.g. v1-5-pruned-emaonly-fp16.safetensors, the one ComfyUI's default graph uses).
+- Load ControlNet Model: the depth ControlNet v1.1 for SD1.5 in models/controlnet (control_v11f1p_sd15_depth_fp16.safetensors, or the .pth original). It must match the checkpoint's family; the sampler refuses a mismatch before it starts.
 
 Mesh: put an OBJ/GLB/PLY/STL in ComfyUI's input/3d folder (or upload it on GenesisTex Load Mesh) and pick it.
 
@@ -63,29 +78,29 @@ Mesh: input/3d (or upload on GenesisTex Load Mesh). Output: output/GenesisTex/ (
 
 _FAST_NOTE = """GenesisTex: fast preview (texture-space sampling only)
 
-Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth.pth), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees stay grey: use it to try prompts and seeds, then run the full workflow."""
+Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth_fp16.safetensors), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees stay grey: use it to try prompts and seeds, then run the full workflow."""
 
 _FEWSTEP_NOTE = """GenesisTex for few-step models (LCM, SD-Turbo, Hyper-SD, DMD2): the full pipeline in 6 + 4 + 4 steps
 
 Models:
 - Load Checkpoint: an SD1.5 few-step checkpoint in models/checkpoints (an LCM-merged one such as dreamshaper_8LCM.safetensors), or your SD1.5 checkpoint with an LCM-LoRA: add a Load LoRA after Load Checkpoint (CLI: --lora lcm-lora-sdv1-5.safetensors).
 - ModelSamplingDiscrete: "lcm" for LCM checkpoints and LCM-LoRAs; "eps" for Turbo, Hyper-SD and DMD2 models. Every stage samples on the schedule it sets (the sampler reads the patched model).
-- Load ControlNet Model: control_v11f1p_sd15_depth.pth, as in the paper workflow.
+- Load ControlNet Model: control_v11f1p_sd15_depth_fp16.safetensors, as in the paper workflow.
 
 CFG 1.5 (few-step models are distilled for little or no guidance). Stages as in the paper workflow; output in output/GenesisTex/."""
 
 VARIANTS = {
     "genesistex_paper_sd15": Variant("genesistex_paper_sd15", "GenesisTex paper pipeline (SD1.5)",
-                                     "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                     SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024,
                                      "sd15_lite", True, True, 20, _SD15_NOTE),
     "genesistex_paper_sdxl": Variant("genesistex_paper_sdxl", "GenesisTex paper pipeline (SDXL)",
                                      "sd_xl_base_1.0.safetensors", "diffusers_xl_depth_full.safetensors", 1024, 2048,
                                      "sdxl_lite", True, True, 20, _SDXL_NOTE),
     "genesistex_fast_preview": Variant("genesistex_fast_preview", "GenesisTex fast preview (SD1.5, sampling only)",
-                                       "v1-5-pruned-emaonly.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                       SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024,
                                        "sd15_lite", False, False, 12, _FAST_NOTE),
     "genesistex_fewstep_sd15": Variant("genesistex_fewstep_sd15", "GenesisTex for few-step models (SD1.5 LCM/Turbo)",
-                                       "dreamshaper_8LCM.safetensors", "control_v11f1p_sd15_depth.pth", 512, 1024,
+                                       "dreamshaper_8LCM.safetensors", SD15_DEPTH_CONTROLNET, 512, 1024,
                                        "sd15_lite", True, True, 6, _FEWSTEP_NOTE, sampling="lcm", cfg=1.5,
                                        refine_steps=4),
 }
@@ -95,6 +110,14 @@ _COLORS = {"models": "#8A8", "mesh": "#88A", "sample": "#b06634", "inpaint": "#a
            "export": "#8AA"}
 
 
+def model_hints(filename: str) -> dict:
+    """A loader node's ``properties`` entry naming where ``filename`` can be downloaded (empty when unknown)."""
+    if filename not in MODEL_SOURCES:
+        return {}
+    directory, url = MODEL_SOURCES[filename]
+    return {"models": [{"name": filename, "url": url, "directory": directory}]}
+
+
 def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     """(UI workflow, API prompt) of one variant."""
     g = GraphBuilder(specs)
@@ -102,9 +125,10 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     # column 0: models and prompts
     note = g.note(0, "Read me: models and stages", variant.note, height=420 if variant.refine else 300)
     g.skip(0, GROUP_GAP)
-    ckpt = g.add("CheckpointLoaderSimple", 0, title="Load Checkpoint", widgets={"ckpt_name": variant.checkpoint})
+    ckpt = g.add("CheckpointLoaderSimple", 0, title="Load Checkpoint", widgets={"ckpt_name": variant.checkpoint},
+                 properties=model_hints(variant.checkpoint))
     cnet = g.add("ControlNetLoader", 0, title="Load depth ControlNet",
-                 widgets={"control_net_name": variant.controlnet})
+                 widgets={"control_net_name": variant.controlnet}, properties=model_hints(variant.controlnet))
     pos = g.add("CLIPTextEncode", 0, title="Positive prompt", widgets={"text": DEFAULT_PROMPT},
                 inputs={"clip": ckpt.out("CLIP")}, color="#232")
     neg = g.add("CLIPTextEncode", 0, title="Negative prompt", widgets={"text": DEFAULT_NEGATIVE},

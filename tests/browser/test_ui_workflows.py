@@ -226,3 +226,22 @@ def test_node_search_finds_genesistex_nodes(page):
     offered = [n for n in ("GenesisTex Load Mesh", "GenesisTex Texture-Space Sampler", "GenesisTex Export GLB",
                            "GenesisTex Reference Inpaint", "GenesisTex Camera Set") if n in text]
     assert len(offered) >= 3, text[:2000]
+
+
+def test_missing_models_dialog_offers_the_workflow_downloads(page):
+    """Opened unchanged on a machine without the models, the workflow's loaders name their files with download
+    addresses: the frontend's missing-models dialog lists them as downloadable (frontends that have it)."""
+    if not page.execute_script("return window.__COMFYUI_FRONTEND_VERSION__ || null"):
+        pytest.skip("this frontend has no missing-models dialog (the legacy frontend of the March 2024 host)")
+    if not page.execute_script("const s = window.__gtexApp.extensionManager && window.__gtexApp.extensionManager"
+                               ".setting; return !s || s.get('Comfy.Workflow.ShowMissingModelsWarning') !== false"):
+        pytest.skip("the missing-models warning is switched off in this profile")
+    state = page.execute_async_script(_LOAD, _ui("genesistex_paper_sd15"))
+    assert "error" not in state, state.get("error")
+    page.save_screenshot(str(artifacts_dir() / "missing_models_dialog.png"))
+    text = state["text"]
+    _close_dialogs(page)
+    for directory, name in (("checkpoints", shipped_workflows.SD15_CHECKPOINT),
+                            ("controlnet", shipped_workflows.SD15_DEPTH_CONTROLNET)):
+        assert f"{directory} / {name}" in text, text[:3000]
+    assert "Download not allowed" not in text and "Only allowed suffixes" not in text, text[:3000]

@@ -37,3 +37,33 @@ def test_the_published_archive_leaves_development_material_out():
     assert {"tests/", "benchmarks/", ".ci/", "test-artifacts/", ".host/", ".venv/"} <= ignored
     # what users need stays in: the nodes, the core, the workflows and their thumbnails, the demo mesh, the docs
     assert not ignored & {"nodes/", "gtex_core/", "headless/", "workflows/", "assets/", "docs/"}
+
+
+# The frontend's missing-models dialog (ComfyUI frontend 1.27, MissingModelsWarning) downloads only from these
+# sources and only files with these suffixes; it reads a loader's properties.models entries whose name is one of
+# the node's widget values.
+_ALLOWED_SOURCES = ("https://huggingface.co/", "https://civitai.com/")
+_ALLOWED_SUFFIXES = (".safetensors", ".sft")
+_LOADER_DIRECTORIES = {"CheckpointLoaderSimple": "checkpoints", "ControlNetLoader": "controlnet"}
+
+
+def test_loaders_carry_download_hints_the_frontend_accepts():
+    hinted = 0
+    for name in shipped_workflows.VARIANTS:
+        ui = json.loads((REPO / "workflows" / f"{name}.json").read_text(encoding="utf-8"))
+        for node in ui["nodes"]:
+            if node["type"] not in _LOADER_DIRECTORIES:
+                continue
+            value = node["widgets_values"][0]
+            models = node["properties"].get("models", [])
+            if value not in shipped_workflows.MODEL_SOURCES:
+                assert models == [], f"{name}: {value} has a hint but no known source"
+                continue
+            assert [m["name"] for m in models] == [value], f"{name}: the hint must name the loader's file"
+            (hint,) = models
+            assert hint["directory"] == _LOADER_DIRECTORIES[node["type"]]
+            assert hint["url"].startswith(_ALLOWED_SOURCES) and hint["name"].endswith(_ALLOWED_SUFFIXES)
+            assert hint["url"].rsplit("/", 1)[-1] == value  # the file downloaded is the file the loader names
+            hinted += 1
+    # every SD1.5 and SDXL loader but the LCM checkpoint: 2 + 2 + 2 + 1
+    assert hinted == 7

@@ -59,7 +59,7 @@ class TestErrors:
     def test_missing_model_files_list_what_is_available(self, capsys, comfy, inputs):
         code, _, err = _main(capsys, "run", FAST, "--comfyui", comfy)
         assert code == 2
-        assert "v1-5-pruned-emaonly.safetensors" in err and "control_v11f1p_sd15_depth.pth" in err
+        assert "v1-5-pruned-emaonly-fp16.safetensors" in err and "control_v11f1p_sd15_depth_fp16.safetensors" in err
         assert "available: none" in err and "--checkpoint" in err
 
     def test_bad_workflow_files(self, capsys, comfy, tmp_path):
