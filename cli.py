@@ -197,10 +197,11 @@ def main(argv=None) -> int:
             out = demo.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
                                 progress, host_options=options)
             print(f"glb:       {out['glb']}\nturntable: {out['turntable']}\ntexture:   {out['texture']}")
-            print("The demo used tiny random-weight models, so the texture is structured noise. Real textures need "
-                  "real checkpoints: put an SD1.5 checkpoint and control_v11f1p_sd15_depth_fp16.safetensors in "
-                  "your ComfyUI's models/checkpoints and models/controlnet, then run\n  python -m "
-                  "comfyui_genesistex run genesistex_paper_sd15 --comfyui /path/to/ComfyUI --mesh your_mesh.glb --prompt \"...\"")
+            print("The demo used tiny random-weight models, so the texture is structured noise. Real textures "
+                  "need real checkpoints: put an SD1.5 checkpoint and control_v11f1p_sd15_depth_fp16.safetensors "
+                  "in your ComfyUI's models/checkpoints and models/controlnet, then run\n"
+                  "  python -m comfyui_genesistex run genesistex_paper_sd15 --comfyui /path/to/ComfyUI "
+                  "--mesh your_mesh.glb --prompt \"...\"")
             return 0
         path = comfyui_path(args.comfyui)
         overrides = runs.overrides_from_args(args)
