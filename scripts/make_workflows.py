@@ -3,7 +3,7 @@ headless/shipped_workflows.py.
 
     python scripts/make_workflows.py            # uses $GTEX_COMFYUI_PATH or .host/comfyui
     python scripts/make_workflows.py --check    # exit 1 when the files differ from what would be written
-    python scripts/make_workflows.py --thumbnails   # also (re)write workflows/<name>.jpg, the template pictures
+    python scripts/make_workflows.py --thumbnails   # also (re)write workflows/<name>.jpg and assets/icon.png
 
 The node definitions (widget lists, sockets) come from the host's loaded nodes, so the files always match the code;
 each UI workflow is also checked against them (``workflow.check_ui_workflow``, the frontend's view) before it is
@@ -22,6 +22,10 @@ from comfyui_genesistex.headless import shipped_workflows, workflow
 from comfyui_genesistex.headless.host import HostOptions, start_host
 
 OUT = Path(__file__).resolve().parents[1] / "workflows"
+#: The Registry / Manager icon (pyproject's [tool.comfy] Icon): the paper workflow's picture, square, 400 px.
+ICON = Path(__file__).resolve().parents[1] / "assets" / "icon.png"
+ICON_SIZE = 400
+ICON_WORKFLOW = "genesistex_paper_sd15"
 
 
 def render_all(host) -> dict[str, str]:
@@ -47,20 +51,26 @@ def write_thumbnails(size: int = 384) -> list[Path]:
     from comfyui_genesistex.gtex_core import cameras as gcam
     from comfyui_genesistex.gtex_core import mesh as gmesh
     from comfyui_genesistex.gtex_core import render as grender
+    from comfyui_genesistex.gtex_core import uv as guv
     from comfyui_genesistex.gtex_core.evaluation import oracle
 
     mesh = oracle.evaluation_mesh(gmesh.load_mesh(str(DEMO_MESH)))
     hero = gcam.make_camera_set([(15.0, 125.0)], size, size, name="thumbnail")
+    icon_cams = gcam.make_camera_set([(15.0, 125.0)], ICON_SIZE, ICON_SIZE, name="icon")
     written = []
     for name, variant in shipped_workflows.VARIANTS.items():
         config = oracle.PipelineConfig(view_size=256, texture_size=512, steps=20, inpainting=variant.refine,
                                        img2img=variant.refine, style_consistency=variant.style_consistency)
         texture = oracle.run_pipeline(mesh, config).stages[-1].texture
-        image = grender.render_view_maps(mesh, hero, texture, 1.0).color[0]
-        arr = (image.clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
-        path = OUT / f"{name}.jpg"
-        Image.fromarray(arr, "RGB").save(path, quality=88)
-        written.append(path)
+        # as the exported GLB shows it: gutters filled, so filtering at chart edges does not draw dark seams
+        texture = guv.fill_gutters(texture, guv.chart_mask(mesh, texture.shape[0], texture.shape[1]))
+        for path, cams in ((OUT / f"{name}.jpg", hero), (ICON, icon_cams) if name == ICON_WORKFLOW else (None, None)):
+            if path is None:
+                continue
+            image = grender.render_view_maps(mesh, cams, texture, 1.0).color[0]
+            arr = (image.clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
+            Image.fromarray(arr, "RGB").save(path, **({"quality": 88} if path.suffix == ".jpg" else {}))
+            written.append(path)
     return written
 
 

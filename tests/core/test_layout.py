@@ -67,3 +67,70 @@ def test_loaders_carry_download_hints_the_frontend_accepts():
             hinted += 1
     # every SD1.5 and SDXL loader but the LCM checkpoint: 2 + 2 + 2 + 1
     assert hinted == 7
+
+
+def _registry_check():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_registry", REPO / "scripts" / "check_registry.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_pyproject_passes_the_registry_metadata_check():
+    import tomllib
+
+    check = _registry_check()
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    assert check.metadata_problems(pyproject) == []
+    assert (REPO / "assets" / "icon.png").is_file()
+
+
+def test_registry_check_names_what_is_wrong():
+    import copy
+
+    import tomllib
+
+    check = _registry_check()
+    good = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    cases = {
+        ("project", "name"): ("ComfyUI--tex", ["should not contain 'ComfyUI'", "single '-'"]),
+        ("project", "version"): ("1.0", ["must be X.Y.Z"]),
+        ("tool", "comfy", "requires-comfyui"): ("at least 0.3", ["not a version specifier"]),
+        ("tool", "comfy", "Icon"): ("https://raw.githubusercontent.com/genesistex/ComfyUI-GenesisTex/main/x.png",
+                                    ["x.png, which is not in the repository"]),
+    }
+    for path, (value, expected) in cases.items():
+        bad = copy.deepcopy(good)
+        node = bad
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+        problems = " | ".join(check.metadata_problems(bad))
+        for text in expected:
+            assert text in problems, (path, problems)
+    bad = copy.deepcopy(good)
+    del bad["project"]["urls"]["Repository"]
+    assert any("Repository is missing" in p for p in check.metadata_problems(bad))
+
+
+def test_published_files_leave_out_what_comfyignore_names():
+    check = _registry_check()
+    rels = {p.relative_to(REPO).as_posix() for p in check.published_files()}
+    assert "nodes/mesh_nodes.py" in rels and "gtex_core/mesh.py" in rels
+    assert not any(r.startswith(("tests/", "benchmarks/")) for r in rels)
+
+
+def test_registry_code_scan_finds_exec_in_published_files_only(tmp_path):
+    import subprocess
+
+    check = _registry_check()
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "plugin.py").write_text("exec('x = 1')\n")
+    (tmp_path / "tests" / "helper.py").write_text("eval('1')\n")  # left out by .comfyignore: not scanned
+    (tmp_path / ".comfyignore").write_text("tests/\n")
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    subprocess.run(["git", "add", "-A"], cwd=tmp_path, check=True)
+    problems = check.code_problems(tmp_path)
+    assert len(problems) == 1 and "plugin.py" in problems[0] and "S102" in problems[0]
