@@ -305,30 +305,49 @@ def texel_views(texels: TexelGeometry, views: list[ViewGeometry], **kwargs) -> l
     return [texel_view(texels, v, **kwargs) for v in views]
 
 
-def softmax_weights(tviews: list[TexelView], temperature: float = 1.0) -> torch.Tensor:
+#: Softmax temperature of the RGB bake (the sampler's decoded views, paper Eq. 5). At the paper's 1 the merge is
+#: nearly an average (a texel keeps ~0.4 of a second view that sees it at cos 0.6 beside one at 0.8); at 0.05 a
+#: texel comes from the view that saw it most directly, blended over a few degrees where two views tie
+#: (benchmarks/bench_merge.py measures both).
+BAKE_TEMPERATURE = 0.05
+#: Softmax temperature of the latent alignment's z_unitex (Eq. 7), measured separately (bench_merge.py).
+ALIGN_TEMPERATURE = 1.0
+
+
+def softmax_weights(tviews: list[TexelView], temperature: float = BAKE_TEMPERATURE,
+                    falloff: bool = True) -> torch.Tensor:
     """(N, T, T) per-view merge weights of :class:`TexelView` s (see :func:`similarity_softmax`)."""
     return similarity_softmax(torch.stack([t.similarity for t in tviews]), torch.stack([t.visible for t in tviews]),
-                              temperature)
+                              temperature, falloff)
 
 
-def similarity_softmax(similarity: torch.Tensor, visible: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
-    """Softmax over views of similarity / temperature, restricted to the views that see each texel (paper
-    Eq. 5/7). similarity, visible: (N, T, T). Texels seen by no view get all-zero weights."""
-    if temperature <= 0:
+def similarity_softmax(similarity: torch.Tensor, visible: torch.Tensor, temperature: float = BAKE_TEMPERATURE,
+                       falloff: bool = True) -> torch.Tensor:
+    """Per-view weights over the views that see each texel (paper Eq. 5/7): softmax of similarity / temperature.
+
+    With ``falloff`` (the default) the similarity also multiplies the weight (w_n ∝ s_n exp(s_n / temperature)):
+    a view's weight falls to 0 as it sees the texel edge-on, instead of jumping from 0 to its share at its
+    silhouette (which draws a seam there). similarity, visible: (N, T, T). Texels seen by no view get all-zero
+    weights."""
+    if not temperature > 0:  # also refuses NaN
         raise RenderError(f"merge temperature must be positive, got {temperature}")
-    logits = torch.where(visible, similarity / temperature, torch.full_like(similarity, -torch.inf))
+    logits = similarity / temperature
+    if falloff:
+        logits = logits + torch.log(similarity.clamp_min(1e-6))
+    logits = torch.where(visible, logits, torch.full_like(similarity, -torch.inf))
     any_vis = visible.any(dim=0)
     logits = torch.where(any_vis[None], logits, torch.zeros_like(logits))
     return torch.softmax(logits, dim=0) * any_vis[None]
 
 
-def merge_textures(textures: torch.Tensor, tviews: list[TexelView], temperature: float = 1.0):
+def merge_textures(textures: torch.Tensor, tviews: list[TexelView], temperature: float = BAKE_TEMPERATURE,
+                   falloff: bool = True):
     """Softmax merge of per-view textures (N, T, T, C) -> texture (T, T, C) and coverage (T, T) bool."""
     if textures.ndim != 4 or textures.shape[0] != len(tviews):
         raise RenderError(
             f"textures must have shape (N={len(tviews)}, T, T, C), got {tuple(textures.shape)}"
         )
-    w = softmax_weights(tviews, temperature).to(textures.device)
+    w = softmax_weights(tviews, temperature, falloff).to(textures.device)
     merged = (w[..., None] * textures).sum(dim=0)
     coverage = torch.stack([t.visible for t in tviews]).any(dim=0)
     return merged, coverage
@@ -385,8 +404,8 @@ def render_view_maps(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor |
 
 
 def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int,
-               temperature: float = 1.0, views: list[ViewGeometry] | None = None,
-               **visibility) -> tuple[torch.Tensor, torch.Tensor]:
+               temperature: float = BAKE_TEMPERATURE, views: list[ViewGeometry] | None = None,
+               falloff: bool = True, **visibility) -> tuple[torch.Tensor, torch.Tensor]:
     """Decoding stage of Algorithm 1: R^-1 of each view image and the softmax merge (paper Eq. 5).
 
     Args:
@@ -404,4 +423,4 @@ def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture
         views = [view_geometry(mesh, cam, w, h) for cam in cameras]
     tviews = [texel_view(texels, v, **visibility) for v in views]
     per_view = torch.stack([inverse_render(img, tv) for img, tv in zip(images, tviews)])
-    return merge_textures(per_view, tviews, temperature)
+    return merge_textures(per_view, tviews, temperature, falloff)

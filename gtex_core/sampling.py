@@ -89,8 +89,9 @@ class LatentViews:
         return galign.dynamic_align(textures, self.visible, self.weights, float(c))
 
 
-def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: int, temperature: float = 1.0,
-                       downscale: int = 8, full_views: list | None = None) -> LatentViews:
+def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: int,
+                       temperature: float = grender.ALIGN_TEMPERATURE, downscale: int = 8,
+                       full_views: list | None = None, falloff: bool = True) -> LatentViews:
     """Rasterize the views at latent resolution (view size / ``downscale``) and the UV layout at
     ``latent_texture_size``; precompute grids, visibility and merge weights. ``full_views``: the
     full-resolution :class:`ViewGeometry` list when the caller has it already (else rendered here)."""
@@ -125,7 +126,8 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
         visible_views.append(tv.visible & inner[py, px])
         similarity.append(tv.similarity)
         inverse_grid.append(g)
-    weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible_views), temperature)[:, None]
+    weights = grender.similarity_softmax(torch.stack(similarity), torch.stack(visible_views), temperature,
+                                         falloff)[:, None]
     visible = torch.stack(visible_views)[:, None]
     return LatentViews(
         mask=torch.stack(masks)[:, None],

@@ -78,7 +78,7 @@ Mesh: input/3d (or upload on GenesisTex Load Mesh). Output: output/GenesisTex/ (
 
 _FAST_NOTE = """GenesisTex: fast preview (texture-space sampling only)
 
-Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth_fp16.safetensors), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees stay grey: use it to try prompts and seeds, then run the full workflow."""
+Models: an SD1.5 checkpoint and the SD1.5 depth ControlNet v1.1 (control_v11f1p_sd15_depth_fp16.safetensors), as in the full workflow. Only the 4 sampling views are painted (12 steps, no style consistency, no inpainting or refinement), so areas none of the 4 views sees take the colours of the painted surface around them: use it to try prompts and seeds, then run the full workflow."""
 
 _FEWSTEP_NOTE = """GenesisTex for few-step models (LCM, SD-Turbo, Hyper-SD, DMD2): the full pipeline in 6 + 4 + 4 steps
 

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from ..gtex_core import export as gexport
+from ..gtex_core import fill as gfill
 from ..gtex_core import uv as guv
 from . import _host
-from ._checks import require_uvs, single_texture
+from ._checks import NodeInputError, require_uvs, single_texture
 
 # The nodes that paint texels from a camera set, and the stage name the export sidecar records for each.
 PAINTING_STAGES = {"GTexTextureSpaceSampler": "sampling", "GTexRefInpaint": "inpainting"}
@@ -91,6 +92,11 @@ class GTexExportGLB:
                                                          "canvas restores the graph and seed. ComfyUI's "
                                                          "--disable-metadata turns it off too."}),
             },
+            "optional": {
+                "coverage": ("MASK", {"tooltip": "Painted texels (1, T, T) of the texture. When connected, chart "
+                                                 "texels outside it take the colour of the painted surface near "
+                                                 "them instead of staying as they are (e.g. black)."}),
+            },
             "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
 
@@ -103,11 +109,16 @@ class GTexExportGLB:
     DESCRIPTION = ("Write the textured mesh as GLB in its original units, with a small <name>.genesistex.json "
                    "beside it recording the painting cameras (for quality reports).")
 
-    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, prompt=None,
-               extra_pnginfo=None, unique_id=None):
+    def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
+               prompt=None, extra_pnginfo=None, unique_id=None):
         gexport.validate_prefix(filename_prefix)  # before any work
         tex = single_texture(texture)
         require_uvs(mesh, "GTexExportGLB", "export")
+        if coverage is not None:
+            if coverage.ndim != 3 or coverage.shape[0] != 1 or tuple(coverage.shape[1:]) != tuple(tex.shape[:2]):
+                raise NodeInputError(f"GTexExportGLB: coverage must be a MASK of shape (1, {tex.shape[0]}, "
+                                     f"{tex.shape[1]}) like the texture, got {tuple(coverage.shape)}")
+            tex = gfill.fill_unpainted(mesh, tex, coverage[0] > 0.5, gutters=False)
         if fill_gutters:
             charts = guv.chart_mask(mesh, tex.shape[0], tex.shape[1])
             tex = guv.fill_gutters(tex, charts)

@@ -6,6 +6,7 @@ import torch
 
 from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
+from ..gtex_core import fill as gfill
 from ..gtex_core import refine as grefine
 from . import _host, _inputs, _models
 from ._checks import require_uvs, single_texture
@@ -106,6 +107,7 @@ class GTexRefInpaint:
                                               int(blur_radius), device=_models.load_device(model))
         views = (torch.stack([it.result for it in its]) if its
                  else torch.zeros((1, cameras.height, 2 * cameras.width, 3)))
+        out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
         return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from ..gtex_core import fill as gfill
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _host, _inputs, _models
@@ -49,9 +50,18 @@ class GTexTextureSpaceSampler:
                                                            "width (256 for 512 views)."}),
                 "texture_size": ("INT", {"default": 1024, "min": 64, "max": 8192, "step": 64,
                                          "tooltip": "Size of the output texture."}),
-                "merge_temperature": ("FLOAT", {"default": 1.0, "min": 0.01, "max": 10.0, "step": 0.01,
-                                                "tooltip": "Softmax temperature of the similarity merge (paper: "
-                                                           "1); lower favours the most frontal view."}),
+                "merge_temperature": ("FLOAT", {"default": grender.BAKE_TEMPERATURE, "min": 0.01, "max": 10.0,
+                                                "step": 0.01,
+                                                "tooltip": "Softmax temperature of the bake's similarity merge. "
+                                                           "Low (0.05): each texel comes from the view that saw it "
+                                                           "most directly, blended where two views tie (sharp); "
+                                                           "the paper's 1 is nearly an average of the views "
+                                                           "(blurry where they disagree)."}),
+                "align_temperature": ("FLOAT", {"default": grender.ALIGN_TEMPERATURE, "min": 0.01, "max": 10.0,
+                                                "step": 0.01,
+                                                "tooltip": "Softmax temperature of the latent texture the "
+                                                           "dynamic alignment pulls the views towards (z_unitex, "
+                                                           "Eq. 7)."}),
             },
             "optional": {
                 "control_net": _inputs.described(_inputs.CONTROL_NET, "Depth ControlNet; hints come from the mesh, "
@@ -61,7 +71,8 @@ class GTexTextureSpaceSampler:
 
     RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "IMAGE")
     RETURN_NAMES = ("texture", "coverage", "views", "depth_hints")
-    OUTPUT_TOOLTIPS = ("Sampled texture (1, T, T, 3) in the mesh's UVs.", "Texels seen by any view.",
+    OUTPUT_TOOLTIPS = ("Sampled texture (1, T, T, 3) in the mesh's UVs; texels no view saw have the colour of the "
+                       "painted surface near them.", "Texels seen by any view.",
                        "The N decoded views.", "The depth hints given to the ControlNet, in view order.")
     FUNCTION = "sample"
     CATEGORY = "GenesisTex/sampling"
@@ -69,7 +80,7 @@ class GTexTextureSpaceSampler:
 
     def sample(self, model, positive, negative, vae, mesh, cameras, schedule, seed, steps, cfg, eta,
                control_strength, control_start, control_end, control_uncond, view_size, latent_texture_size,
-               texture_size, merge_temperature, control_net=None):
+               texture_size, merge_temperature, align_temperature=grender.ALIGN_TEMPERATURE, control_net=None):
         # --- validate everything before any long work
         if steps < 1:
             raise gs.SamplingError(f"steps must be >= 1, got {steps}")
@@ -96,7 +107,10 @@ class GTexTextureSpaceSampler:
             raise gs.SamplingError(
                 f"{mesh.source} is outside every camera view (nothing to texture); check the camera distance/fov."
             )
-        views = gs.build_latent_views(mesh, cameras, lt_size, float(merge_temperature), full_views=full_views)
+        for name, value in (("merge_temperature", merge_temperature), ("align_temperature", align_temperature)):
+            if not value > 0:  # also refuses NaN
+                raise gs.SamplingError(f"{name} must be positive, got {value}")
+        views = gs.build_latent_views(mesh, cameras, lt_size, float(align_temperature), full_views=full_views)
         if not bool(views.covered.any()):
             raise gs.SamplingError(f"no texel of {mesh.source} is visible from the cameras; check the cameras.")
         hints = torch.stack([grender.depth_hint(v) for v in full_views])[..., None].expand(-1, -1, -1, 3)
@@ -122,6 +136,9 @@ class GTexTextureSpaceSampler:
             )
         texture, coverage = grender.bake_views(mesh, cameras, decoded[..., :3].float(), int(texture_size),
                                                float(merge_temperature), views=full_views)
+        # texels no view saw take the colour of the painted surface near them (not black); coverage still says
+        # which were painted, so inpainting repaints them
+        texture = gfill.fill_unpainted(mesh, texture, coverage)
         return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
 
     @staticmethod

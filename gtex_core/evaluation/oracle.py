@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from .. import align as galign
 from .. import cameras as gcam
 from .. import consistency as gcons
+from .. import fill as gfill
 from .. import refine as grefine
 from .. import render as grender
 from .. import sampling as gs
@@ -82,7 +83,10 @@ class PipelineConfig:
     prior_tau: float = 0.2
     img2img_strength: float = 0.5
     img2img_drift: tuple[float, float] = (0.9, 0.05)  # gain, offset of the VAE colour drift
-    merge_temperature: float = 1.0
+    merge_temperature: float = grender.BAKE_TEMPERATURE  # the RGB bake (the sampler node's merge_temperature)
+    align_temperature: float = grender.ALIGN_TEMPERATURE  # z_unitex of the latent alignment
+    merge_falloff: bool = True  # weights fall to 0 as a view sees a texel edge-on (render.similarity_softmax)
+    fill_unpainted: bool = True  # unpainted texels take nearby painted colour after sampling and inpainting
 
     def validate(self) -> None:
         for name in ("view_size", "texture_size"):
@@ -216,7 +220,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
     gamma, beta = flat.std(1), flat.mean(1)
     styled = style_layer(gt_lat, n, config.style_consistency, _view_drifts(n, config.view_drift, config.seed),
                          config.attention_mix, config.attention_temperature, gamma, beta).clamp(0, 1)
-    views = gs.build_latent_views(mesh, cams, 4 * (size // 8), config.merge_temperature, full_views=full_views)
+    views = gs.build_latent_views(mesh, cams, 4 * (size // 8), config.align_temperature, full_views=full_views,
+                                  falloff=config.merge_falloff)
     sigmas = gs.linear_time_sigmas(sd15_sigma, config.steps)
     n_views, channels, lat_h, lat_w = gt_lat.shape
     noise = gs.SamplerNoise.generate((n_views, channels, lat_h, lat_w), config.steps, config.seed)
@@ -229,7 +234,9 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
     x0 = gs.texture_space_sampling(denoiser, sigmas, views, noise, schedule.weights(config.steps))
     decoded = _upsample(x0, size).clamp(0, 1)
     texture, coverage = grender.bake_views(mesh, cams, decoded, config.texture_size, config.merge_temperature,
-                                           views=full_views)
+                                           views=full_views, falloff=config.merge_falloff)
+    if config.fill_unpainted:
+        texture = gfill.fill_unpainted(mesh, texture, coverage)
     stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0))
 
     # --- reference-based inpainting -------------------------------------------------------------------------
@@ -246,6 +253,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             return out
 
         texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint)
+        if config.fill_unpainted:
+            texture = gfill.fill_unpainted(mesh, texture, coverage)
         stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))
 
     # --- img2img + histogram matching -----------------------------------------------------------------------

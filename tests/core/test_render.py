@@ -119,19 +119,66 @@ class TestMerge:
     def test_softmax_weights_hand_case(self):
         tv = self._tviews([[[0.9, 0.5], [0.0, 0.0]], [[0.1, 0.5], [0.7, 0.0]]],
                           [[[True, True], [False, False]], [[True, True], [True, False]]])
-        w = grender.softmax_weights(tv, temperature=0.5)
+        w = grender.softmax_weights(tv, temperature=0.5, falloff=False)  # the paper's plain softmax
         e = torch.exp(torch.tensor([0.9, 0.1]) / 0.5)
         assert torch.allclose(w[:, 0, 0], e / e.sum())
         assert torch.allclose(w[:, 0, 1], torch.tensor([0.5, 0.5]))
         assert torch.allclose(w[:, 1, 0], torch.tensor([0.0, 1.0]))  # unseen by view 0: excluded
         assert torch.equal(w[:, 1, 1], torch.zeros(2))  # seen by none
         textures = torch.stack([torch.full((2, 2, 3), 1.0), torch.full((2, 2, 3), 3.0)])
-        merged, coverage = grender.merge_textures(textures, tv, temperature=0.5)
+        merged, coverage = grender.merge_textures(textures, tv, temperature=0.5, falloff=False)
         assert coverage.tolist() == [[True, True], [True, False]]
         assert torch.allclose(merged[0, 1], torch.full((3,), 2.0))
         assert torch.allclose(merged[1, 0], torch.full((3,), 3.0))
 
     def test_bad_temperature(self):
         tv = self._tviews([[[0.0, 0.0], [0.0, 0.0]]], [[[True, True], [True, True]]])
-        with pytest.raises(grender.RenderError, match="temperature"):
-            grender.softmax_weights(tv, 0.0)
+        for bad in (0.0, -1.0, float("nan")):
+            with pytest.raises(grender.RenderError, match="temperature"):
+                grender.softmax_weights(tv, bad)
+
+    def test_falloff_hand_case(self):
+        tv = self._tviews([[[0.9, 0.5], [0.0, 0.0]], [[0.1, 0.5], [0.7, 0.0]]],
+                          [[[True, True], [False, False]], [[True, True], [True, False]]])
+        sim = torch.stack([t.similarity for t in tv])
+        vis = torch.stack([t.visible for t in tv])
+        w = grender.similarity_softmax(sim, vis, temperature=0.5)
+        s = torch.tensor([0.9, 0.1])
+        e = s * torch.exp(s / 0.5)
+        assert torch.allclose(w[:, 0, 0], e / e.sum())
+        assert torch.allclose(w[:, 0, 1], torch.tensor([0.5, 0.5]))
+        assert torch.allclose(w[:, 1, 0], torch.tensor([0.0, 1.0]))  # a single view keeps all of the texel
+
+    def test_no_step_where_a_view_stops_seeing(self):
+        # view A turns away across a strip of texels (cos 0.6 -> 0, then unseen); view B sees it all at cos 0.8
+        cos_a = torch.linspace(0.6, -0.2, 81)
+        sim = torch.stack([cos_a.clamp_min(0), torch.full((81,), 0.8)])[:, None]
+        vis = torch.stack([cos_a > 0, torch.ones(81, dtype=torch.bool)])[:, None]
+        for temperature in (1.0, grender.BAKE_TEMPERATURE):
+            w = grender.similarity_softmax(sim, vis, temperature)[0, 0]
+            assert float(w.diff().abs().max()) < 0.02, temperature  # smooth to 0 at A's edge
+            plain = grender.similarity_softmax(sim, vis, temperature, falloff=False)[0, 0]
+            last = int(vis[0, 0].nonzero().max())
+            if temperature == 1.0:  # the plain softmax drops from ~0.33 to 0 at the edge: a seam
+                assert float(plain[last]) > 0.3 and float(plain[last + 1]) == 0.0
+
+    def test_default_bake_takes_the_most_frontal_view(self, mesh_path):
+        from comfyui_genesistex.gtex_core import uv as guv
+
+        spot = guv.ensure_uvs(gmesh.load_mesh(mesh_path("spot.obj")))[0]
+        texels = grender.texel_geometry(spot, 256)
+        # the paper's 512² views (at low view sizes the depth test rejects most inclined texels: few seen twice)
+        cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, 512, 512)
+        tviews = [grender.texel_view(texels, v) for v in grender.render_geometry(spot, cams)]
+        sim = torch.stack([t.similarity for t in tviews])
+        vis = torch.stack([t.visible for t in tviews])
+        ranked = torch.where(vis, sim, torch.full_like(sim, -1)).sort(0, descending=True)
+        sel = (vis.sum(0) >= 2) & (ranked.values[0] >= 0.8)
+        assert int(sel.sum()) > 100
+
+        def second_weight(**kwargs):
+            w = grender.softmax_weights(tviews, **kwargs)
+            return w.gather(0, ranked.indices[1:2])[0][sel]
+
+        assert float(second_weight().max()) < 0.05
+        assert float(second_weight(temperature=1.0, falloff=False).mean()) > 0.3  # the paper's 1: near an average

@@ -37,6 +37,9 @@ def test_sampler_graph_runs(plugin_host, inputs):
     assert views.shape == (4, 128, 128, 3) and hints.shape == (4, 128, 128, 3)
     assert torch.isfinite(texture).all() and float(texture.min()) >= 0 and float(texture.max()) <= 1
     assert 0.05 < float(coverage.mean()) < 1.0  # fuze's charts fill about a third of its atlas
+    # texels no view saw are filled from the painted surface nearby: none left black, gutters included
+    unseen = coverage[0] < 0.5
+    assert bool(unseen.any()) and float(texture[0][unseen].amax(-1).min()) > 0.0
     # progress: one update per step
     assert any(total == 3 for _, total in r.progress)
     plot = r.output("sched", 1)
