@@ -55,7 +55,8 @@ def installation(plugin_host):
             link.unlink()
 
 
-def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 2400):
+# 60 min: the bf16 paper run on 2 CPU cores took over 40 min in a fresh-clone run of Dec 2026 (fp32: 3.5 min)
+def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 3600):
     """Run the CLI in a new process (one host per process: precision flags need a fresh one); check its exit code
     and its own peak RSS (``wait4`` reports the child's, not the largest of all children so far)."""
     cmd = [sys.executable, "-m", "comfyui_genesistex", "run", workflow, "--comfyui", str(installation), "--cpu",
