@@ -150,9 +150,21 @@ def _model_config(arch: str):
         raise ValueError(f"unknown tiny model arch {arch!r}; expected one of {ARCHS}")
     config = cls(dict(unet))  # March 2024's BASE keeps (and edits) the dict it gets
     config.unet_config.update(heads)  # after the class's own unet_extra_config
-    # fp32 everywhere on CPU: no manual casting, deterministic.
-    config.set_inference_dtype(torch.float32, None)
+    # the host's own precision choice, as its checkpoint loader makes it (fp32 on a CPU unless --bf16-unet etc.)
+    dtype, cast = precision(config)
+    config.set_inference_dtype(dtype, cast)
     return config
+
+
+def precision(config=None) -> tuple[torch.dtype, torch.dtype | None]:
+    """(weight dtype, manual-cast dtype or None) the host's loaders pick for a UNet/ControlNet on its device:
+    ``model_management.unet_dtype`` and ``unet_manual_cast`` (a CPU computes bf16/fp16 weights in fp32)."""
+    mm = comfy.model_management
+    supported = getattr(config, "supported_inference_dtypes", None)
+    dtype = mm.unet_dtype() if supported is None else mm.unet_dtype(supported_dtypes=supported)
+    if supported is None:
+        return dtype, mm.unet_manual_cast(dtype, mm.get_torch_device())
+    return dtype, mm.unet_manual_cast(dtype, mm.get_torch_device(), supported)
 
 
 def build_model(seed: int = 0, arch: str = "sd15"):
@@ -219,16 +231,15 @@ def build_vae(seed: int = 0, lite: bool = False):
     return vae
 
 
-def _lite_hint_block(control_model, model_channels: int):
+def _lite_hint_block(control_model, model_channels: int, ops, dtype):
     """A cheap stand-in for cldm's hint encoder (16/16/32/32/96/96/256 channels at full image resolution, run on
     every step: about 40 GFLOP per step for a 1024x2048 inpainting view): three stride-2 convolutions to the latent
     grid, in the host's own TimestepEmbedSequential, so the ControlNet's interface and data flow are unchanged."""
-    ops = comfy.ops.disable_weight_init
     seq = type(control_model.input_hint_block)
-    return seq(ops.Conv2d(3, 16, 3, padding=1, stride=2), torch.nn.SiLU(),
-               ops.Conv2d(16, 32, 3, padding=1, stride=2), torch.nn.SiLU(),
-               ops.Conv2d(32, 32, 3, padding=1, stride=2), torch.nn.SiLU(),
-               ops.Conv2d(32, model_channels, 3, padding=1))
+    return seq(ops.Conv2d(3, 16, 3, padding=1, stride=2, dtype=dtype), torch.nn.SiLU(),
+               ops.Conv2d(16, 32, 3, padding=1, stride=2, dtype=dtype), torch.nn.SiLU(),
+               ops.Conv2d(32, 32, 3, padding=1, stride=2, dtype=dtype), torch.nn.SiLU(),
+               ops.Conv2d(32, model_channels, 3, padding=1, dtype=dtype))
 
 
 def build_controlnet(seed: int = 0, arch: str = "sd15"):
@@ -238,12 +249,15 @@ def build_controlnet(seed: int = 0, arch: str = "sd15"):
     cfg.pop("out_channels", None)
     cfg["in_channels"] = 4  # ControlNets see the plain latent, also beside inpainting checkpoints
     cfg["hint_channels"] = 3
-    cfg["operations"] = comfy.ops.disable_weight_init
+    dtype, cast = precision()
+    cfg["operations"] = comfy.ops.manual_cast if cast is not None else comfy.ops.disable_weight_init
+    cfg["dtype"] = dtype
     cfg["device"] = mm.unet_offload_device()
     with torch.no_grad():
         control_model = comfy.cldm.cldm.ControlNet(**cfg)
         if arch.endswith("_lite"):
-            control_model.input_hint_block = _lite_hint_block(control_model, cfg["model_channels"])
+            control_model.input_hint_block = _lite_hint_block(control_model, cfg["model_channels"],
+                                                              cfg["operations"], dtype)
         fill_parameters(control_model, seed)
     return comfy.controlnet.ControlNet(control_model, global_average_pooling=False,
-                                       load_device=mm.get_torch_device(), manual_cast_dtype=None)
+                                       load_device=mm.get_torch_device(), manual_cast_dtype=cast)

@@ -4,6 +4,12 @@ LoraLoader, running the shipped workflows through the command line in its own pr
 
 Sizes and step counts are reduced (128² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
 models, loaders, dtypes and code paths are those of a real run.
+
+bf16 on a CPU: the host computes a bf16 UNet in fp32 (``unet_manual_cast``), but a bf16 VAE runs in bf16, and a CPU
+without native bf16 (no AVX512-BF16/AMX: oneDNN is not used) runs bf16 convolutions 100-200x slower than fp32
+(Dec 2026, 2 cores: 32 s for one 128-channel 3x3 conv on 4 x 128² images, 0.17 s in fp32). The full-size paper run
+with a bf16 VAE then takes hours, so it runs only on CPUs with native bf16; everywhere the full-size files run with
+a bf16 UNet, and the tiny models run the whole paper workflow with a bf16 UNet and VAE.
 """
 
 from __future__ import annotations
@@ -55,14 +61,21 @@ def installation(plugin_host):
             link.unlink()
 
 
-# 60 min: the bf16 paper run on 2 CPU cores took over 40 min in a fresh-clone run of Dec 2026 (fp32: 3.5 min)
-def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 3600):
+def native_bf16() -> bool:
+    """True where this CPU runs bf16 convolutions natively (oneDNN's bf16 kernels: AVX512-BF16 or AMX)."""
+    import torch
+
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+# 20 min: the fp32 paper run takes 3.5 min on 2 cores
+def _cli(installation, out: Path, workflow: str, *extra: str, timeout: int = 1200, models=None):
     """Run the CLI in a new process (one host per process: precision flags need a fresh one); check its exit code
     and its own peak RSS (``wait4`` reports the child's, not the largest of all children so far)."""
     cmd = [sys.executable, "-m", "comfyui_genesistex", "run", workflow, "--comfyui", str(installation), "--cpu",
-           "--quiet", "--mesh", str(REPO.parent / "shared" / "meshes" / "spot.obj"), "--checkpoint", rfm.CHECKPOINT,
-           "--controlnet", rfm.CONTROLNET, "--view-size", "128", "--steps", "2", "--texture-size", "256",
-           "--output", str(out), *extra]
+           "--quiet", "--mesh", str(REPO.parent / "shared" / "meshes" / "spot.obj"),
+           *(models if models is not None else ("--checkpoint", rfm.CHECKPOINT, "--controlnet", rfm.CONTROLNET)),
+           "--view-size", "128", "--steps", "2", "--texture-size", "256", "--output", str(out), *extra]
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "stdout.txt", "w+") as so, open(out / "stderr.txt", "w+") as se:
         proc = subprocess.Popen(cmd, stdout=so, stderr=se, text=True)
@@ -108,13 +121,31 @@ def _check_outputs(files):
     return tex
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+PRECISIONS = {  # name: (CLI flags, the UNet and VAE dtypes the host must report)
+    "fp32": ((), ("float32", "float32")),
+    "bf16-unet": (("--bf16-unet",), ("bfloat16", "float32")),
+    "bf16": (("--bf16-unet", "--bf16-vae"), ("bfloat16", "bfloat16")),
+}
+
+
+@pytest.mark.parametrize("precision", list(PRECISIONS))
 def test_paper_workflow_with_real_format_files(installation, tmp_path, precision):
-    extra = ["--bf16-unet", "--bf16-vae"] if precision == "bf16" else []
-    files, proc = _cli(installation, tmp_path / precision, "genesistex_paper_sd15", *extra)
+    flags, (unet, vae) = PRECISIONS[precision]
+    if vae == "bfloat16" and not native_bf16():
+        pytest.skip("this CPU has no native bf16 (a bf16 VAE decode of the full-size files would take hours); "
+                    "test_paper_workflow_in_bf16_with_tiny_models runs the bf16 VAE")
+    files, proc = _cli(installation, tmp_path / precision, "genesistex_paper_sd15", *flags)
     _check_outputs(files)
-    dtype = "bfloat16" if precision == "bf16" else "float32"
-    assert f"device cpu, UNet {dtype}, VAE {dtype}" in proc.stderr  # the host's own dtype choice
+    assert f"device cpu, UNet {unet}, VAE {vae}" in proc.stderr  # the host's own dtype choice
+
+
+def test_paper_workflow_in_bf16_with_tiny_models(installation, tmp_path):
+    """Every stage of the paper workflow with a bf16 UNet (weights; the host computes in fp32 on a CPU) and a bf16
+    VAE (computed in bf16), on the tiny models: the dtypes meet in our patches, the decodes and the bakes."""
+    files, proc = _cli(installation, tmp_path / "bf16", "genesistex_paper_sd15", "--bf16-unet", "--bf16-vae",
+                       models=("--tiny-models",), timeout=900)
+    _check_outputs(files)
+    assert "device cpu, UNet bfloat16, VAE bfloat16" in proc.stderr
 
 
 def test_lora_file_changes_the_result(installation, tmp_path):
