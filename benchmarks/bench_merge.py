@@ -114,11 +114,15 @@ def main(argv=None) -> int:
               f"{s['second_max']:.3f} | {s['grazing']:.3f} | {s['edge']:.3f} | {s['jump']:.3f} |")
 
     base = oracle.PipelineConfig(view_size=size, texture_size=tex, steps=steps)
-    before = replace(base, merge_temperature=1.0, align_temperature=1.0, merge_falloff=False, fill_unpainted=False)
-    variants = [("before (τ 1, no falloff, no fill)", before),
+    before = replace(base, merge_temperature=1.0, align_temperature=1.0, merge_falloff=False, fill_unpainted=False,
+                     inpaint_blend=False, inpaint_match_colours=False)
+    variants = [("before (τ 1, no falloff, no fill, hard inpainting write-back)", before),
                 ("fill unpainted only", replace(before, fill_unpainted=True)),
-                ("bake τ 0.05 + falloff, no fill", replace(base, fill_unpainted=False)),
-                ("+ fill unpainted (new defaults)", base),
+                ("new, inpainting write-back hard (no blend, no colour match)",
+                 replace(base, inpaint_blend=False, inpaint_match_colours=False)),
+                ("new, blend without colour match", replace(base, inpaint_match_colours=False)),
+                ("new, no fill", replace(base, fill_unpainted=False)),
+                ("new defaults (τ 0.05 + falloff, fill, blend + colour match)", base),
                 ("new, align τ 0.2", replace(base, align_temperature=0.2)),
                 ("new, align τ 0.05", replace(base, align_temperature=0.05))]
     gt = oracle.ground_truth_texture(mesh, tex)

@@ -90,18 +90,38 @@ class InpaintIteration:
     painted_texels: int
 
 
+def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Tensor,
+                       excluded: torch.Tensor, min_pixels: int = 16) -> torch.Tensor:
+    """Shift a freshly painted patch's colour to its painted surroundings.
+
+    The ring where the blurred ``mask`` is between 0 and 1 outside ``excluded`` (the blank area and the
+    background) shows painted texture in ``image`` and the model's version of it in ``result``; their mean
+    difference per channel (the model's and the VAE's colour drift) is taken off ``result`` in proportion to the
+    mask. result, image (H, W, 3); mask (H, W) in [0, 1]; excluded (H, W) bool. Unchanged when the ring has
+    fewer than ``min_pixels`` pixels."""
+    ring = (mask > 0) & (mask < 1) & ~excluded
+    if int(ring.sum()) < min_pixels:
+        return result
+    offset = result[ring].mean(0) - image[ring].mean(0)
+    return (result - offset * mask[..., None]).clamp(0, 1)
+
+
 def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
                   reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
-                  on_iteration=None, device=None) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
+                  on_iteration=None, device=None, match_colours: bool = True,
+                  blend: bool = True) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
     blank mask, and calls ``inpaint_fn(PaintRequest) -> (H, 2W, 3)`` with the reference view's rendering
     concatenated on the left of the view to inpaint (image, depth hint and mask alike; the mask is 0 on the
-    reference half, so it is kept). Only blank texels the view sees are written (Eq. 8);
-    painted texels never change. Stops early when no view shows a blank pixel. ``device``: where the geometry and
-    the texture live during the epoch (the model's device; :func:`render.geometry_device` falls back to the CPU);
-    the model sees images there, and the results come back on the texture's device.
+    reference half, so it is kept). The blank texels the view sees take the new paint (Eq. 8); painted texels
+    within the blurred mask's falloff (``blur_radius`` pixels) blend into it by the mask's value, so the patch
+    has no hard edge; painted texels further away never change. With ``match_colours`` the patch's colour is
+    first shifted to its painted surroundings (:func:`match_patch_colour`); ``blend`` off writes the blank
+    texels only (the hard edge, for comparisons). Stops early when no view shows a blank pixel. ``device``: where
+    the geometry and the texture live during the epoch (the model's device; :func:`render.geometry_device` falls
+    back to the CPU); the model sees images there, and the results come back on the texture's device.
 
     Returns the texture, the grown coverage and the iterations.
     """
@@ -140,8 +160,15 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         result = result.to(dev)
         tv = seen[best]
         new = tv.visible & ~coverage
-        baked = grender.inverse_render(result[:, w:].float(), tv)
-        texture[new] = baked[new].to(texture.dtype)
+        painted_view = result[:, w:].float()
+        if match_colours:
+            painted_view = match_patch_colour(painted_view, image, mask, blanks[best] | ~view.mask)
+        baked = grender.inverse_render(painted_view, tv)
+        # blank texels take the new paint; painted ones within the blurred mask's falloff blend into it (the
+        # paper's smooth transition); painted texels outside it never change
+        soft = grender.inverse_render(mask[..., None].float(), tv)[..., 0].clamp(0, 1)
+        weight = torch.where(new, torch.ones_like(soft), soft * tv.visible if blend else torch.zeros_like(soft))
+        texture = texture * (1 - weight[..., None]) + baked.to(texture.dtype) * weight[..., None]
         coverage |= new
         it = InpaintIteration(best, n_blank, model_input.to(home), full_mask.to(home), hint.to(home),
                               result.to(home), int(new.sum()))

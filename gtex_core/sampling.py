@@ -223,17 +223,21 @@ class NoiseSchedule:
     def num_timesteps(self) -> int | None:
         return None if self.grid is None else int(self.grid.numel())
 
-    def linear_time(self, steps: int) -> torch.Tensor:
+    def linear_time(self, steps: int, strength: float = 1.0) -> torch.Tensor:
         """The paper's linear time schedule (K = ``steps`` model calls), then a final 0: (K + 1,) float64.
 
-        Discrete models: integer timesteps t_k = round(L (1 - k / K)) - 1 on the model's own grid ("trailing"
-        spacing: 999, 749, 499, 249 for K = 4 on SD; the first step is always the model's sigma_max, so sampling
-        starts from pure noise, zero-terminal-SNR included). Continuous models: the same fractions of the way
-        through log-sigma from sigma_max to sigma_min (the host's ``percent_to_sigma``).
+        Discrete models: integer timesteps t_k = round(L s (1 - k / K)) - 1 on the model's own grid, s =
+        ``strength`` ("trailing" spacing: 999, 749, 499, 249 for K = 4 on SD; at s = 1 the first step is the
+        model's sigma_max, so sampling starts from pure noise, zero-terminal-SNR included). Continuous models: the
+        same fractions of the way through log-sigma from sigma_max to sigma_min (the host's ``percent_to_sigma``).
+        ``strength`` < 1 is img2img: the last ``strength`` of the schedule, so a rendering is re-noised to the
+        timestep L s - 1 (strength 0.35 on SD: t = 349) and the K steps spread over it.
         """
         if steps < 1:
             raise SamplingError(f"steps must be >= 1, got {steps}")
-        frac = torch.arange(steps, dtype=torch.float64) / steps
+        if not 0.0 < strength <= 1.0:
+            raise SamplingError(f"strength must lie in (0, 1], got {strength}")
+        frac = 1.0 - strength + strength * torch.arange(steps, dtype=torch.float64) / steps
         if self.grid is not None:
             length = int(self.grid.shape[0])
             if steps > length:

@@ -268,15 +268,22 @@ def is_inpaint_model(model) -> bool:
 
 
 def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, denoise, hint=None, control_net=None,
-                  control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True, mask=None):
-    """One image through the user's model the way core nodes do it: VAE-encode, DDIM (the paper's sampler) from
-    ``denoise``, depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional
-    inpainting mask (latent blending, or the host's
-    inpaint conditioning for 9-channel checkpoints), decode. image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
+                  control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True, mask=None,
+                  eta=1.0, node="GenesisTex refinement"):
+    """One image through the user's model the way core nodes do it: VAE-encode, re-noise to the fraction
+    ``denoise`` of the paper's linear time schedule (:meth:`NoiseSchedule.linear_time`), sample ``steps`` DDIM
+    steps with ``eta`` (the paper's sigma_i is eta 1: the host's euler_ancestral; eta 0: its deterministic euler),
+    depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting mask
+    (latent blending, or the host's inpaint conditioning for 9-channel checkpoints), decode.
+    image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
     import comfy.sample
+    import comfy.samplers
     import latent_preview
     import torch
 
+    if not 0.0 <= eta <= 1.0:  # also refuses NaN
+        raise ModelCompatibilityError(f"{node}: eta must lie in [0, 1], got {eta}")
+    sigmas = noise_schedule(model, node).linear_time(int(steps), float(denoise)).float()
     pixels = image[None, ..., :3].float()
     latent = vae.encode(pixels)
     noise_mask = None
@@ -294,9 +301,11 @@ def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, de
                                             control_end, control_uncond)
     noise = comfy.sample.prepare_noise(latent, int(seed))
     callback = latent_preview.prepare_callback(model, int(steps))
-    samples = comfy.sample.sample(model, noise, int(steps), float(cfg), "ddim", "ddim_uniform", positive, negative,
-                                  latent, denoise=float(denoise), noise_mask=noise_mask, callback=callback,
-                                  disable_pbar=True, seed=int(seed))
+    sampler = (comfy.samplers.ksampler("euler_ancestral", {"eta": float(eta), "s_noise": 1.0}) if eta > 0
+               else comfy.samplers.ksampler("euler"))
+    samples = comfy.sample.sample_custom(model, noise, float(cfg), sampler, sigmas, positive, negative, latent,
+                                         noise_mask=noise_mask, callback=callback, disable_pbar=True,
+                                         seed=int(seed))
     out = decode_views(vae, samples)[0]
     if out.shape[:2] != image.shape[:2]:
         raise ModelCompatibilityError(f"the VAE decoded a {image.shape[1]}x{image.shape[0]} image to "

@@ -28,12 +28,23 @@ _SAMPLING_INPUTS = {
     "control_uncond": _inputs.CONTROL_UNCOND,
 }
 _CONTROL = {"control_net": _inputs.CONTROL_NET}
+# last in the widget list, so workflows saved before it keep their values
+_ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
+                          "tooltip": "DDIM eta of the refinement sampler: 1 = the paper's sigma_i (fresh noise "
+                                     "each step, the host's euler_ancestral), 0 = deterministic DDIM."})}
 
 
 def _check_model_inputs(model, control_net, node):
     _models.unet_of(model, node)
     if control_net is not None:
         _models.check_control_net(model, control_net, node)
+
+
+def _check_schedule(model, node, steps, strength, eta):
+    """Before any work: the model's schedule is one the refinement can sample, and steps/strength/eta fit it."""
+    if not 0.0 <= eta <= 1.0:  # also refuses NaN
+        raise grefine.RefineError(f"{node}: eta must lie in [0, 1], got {eta}")
+    _models.noise_schedule(model, node).linear_time(int(steps), float(strength))
 
 
 class GTexRefInpaint:
@@ -46,12 +57,18 @@ class GTexRefInpaint:
                 "cameras": ("GTEX_CAMERAS", {"tooltip": "Inpainting views (paper: 13)."}),
                 **_SAMPLING_INPUTS,
                 "denoise": ("FLOAT", {"default": 1.0, "min": 0.01, "max": 1.0, "step": 0.01,
-                                      "tooltip": "Denoise strength inside the blank mask."}),
+                                      "tooltip": "The fraction of the noise schedule the blank areas are "
+                                                 "re-noised to (1: from pure noise)."}),
                 "blur_radius": ("INT", {"default": 8, "min": 0, "max": 128,
                                         "tooltip": "Gaussian blur of the blank mask in pixels (soft transitions)."}),
                 "reference_index": ("INT", {"default": 0, "min": 0, "max": 63,
                                             "tooltip": "Reference view C_0: index into reference_cameras (default: "
                                                        "the paper's sampling set; 0 = front)."}),
+                **_ETA,
+                "match_colours": ("BOOLEAN", {"default": True,
+                                              "tooltip": "Shift each new patch's colour to the painted ring "
+                                                         "around it (the model's and the VAE's colour drift) "
+                                                         "before it is written."}),
             },
             "optional": {
                 **_CONTROL,
@@ -69,9 +86,10 @@ class GTexRefInpaint:
     DESCRIPTION = "Reference-based inpainting epoch: fills what the sampling views never saw (paper Sec. 3.4.1)."
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
-                control_strength, control_uncond, denoise, blur_radius, reference_index, control_net=None,
-                reference_cameras=None):
+                control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
+                match_colours=True, control_net=None, reference_cameras=None):
         _check_model_inputs(model, control_net, "GTexRefInpaint")
+        _check_schedule(model, "GTexRefInpaint", steps, denoise, eta)
         vae = bounded_attention_vae(vae)
         require_uvs(mesh, "GTexRefInpaint", "inpainting a texture")
         tex = single_texture(texture)
@@ -98,13 +116,15 @@ class GTexRefInpaint:
             out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
-                                        control_uncond=bool(control_uncond), mask=request.mask)
+                                        control_uncond=bool(control_uncond), mask=request.mask, eta=eta,
+                                        node="GTexRefInpaint")
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out
 
         out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, coverage[0].bool(), ref, inpaint_fn,
-                                              int(blur_radius), device=_models.load_device(model))
+                                              int(blur_radius), device=_models.load_device(model),
+                                              match_colours=bool(match_colours))
         views = (torch.stack([it.result for it in its]) if its
                  else torch.zeros((1, cameras.height, 2 * cameras.width, 3)))
         out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
@@ -119,13 +139,15 @@ class GTexImg2ImgRefine:
                 **_MODEL_INPUTS,
                 "cameras": ("GTEX_CAMERAS", {"tooltip": "Img2img views (paper: 8 at elevation 0)."}),
                 "strength": ("FLOAT", {"default": 0.35, "min": 0.01, "max": 1.0, "step": 0.01,
-                                       "tooltip": "How far each rendering is re-noised (0 keeps it, 1 redraws "
-                                                  "it); 0.35 keeps the sampled layout and colours and redraws "
-                                                  "seams and blur."}),
+                                       "tooltip": "The fraction of the noise schedule each rendering is re-noised "
+                                                  "to and denoised from (0.35 on SD: timestep 349 of 1000; 1 "
+                                                  "redraws it); 0.35 keeps the sampled layout and colours and "
+                                                  "redraws seams and blur. All `steps` run inside it."}),
                 **_SAMPLING_INPUTS,
                 "histogram_matching": ("BOOLEAN", {"default": True, "tooltip": "Match the decoded foreground's "
                                                                                "colours to the rendering's."}),
                 "match_space": (list(gcolor.SPACES), {"tooltip": "Colour space of the histogram matching."}),
+                **_ETA,
             },
             "optional": {**_CONTROL},
         }
@@ -138,8 +160,9 @@ class GTexImg2ImgRefine:
     DESCRIPTION = "Img2img epoch with histogram matching and similarity-weighted update (paper Sec. 3.4.2)."
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
-               control_strength, control_uncond, histogram_matching, match_space, control_net=None):
+               control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None):
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
+        _check_schedule(model, "GTexImg2ImgRefine", steps, strength, eta)
         vae = bounded_attention_vae(vae)
         if not 0.0 < strength <= 1.0:
             raise grefine.RefineError(f"strength must lie in (0, 1], got {strength}")
@@ -156,7 +179,7 @@ class GTexImg2ImgRefine:
             out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=strength, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
-                                        control_uncond=bool(control_uncond))
+                                        control_uncond=bool(control_uncond), eta=eta, node="GTexImg2ImgRefine")
             count["n"] += 1
             bar.update_absolute(count["n"], len(cameras))
             return out

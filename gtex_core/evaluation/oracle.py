@@ -87,6 +87,8 @@ class PipelineConfig:
     align_temperature: float = grender.ALIGN_TEMPERATURE  # z_unitex of the latent alignment
     merge_falloff: bool = True  # weights fall to 0 as a view sees a texel edge-on (render.similarity_softmax)
     fill_unpainted: bool = True  # unpainted texels take nearby painted colour after sampling and inpainting
+    inpaint_blend: bool = True  # painted texels under the blurred mask's falloff blend into a new patch
+    inpaint_match_colours: bool = True  # a new patch's colour is shifted to its painted ring first
 
     def validate(self) -> None:
         for name in ("view_size", "texture_size"):
@@ -252,7 +254,9 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             out[:, size:] = request.image[:, size:] * (1 - m) + igt[request.index] * m
             return out
 
-        texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint)
+        texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint,
+                                                     match_colours=config.inpaint_match_colours,
+                                                     blend=config.inpaint_blend)
         if config.fill_unpainted:
             texture = gfill.fill_unpainted(mesh, texture, coverage)
         stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))

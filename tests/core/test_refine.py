@@ -42,11 +42,26 @@ class TestInpaintEpoch:
             out[:, 128:] = target  # paints the right half a known colour; the reference half is kept
             return out
 
-        out, new_cov, its = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], oracle, blur_radius=4)
-        assert torch.equal(out[cov], start[cov])  # already painted texels unchanged, bit for bit
+        out, new_cov, its = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], oracle, blur_radius=4,
+                                                  match_colours=False)
+        # painted texels: those under some iteration's blurred mask blend towards the new paint, the rest never
+        # change (bit for bit)
+        texels = grender.texel_geometry(fuze, size)
+        reach = torch.zeros(size, size)
+        for it in its:
+            tv = grender.texel_view(texels, grender.view_geometry(fuze, cams[it.view], 128, 128))
+            soft = grender.inverse_render(it.mask[:, 128:, None].float(), tv)[..., 0] * tv.visible
+            reach = torch.maximum(reach, soft)
+        far, near = cov & (reach == 0), cov & (reach > 0.2)
+        assert int(far.sum()) > 0 and int(near.sum()) > 0
+        assert torch.equal(out[far], start[far])
+        moved = (out[near] - start[near]).abs().amax(-1) > 1e-4
+        assert float(moved.float().mean()) > 0.9  # partly blended...
+        towards = (out[near] - target).abs().sum(-1) <= (start[near] - target).abs().sum(-1) + 1e-6
+        assert bool(towards.all())  # ...towards the new paint
         fresh = new_cov & ~cov
         assert int(fresh.sum()) > 0
-        assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-6)
+        assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-5)
         assert torch.equal(start, start_copy) and not torch.equal(start, out)  # the input texture is untouched
         visible_any = coverage_from(fuze, cams, size)
         missed = visible_any & ~new_cov
@@ -79,6 +94,28 @@ class TestInpaintEpoch:
         empty = gcam.CameraSet((), 64, 64)
         with pytest.raises(grefine.RefineError, match="empty"):
             grefine.inpaint_epoch(fuze, empty, torch.zeros(64, 64, 3), torch.zeros(64, 64), cams[0], None)
+
+
+class TestMatchPatchColour:
+    def test_drift_measured_on_the_ring_is_taken_off_the_patch(self):
+        image = torch.full((32, 32, 3), 0.5)
+        blank = torch.zeros(32, 32, dtype=torch.bool)
+        blank[8:24, 8:24] = True
+        mask = grefine.blur_mask(blank, 4)
+        result = torch.where(blank[..., None], torch.tensor([0.3, 0.6, 0.2]), image) + torch.tensor([0.1, -0.05,
+                                                                                                      0.0])
+        fixed = grefine.match_patch_colour(result, image, mask, blank)
+        assert torch.allclose(fixed[blank], torch.tensor([0.3, 0.6, 0.2]).expand(int(blank.sum()), 3), atol=1e-5)
+        outside = mask == 0
+        assert torch.equal(fixed[outside], result[outside].clamp(0, 1))  # the mask's falloff: 0 outside
+
+    def test_too_small_a_ring_changes_nothing(self):
+        image = torch.rand(8, 8, 3)
+        mask = torch.zeros(8, 8)
+        mask[4, 4] = 0.5
+        result = torch.rand(8, 8, 3)
+        assert torch.equal(grefine.match_patch_colour(result, image, mask, torch.zeros(8, 8, dtype=torch.bool)),
+                           result)
 
 
 class TestImg2ImgEpoch:

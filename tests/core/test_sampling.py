@@ -255,6 +255,20 @@ class TestNoiseSchedule:
         with pytest.raises(gs.SamplingError, match="has 50 timesteps"):
             gs.NoiseSchedule("lcm", grid, float(grid[0]), float(grid[-1])).linear_time(51)
 
+    def test_strength_is_the_fraction_of_the_schedule_re_noised(self):
+        grid = self.sd_grid()
+        sched = gs.NoiseSchedule("sd", grid, float(grid[0]), float(grid[-1]))
+        s = sched.linear_time(4, strength=0.35)
+        idx = [int((grid - v).abs().argmin()) for v in s[:-1]]
+        assert idx == [349, 261, 174, 87] and float(s[-1]) == 0.0  # t = round(1000 * 0.35 * (1 - k / 4)) - 1
+        assert torch.equal(sched.linear_time(4, strength=1.0), sched.linear_time(4))
+        edm = gs.NoiseSchedule("edm", None, 0.002, 80.0)
+        half = edm.linear_time(4, strength=0.5)
+        assert float(half[0]) == pytest.approx(math.sqrt(80.0 * 0.002))  # halfway through log-sigma
+        for bad in (0.0, 1.5, float("nan")):
+            with pytest.raises(gs.SamplingError, match="strength"):
+                sched.linear_time(4, strength=bad)
+
     def test_continuous_is_log_linear_from_sigma_max(self):
         s = gs.NoiseSchedule("edm", None, 0.002, 80.0).linear_time(5)
         assert float(s[0]) == pytest.approx(80.0) and float(s[-1]) == 0.0

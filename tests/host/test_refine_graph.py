@@ -40,7 +40,9 @@ def test_refinement_graph(plugin_host, inputs):
     assert tex.shape == sampled.shape and cov.shape == sampled_cov.shape
     assert float(cov.sum()) > float(sampled_cov.sum())  # the sides got painted
     painted = sampled_cov[0] > 0.5
-    assert torch.equal(tex[0][painted], sampled[0][painted])  # painted texels unchanged
+    # painted texels change only where they blend into a new patch (the blurred mask's falloff): most never do
+    kept = (tex[0][painted] == sampled[0][painted]).all(-1)
+    assert 0.5 < float(kept.float().mean()) < 1.0
     assert views.shape[1:] == (128, 256, 3)  # reference | inpainted view
     assert "noise-mask inpainting" in mode
     refined, rviews = r.output("img2img", 0), r.output("img2img", 1)
@@ -111,4 +113,25 @@ def test_inpainting_checkpoint_uses_host_inpaint_conditioning(plugin_host, input
     r = plugin_host.run_prompt(p)
     assert "inpainting checkpoint" in r.output("inpaint", 3)
     out, new_cov = r.output("inpaint", 0), r.output("inpaint", 1)
-    assert torch.equal(out[cov > 0.5], tex[cov > 0.5]) and float(new_cov.sum()) > float(cov.sum())
+    kept = (out[cov > 0.5] == tex[cov > 0.5]).all(-1)  # painted texels outside the patches' falloff
+    assert float(kept.float().mean()) > 0.5 and float(new_cov.sum()) > float(cov.sum())
+
+
+def test_img2img_strength_is_the_fraction_of_the_schedule(plugin_host, inputs):
+    """strength 0.35 re-noises each rendering to timestep 349 of the model's 1000 and runs all steps below it
+    (the host's ddim with denoise spread its own schedule differently); eta 1 (the paper's) by default."""
+    p = refine_prompt(plugin_host, strength=0.35)
+    p["rec"] = {"class_type": "GTexTestRecordCalls", "inputs": {"model": ["ckpt", 0], "key": "i2i_sigmas"}}
+    p["img2img"]["inputs"]["model"] = ["rec", 0]
+    r = plugin_host.run_prompt(p)
+    calls = plugin_host.node_class_mappings["GTexTestRecordCalls"].RECORDS["i2i_sigmas"]
+    assert len(calls) == 2 * 2  # 2 views x 2 steps, cond and uncond in one call
+    sigmas = [float(c["sigma"].reshape(-1)[0]) for c in calls]
+    betas = torch.linspace(0.00085 ** 0.5, 0.012 ** 0.5, 1000, dtype=torch.float64) ** 2
+    alphas = torch.cumprod(1 - betas, 0)
+    grid = ((1 - alphas) / alphas).sqrt()
+    # per view: t = 349, then round(1000 * 0.35 / 2) - 1 = 174
+    for first, second in (sigmas[0:2], sigmas[2:4]):
+        assert first == pytest.approx(float(grid[349]), rel=1e-3)
+        assert second == pytest.approx(float(grid[174]), rel=1e-3)
+    assert r.output("img2img", 0).shape == r.output("inpaint", 0).shape
