@@ -65,7 +65,7 @@ def host_options(args) -> HostOptions:
 
 
 def _add_overrides(p: argparse.ArgumentParser, sizes: bool = True) -> None:
-    p.add_argument("--prompt", help="positive prompt (the CLIPTextEncode feeding 'positive')")
+    p.add_argument("--prompt", help="positive prompt (the CLIPTextEncode or GTexViewPrompts text feeding 'positive')")
     p.add_argument("--negative", help="negative prompt")
     p.add_argument("--seed", type=int, help="seed of every sampler/refiner in the workflow")
     p.add_argument("--checkpoint", metavar="NAME", help="checkpoint file in models/checkpoints")

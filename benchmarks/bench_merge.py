@@ -124,7 +124,8 @@ def main(argv=None) -> int:
                 ("new, no fill", replace(base, fill_unpainted=False)),
                 ("new defaults (τ 0.05 + falloff, fill, blend + colour match)", base),
                 ("new, align τ 0.2", replace(base, align_temperature=0.2)),
-                ("new, align τ 0.05", replace(base, align_temperature=0.05))]
+                ("new, align τ 0.05", replace(base, align_temperature=0.05)),
+                ("new, compact inpainting canvas (the view's area)", replace(base, inpaint_layout="compact"))]
     gt = oracle.ground_truth_texture(mesh, tex)
     print(f"\n## Oracle pipeline ({Path(mesh.source).name}, views {size}², texture {tex}², {steps} steps)\n")
     print("| variant | render PSNR | render SSIM | texture PSNR | painted PSNR | seam ratio | view disagreement "

@@ -62,7 +62,8 @@ class PaintRequest:
         index: the view's index in the epoch's camera set.
         camera: that view's camera.
         image: (H, W', 3) what to repaint: the rendering (img2img, W' = W), or reference | rendering (inpainting,
-            W' = 2W, the reference on the left).
+            W' = 2W, the reference on the left; with the "compact" canvas both halves are scaled, see
+            :func:`canvas_half_size`).
         mask: (H, W') where to paint (inpainting: the blurred blank area, 0 on the reference half; img2img: the
             view's foreground).
         hint: (H, W') depth hint of the same layout (near = 1, background = 0), for a depth ControlNet.
@@ -106,10 +107,42 @@ def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Te
     return (result - offset * mask[..., None]).clamp(0, 1)
 
 
+#: Inpainting canvas layouts: the scale of each half ([reference | view]) against the view size. "paper" is the
+#: paper's (512 x 1024 for SD1.5's 512² views, twice the area the model was trained on); "compact" scales the
+#: canvas to the view's own area (about 360 x 720), nearer the model's native size, at the cost of painting at
+#: 0.7x the view's resolution.
+CANVAS_LAYOUTS = {"paper": 1.0, "compact": 0.5 ** 0.5}
+
+
+def canvas_half_size(width: int, height: int, layout: str) -> tuple[int, int]:
+    """(width, height) of each half of the inpainting canvas for views of ``width`` x ``height``: scaled, then
+    rounded down to multiples of 8 (the latent grid), so "compact" never exceeds the view's area."""
+    if layout not in CANVAS_LAYOUTS:
+        raise RefineError(f"unknown canvas layout {layout!r}; expected one of {list(CANVAS_LAYOUTS)}")
+    scale = CANVAS_LAYOUTS[layout]
+    return (max(8, int(width * scale / 8) * 8), max(8, int(height * scale / 8) * 8))
+
+
+def resize_image(image: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """(H, W, C) -> (height, width, C), bilinear (antialiased when shrinking); unchanged at the same size."""
+    if tuple(image.shape[:2]) == (height, width):
+        return image
+    x = image.float().movedim(-1, 0)[None]
+    out = torch.nn.functional.interpolate(x, size=(height, width), mode="bilinear", align_corners=False,
+                                          antialias=bool(height < image.shape[0] or width < image.shape[1]))
+    return out[0].movedim(0, -1).to(image.dtype)
+
+
+def _canvas(left: torch.Tensor, right: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """[left | right], each half resized on its own (nothing bleeds across the seam): (height, 2 width, C)."""
+    return torch.cat([resize_image(left, width, height), resize_image(right, width, height)], dim=1)
+
+
 def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
                   reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
                   on_iteration=None, device=None, match_colours: bool = True,
-                  blend: bool = True) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
+                  blend: bool = True, layout: str = "paper",
+                  ) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
@@ -121,13 +154,16 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     first shifted to its painted surroundings (:func:`match_patch_colour`); ``blend`` off writes the blank
     texels only (the hard edge, for comparisons). Stops early when no view shows a blank pixel. ``device``: where
     the geometry and the texture live during the epoch (the model's device; :func:`render.geometry_device` falls
-    back to the CPU); the model sees images there, and the results come back on the texture's device.
+    back to the CPU); the model sees images there, and the results come back on the texture's device. ``layout``
+    (:data:`CANVAS_LAYOUTS`): the canvas the model paints, each half :func:`canvas_half_size`; the model's output
+    is scaled back to the view size before it is written.
 
     Returns the texture, the grown coverage and the iterations.
     """
     size = check_texture(texture, coverage)
     if len(cameras) == 0:
         raise RefineError("the inpainting camera set is empty")
+    cw, ch = canvas_half_size(cameras.width, cameras.height, layout)
     home = texture.device
     dev = grender.geometry_device(device)
     texture = texture.to(dev, copy=True)
@@ -150,9 +186,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         image = grender.render_texture(view, texture, background)
         ref_image = grender.render_texture(ref_view, texture, background)
         mask = blur_mask(blanks[best], blur_radius)
-        model_input = torch.cat([ref_image, image], dim=1)
-        full_mask = torch.cat([torch.zeros_like(mask), mask], dim=1)
-        hint = torch.cat([ref_hint, grender.depth_hint(view)], dim=1)
+        model_input = _canvas(ref_image, image, cw, ch)
+        full_mask = _canvas(torch.zeros_like(mask)[..., None], mask[..., None].float(), cw, ch)[..., 0]
+        hint = _canvas(ref_hint[..., None], grender.depth_hint(view)[..., None], cw, ch)[..., 0]
         result = inpaint_fn(PaintRequest(best, cameras[best], model_input, full_mask, hint, reference))
         if result.shape != model_input.shape:
             raise RefineError(f"the inpainting model returned {tuple(result.shape)}, "
@@ -160,7 +196,7 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         result = result.to(dev)
         tv = seen[best]
         new = tv.visible & ~coverage
-        painted_view = result[:, w:].float()
+        painted_view = resize_image(result[:, cw:].float(), w, h)
         if match_colours:
             painted_view = match_patch_colour(painted_view, image, mask, blanks[best] | ~view.mask)
         baked = grender.inverse_render(painted_view, tv)

@@ -66,9 +66,14 @@ def _nodes_of(prompt: dict, class_type: str) -> list[tuple[str, dict]]:
     return [(k, v) for k, v in prompt.items() if v.get("class_type") == class_type]
 
 
+#: Nodes whose ``text`` widget is a prompt (--prompt/--negative set it).
+TEXT_ENCODERS = ("CLIPTextEncode", "GTexViewPrompts")
+
+
 def _text_encoders_feeding(prompt: dict, input_name: str) -> list[str]:
-    """Ids of CLIPTextEncode nodes whose output reaches an input called ``input_name`` (positive/negative),
-    directly or through conditioning nodes (e.g. ControlNetApply) that pass it on in the same slot name."""
+    """Ids of text encoders (:data:`TEXT_ENCODERS`) whose output reaches an input called ``input_name``
+    (positive/negative), directly or through conditioning nodes (e.g. ControlNetApply) that pass it on in the same
+    slot name."""
     found = []
 
     def walk(link, depth=0):
@@ -77,7 +82,7 @@ def _text_encoders_feeding(prompt: dict, input_name: str) -> list[str]:
         src = prompt.get(str(link[0]))
         if src is None:
             return
-        if src["class_type"] == "CLIPTextEncode":
+        if src["class_type"] in TEXT_ENCODERS:
             if str(link[0]) not in found:
                 found.append(str(link[0]))
             return
@@ -89,9 +94,15 @@ def _text_encoders_feeding(prompt: dict, input_name: str) -> list[str]:
     return found
 
 
+def prompt_text(prompt: dict, input_name: str = "positive", default: str = "") -> str:
+    """The text of the first text encoder feeding ``input_name`` (the workflow's own prompt)."""
+    ids = _text_encoders_feeding(prompt, input_name)
+    return str(prompt[ids[0]]["inputs"].get("text", default)) if ids else default
+
+
 def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     """A copy of ``prompt`` with the overrides applied. Raises WorkflowError when the workflow has nowhere to
-    put one (e.g. --prompt on a workflow without a CLIPTextEncode feeding 'positive')."""
+    put one (e.g. --prompt on a workflow without a text encoder feeding 'positive')."""
     out = copy.deepcopy(prompt)
 
     def need(nodes, what, flag):
@@ -105,7 +116,7 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     for text, name, flag in ((ov.prompt, "positive", "--prompt"), (ov.negative, "negative", "--negative")):
         if text is None:
             continue
-        ids = need(_text_encoders_feeding(out, name), f"CLIPTextEncode feeding a '{name}' input", flag)
+        ids = need(_text_encoders_feeding(out, name), f"text encoder feeding a '{name}' input", flag)
         for nid in ids:
             out[nid]["inputs"]["text"] = text
     if ov.seed is not None:

@@ -28,7 +28,7 @@ from ..gtex_core.evaluation import oracle
 from ..gtex_core.evaluation import report as erep
 from . import batch, runs
 from .errors import RunError
-from .overrides import Overrides
+from .overrides import Overrides, prompt_text
 
 
 class ReportError(RunError, erep.ReportError):
@@ -152,10 +152,10 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
         metrics, unseen, files = erep.texture_measures(mesh, mesh.texture.float(), coverage, item_dir)
         metrics["coverage_stages"] = stage_coverage
         # reference images
-        prompt_text = item.prompt if item.prompt is not None else _node_input(tex_prompt, "CLIPTextEncode", "text", "")
+        text = item.prompt if item.prompt is not None else prompt_text(tex_prompt, "positive")
         negative = item.negative if item.negative is not None else overrides.negative or ""
         seed = item.seed if item.seed is not None else (overrides.seed or 0)
-        ref = reference_prompt(tex_prompt, _node_input(tex_prompt, "GTexLoadMesh", "mesh_file"), prompt_text,
+        ref = reference_prompt(tex_prompt, _node_input(tex_prompt, "GTexLoadMesh", "mesh_file"), text,
                                negative, seed, f"reference/{item.key}")
         host.set_output_directory(item_dir)
         try:

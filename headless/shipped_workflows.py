@@ -65,7 +65,7 @@ Models (pick yours in the two loaders; when a file is missing, ComfyUI offers to
 Mesh: put an OBJ/GLB/PLY/STL in ComfyUI's input/3d folder (or upload it on GenesisTex Load Mesh) and pick it.
 
 Stages: 1 sampling in texture space over 4 views (20 DDIM steps, CFG 7.5, dynamic alignment, cross-view style consistency on the UNet and the VAE), 2 reference-based inpainting over 13 views, 3 img2img refinement over 8 views with histogram matching, 4 export: the GLB (output/GenesisTex/) opens in Preview 3D.
-Change the prompt in the two text boxes; seeds on the sampler and refiners."""
+Change the prompt in the two text boxes; seeds on the sampler and refiners. The positive prompt is per view: each camera adds the phrase of the side it sees (front / side / back / top / bottom), so the back is not asked for a face; edit or empty the phrases there."""
 
 _SDXL_NOTE = """GenesisTex: the paper's pipeline on SDXL (1024 x 1024 views, 2048 texture)
 
@@ -129,8 +129,14 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                  properties=model_hints(variant.checkpoint))
     cnet = g.add("ControlNetLoader", 0, title="Load depth ControlNet",
                  widgets={"control_net_name": variant.controlnet}, properties=model_hints(variant.controlnet))
-    pos = g.add("CLIPTextEncode", 0, title="Positive prompt", widgets={"text": DEFAULT_PROMPT},
-                inputs={"clip": ckpt.out("CLIP")}, color="#232")
+    # the cameras first: the prompt node gives each sampling camera its own prompt (placed in column 1 below)
+    load = g.add("GTexLoadMesh", 1, title="Load mesh", widgets={"mesh_file": DEFAULT_MESH})
+    unwrap = g.add("GTexUVUnwrap", 1, title="UV unwrap", widgets={"texture_size": variant.texture_size},
+                   inputs={"mesh": load.out("mesh")})
+    sample_cams = g.add("GTexCameraSet", 1, title="Sampling cameras (4)",
+                        widgets={"preset": "paper sampling (4 views)", **cams})
+    pos = g.add("GTexViewPrompts", 0, title="Positive prompt (per view)", widgets={"text": DEFAULT_PROMPT},
+                inputs={"clip": ckpt.out("CLIP"), "cameras": sample_cams.out("cameras")}, color="#232")
     neg = g.add("CLIPTextEncode", 0, title="Negative prompt", widgets={"text": DEFAULT_NEGATIVE},
                 inputs={"clip": ckpt.out("CLIP")}, color="#322")
     model, vae = ckpt.out("MODEL"), ckpt.out("VAE")
@@ -153,11 +159,6 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     g.group("Read me", [note], "#653")
 
     # column 1: mesh, cameras, schedule
-    load = g.add("GTexLoadMesh", 1, title="Load mesh", widgets={"mesh_file": DEFAULT_MESH})
-    unwrap = g.add("GTexUVUnwrap", 1, title="UV unwrap", widgets={"texture_size": variant.texture_size},
-                   inputs={"mesh": load.out("mesh")})
-    sample_cams = g.add("GTexCameraSet", 1, title="Sampling cameras (4)",
-                        widgets={"preset": "paper sampling (4 views)", **cams})
     mesh_nodes = [load, unwrap, sample_cams]
     if variant.refine:
         inpaint_cams = g.add("GTexCameraSet", 1, title="Inpainting cameras (13)",

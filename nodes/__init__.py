@@ -4,6 +4,7 @@ from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
+from .prompt_nodes import GTexViewPrompts
 from .quality_nodes import GTexTextureQuality
 from .refine_nodes import GTexHistogramMatch, GTexImg2ImgRefine, GTexRefInpaint
 from .render_nodes import GTexRenderViews
@@ -14,6 +15,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexLoadMesh": GTexLoadMesh,
     "GTexUVUnwrap": GTexUVUnwrap,
     "GTexCameraSet": GTexCameraSet,
+    "GTexViewPrompts": GTexViewPrompts,
     "GTexRenderViews": GTexRenderViews,
     "GTexDynamicAlignSchedule": GTexDynamicAlignSchedule,
     "GTexStyleConsistency": GTexStyleConsistency,
@@ -30,6 +32,7 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexLoadMesh": "GenesisTex Load Mesh",
     "GTexUVUnwrap": "GenesisTex UV Unwrap",
     "GTexCameraSet": "GenesisTex Camera Set",
+    "GTexViewPrompts": "GenesisTex View Prompts",
     "GTexRenderViews": "GenesisTex Render Views",
     "GTexDynamicAlignSchedule": "GenesisTex Dynamic Align Schedule",
     "GTexStyleConsistency": "GenesisTex Style Consistency",

@@ -8,7 +8,7 @@ from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import fill as gfill
 from ..gtex_core import refine as grefine
-from . import _host, _inputs, _models
+from . import _conditioning, _host, _inputs, _models
 from ._checks import require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
@@ -28,6 +28,8 @@ _SAMPLING_INPUTS = {
     "control_uncond": _inputs.CONTROL_UNCOND,
 }
 _CONTROL = {"control_net": _inputs.CONTROL_NET}
+_CANVAS = {"paper (reference | view)": "paper", "compact (the view's area)": "compact"}
+_CANVAS_DEFAULT = "paper (reference | view)"
 # last in the widget list, so workflows saved before it keep their values
 _ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                           "tooltip": "DDIM eta of the refinement sampler: 1 = the paper's sigma_i (fresh noise "
@@ -45,6 +47,19 @@ def _check_schedule(model, node, steps, strength, eta):
     if not 0.0 <= eta <= 1.0:  # also refuses NaN
         raise grefine.RefineError(f"{node}: eta must lie in [0, 1], got {eta}")
     _models.noise_schedule(model, node).linear_time(int(steps), float(strength))
+
+
+def _prompts_per_view(positive, negative, cameras, node):
+    """Before any work: both conditionings fit the camera set; returns ``view(index) -> (positive, negative)``
+    for one camera (its own prompt with GTexViewPrompts or one prompt per camera, else the shared one)."""
+    _conditioning.for_views(positive, cameras, node, "positive")
+    _conditioning.for_views(negative, cameras, node, "negative")
+
+    def view(index):
+        return (_conditioning.for_view(positive, cameras, index, node, "positive"),
+                _conditioning.for_view(negative, cameras, index, node, "negative"))
+
+    return view
 
 
 class GTexRefInpaint:
@@ -69,6 +84,11 @@ class GTexRefInpaint:
                                               "tooltip": "Shift each new patch's colour to the painted ring "
                                                          "around it (the model's and the VAE's colour drift) "
                                                          "before it is written."}),
+                "canvas": (list(_CANVAS), {"default": _CANVAS_DEFAULT,
+                                           "tooltip": "What the model paints: the paper's [reference | view] at "
+                                                      "the view size (twice the area SD was trained on), or the "
+                                                      "same scaled to the view's own area (nearer the model's "
+                                                      "native size; paints at 0.7x the view resolution)."}),
             },
             "optional": {
                 **_CONTROL,
@@ -87,7 +107,9 @@ class GTexRefInpaint:
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, control_net=None, reference_cameras=None):
+                match_colours=True, canvas=_CANVAS_DEFAULT, control_net=None, reference_cameras=None):
+        if canvas not in _CANVAS:
+            raise grefine.RefineError(f"GTexRefInpaint: canvas must be one of {list(_CANVAS)}, got {canvas!r}")
         _check_model_inputs(model, control_net, "GTexRefInpaint")
         _check_schedule(model, "GTexRefInpaint", steps, denoise, eta)
         vae = bounded_attention_vae(vae)
@@ -104,6 +126,7 @@ class GTexRefInpaint:
             raise grefine.RefineError(f"reference_index {reference_index} is outside the reference camera set "
                                       f"(0..{len(reference_cameras) - 1})")
         ref = reference_cameras.subset([reference_index]).resized(cameras.width, cameras.height)[0]
+        prompts = _prompts_per_view(positive, negative, cameras, "GTexRefInpaint")
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
                 if _models.is_inpaint_model(model) else
                 f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
@@ -113,7 +136,8 @@ class GTexRefInpaint:
         def inpaint_fn(request: grefine.PaintRequest) -> torch.Tensor:
             _host.check_interrupted()
             # Seeds follow the call order (the epoch paints views by blank area, not by index).
-            out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
+            pos, neg = prompts(request.index)  # the prompt of the view being painted (right half)
+            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
                                         control_uncond=bool(control_uncond), mask=request.mask, eta=eta,
@@ -124,9 +148,9 @@ class GTexRefInpaint:
 
         out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, coverage[0].bool(), ref, inpaint_fn,
                                               int(blur_radius), device=_models.load_device(model),
-                                              match_colours=bool(match_colours))
-        views = (torch.stack([it.result for it in its]) if its
-                 else torch.zeros((1, cameras.height, 2 * cameras.width, 3)))
+                                              match_colours=bool(match_colours), layout=_CANVAS[canvas])
+        cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, _CANVAS[canvas])
+        views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
         out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
         return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
 
@@ -171,12 +195,14 @@ class GTexImg2ImgRefine:
         grefine.check_texture(tex)
         if len(cameras) == 0:
             raise grefine.RefineError("the img2img camera set is empty")
+        prompts = _prompts_per_view(positive, negative, cameras, "GTexImg2ImgRefine")
         bar = _host.progress_bar(len(cameras))
         count = {"n": 0}
 
         def img2img_fn(request: grefine.PaintRequest) -> torch.Tensor:
             _host.check_interrupted()
-            out = _models.diffuse_image(model, positive, negative, vae, request.image, seed=int(seed) + count["n"],
+            pos, neg = prompts(request.index)
+            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=int(seed) + count["n"],
                                         steps=steps, cfg=cfg, denoise=strength, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
                                         control_uncond=bool(control_uncond), eta=eta, node="GTexImg2ImgRefine")

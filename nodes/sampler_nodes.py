@@ -7,7 +7,7 @@ import torch
 from ..gtex_core import fill as gfill
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
-from . import _host, _inputs, _models
+from . import _conditioning, _host, _inputs, _models
 from ._checks import require_uvs
 from ._style_patches import bounded_attention_vae
 
@@ -95,6 +95,9 @@ class GTexTextureSpaceSampler:
         if cameras.width % 8 or cameras.height % 8:
             raise gs.SamplingError(f"view size {cameras.width}x{cameras.height} must be a multiple of 8")
         require_uvs(mesh, NODE, "texture-space sampling")
+        # one prompt for all views, or one per camera (GTexViewPrompts), in camera order
+        positive = _conditioning.for_views(positive, cameras, NODE, "positive")
+        negative = _conditioning.for_views(negative, cameras, NODE, "negative")
         c_weights = schedule.weights(int(steps))
         schedule_sigmas = _models.noise_schedule(model, NODE).linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)

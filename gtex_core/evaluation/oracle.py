@@ -89,6 +89,7 @@ class PipelineConfig:
     fill_unpainted: bool = True  # unpainted texels take nearby painted colour after sampling and inpainting
     inpaint_blend: bool = True  # painted texels under the blurred mask's falloff blend into a new patch
     inpaint_match_colours: bool = True  # a new patch's colour is shifted to its painted ring first
+    inpaint_layout: str = "paper"  # the inpainting canvas (refine.CANVAS_LAYOUTS)
 
     def validate(self) -> None:
         for name in ("view_size", "texture_size"):
@@ -97,6 +98,9 @@ class PipelineConfig:
                 raise EvaluationError(f"{name} must be a positive multiple of 8, got {v}")
         if self.steps < 1:
             raise EvaluationError(f"steps must be >= 1, got {self.steps}")
+        if self.inpaint_layout not in grefine.CANVAS_LAYOUTS:
+            raise EvaluationError(f"inpaint_layout must be one of {list(grefine.CANVAS_LAYOUTS)}, "
+                                  f"got {self.inpaint_layout!r}")
 
 
 @dataclass
@@ -250,13 +254,15 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
 
         def inpaint(request: grefine.PaintRequest) -> torch.Tensor:
             out = request.image.clone()
-            m = request.mask[:, size:, None]
-            out[:, size:] = request.image[:, size:] * (1 - m) + igt[request.index] * m
+            half = request.image.shape[1] // 2  # the canvas may be scaled (layout "compact")
+            m = request.mask[:, half:, None]
+            target = grefine.resize_image(igt[request.index], half, request.image.shape[0])
+            out[:, half:] = request.image[:, half:] * (1 - m) + target * m
             return out
 
         texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint,
                                                      match_colours=config.inpaint_match_colours,
-                                                     blend=config.inpaint_blend)
+                                                     blend=config.inpaint_blend, layout=config.inpaint_layout)
         if config.fill_unpainted:
             texture = gfill.fill_unpainted(mesh, texture, coverage)
         stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))

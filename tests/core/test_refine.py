@@ -85,6 +85,43 @@ class TestInpaintEpoch:
         assert [it.view for it in its] == [2, 1]  # back (largest blank), side; the front has none: early stop
         assert its[0].blank_pixels > its[1].blank_pixels
 
+    def test_compact_canvas_has_the_views_area_and_paints_back_at_full_size(self, fuze):
+        size = 128
+        front = gcam.make_camera_set([(0, 0)], 128, 128)
+        cov = coverage_from(fuze, front, size)
+        start = torch.where(cov[..., None], torch.full((size, size, 3), 0.5), torch.zeros(size, size, 3))
+        cams = gcam.make_camera_set([(0, 180), (0, 90)], 128, 128)
+        target = torch.tensor([0.9, 0.1, 0.3])
+        shapes = []
+
+        def paint(request):
+            shapes.append((tuple(request.image.shape), tuple(request.mask.shape), tuple(request.hint.shape)))
+            half = request.image.shape[1] // 2
+            assert float(request.mask[:, :half].abs().max()) == 0.0  # nothing of the mask bleeds into the reference
+            out = request.image.clone()
+            out[:, half:] = target
+            return out
+
+        outs = {layout: grefine.inpaint_epoch(fuze, cams, start, cov, front[0], paint, blur_radius=2,
+                                              match_colours=False, layout=layout) for layout in ("paper", "compact")}
+        assert shapes[0] == ((128, 256, 3), (128, 256), (128, 256))
+        assert shapes[-1] == ((88, 176, 3), (88, 176), (88, 176))  # 128 / sqrt(2) = 90.5 -> 88 (latent grid)
+        assert 0.9 < 88 * 176 / (128 * 128) < 1.0
+        for out, new_cov, _ in outs.values():
+            fresh = new_cov & ~cov
+            assert int(fresh.sum()) > 0
+            assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-4)
+        # both layouts paint the same texels
+        assert torch.equal(outs["paper"][1], outs["compact"][1])
+
+    def test_canvas_sizes(self):
+        assert grefine.canvas_half_size(512, 512, "paper") == (512, 512)
+        assert grefine.canvas_half_size(512, 512, "compact") == (360, 360)  # 2 x 360² = 0.99 x 512²
+        assert grefine.canvas_half_size(1024, 1024, "compact") == (720, 720)
+        assert grefine.canvas_half_size(8, 8, "compact") == (8, 8)
+        with pytest.raises(grefine.RefineError, match="unknown canvas layout 'wide'"):
+            grefine.canvas_half_size(512, 512, "wide")
+
     def test_bad_inputs(self, fuze):
         cams = gcam.make_camera_set([(0, 0)], 64, 64)
         with pytest.raises(grefine.RefineError, match="coverage mask is"):

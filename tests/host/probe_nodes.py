@@ -4,6 +4,8 @@
 - ``GTexTestInterruptAfter``: presses Cancel after a number of model calls.
 - ``GTexTestRecordCalls``: records what the UNet receives on every call.
 - ``GTexTestSphereVoxel``: a core VOXEL of a ball (hosts with core 3D nodes), the start of a core 3D chain.
+- ``GTexTestRecordAttn2``: records the cross-attention context of every call (an ``attn2_patch``), or adds an
+  image-prompt attention in every block the way IP-Adapter does (``attn2`` replace patches).
 """
 
 from __future__ import annotations
@@ -139,11 +141,68 @@ class GTexTestSphereVoxel:
         return (VOXEL(ball[None]),)
 
 
+class GTexTestRecordAttn2:
+    """MODEL -> clone with a cross-attention probe; ``RECORDS[key]`` gets one entry per transformer-block call.
+
+    ``mode`` "patch": an ``attn2_patch`` (runs before the block's cross-attention, chains with others) records
+    ``{"context": (B, L, C), "chunks": cond_or_uncond}``. ``mode`` "ip-adapter": ``attn2`` replace patches on every
+    block, as IP-Adapter installs them: the text attention plus ``weight`` times an attention to 4 fixed "image
+    tokens", recording ``{"batch": B, "chunks": ...}``.
+    """
+
+    RECORDS: dict = {}
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"model": ("MODEL",), "key": ("STRING", {"default": "attn2"}),
+                             "mode": (["patch", "ip-adapter"],),
+                             "weight": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 10.0})}}
+
+    RETURN_TYPES = ("MODEL",)
+    FUNCTION = "patch"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, **kwargs):
+        return float("nan")
+
+    def patch(self, model, key="attn2", mode="patch", weight=1.0):
+        import torch
+        from comfy.ldm.modules.attention import optimized_attention
+
+        records = self.RECORDS.setdefault(key, [])
+        records.clear()
+        m = model.clone()
+        if mode == "patch":
+            def record(n, context, value, extra_options):
+                records.append({"context": context.detach().float().cpu().clone(),
+                                "chunks": list(extra_options.get("cond_or_uncond", []))})
+                return n, context, value
+
+            m.set_model_attn2_patch(record)
+            return (m,)
+        tokens: dict = {}
+
+        def image_prompt(q, k, v, extra_options):
+            heads = extra_options["n_heads"]
+            dim = q.shape[-1]
+            if dim not in tokens:
+                tokens[dim] = torch.randn(1, 4, dim, generator=torch.Generator().manual_seed(dim))
+            img = tokens[dim].to(q).expand(q.shape[0], -1, -1)
+            records.append({"batch": int(q.shape[0]), "chunks": list(extra_options.get("cond_or_uncond", []))})
+            return optimized_attention(q, k, v, heads) + weight * optimized_attention(q, img, img, heads)
+
+        for block in [("input", i) for i in range(12)] + [("middle", 0)] + [("output", i) for i in range(12)]:
+            m.set_model_attn2_replace(image_prompt, *block)
+        return (m,)
+
+
 NODE_CLASS_MAPPINGS = {
     "GTexTestRecordControlNet": GTexTestRecordControlNet,
     "GTexTestInterruptAfter": GTexTestInterruptAfter,
     "GTexTestRecordCalls": GTexTestRecordCalls,
     "GTexTestSphereVoxel": GTexTestSphereVoxel,
+    "GTexTestRecordAttn2": GTexTestRecordAttn2,
 }
 
 

@@ -48,6 +48,26 @@ def test_every_variant_is_shipped_in_both_formats():
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_painting_nodes_get_view_aware_prompts(name):
+    """Every node that paints views takes its positive prompt from GTexViewPrompts over the sampling cameras (so
+    the back view is not asked for the front's features), and the defaults the issue chose are the workflow's."""
+    prompt = _load(name, api=True)
+    painters = {k: n for k, n in prompt.items()
+                if n["class_type"] in ("GTexTextureSpaceSampler", "GTexRefInpaint", "GTexImg2ImgRefine")}
+    assert painters
+    for node in painters.values():
+        source = prompt[node["inputs"]["positive"][0]]
+        assert source["class_type"] == "GTexViewPrompts"
+        cams = prompt[source["inputs"]["cameras"][0]]
+        assert cams["inputs"]["preset"] == "paper sampling (4 views)"
+    sampler = next(n for n in painters.values() if n["class_type"] == "GTexTextureSpaceSampler")
+    assert sampler["inputs"]["merge_temperature"] == 0.05 and sampler["inputs"]["align_temperature"] == 1.0
+    for node in painters.values():
+        if node["class_type"] != "GTexTextureSpaceSampler":
+            assert node["inputs"]["eta"] == 1.0
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_files_are_what_the_generator_writes(plugin_host, name):
     """Regenerating from headless/shipped_workflows.py with this host's node definitions changes nothing (run
     scripts/make_workflows.py after changing a node's inputs)."""
