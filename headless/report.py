@@ -168,7 +168,7 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
         if refs is None:
             raise ReportError(f"{item.key}: the reference graph saved no images")
         files["reference"] = erep.save_png(refs, item_dir / "reference.png").name
-        results.append(erep.finish_item(item_dir, erep.ItemResult(item.key, str(item.mesh), prompt_text, "models",
+        results.append(erep.finish_item(item_dir, erep.ItemResult(item.key, str(item.mesh), text, "models",
                                                                   metrics, unseen, files, time.perf_counter() - t0)))
     return results, batch_report.failed
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import batch, runs, staging
+from comfyui_genesistex.headless import batch, overrides, runs, staging
 from comfyui_genesistex.headless.overrides import Overrides
 
 FAST = "genesistex_fast_preview"
@@ -137,7 +137,8 @@ def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host,
     # the overrides reached the graph
     prompt = runs.prepare(plugin_host, FAST, Overrides(prompt="a bottle of fuze tea", seed=7),
                           mesh_path("fuze.obj"), tiny_models=True)
-    texts = [n["inputs"]["text"] for n in prompt.values() if n["class_type"] == "CLIPTextEncode"]
+    texts = [n["inputs"]["text"] for n in prompt.values() if n["class_type"] in overrides.TEXT_ENCODERS]
+    assert "GTexViewPrompts" in {n["class_type"] for n in prompt.values()}  # the positive prompt is per view
     assert "a bottle of fuze tea" in texts
     assert all(n["inputs"]["seed"] == 7 for n in prompt.values() if n["class_type"] == "GTexTextureSpaceSampler")
     loads = [n["inputs"]["mesh_file"] for n in prompt.values() if n["class_type"] == "GTexLoadMesh"]
