@@ -189,6 +189,8 @@ def main(argv=None) -> int:
             return _ablation(args)
         if args.command == "fid":
             return _fid(args)
+        if getattr(args, "output", None):
+            _check_output_folder(Path(args.output))
         progress = None if args.quiet else ProgressPrinter(sys.stderr)
         if args.command == "report":
             return _report(args, progress, options)
@@ -229,6 +231,12 @@ def main(argv=None) -> int:
         print("interrupted: finished outputs are kept", file=sys.stderr)
         return 130
     return 2
+
+
+def _check_output_folder(path: Path) -> None:
+    """--output names a folder (made when missing); an existing file there is refused before any work."""
+    if path.exists() and not path.is_dir():
+        raise RunError(f"--output {path} is a file, not a folder; give a folder (it is made when missing)")
 
 
 def _ablation(args) -> int:

@@ -193,9 +193,13 @@ def parse_angle_list(text: str, name: str) -> list[float]:
     """Parse "0, 90, 180" (commas/spaces/semicolons) into floats; names the input on error."""
     items = [t for t in text.replace(";", ",").replace(" ", ",").split(",") if t.strip()]
     try:
-        return [float(t) for t in items]
+        values = [float(t) for t in items]
     except ValueError as exc:
         raise CameraError(f"{name}: could not read '{text}' as a comma-separated list of numbers ({exc}).") from None
+    bad = [t.strip() for t, v in zip(items, values) if not math.isfinite(v)]
+    if bad:
+        raise CameraError(f"{name}: {', '.join(bad)} in '{text}' is not a finite number; give angles in degrees.")
+    return values
 
 
 def make_camera_set(
@@ -229,6 +233,9 @@ def make_camera_set(
             )
     if projection not in ("perspective", "orthographic"):
         raise CameraError(f"projection must be 'perspective' or 'orthographic', got '{projection}'.")
+    for label, setting in (("fov", fov), ("distance", distance), ("ortho_half_height", ortho_half_height)):
+        if not math.isfinite(float(setting)):
+            raise CameraError(f"{label} must be a finite number, got {setting}.")
     if projection == "perspective" and not (1.0 <= fov <= 170.0):
         raise CameraError(f"fov must be between 1 and 170 degrees, got {fov}.")
     if ortho_half_height <= 0:
@@ -254,6 +261,8 @@ def make_camera_set(
     for i, (e, a) in enumerate(views):
         if not (-90.0 <= float(e) <= 90.0):
             raise CameraError(f"view {i}: elevation must lie in [-90, 90] degrees, got {e}.")
+        if not math.isfinite(float(a)):
+            raise CameraError(f"view {i}: azimuth must be a finite number of degrees, got {a}.")
         cams.append(Camera(float(e), float(a) % 360.0, float(distance), projection, vfov, ortho_h))
     settings = CameraSettings(projection, float(fov), float(given_distance), float(ortho_half_height))
     return CameraSet(tuple(cams), int(width), int(height), name, settings)

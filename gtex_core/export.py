@@ -42,6 +42,11 @@ class ExportError(GTexError):
     """Invalid export request; the message names the input and the fix."""
 
 
+#: Longest file name part of a prefix: 255 bytes less the counter and the longest suffix (``_00001_.genesistex.json``).
+NAME_BYTES = 200
+_RESERVED_NAMES = {"CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)), *(f"LPT{i}" for i in range(1, 10))}
+
+
 def validate_prefix(filename_prefix: str) -> tuple[str, str]:
     """Split a ``filename_prefix`` like ``"GenesisTex/duck"`` into (subfolder, name), refusing anything that could
     leave the output folder (absolute paths, drive letters, ``..``) or is empty."""
@@ -64,6 +69,15 @@ def validate_prefix(filename_prefix: str) -> tuple[str, str]:
     bad = [s for s in parts if re.search(r'[<>:"|?*\x00-\x1f]', s)]
     if bad:
         raise ExportError(f"filename_prefix '{filename_prefix}' has characters not allowed in file names: {bad[0]!r}")
+    for i, part in enumerate(parts):
+        limit = NAME_BYTES if i == len(parts) - 1 else 255
+        if len(part.encode("utf-8")) > limit:
+            raise ExportError(f"filename_prefix: '{part[:40]}...' is {len(part.encode('utf-8'))} bytes long; file "
+                              f"systems take 255 per name and the counter and suffix need the rest: keep it to "
+                              f"{limit} bytes.")
+        if part.split(".")[0].upper() in _RESERVED_NAMES or part.endswith((".", " ")):
+            raise ExportError(f"filename_prefix: '{part}' is a name Windows cannot use (a reserved device name, "
+                              "or a trailing dot or space); choose another.")
     return "/".join(parts[:-1]), parts[-1]
 
 

@@ -170,6 +170,7 @@ def mesh_from_arrays(
             f"{source}: {int(bad.sum())} of {v.shape[0]} vertices are NaN or infinite (first at index "
             f"{int(np.argmax(bad))}). Repair the mesh (e.g. delete loose/invalid vertices) and export it again."
         )
+    _check_extent(v, source)
     if f.min() < 0 or f.max() >= v.shape[0]:
         raise MeshError(
             f"{source}: face indices must lie in [0, {v.shape[0] - 1}] (the vertex count is {v.shape[0]}), "
@@ -265,6 +266,37 @@ def _material_image(visual):
     return img
 
 
+#: Largest |coordinate| accepted: squares of 1e154 overflow float64 and a GLB stores float32 (max 3.4e38).
+MAX_COORDINATE = 1e30
+
+def _check_extent(v: np.ndarray, source: str) -> None:
+    extent = float(np.abs(v).max()) if v.size else 0.0
+    if extent > MAX_COORDINATE:
+        raise MeshError(
+            f"{source}: vertex coordinates reach {extent:.3g}, beyond the {MAX_COORDINATE:.0e} a GLB's 32-bit "
+            "floats and the renderer's arithmetic can carry; scale the mesh down (apply its scale in your 3D "
+            "tool) and export it again."
+        )
+
+
+#: What a file of each extension starts with (binary formats) or must not start with.
+_MAGIC = {".glb": b"glTF"}
+
+
+def _check_content(path: str, name: str, ext: str) -> None:
+    """Refuse a file whose bytes are not its extension's format before trimesh gives a puzzling error."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if ext in _MAGIC and not head.startswith(_MAGIC[ext]):
+        raise MeshError(f"{name}: not a binary glTF file (a .glb starts with 'glTF', this one with {head[:8]!r}); "
+                        "the file is damaged or has the wrong extension.")
+    if ext in (".obj", ".gltf", ".off") and b"\0" in head:
+        raise MeshError(f"{name}: binary content in a text format ({ext}); the file is damaged or has the wrong "
+                        "extension.")
+    if ext == ".gltf" and not head.lstrip().startswith(b"{"):
+        raise MeshError(f"{name}: not a glTF JSON file (it should start with '{{'); use .glb for binary glTF.")
+
+
 def load_mesh(path: str) -> GTexMesh:
     """Load an OBJ (+MTL, textures), PLY, STL, OFF or GLB/glTF file.
 
@@ -286,10 +318,35 @@ def load_mesh(path: str) -> GTexMesh:
         raise MeshError(f"mesh file not found: {path}. Put the file in ComfyUI's input folder (or input/3d).")
     if not os.access(path, os.R_OK):
         raise MeshError(f"mesh file is not readable: {path} (check its permissions).")
+    if os.path.getsize(path) == 0:
+        raise MeshError(f"{name}: the file is empty (0 bytes); it was not written completely. Export it again.")
+    _check_content(path, name, ext)
     try:
-        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene"))
+        # process=False: trimesh's processing silently drops faces on NaN/inf vertices (a mesh could turn into
+        # "a point cloud"); those are counted and dropped here first, then each geometry is processed as usual.
+        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False))
     except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"
         raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
+
+    notes = []
+    n_bad_faces = n_faces = 0
+    for geom in scene.geometry.values():
+        if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
+            n_faces += len(geom.faces)
+            bad_vertex = ~np.isfinite(np.asarray(geom.vertices)).all(axis=1)
+            keep = ~bad_vertex[np.asarray(geom.faces)].any(axis=1)
+            _check_extent(np.asarray(geom.vertices)[~bad_vertex], name)  # before processing overflows on it
+            if not keep.all():
+                n_bad_faces += int((~keep).sum())
+                geom.update_faces(keep)
+                geom.remove_unreferenced_vertices()
+            geom.process()
+    if n_bad_faces:
+        if n_bad_faces == n_faces:
+            raise MeshError(f"{name}: all {n_faces} faces use NaN or infinite vertex coordinates; repair the mesh "
+                            "(e.g. delete invalid vertices) and export it again.")
+        notes.append(f"dropped {n_bad_faces} faces on NaN/infinite vertices")
+        log.warning("%s: dropped %d of %d faces on NaN/infinite vertices", name, n_bad_faces, n_faces)
 
     parts = scene.dump(concatenate=False) if len(scene.geometry) else []
     meshes = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces) > 0]
@@ -299,12 +356,11 @@ def load_mesh(path: str) -> GTexMesh:
             f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
         )
-    notes = []
     if len(meshes) == 1:
         m = meshes[0]
         uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = _material_image(m.visual) if uvs is not None else None
-        return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name)
+        return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name, notes=tuple(notes))
     notes.append(f"merged {len(meshes)} geometries; their UVs are not kept (unwrap to get one atlas)")
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
     verts = np.concatenate([m.vertices for m in meshes])

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import re
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,7 +58,12 @@ def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]
         path = Path(csv_file).expanduser()
         if not path.is_file():
             raise RunError(f"--csv: file not found: {path}")
-        with open(path, newline="", encoding="utf-8") as fh:
+        try:  # utf-8-sig: Excel's "CSV UTF-8" starts with a byte-order mark, which would rename the first column
+            text = path.read_text(encoding="utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise RunError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); save it as \"CSV UTF-8\" "
+                           "(Excel) or convert it, e.g. iconv -f latin1 -t utf-8") from None
+        with io.StringIO(text, newline="") as fh:
             reader = csv.DictReader(fh)
             cols = [c.strip().lower() for c in (reader.fieldnames or [])]
             if "mesh" not in cols or "prompt" not in cols:
@@ -75,8 +82,7 @@ def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]
                 except ValueError:
                     raise RunError(f"{path} line {row_no}: seed {seed!r} is not an integer") from None
                 items.append(BatchItem(mesh, row.get("prompt") or None, row.get("negative") or None, seed))
-    keys = [i.key for i in items]
-    dupes = sorted({k for k in keys if keys.count(k) > 1})
+    dupes = sorted(k for k, n in Counter(i.key for i in items).items() if n > 1)
     if dupes:
         raise RunError(f"the batch lists the same item twice: {dupes}")
     return items

@@ -135,7 +135,7 @@ class PromptResult:
 def validate_prompt(host, prompt: dict, prompt_id: str | None = None) -> list[str]:
     """Validate an API-format prompt with ``host``'s own validator.
 
-    Returns the output node ids to execute; raises PromptValidationError.
+    Returns the output node ids to execute; raises PromptValidationError when any output node fails validation.
     The prompt is not modified (a deep copy is validated).
     """
     prompt = copy.deepcopy(prompt)
@@ -156,7 +156,9 @@ def validate_prompt(host, prompt: dict, prompt_id: str | None = None) -> list[st
     else:  # March 2024: (prompt)
         result = resolve(validate(prompt))
     ok, error, good_outputs, node_errors = result[:4]
-    if not ok:
+    # The host runs the valid outputs and drops the rest (the UI marks them); run headless, a dropped output
+    # (an export whose filename_prefix is bad) would finish "successfully" without its file, so it is an error.
+    if not ok or node_errors:
         raise PromptValidationError(_format_validation_error(error, node_errors), error, node_errors)
     return [str(o) for o in good_outputs]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..gtex_core.errors import GTexError
@@ -10,6 +12,14 @@ from ..gtex_core.mesh import GTexMesh, MissingUVsError
 
 class NodeInputError(GTexError):
     """A value connected to a node input that the node cannot use; the message names the node and the input."""
+
+
+def finite_numbers(node: str, **values) -> None:
+    """Refuse NaN and infinity in FLOAT inputs before any work: the host's min/max check lets NaN through (every
+    comparison with NaN is false) and never sees linked values, and either makes a black texture."""
+    for name, value in values.items():
+        if value is not None and not math.isfinite(float(value)):
+            raise NodeInputError(f"{node}: {name} is {value}; give a finite number.")
 
 
 def single_texture(image: torch.Tensor, name: str = "texture") -> torch.Tensor:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..gtex_core import cameras as gcam
+from ._checks import finite_numbers
 
 _PRESETS = {
     "paper sampling (4 views)": "sampling",
@@ -46,6 +47,7 @@ class GTexCameraSet:
     DESCRIPTION = "Orbit cameras around the normalised mesh."
 
     def build(self, preset, elevations, azimuths, projection, fov, distance, ortho_scale, width, height):
+        finite_numbers("GTexCameraSet", fov=fov, distance=distance, ortho_scale=ortho_scale)
         if preset == _CUSTOM:
             views = gcam.views_from_lists(gcam.parse_angle_list(elevations, "elevations"),
                                           gcam.parse_angle_list(azimuths, "azimuths"))

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import datetime
+
 from ..gtex_core import export as gexport
 from ..gtex_core import fill as gfill
+from ..gtex_core import prefix_tokens as gtokens
 from ..gtex_core import uv as guv
+from ..gtex_core.errors import GTexError
 from . import _host
 from ._checks import NodeInputError, require_uvs, single_texture
 
@@ -80,7 +84,9 @@ class GTexExportGLB:
                 "texture": ("IMAGE", {"tooltip": "Texture (1, T, T, 3) laid out in the mesh's UVs."}),
                 "filename_prefix": ("STRING", {"default": "GenesisTex/mesh",
                                                "tooltip": "Path under ComfyUI's output folder; a counter is "
-                                                          "appended and existing files are never overwritten."}),
+                                                          "appended and existing files are never overwritten. "
+                                                          "Tokens: %date:yyyy-MM-dd%, %year% ... %second%, "
+                                                          "%width%, %height%, %Node name.widget%."}),
                 "fill_gutters": ("BOOLEAN", {"default": True,
                                              "tooltip": "Extend chart colours into the gaps between charts so "
                                                         "filtering shows no seams."}),
@@ -109,10 +115,25 @@ class GTexExportGLB:
     DESCRIPTION = ("Write the textured mesh as GLB in its original units, with a small <name>.genesistex.json "
                    "beside it recording the painting cameras (for quality reports).")
 
+    @classmethod
+    def VALIDATE_INPUTS(cls, filename_prefix):
+        # At validation, before the sampler runs: a bad name would otherwise fail after the whole pipeline.
+        # Widget tokens are checked for form only (their values come with the prompt); a linked prefix is None.
+        if not isinstance(filename_prefix, str):
+            return True
+        try:
+            gexport.validate_prefix(gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), 1, 1))
+        except GTexError as exc:
+            return str(exc)
+        return True
+
     def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
                prompt=None, extra_pnginfo=None, unique_id=None):
-        gexport.validate_prefix(filename_prefix)  # before any work
         tex = single_texture(texture)
+        workflow = extra_pnginfo.get("workflow") if isinstance(extra_pnginfo, dict) else None
+        filename_prefix = gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), int(tex.shape[1]),
+                                                int(tex.shape[0]), gtokens.prompt_widget_lookup(prompt, workflow))
+        gexport.validate_prefix(filename_prefix)  # before any work
         require_uvs(mesh, "GTexExportGLB", "export")
         if coverage is not None:
             if coverage.ndim != 3 or coverage.shape[0] != 1 or tuple(coverage.shape[1:]) != tuple(tex.shape[:2]):

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import hashlib
 import os
+from pathlib import Path
 
 from ..gtex_core import mesh as gmesh
 from ..gtex_core import uv as guv
+from ..gtex_core.errors import GTexError
+from ..gtex_core.mesh_files import companion_files
 from . import _host
 from ._checks import require_uvs, single_texture
 
@@ -15,14 +18,16 @@ _MODE_XATLAS = "always xatlas"
 
 
 def list_input_meshes() -> list[str]:
-    """Mesh files in ComfyUI's input folder and its subfolders (e.g. input/3d), as relative paths."""
+    """Mesh files in ComfyUI's input folder and its subfolders (e.g. input/3d), as relative paths; links that
+    point outside the folder are left out (picking one would only be refused)."""
     root = _host.input_directory()
     found = []
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = [d for d in dirnames if not d.startswith(".")]
         for f in filenames:
-            if os.path.splitext(f)[1].lower() in gmesh.SUPPORTED_EXTENSIONS:
-                found.append(os.path.relpath(os.path.join(dirpath, f), root).replace(os.sep, "/"))
+            full = os.path.join(dirpath, f)
+            if os.path.splitext(f)[1].lower() in gmesh.SUPPORTED_EXTENSIONS and _host.is_inside(root, full):
+                found.append(os.path.relpath(full, root).replace(os.sep, "/"))
     return sorted(found)
 
 
@@ -75,11 +80,14 @@ class GTexLoadMesh:
 
     @classmethod
     def IS_CHANGED(cls, mesh_file, mesh=None):
+        # The files the mesh names count too: editing its MTL, texture or .bin must reload it.
         try:
-            path = resolve_input_mesh(mesh_file)
-            with open(path, "rb") as fh:
-                return hashlib.sha256(fh.read()).hexdigest()
-        except (OSError, gmesh.MeshError):
+            path = Path(resolve_input_mesh(mesh_file))
+            digest = hashlib.sha256()
+            for f in [path, *companion_files(path)[0]]:
+                digest.update(f.name.encode() + b"\0" + f.read_bytes())
+            return digest.hexdigest()
+        except (OSError, GTexError):
             return mesh_file
 
     @classmethod

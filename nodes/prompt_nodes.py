@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..gtex_core import view_prompts as gvp
+from ._checks import finite_numbers
 from ._conditioning import VIEW_PROMPTS_KEY, EncodedViewPrompts
 
 
@@ -44,6 +45,7 @@ class GTexViewPrompts:
                    "elevation), so the back view is not asked for a face.")
 
     def encode(self, clip, cameras, text, front, side, back, top, bottom, top_elevation, front_half_angle):
+        finite_numbers("GTexViewPrompts", top_elevation=top_elevation, front_half_angle=front_half_angle)
         phrases = {"front": front, "side": side, "back": back, "top": top, "bottom": bottom}
         prompts = gvp.ViewPrompts(text, phrases, gvp.DirectionRule(float(top_elevation), float(front_half_angle)))
         directions = prompts.directions(cameras)

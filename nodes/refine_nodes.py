@@ -9,7 +9,7 @@ from ..gtex_core import color as gcolor
 from ..gtex_core import fill as gfill
 from ..gtex_core import refine as grefine
 from . import _conditioning, _host, _inputs, _models
-from ._checks import require_uvs, single_texture
+from ._checks import finite_numbers, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
 _MODEL_INPUTS = {
@@ -34,6 +34,12 @@ _CANVAS_DEFAULT = "paper (reference | view)"
 _ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                           "tooltip": "DDIM eta of the refinement sampler: 1 = the paper's sigma_i (fresh noise "
                                      "each step, the host's euler_ancestral), 0 = deterministic DDIM."})}
+
+
+def view_seed(seed: int, view: int) -> int:
+    """The seed of the ``view``-th painted view: ``seed + view``, wrapped to the 64-bit range the seed widget and
+    ``torch.manual_seed`` take (a seed near 2^64 would otherwise overflow on the second view)."""
+    return (int(seed) + int(view)) % 2**64
 
 
 def _check_model_inputs(model, control_net, node):
@@ -108,6 +114,7 @@ class GTexRefInpaint:
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
                 match_colours=True, canvas=_CANVAS_DEFAULT, control_net=None, reference_cameras=None):
+        finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta)
         if canvas not in _CANVAS:
             raise grefine.RefineError(f"GTexRefInpaint: canvas must be one of {list(_CANVAS)}, got {canvas!r}")
         _check_model_inputs(model, control_net, "GTexRefInpaint")
@@ -137,7 +144,7 @@ class GTexRefInpaint:
             _host.check_interrupted()
             # Seeds follow the call order (the epoch paints views by blank area, not by index).
             pos, neg = prompts(request.index)  # the prompt of the view being painted (right half)
-            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=int(seed) + count["n"],
+            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
                                         steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
                                         control_uncond=bool(control_uncond), mask=request.mask, eta=eta,
@@ -185,6 +192,7 @@ class GTexImg2ImgRefine:
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
                control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None):
+        finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta)
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
         _check_schedule(model, "GTexImg2ImgRefine", steps, strength, eta)
         vae = bounded_attention_vae(vae)
@@ -202,7 +210,7 @@ class GTexImg2ImgRefine:
         def img2img_fn(request: grefine.PaintRequest) -> torch.Tensor:
             _host.check_interrupted()
             pos, neg = prompts(request.index)
-            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=int(seed) + count["n"],
+            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
                                         steps=steps, cfg=cfg, denoise=strength, hint=request.hint,
                                         control_net=control_net, control_strength=control_strength,
                                         control_uncond=bool(control_uncond), eta=eta, node="GTexImg2ImgRefine")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..gtex_core import render as grender
 from . import _host, _inputs
-from ._checks import require_uvs, single_texture
+from ._checks import finite_numbers, require_uvs, single_texture
 
 
 class GTexRenderViews:
@@ -36,6 +36,7 @@ class GTexRenderViews:
     DESCRIPTION = "Render depth hints, normals, masks and the textured mesh from every camera."
 
     def render(self, mesh, cameras, background, texture=None):
+        finite_numbers("GTexRenderViews", background=background)
         tex = None if texture is None else single_texture(texture)
         if tex is not None:
             require_uvs(mesh, "GTexRenderViews", "rendering a texture")

@@ -8,7 +8,7 @@ from ..gtex_core import fill as gfill
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _conditioning, _host, _inputs, _models
-from ._checks import require_uvs
+from ._checks import finite_numbers, require_uvs
 from ._style_patches import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
@@ -82,6 +82,9 @@ class GTexTextureSpaceSampler:
                control_strength, control_start, control_end, control_uncond, view_size, latent_texture_size,
                texture_size, merge_temperature, align_temperature=grender.ALIGN_TEMPERATURE, control_net=None):
         # --- validate everything before any long work
+        finite_numbers(NODE, cfg=cfg, eta=eta, control_strength=control_strength, control_start=control_start,
+                       control_end=control_end, merge_temperature=merge_temperature,
+                       align_temperature=align_temperature)
         if steps < 1:
             raise gs.SamplingError(f"steps must be >= 1, got {steps}")
         _models.unet_of(model, NODE)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ..gtex_core import align as galign
 from ..gtex_core import cameras as gcam
+from ._checks import finite_numbers
 
 _SHAPES = {
     "paper (weak, strong mid-term, weak)": "paper",
@@ -44,6 +45,7 @@ class GTexDynamicAlignSchedule:
     DESCRIPTION = "Dynamic-alignment strength c(t) over the denoising steps."
 
     def build(self, shape, low, high, rise_end, fall_start, values, preview_steps):
+        finite_numbers("GTexDynamicAlignSchedule", low=low, high=high, rise_end=rise_end, fall_start=fall_start)
         if shape not in _SHAPES:
             raise galign.ScheduleError(f"shape must be one of {list(_SHAPES)}, got '{shape}'")
         kind = _SHAPES[shape]

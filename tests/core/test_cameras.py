@@ -86,6 +86,22 @@ class TestBadInput:
         with pytest.raises(gcam.CameraError, match="azimuths"):
             gcam.parse_angle_list("0, ninety", "azimuths")
 
+    @pytest.mark.parametrize("text", ["0, nan", "inf, 90", "0 -inf"])
+    def test_non_finite_angles(self, text):
+        # float() reads these; a NaN azimuth used to make a camera that sees nothing (a black texture)
+        with pytest.raises(gcam.CameraError, match="is not a finite number"):
+            gcam.parse_angle_list(text, "azimuths")
+
+    @pytest.mark.parametrize("kw", [{"fov": float("nan")}, {"distance": float("nan")},
+                                    {"ortho_half_height": float("inf")}])
+    def test_non_finite_settings(self, kw):
+        with pytest.raises(gcam.CameraError, match="must be a finite number"):
+            gcam.make_camera_set([(0, 0)], **kw)
+
+    def test_non_finite_azimuth_in_views(self):
+        with pytest.raises(gcam.CameraError, match="view 1: azimuth must be a finite number"):
+            gcam.make_camera_set([(0, 0), (0, float("inf"))])
+
     @pytest.mark.parametrize("w,h,msg", [(0, 512, "width must be a positive"), (512, -8, "height must be a positive"),
                                          (500, 512, "width must be a multiple of 8.*use 504")])
     def test_sizes(self, w, h, msg):

@@ -191,6 +191,42 @@ class TestValidation:
         with pytest.raises(gmesh.MeshError, match="broken.glb"):
             gmesh.load_mesh(str(p))
 
+    def test_empty_file(self, tmp_path):
+        p = tmp_path / "half_written.glb"
+        p.write_bytes(b"")
+        with pytest.raises(gmesh.MeshError, match="half_written.glb: the file is empty"):
+            gmesh.load_mesh(str(p))
+
+    @pytest.mark.parametrize(("name", "content", "expected"), [
+        ("mesh.glb", b"v 0 0 0\nf 1 1 1\n", "not a binary glTF file"),
+        ("mesh.obj", b"glTF\x02\x00\x00\x00\x00\x00", "binary content in a text format"),
+        ("mesh.gltf", b"solid cube\n", "not a glTF JSON file"),
+    ])
+    def test_content_that_is_not_the_extension(self, tmp_path, name, content, expected):
+        p = tmp_path / name
+        p.write_bytes(content)
+        with pytest.raises(gmesh.MeshError, match=expected):
+            gmesh.load_mesh(str(p))
+
+    def test_overflowing_coordinates_are_not_called_degenerate(self, tmp_path):
+        p = tmp_path / "huge.obj"
+        p.write_text("v 0 0 0\nv 1e200 0 0\nv 0 1e200 0\nf 1 2 3\n")
+        with pytest.raises(gmesh.MeshError, match="coordinates reach 1e\\+200.*scale the mesh down"):
+            gmesh.load_mesh(str(p))
+
+    def test_an_infinite_vertex_is_not_a_point_cloud(self, tmp_path):
+        p = tmp_path / "inf.obj"
+        p.write_text("v 0 0 0\nv 1 0 0\nv inf 1 0\nf 1 2 3\n")
+        with pytest.raises(gmesh.MeshError, match="all 1 faces use NaN or infinite vertex"):
+            gmesh.load_mesh(str(p))
+
+    def test_faces_on_a_nan_vertex_are_dropped_and_counted(self, tmp_path):
+        p = tmp_path / "nan.obj"
+        p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv nan 0 1\nv 1 1 1\nf 1 2 3\nf 2 4 3\nf 4 1 2\nf 2 5 3\n")
+        m = gmesh.load_mesh(str(p))
+        assert m.faces.shape[0] == 2 and torch.isfinite(m.vertices).all()
+        assert "dropped 2 faces on NaN/infinite vertices" in m.notes
+
     def test_point_cloud(self, tmp_path):
         p = tmp_path / "cloud.ply"
         trimesh.PointCloud(np.random.rand(50, 3)).export(p)

@@ -89,6 +89,17 @@ class TestErrors:
         code, _, err = _main(capsys, "run", str(path), "--comfyui", comfy, "--prompt", "x")
         assert code == 2 and "--prompt given" in err
 
+    @pytest.mark.parametrize("command", ["run", "batch"])
+    def test_output_that_is_a_file(self, capsys, comfy, tmp_path, mesh_path, command):
+        existing = tmp_path / "result.glb"
+        existing.write_bytes(b"keep me")
+        code, _, err = _main(capsys, command, FAST, "--comfyui", comfy, "--tiny-models",
+                             *(("--mesh",) if command == "run" else ("--meshes",)),
+                             mesh_path("fuze.obj") if command == "run" else os.path.dirname(mesh_path("fuze.obj")),
+                             "--output", str(existing))
+        assert code == 2 and f"--output {existing} is a file, not a folder" in err
+        assert "Traceback" not in err and existing.read_bytes() == b"keep me"
+
     def test_missing_mesh(self, capsys, comfy, tmp_path):
         code, _, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
                              str(tmp_path / "nope.obj"))

@@ -95,9 +95,9 @@ def test_xatlas_path_and_gutters(plugin_host, inputs):
 class TestBadInputInTheEngine:
     def test_prefix_escaping_output_folder(self, plugin_host, inputs):
         outside = plugin_host.output_dir.parent / "escape_00001_.glb"
-        result = plugin_host.run_prompt(geometry_prompt(plugin_host, prefix="../escape"), check=False)
-        assert not result.success
-        msg = result.error_summary()
+        with pytest.raises(harness.PromptValidationError) as e:  # at validation, before anything runs
+            plugin_host.run_prompt(geometry_prompt(plugin_host, prefix="../escape"))
+        msg = str(e.value)
         assert "filename_prefix" in msg and "'..'" in msg
         assert not outside.exists()
 

@@ -1,0 +1,72 @@
+"""The files a mesh file names: an OBJ's MTL files and their textures, a glTF's external buffers and images.
+
+:func:`companion_files` splits them into those inside the mesh's own folder tree (safe to read, copy and hash) and
+the references that leave it (``../``, absolute paths, links out), which callers skip and report.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from urllib.parse import unquote
+
+from .errors import GTexError
+
+
+class MeshFileError(GTexError):
+    """A mesh file whose references cannot be read (e.g. a .gltf that is not JSON)."""
+
+
+def companion_files(mesh: Path) -> tuple[list[Path], list[str]]:
+    """(existing files ``mesh`` names inside its folder tree, in file order; names of references outside it).
+
+    A missing file inside the tree is left out of both (the loader says what is missing)."""
+    mesh = Path(mesh)
+    suffix = mesh.suffix.lower()
+    refs = _obj_references(mesh) if suffix == ".obj" else _gltf_references(mesh) if suffix == ".gltf" else []
+    root = mesh.parent.resolve()
+    inside: list[Path] = []
+    outside: list[str] = []
+    for base, name in refs:
+        path = (base / name).resolve()
+        if root not in path.parents:
+            outside.append(name)
+        elif path.is_file() and path not in inside:
+            inside.append(path)
+    return inside, outside
+
+
+def _obj_references(obj: Path) -> list[tuple[Path, str]]:
+    """(folder, name) of each ``mtllib`` of an OBJ and each ``map_*`` texture of those MTLs (inside the tree)."""
+    refs: list[tuple[Path, str]] = []
+    root = obj.parent.resolve()
+    for line in obj.read_text(errors="replace").splitlines():
+        if not line.startswith("mtllib "):
+            continue
+        name = line[7:].strip()
+        refs.append((obj.parent, name))
+        mtl = (obj.parent / name).resolve()
+        if root not in mtl.parents or not mtl.is_file():
+            continue  # refused or missing: its textures are not read either
+        for mline in mtl.read_text(errors="replace").splitlines():
+            parts = mline.strip().split(None, 1)
+            if len(parts) == 2 and parts[0].lower().startswith("map_"):
+                # options (-bm 1 ...) come before the file name
+                refs.append((mtl.parent, parts[1].split()[-1] if " -" in parts[1] or parts[1].startswith("-")
+                             else parts[1].strip()))
+    return refs
+
+
+def _gltf_references(gltf: Path) -> list[tuple[Path, str]]:
+    """(folder, name) of each external ``uri`` of a glTF's buffers and images (data: URIs are inside the file)."""
+    try:
+        doc = json.loads(gltf.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MeshFileError(f"{gltf}: not a glTF JSON file ({exc})") from None
+    refs = []
+    for key in ("buffers", "images"):
+        for entry in doc.get(key, []) if isinstance(doc, dict) else []:
+            uri = entry.get("uri") if isinstance(entry, dict) else None
+            if isinstance(uri, str) and uri and not uri.startswith("data:"):
+                refs.append((gltf.parent, unquote(uri)))
+    return refs
