@@ -14,12 +14,14 @@ import logging
 import os
 import typing
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from . import LOGGER_NAME
 from .errors import GTexError
+from .mesh_files import contained_resolver
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -321,14 +323,24 @@ def load_mesh(path: str) -> GTexMesh:
     if os.path.getsize(path) == 0:
         raise MeshError(f"{name}: the file is empty (0 bytes); it was not written completely. Export it again.")
     _check_content(path, name, ext)
+    refused: list[str] = []
+    resolver = contained_resolver(Path(path), refused)
     try:
         # process=False: trimesh's processing silently drops faces on NaN/inf vertices (a mesh could turn into
         # "a point cloud"); those are counted and dropped here first, then each geometry is processed as usual.
-        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False))
+        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False, resolver=resolver))
     except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"
+        if refused:
+            raise MeshError(f"{name}: it needs {', '.join(map(repr, refused))}, outside the mesh's folder, which is "
+                            "not read (meshes read only files next to them); copy those files next to the mesh and "
+                            "fix the references.") from exc
         raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
 
     notes = []
+    if refused:
+        notes.append(f"did not read {', '.join(map(repr, refused))}: outside the mesh's folder (copy the files "
+                     "next to the mesh to use them)")
+        log.warning("%s: %s", name, notes[-1])
     n_bad_faces = n_faces = 0
     for geom in scene.geometry.values():
         if isinstance(geom, trimesh.Trimesh) and len(geom.faces):

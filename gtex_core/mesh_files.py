@@ -70,3 +70,45 @@ def _gltf_references(gltf: Path) -> list[tuple[Path, str]]:
             if isinstance(uri, str) and uri and not uri.startswith("data:"):
                 refs.append((gltf.parent, unquote(uri)))
     return refs
+
+
+def contained_resolver(mesh: Path, refused: list[str]):
+    """A trimesh resolver that reads the files a mesh names only from inside the mesh's folder tree, whatever the
+    trimesh version (before 5, trimesh's own followed ``../`` and absolute paths). Each name it refuses because
+    it leaves the folder is appended to ``refused`` (for the loader's notes)."""
+    import trimesh
+
+    class ContainedResolver(trimesh.resolvers.Resolver):
+        def __init__(self, root: Path, folder: Path):
+            self.root, self.parent = root, folder
+            self.file_path, self.file_name = str(mesh), mesh.name  # read by some trimesh loaders
+
+        def _path(self, name: str) -> Path | None:
+            path = (self.parent / name.strip()).resolve()
+            return path if path.is_relative_to(self.root) else None
+
+        def get(self, key: str) -> bytes:
+            escaped = False
+            for candidate in (key.strip(), key.strip().lstrip("/")):
+                path = self._path(candidate)
+                if path is None:
+                    escaped = True
+                elif path.is_file():
+                    return path.read_bytes()
+            if escaped and key not in refused:
+                refused.append(key)
+            raise FileNotFoundError(key)
+
+        def write(self, name: str, data) -> None:
+            raise PermissionError(f"loading {mesh.name} does not write files ({name})")
+
+        def namespaced(self, namespace: str):
+            return ContainedResolver(self.root, self.parent / namespace)
+
+        def keys(self):
+            for path in self.root.rglob("*"):
+                if path.is_file():
+                    yield path.relative_to(self.parent).as_posix() if path.is_relative_to(self.parent) else ""
+
+    root = Path(mesh).resolve().parent
+    return ContainedResolver(root, root)

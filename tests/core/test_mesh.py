@@ -1,7 +1,10 @@
+import json
+
 import numpy as np
 import pytest
 import torch
 import trimesh
+from PIL import Image
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
 
@@ -281,3 +284,61 @@ class TestValidation:
         monkeypatch.setattr(gmesh, "MAX_FACES", 1)
         with pytest.raises(gmesh.MeshError, match="Decimate"):
             gmesh.mesh_from_arrays(np.random.rand(4, 3), [[0, 1, 2], [0, 2, 3]])
+
+
+class TestContainment:
+    """A mesh reads only files inside its own folder tree, whichever trimesh is installed (before 5, trimesh
+    followed ``../`` and absolute paths: files from anywhere ended up in the GLB)."""
+
+    @staticmethod
+    def _secret(tmp_path):
+        secret = tmp_path / "secret"
+        secret.mkdir()
+        Image.new("RGB", (8, 8), (255, 0, 0)).save(secret / "key.png")
+        (secret / "other.mtl").write_text("newmtl m\nmap_Kd key.png\n")
+        return secret
+
+    _OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n"
+
+    @pytest.mark.parametrize("how", ["relative", "absolute"])
+    def test_mtl_outside_is_not_read(self, tmp_path, how):
+        secret = self._secret(tmp_path)
+        (tmp_path / "mesh").mkdir()
+        ref = "../secret/other.mtl" if how == "relative" else str(secret / "other.mtl")
+        p = tmp_path / "mesh" / "m.obj"
+        p.write_text(f"mtllib {ref}\n" + self._OBJ)
+        m = gmesh.load_mesh(str(p))
+        assert m.texture is None
+        assert any("did not read" in n and "outside the mesh's folder" in n for n in m.notes)
+
+    def test_texture_outside_is_not_read(self, tmp_path):
+        secret = self._secret(tmp_path)
+        (tmp_path / "mesh").mkdir()
+        (tmp_path / "mesh" / "m.mtl").write_text(f"newmtl m\nmap_Kd {secret / 'key.png'}\n")
+        p = tmp_path / "mesh" / "m.obj"
+        p.write_text("mtllib m.mtl\n" + self._OBJ)
+        m = gmesh.load_mesh(str(p))
+        assert m.texture is None  # a red texture from the secret folder before
+        assert any("did not read" in n for n in m.notes)
+
+    def test_texture_in_a_subfolder_is_read(self, tmp_path):
+        (tmp_path / "mesh" / "tex").mkdir(parents=True)
+        Image.new("RGB", (8, 8), (0, 255, 0)).save(tmp_path / "mesh" / "tex" / "ok.png")
+        (tmp_path / "mesh" / "m.mtl").write_text("newmtl m\nmap_Kd tex/ok.png\n")
+        p = tmp_path / "mesh" / "m.obj"
+        p.write_text("mtllib m.mtl\n" + self._OBJ)
+        m = gmesh.load_mesh(str(p))
+        assert m.texture is not None and float(m.texture[..., 1].mean()) > 0.9
+        assert not any("did not read" in n for n in m.notes)
+
+    def test_gltf_buffer_outside_is_a_clear_error(self, tmp_path):
+        (tmp_path / "mesh").mkdir()
+        for name, data in trimesh.creation.box().export(file_type="gltf").items():
+            (tmp_path / ("mesh/" + name if name.endswith(".gltf") else name)).write_bytes(data)
+        gltf = next((tmp_path / "mesh").glob("*.gltf"))
+        doc = json.loads(gltf.read_text())
+        for buffer in doc["buffers"]:
+            buffer["uri"] = "../" + buffer["uri"]
+        gltf.write_text(json.dumps(doc))
+        with pytest.raises(gmesh.MeshError, match="outside the mesh's folder, which is not read"):
+            gmesh.load_mesh(str(gltf))
