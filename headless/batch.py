@@ -39,7 +39,8 @@ class BatchItem:
         """Folder name of the item: the mesh's name plus a hash of everything that defines the item."""
         h = hashlib.sha256(json.dumps([str(self.mesh), self.prompt, self.negative, self.seed]).encode())
         stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.mesh.stem)[:40] or "mesh"
-        return f"{stem}-{h.hexdigest()[:8]}"
+        # 16 hex digits (64 bits): with 8, two of 50,000 distinct rows shared a key about one run in four
+        return f"{stem}-{h.hexdigest()[:16]}"
 
 
 def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]:
@@ -82,9 +83,12 @@ def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]
                 except ValueError:
                     raise RunError(f"{path} line {row_no}: seed {seed!r} is not an integer") from None
                 items.append(BatchItem(mesh, row.get("prompt") or None, row.get("negative") or None, seed))
-    dupes = sorted(k for k, n in Counter(i.key for i in items).items() if n > 1)
+    dupes = sorted(i.key for i, n in Counter(items).items() if n > 1)
     if dupes:
         raise RunError(f"the batch lists the same item twice: {dupes}")
+    clashes = sorted(k for k, n in Counter(i.key for i in items).items() if n > 1)
+    if clashes:  # distinct items whose folder names agree (not seen at 64 bits): they must not share one folder
+        raise RunError(f"distinct batch items share the folder name {clashes}; change one prompt or seed")
     return items
 
 

@@ -15,4 +15,5 @@ else
   export GTEX_REQUIRE_BROWSER=1
 fi
 bash scripts/lint.sh
-GTEX_REQUIRE_HOST=1 python -m pytest -q "$@"
+# --durations: CI has a time limit; its log names the slowest tests
+GTEX_REQUIRE_HOST=1 python -m pytest -q --durations=25 "$@"

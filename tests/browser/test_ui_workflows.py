@@ -16,10 +16,11 @@ from .conftest import artifacts_dir
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
-RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]  # see tests/host
-#: Loaded, rendered and converted in the browser, not queued: the graph is the paper one plus a ModelSamplingDiscrete
-#: node and other settings; tests/host/test_workflows.py runs it (a queued run at 512² costs minutes of CI).
-LOAD_ONLY = {"genesistex_fewstep_sd15"}
+#: Loaded, rendered and converted in the browser (the frontend's prompt must equal the API twin), not queued:
+#: tests/host/test_workflows.py runs those twins. Few-step: the paper graph plus a ModelSamplingDiscrete node and
+#: other settings (a queued run at 512² costs minutes of CI). SDXL: the queued run at its 1024² views took 14 min
+#: of a 2-core CI machine; the host test runs its twin at reduced views.
+LOAD_ONLY = {"genesistex_fewstep_sd15", "genesistex_paper_sdxl"}
 
 _WAIT_APP = """
 const done = arguments[arguments.length - 1];
@@ -132,7 +133,7 @@ def _wait_for_history(server, before: set, timeout: float) -> tuple[str, dict]:
     raise AssertionError(f"the prompt did not finish in {timeout} s:\n" + server.log_tail())
 
 
-@pytest.mark.parametrize("name", RUNS)
+@pytest.mark.parametrize("name", NAMES)
 def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     ui = overrides.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
     state = page.execute_async_script(_LOAD, ui)
@@ -187,7 +188,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     queued = page.execute_async_script(_QUEUE)
     assert "error" not in queued, queued
     assert not queued["nodeErrors"], queued["nodeErrors"]
-    prompt_id, entry = _wait_for_history(comfy_server, before, timeout=3600)  # SDXL at 1024² on a CPU
+    prompt_id, entry = _wait_for_history(comfy_server, before, timeout=1800)
     status = entry.get("status") or {}
     assert status.get("status_str", "success") == "success", json.dumps(status)[:3000]
     export_id = next(k for k, v in expected.items() if v["class_type"] == "GTexExportGLB")

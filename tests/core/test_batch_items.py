@@ -47,3 +47,19 @@ def test_many_items_are_read_in_linear_time(tmp_path, mesh):
     items = batch.batch_items(None, str(table))
     assert len(items) == n
     assert time.perf_counter() - t0 < 30  # the quadratic duplicate check alone took over a minute at this size
+
+def test_distinct_items_get_distinct_folders(tmp_path, mesh):
+    # CI once refused 50,000 distinct rows as "the same item twice": 8-hex keys collided (birthday bound)
+    table = tmp_path / "items.csv"
+    table.write_text("mesh,prompt\n" + "".join(f"cow.obj,prompt {i}\n" for i in range(2000)))
+    items = batch.batch_items(None, str(table))
+    assert len({i.key for i in items}) == 2000
+    assert all(len(i.key.split("-")[-1]) == 16 for i in items)
+
+
+def test_distinct_items_sharing_a_folder_name_are_refused(tmp_path, mesh, monkeypatch):
+    monkeypatch.setattr(batch.BatchItem, "key", property(lambda self: "cow-0"))
+    table = tmp_path / "items.csv"
+    table.write_text("mesh,prompt\ncow.obj,a\ncow.obj,b\n")
+    with pytest.raises(RunError, match="distinct batch items share the folder name"):
+        batch.batch_items(None, str(table))

@@ -13,11 +13,13 @@ from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped_workflows.VARIANTS)
-#: Runs whose full-size graphs take minutes on a CPU even with tiny models (SDXL: 1024² views, 13 + 8 refinement
-#: views): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
+#: Runs whose graphs take minutes on a CPU even with tiny models (SDXL: 13 + 8 refinement views on a larger
+#: canvas): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
-#: Workflows whose run uses smaller views than they ship with (same graph as the paper one, other settings).
-REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128}
+#: Workflows whose run uses smaller views than they ship with. Few-step: the paper graph with other settings. SDXL:
+#: at its 1024² views this one test ran 20+ min of CI; at 512² its graph and SDXL conditioning (pooled output, size
+#: inputs) are still what runs.
+REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 512}
 
 
 def _load(name, api=False):
