@@ -72,7 +72,7 @@ def bench_one(spec, device, repeat, queue):
     latent = torch.rand(64, 64, 4)  # R^-1 inside the sampler resamples 1/8-resolution latents
     image = torch.rand(512, 512, 3)
     for T in (1024, 2048):
-        render._TEXEL_CACHE.clear()
+        render.TEXEL_CACHE.clear()
         t = time.perf_counter()
         texels = render.texel_geometry(mc, T)
         row[f"UV raster {T}"] = time.perf_counter() - t

@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import hashlib
 import logging
+import math
 import os
 import typing
 from dataclasses import dataclass
@@ -268,6 +269,72 @@ def _material_image(visual):
     return img
 
 
+#: Largest side of a file's texture kept as it is (the largest texture GenesisTex paints); larger ones are
+#: downscaled by a whole factor while the image is still compressed in memory or 8-bit, never as float32 (a
+#: 445 KB GLB holding a 12000² PNG peaked at 4.4 GB when it was read at full size).
+MAX_TEXTURE_SIDE = 8192
+
+
+def _declared_gltf_images(path: str, ext: str) -> int:
+    """How many images a .glb/.gltf file's materials use as base colour (0 for other formats or unreadable JSON)."""
+    import json
+    import struct
+
+    try:
+        if ext == ".glb":
+            with open(path, "rb") as fh:
+                head = fh.read(20)
+                length = struct.unpack("<I", head[12:16])[0]
+                doc = json.loads(fh.read(length)) if head[16:20] == b"JSON" else {}
+        elif ext == ".gltf":
+            with open(path, "rb") as fh:
+                doc = json.loads(fh.read())
+        else:
+            return 0
+        if not isinstance(doc, dict):
+            return 0
+        textures = doc.get("textures") or []
+        sources = set()
+        for mat in doc.get("materials") or []:
+            ref = ((mat or {}).get("pbrMetallicRoughness") or {}).get("baseColorTexture") or {}
+            idx = ref.get("index")
+            if isinstance(idx, int) and 0 <= idx < len(textures) and "source" in (textures[idx] or {}):
+                sources.add(textures[idx]["source"])
+        return len(sources)
+    except (OSError, ValueError, TypeError, AttributeError, struct.error):
+        return 0
+
+
+def _bound_material_image(visual, name: str, notes: list) -> None:
+    """Downscale the (lazily decoded) PIL image of ``visual``'s material to at most MAX_TEXTURE_SIDE per side,
+    with a note; an image that cannot be decoded is left out with a note."""
+    mat = getattr(visual, "material", None)
+    if mat is None:
+        return
+    for attr in ("baseColorTexture", "image"):
+        img = getattr(mat, attr, None)
+        if img is None or not hasattr(img, "size") or not hasattr(img, "reduce"):
+            continue
+        w, h = img.size
+        factor = math.ceil(max(w, h) / MAX_TEXTURE_SIDE)
+        if factor <= 1:
+            continue
+        try:
+            if hasattr(img, "draft"):  # JPEG decodes at 1/2, 1/4, 1/8 directly (no full-size pixels)
+                img.draft("RGB", (math.ceil(w / factor), math.ceil(h / factor)))
+            fw, fh = img.size
+            small = img.reduce(max(1, math.ceil(max(fw, fh) / MAX_TEXTURE_SIDE)))
+        except Exception as exc:  # PIL raises many types (bombs, truncated data): the texture is left out
+            setattr(mat, attr, None)
+            notes.append(f"left out the file's {w}x{h} texture: it could not be read ({type(exc).__name__})")
+            log.warning("%s: %s", name, notes[-1])
+            continue
+        setattr(mat, attr, small)
+        notes.append(f"downscaled the file's {w}x{h} texture to {small.size[0]}x{small.size[1]} (GenesisTex "
+                     f"reads textures up to {MAX_TEXTURE_SIDE} per side)")
+        log.warning("%s: %s", name, notes[-1])
+
+
 #: Largest |coordinate| accepted: squares of 1e154 overflow float64 and a GLB stores float32 (max 3.4e38).
 MAX_COORDINATE = 1e30
 
@@ -340,6 +407,14 @@ def load_mesh(path: str) -> GTexMesh:
     if refused:
         notes.append(f"did not read {', '.join(map(repr, refused))}: outside the mesh's folder (copy the files "
                      "next to the mesh to use them)")
+        log.warning("%s: %s", name, notes[-1])
+    for geom in scene.geometry.values():  # before anything decodes the images (dump copies them)
+        _bound_material_image(getattr(geom, "visual", None), name, notes)
+    declared = _declared_gltf_images(path, ext)
+    if declared and not any(_material_image(getattr(g, "visual", None)) is not None for g in scene.geometry.values()):
+        # trimesh drops an image PIL refuses to open (decompression-bomb limit, damaged data) without a word
+        notes.append(f"the file's base-colour image ({declared} in all) could not be read (damaged, or too large to "
+                     "decode): the mesh has no texture of its own")
         log.warning("%s: %s", name, notes[-1])
     n_bad_faces = n_faces = 0
     for geom in scene.geometry.values():

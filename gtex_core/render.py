@@ -11,7 +11,6 @@ The module is about 400 lines on purpose: R, R^-1 and the cached texel/view geom
 
 from __future__ import annotations
 
-import collections
 import hashlib
 import logging
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from . import grid as ggrid
 from .cameras import Camera, CameraSet
 from .errors import GTexError
 from .mesh import GTexMesh, MissingUVsError
+from .owned_cache import OwnedCache
 from .raster import Fragments, interpolate, rasterize, rasterize_view
 
 
@@ -181,8 +181,8 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragm
     return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height, perspective=False)
 
 
-_TEXEL_CACHE: collections.OrderedDict[tuple, TexelGeometry] = collections.OrderedDict()
-_TEXEL_CACHE_SIZE = 8
+#: Texel geometries by geometry, UVs and size (~130 MB at 2048²), kept while the meshes they were made for live.
+TEXEL_CACHE = OwnedCache("texel geometry", max_bytes=2**30)
 
 
 def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
@@ -191,19 +191,15 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
         raise RenderError(f"texture size must be a positive integer, got {size}")
     uvs = mesh.require_uvs("texturing or baking")
     key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size))
-    hit = _TEXEL_CACHE.get(key)
+    hit = TEXEL_CACHE.get(key, owner=mesh)
     if hit is not None:
-        _TEXEL_CACHE.move_to_end(key)
         return hit
     frags = rasterize_uv(mesh, size)
     pos = interpolate(mesh.vertices, mesh.faces, frags)
     n = interpolate(mesh.vertex_normals, mesh.faces, frags)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]
     geo = TexelGeometry(int(size), frags.mask, pos, n, frags.mask.reshape(-1).nonzero().squeeze(1))
-    _TEXEL_CACHE[key] = geo
-    while len(_TEXEL_CACHE) > _TEXEL_CACHE_SIZE:
-        _TEXEL_CACHE.popitem(last=False)
-    return geo
+    return TEXEL_CACHE.put(key, geo, owner=mesh)
 
 
 def visible_points(points: torch.Tensor, normals: torch.Tensor, view: ViewGeometry, depth_tolerance: float = 0.02,

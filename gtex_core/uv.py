@@ -7,7 +7,6 @@ meshes (~1 s for 12k faces, ~2 min for 300k), so unwraps are cached by a hash of
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ from . import LOGGER_NAME
 from .errors import GTexError
 from .grid import uv_to_pixels
 from .mesh import GTexMesh
+from .owned_cache import OwnedCache
 from .raster import coverage_count
 
 log = logging.getLogger(LOGGER_NAME)
@@ -95,8 +95,8 @@ class UnwrapOptions:
             raise UVError(f"chart_iterations must be >= 1, got {self.chart_iterations}")
 
 
-_UNWRAP_CACHE: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
-_UNWRAP_CACHE_SIZE = 16
+#: Unwraps by geometry and options, kept while the meshes they were made for live (see owned_cache).
+UNWRAP_CACHE = OwnedCache("xatlas unwraps", max_bytes=256 * 2**20)
 
 
 def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> GTexMesh:
@@ -111,7 +111,7 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
             "and use mode 'keep existing if valid'."
         )
     key = (mesh.geometry_hash, options)
-    hit = _UNWRAP_CACHE.get(key)
+    hit = UNWRAP_CACHE.get(key, owner=mesh)
     if hit is None:
         resolution = options.resolution or options.texture_size
         # Padding is given in final texels; xatlas counts atlas texels.
@@ -134,12 +134,8 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         vmapping, indices, uvs = atlas[0]
         hit = (torch.from_numpy(vmapping.astype("int64")), torch.from_numpy(indices.astype("int64")),
                torch.from_numpy(uvs.astype("float32")))
-        _UNWRAP_CACHE[key] = hit
-        while len(_UNWRAP_CACHE) > _UNWRAP_CACHE_SIZE:
-            _UNWRAP_CACHE.popitem(last=False)
+        UNWRAP_CACHE.put(key, hit, owner=mesh)
         log.info("%s: xatlas made %d charts on %d faces", mesh.source, atlas.chart_count, mesh.num_faces)
-    else:
-        _UNWRAP_CACHE.move_to_end(key)
     vmapping, indices, uvs = hit
     return mesh.replace(
         vertices=mesh.vertices[vmapping].contiguous(),

@@ -40,3 +40,15 @@ def require_uvs(mesh: GTexMesh, node: str, purpose: str) -> torch.Tensor:
         return mesh.require_uvs(purpose)
     except MissingUVsError as exc:
         raise MissingUVsError(f"{node}: {exc} Connect the mesh through GTexUVUnwrap first.") from None
+
+
+def check_memory(node: str, what: str, estimate, settings: tuple = (), device=None) -> None:
+    """Refuse a run whose geometry work cannot fit ``device``'s memory (None: the CPU), before it starts.
+
+    ``estimate(**changes)`` gives the bytes needed, with any of ``settings`` (``memory_estimate.Setting``) changed;
+    the error names the largest value of each setting that fits."""
+    from ..gtex_core import memory_estimate as gmem
+    from . import _host
+
+    available, where = _host.available_memory(device)
+    gmem.check_fits(node, what, int(estimate()), available, where, tuple(settings), estimate)

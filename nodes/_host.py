@@ -36,6 +36,29 @@ def check_interrupted() -> None:
     comfy.model_management.throw_exception_if_processing_interrupted()
 
 
+def available_memory(device=None) -> tuple[int, str]:
+    """(bytes, what they are) that work on ``device`` (None: the CPU) can have: the system memory available now
+    for the CPU; a GPU's whole memory (the host moves models off it on demand, so refusing only what cannot fit
+    at all)."""
+    import torch
+
+    device = torch.device("cpu") if device is None else torch.device(device)
+    if device.type == "cpu":
+        try:
+            import psutil  # a ComfyUI requirement
+
+            return int(psutil.virtual_memory().available), "system memory"
+        except ImportError:
+            with open("/proc/meminfo") as fh:
+                for line in fh:
+                    if line.startswith("MemAvailable:"):
+                        return int(line.split()[1]) * 1024, "system memory"
+            return 1 << 62, "system memory"
+    import comfy.model_management as mm
+
+    return int(mm.get_total_memory(device)), f"{device} memory"
+
+
 def progress_bar(total: int):
     import comfy.utils
 

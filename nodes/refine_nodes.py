@@ -7,9 +7,10 @@ import torch
 from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import fill as gfill
+from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import refine as grefine
 from . import _conditioning, _host, _inputs, _models
-from ._checks import finite_numbers, require_uvs, single_texture
+from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
 _MODEL_INPUTS = {
@@ -66,6 +67,22 @@ def _prompts_per_view(positive, negative, cameras, node):
                 _conditioning.for_view(negative, cameras, index, node, "negative"))
 
     return view
+
+
+def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> None:
+    """A refinement epoch's geometry (views and texel projections on the model's device) must fit that device."""
+    from ..gtex_core import render as grender
+
+    side = max(cameras.width, cameras.height)
+    n = len(cameras)
+
+    def need(view_size=side, texture_size=int(texture_size)):
+        return bytes_of(n, view_size, texture_size)
+
+    check_memory(node, f"{what} over {n} views of {cameras.width}x{cameras.height} on a {int(texture_size)}² texture",
+                 need, (gmem.Setting("view_size", side, 64, label="the cameras' view size"),
+                        gmem.Setting("texture_size", int(texture_size), 64, 64, label="the texture size")),
+                 grender.geometry_device(_models.load_device(model)))
 
 
 class GTexRefInpaint:
@@ -134,6 +151,7 @@ class GTexRefInpaint:
                                       f"(0..{len(reference_cameras) - 1})")
         ref = reference_cameras.subset([reference_index]).resized(cameras.width, cameras.height)[0]
         prompts = _prompts_per_view(positive, negative, cameras, "GTexRefInpaint")
+        _check_epoch_memory("GTexRefInpaint", model, cameras, tex.shape[0], gmem.inpaint_bytes, "inpainting")
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
                 if _models.is_inpaint_model(model) else
                 f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
@@ -204,6 +222,8 @@ class GTexImg2ImgRefine:
         if len(cameras) == 0:
             raise grefine.RefineError("the img2img camera set is empty")
         prompts = _prompts_per_view(positive, negative, cameras, "GTexImg2ImgRefine")
+        _check_epoch_memory("GTexImg2ImgRefine", model, cameras, tex.shape[0],
+                            lambda n, view_size, texture_size: gmem.img2img_bytes(view_size, texture_size), "img2img")
         bar = _host.progress_bar(len(cameras))
         count = {"n": 0}
 

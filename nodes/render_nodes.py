@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
 from . import _host, _inputs
-from ._checks import finite_numbers, require_uvs, single_texture
+from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 
 
 class GTexRenderViews:
@@ -46,6 +47,10 @@ class GTexRenderViews:
             bar.update_absolute(i + 1, len(cameras))
             _host.check_interrupted()
 
+        side = max(cameras.width, cameras.height)
+        check_memory("GTexRenderViews", f"rendering {len(cameras)} views of {cameras.width}x{cameras.height}",
+                     lambda view_size=side: gmem.views_bytes(len(cameras), view_size, view_size),
+                     (gmem.Setting("view_size", side, 64, label="the cameras' width/height"),))
         _host.check_interrupted()
         maps = grender.render_view_maps(mesh, cameras, tex, float(background), on_view)
         depth = maps.depth[..., None].expand(-1, -1, -1, 3).contiguous()

@@ -5,10 +5,11 @@ from __future__ import annotations
 import torch
 
 from ..gtex_core import fill as gfill
+from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _conditioning, _host, _inputs, _models
-from ._checks import finite_numbers, require_uvs
+from ._checks import check_memory, finite_numbers, require_uvs
 from ._style_patches import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
@@ -105,6 +106,16 @@ class GTexTextureSpaceSampler:
         schedule_sigmas = _models.noise_schedule(model, NODE).linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)
         _models.check_decode_fits(vae, (len(cameras), 4, cameras.height // 8, cameras.width // 8), NODE)
+        side = max(cameras.width, cameras.height)
+
+        def need(view_size=side, latent_texture_size=int(latent_texture_size), texture_size=int(texture_size)):
+            lt = latent_texture_size or 4 * (view_size // 8)  # 0 follows the view size, as below
+            return gmem.sampler_bytes(len(cameras), view_size, lt, texture_size)
+
+        check_memory(NODE, f"sampling {len(cameras)} views of {cameras.width}x{cameras.height} over "
+                           f"{lt_size}² latent textures into a {int(texture_size)}² texture", need,
+                     (gmem.Setting("view_size", side, 64), gmem.Setting("texture_size", int(texture_size), 64, 64),
+                      gmem.Setting("latent_texture_size", lt_size, 64)))
 
         # --- per-mesh / per-camera geometry, once
         _host.check_interrupted()

@@ -342,3 +342,80 @@ class TestContainment:
         gltf.write_text(json.dumps(doc))
         with pytest.raises(gmesh.MeshError, match="outside the mesh's folder, which is not read"):
             gmesh.load_mesh(str(gltf))
+
+
+def _png(width, height, rows=None):
+    """A grey RGB PNG of ``width`` x ``height`` streamed through zlib (no full image in memory); ``rows`` < height
+    writes a truncated image (PIL reads the size from the header alone)."""
+    import struct
+    import zlib
+
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    comp = zlib.compressobj(1)
+    row = b"\0" + b"\x80" * (3 * width)
+    data = b"".join(comp.compress(row) for _ in range(height if rows is None else rows)) + comp.flush()
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+
+
+def _glb_with_png(path, png):
+    """A textured box GLB whose base-colour image is ``png`` (bytes)."""
+    import struct
+
+    box = trimesh.creation.box()
+    box.visual = trimesh.visual.TextureVisuals(
+        uv=np.random.default_rng(0).random((len(box.vertices), 2)),
+        material=trimesh.visual.material.PBRMaterial(baseColorTexture=Image.new("RGB", (4, 4), (9, 9, 9))))
+    glb = box.export(file_type="glb")
+    jlen = struct.unpack("<I", glb[12:16])[0]
+    doc = json.loads(glb[20:20 + jlen])
+    blen = struct.unpack("<I", glb[20 + jlen:24 + jlen])[0]
+    binary = bytearray(glb[28 + jlen:28 + jlen + blen])
+    view = doc["bufferViews"][doc["images"][0]["bufferView"]]
+    view["byteOffset"], view["byteLength"] = len(binary), len(png)
+    binary += png + b"\0" * (-len(png) % 4)
+    doc["buffers"][0]["byteLength"] = len(binary)
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<I", len(js)) + b"JSON" + js + struct.pack("<I", len(binary)) + b"BIN\0" + bytes(binary)
+    path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+    return path
+
+
+class TestFileTextureLimits:
+    def test_a_texture_larger_than_the_limit_is_downscaled_with_a_note(self, tmp_path, monkeypatch):
+        monkeypatch.setattr(gmesh, "MAX_TEXTURE_SIDE", 64)
+        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "big.glb", _png(300, 200))))
+        assert tuple(mesh.texture.shape) == (40, 60, 3)  # a whole factor (5) on both sides
+        assert torch.allclose(mesh.texture, torch.full_like(mesh.texture, 128 / 255))
+        assert any("downscaled the file's 300x200 texture to 60x40" in n for n in mesh.notes)
+
+    def test_a_texture_within_the_limit_is_kept(self, tmp_path):
+        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "ok.glb", _png(300, 200))))
+        assert tuple(mesh.texture.shape) == (200, 300, 3) and not mesh.notes
+
+    def test_a_small_glb_with_a_huge_png_does_not_decode_it_at_full_size(self, tmp_path):
+        """The attack: a few hundred KB of GLB holding a 12000² PNG peaked at 4.4 GB (float32 at full size)."""
+        from pathlib import Path
+
+        path = _glb_with_png(tmp_path / "bomb.glb", _png(12000, 12000))
+        assert path.stat().st_size < 2_000_000
+
+        def rss_kb(field):
+            return int(next(ln for ln in Path("/proc/self/status").read_text().splitlines()
+                            if ln.startswith(field + ":")).split()[1])
+
+        Path("/proc/self/clear_refs").write_text("5")  # reset the high-water mark
+        before = rss_kb("VmRSS")
+        mesh = gmesh.load_mesh(str(path))
+        peak_gb = (rss_kb("VmHWM") - before) / 2**20
+        assert tuple(mesh.texture.shape) == (6000, 6000, 3)
+        assert peak_gb < 1.6, f"loading peaked at {peak_gb:.2f} GB"
+
+    def test_an_image_too_large_to_open_is_noted(self, tmp_path):
+        # 20000² is past PIL's decompression-bomb limit: trimesh drops it without a word
+        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "huge.glb", _png(20000, 20000, rows=1))))
+        assert mesh.texture is None
+        assert any("base-colour image (1 in all) could not be read" in n for n in mesh.notes)

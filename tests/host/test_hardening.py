@@ -111,3 +111,71 @@ def test_filename_prefix_tokens_like_core_save_nodes(plugin_host, inputs):
     glb = r.output("export", 0)
     assert glb.startswith(f"GenesisTex/{datetime.date.today().year}/seed3_128_") and glb.endswith(".glb")
     assert (plugin_host.output_dir / glb).is_file()
+
+
+def test_free_memory_releases_the_geometry_caches(plugin_host, inputs):
+    """The texel-geometry and unwrap caches hold their entries while ComfyUI holds the meshes (its node-output
+    cache) and let them go when it frees memory ("Free model and node cache", ``/free``: the executor is reset)."""
+    import gc
+
+    from .test_sampler_graph import sampler_prompt
+
+    uv = harness.plugin_module(plugin_host, "gtex_core.uv")
+    render = harness.plugin_module(plugin_host, "gtex_core.render")
+    uv.UNWRAP_CACHE.clear()
+    render.TEXEL_CACHE.clear()
+    prompt = sampler_prompt(plugin_host, steps=1)
+    prompt["uv"]["inputs"]["mode"] = "always xatlas"
+    result = plugin_host.run_prompt(prompt, fresh_executor=False)
+    assert len(uv.UNWRAP_CACHE) == 1 and len(render.TEXEL_CACHE) >= 1
+    executor = result.executor
+    del result
+    gc.collect()
+    assert len(uv.UNWRAP_CACHE) == 1  # the server's executor still holds the meshes: a rerun reuses the entries
+    executor.reset()  # what ComfyUI's prompt worker does on the free_memory flag
+    gc.collect()
+    assert len(uv.UNWRAP_CACHE) == 0 and len(render.TEXEL_CACHE) == 0
+
+
+def _available(plugin_host, monkeypatch, gigabytes):
+    host_mod = harness.plugin_module(plugin_host, "nodes._host")
+    monkeypatch.setattr(host_mod, "available_memory", lambda device=None: (int(gigabytes * 2**30), "system memory"))
+
+
+def test_sampling_more_views_than_memory_holds_is_refused_up_front(plugin_host, inputs, monkeypatch):
+    """64 views of 4096² ran until the process ran out of memory after sampling; now the sampler refuses before
+    any geometry or model work, with the numbers and the setting that fits."""
+    import time
+
+    _available(plugin_host, monkeypatch, 20)
+    p = sampler_prompt(plugin_host, views=", ".join(str(5.625 * k) for k in range(64)))
+    p["gtex"]["inputs"]["view_size"] = 4096
+    t0 = time.perf_counter()
+    r = plugin_host.run_prompt(p, check=False)
+    assert not r.success and time.perf_counter() - t0 < 30
+    msg = r.error_summary()
+    assert "GTexTextureSpaceSampler: sampling 64 views of 4096x4096" in msg
+    assert "GB of system memory, and 20.0 GB is available" in msg and "lower view_size to 1024" in msg
+    assert not r.progress  # no sampling step ran
+
+
+def test_a_texture_larger_than_memory_holds_is_refused_up_front(plugin_host, inputs, monkeypatch):
+    _available(plugin_host, monkeypatch, 4)
+    p = sampler_prompt(plugin_host)
+    p["gtex"]["inputs"]["texture_size"] = 8192
+    r = plugin_host.run_prompt(p, check=False)
+    assert not r.success
+    assert "into a 8192² texture needs about 20.0 GB" in r.error_summary()
+    assert "texture_size to 2048" in r.error_summary()
+
+
+def test_refinement_views_larger_than_memory_holds_are_refused_up_front(plugin_host, inputs, monkeypatch):
+    _available(plugin_host, monkeypatch, 2)
+    p = refine_prompt(plugin_host)
+    p["icams"]["inputs"].update(width=4096, height=4096)
+    r = plugin_host.run_prompt(p, check=False)
+    assert not r.success
+    msg = r.error_summary()
+    assert "GTexRefInpaint: inpainting over 3 views of 4096x4096" in msg
+    assert "the cameras' view size to 1024" in msg
+    assert any(total == 2 for _, total in r.progress)  # the sampler before it ran (2 steps)
