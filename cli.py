@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .gtex_core.errors import GTexError
 from .headless import batch, demo, locate, runs
-from .headless.errors import RunError
+from .headless.errors import RunError, RunInterrupted
 from .headless.host_options import UNET_PRECISIONS, VAE_PRECISIONS, VRAM_MODES, HostOptions
 from .headless.progress import ProgressPrinter
 
@@ -224,10 +224,13 @@ def main(argv=None) -> int:
                                      progress, host_options=options)
             print(report.table())
             return 0 if not report.failed else 1
+    except RunInterrupted as exc:  # Ctrl-C: the host stopped at a step boundary
+        print(f"stopped: {exc}; finished outputs are kept", file=sys.stderr)
+        return 130
     except GTexError as exc:  # raised on purpose (bad input, a failed run): the message says what to fix
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a second Ctrl-C (or one outside a run): at once
         print("interrupted: finished outputs are kept", file=sys.stderr)
         return 130
     return 2

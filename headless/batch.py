@@ -1,9 +1,12 @@
 """``batch``: one workflow over many meshes or (mesh, prompt) items, resumable, one output folder per item.
 
 :func:`batch_items` reads the items (a folder of meshes and/or a CSV), :func:`run_batch` runs each into
-``<output>/<item key>/``: a finished item has a done marker (``genesistex_done.json``, written last) and is
-skipped on a rerun; a failing item gets ``genesistex_error.txt`` and the batch goes on. A single run is
-:mod:`.runs`'s; this module only loops, records and skips.
+``<output>/<item key>/``: an item runs in ``<item key>.partial/`` and that folder becomes ``<item key>/`` (one
+rename) only when it is complete, with its done marker (``genesistex_done.json``); finished items are skipped on
+a rerun. So a folder without ``.partial`` is always a finished item, and an item stopped halfway (Ctrl-C, a
+crash) leaves at most a ``.partial`` folder, removed when the item runs again: no orphan GLB beside the redone
+one. A failing item gets ``<item key>/genesistex_error.txt`` and the batch goes on; Ctrl-C stops the batch after
+removing the unfinished item's folder. A single run is :mod:`.runs`'s; this module only loops, records and skips.
 """
 
 from __future__ import annotations
@@ -13,12 +16,13 @@ import hashlib
 import io
 import json
 import re
+import shutil
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import HarnessError, RunError, WorkflowError
+from .errors import HarnessError, RunError, RunInterrupted, WorkflowError
 from .host_options import HostOptions
 from .overrides import Overrides, apply_overrides
 from .runs import check_model_files, execute, load_prompt, prepare, start_engine, written_files
@@ -113,13 +117,29 @@ class BatchReport:
 
 DONE_FILE = "genesistex_done.json"
 ERROR_FILE = "genesistex_error.txt"
+PARTIAL_SUFFIX = ".partial"
+
+
+def _publish(work_dir: Path, item_dir: Path) -> None:
+    """Make the finished ``work_dir`` the item's folder in one rename. An earlier failure's folder (its error file
+    only) is replaced; a folder holding anything else (files of an older version's run) is kept under a dated
+    name beside it, never merged into the new one or deleted."""
+    if item_dir.exists():
+        if {p.name for p in item_dir.iterdir()} <= {ERROR_FILE}:
+            shutil.rmtree(item_dir)
+        else:
+            kept = item_dir.with_name(f"{item_dir.name}.before-{time.strftime('%Y%m%d-%H%M%S')}")
+            item_dir.rename(kept)
+    work_dir.rename(item_dir)
 
 
 def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], overrides: Overrides,
               output_dir: Path, tiny_models: bool = False, progress=None,
               host_options: HostOptions | None = None) -> BatchReport:
-    """Run every item into ``output_dir/<item key>/``. An item with a done marker is skipped; a failing item is
-    recorded (``genesistex_error.txt``) and the batch goes on; finished items are never touched again."""
+    """Run every item into ``output_dir/<item key>/`` (see the module's text). An item with a done marker is
+    skipped; a failing item is recorded (``genesistex_error.txt``) and the batch goes on; finished items are
+    never touched again. Ctrl-C (RunInterrupted, KeyboardInterrupt) removes the current item's unfinished folder
+    and stops the batch."""
     output_dir = Path(output_dir).resolve()
     host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     prompt0 = load_prompt(workflow_name, host)  # a bad workflow fails the batch before any item runs
@@ -127,31 +147,48 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
         check_model_files(host, apply_overrides(prompt0, Overrides(
             checkpoint=overrides.checkpoint, controlnet=overrides.controlnet)))
     report = BatchReport()
+    ran = False
     for k, item in enumerate(items, start=1):
         item_dir = output_dir / item.key
         marker = item_dir / DONE_FILE
         if marker.is_file():
             report.skipped.append((item.key, json.loads(marker.read_text()).get("glb", "")))
             continue
+        work_dir = output_dir / f"{item.key}{PARTIAL_SUFFIX}"
+        if work_dir.exists():  # an earlier batch stopped inside this item: what it wrote is incomplete
+            shutil.rmtree(work_dir)
         ov = Overrides(prompt=item.prompt if item.prompt is not None else overrides.prompt,
                        negative=item.negative if item.negative is not None else overrides.negative,
                        seed=item.seed if item.seed is not None else overrides.seed,
                        checkpoint=overrides.checkpoint, controlnet=overrides.controlnet)
         try:
-            host.set_output_directory(item_dir)
+            work_dir.mkdir(parents=True)
+            host.set_output_directory(work_dir)
             prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)
-            result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}", fresh=False)
-            files = written_files(host, result)
+            # the first item gets a fresh executor: node outputs cached by earlier runs in this process (same
+            # graph, other output folder) would skip its export; later items reuse the loaded models
+            result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}", fresh=not ran)
+            ran = True
+            files = [str(item_dir / Path(f).relative_to(work_dir)) for f in written_files(host, result)]
             glb = next((f for f in files if f.endswith(".glb")), "")
-            tmp = marker.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative,
-                                       "seed": item.seed, "glb": glb, "files": files,
-                                       "finished": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
-            tmp.replace(marker)  # the marker appears only complete
-            (item_dir / ERROR_FILE).unlink(missing_ok=True)
+            (work_dir / DONE_FILE).write_text(json.dumps(
+                {"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative, "seed": item.seed,
+                 "glb": glb, "files": files, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
+            _publish(work_dir, item_dir)
             report.done.append((item.key, glb))
+        except KeyboardInterrupt:
+            shutil.rmtree(work_dir, ignore_errors=True)
+            raise
+        except RunInterrupted as exc:
+            shutil.rmtree(work_dir, ignore_errors=True)
+            raise RunInterrupted(f"{exc}, item {k} of {len(items)} ({item.key}: its unfinished folder was removed); "
+                                 f"{len(report.done)} item(s) finished in this batch; run the same command again "
+                                 "to go on") from None
         except (RunError, WorkflowError, HarnessError) as exc:
+            shutil.rmtree(work_dir, ignore_errors=True)
             item_dir.mkdir(parents=True, exist_ok=True)
             (item_dir / ERROR_FILE).write_text(f"{item}\n{exc}\n")
             report.failed.append((item.key, str(exc)))
+        finally:
+            host.set_output_directory(output_dir)
     return report

@@ -49,5 +49,9 @@ class RunError(GTexError, RuntimeError):
     """A command-line run that cannot start or did not finish; the message says what to fix."""
 
 
+class RunInterrupted(RunError):
+    """The user stopped a run (Ctrl-C); what it had written was removed, finished runs and batch items are kept."""
+
+
 class WorkflowError(GTexError):
     """A workflow that cannot run: the message names the node (id and type) and what to fix."""

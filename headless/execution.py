@@ -70,6 +70,8 @@ class PromptResult:
     progress: list
     executor: Any
     _node_output_data: Any = field(repr=False, default=None)
+    #: the run stopped through the host's interrupt (Cancel in the UI, Ctrl-C in the CLI), not on an error
+    interrupted: bool = False
 
     def node_output_data(self, node_id: str) -> list | None:
         """The raw cached output of ``node_id``: one list per output slot, each
@@ -188,9 +190,8 @@ def run_prompt(
 
     status = list(getattr(executor, "status_messages", []))
     messages = host.server.messages[n_messages:]
-    errors = [d for ev, d in status if ev in ("execution_error", "execution_interrupted")]
-    if not status:  # very old executors: fall back to what the server received
-        errors = [d for ev, d, _ in messages if ev in ("execution_error", "execution_interrupted")]
+    events = [(ev, d) for ev, d in status] or [(ev, d) for ev, d, _ in messages]  # very old executors: the server's
+    errors = [d for ev, d in events if ev in ("execution_error", "execution_interrupted")]
     result = PromptResult(
         prompt_id=prompt_id,
         prompt=prompt,
@@ -201,6 +202,7 @@ def run_prompt(
         progress=host.progress[n_progress:],
         executor=executor,
         _node_output_data=lambda node_id: _cached_output(executor, node_id),
+        interrupted=any(ev == "execution_interrupted" for ev, _ in events),
     )
     if check:
         result.raise_for_error()

@@ -9,14 +9,17 @@ This module does not parse command lines (``cli.py`` does) and does not start Co
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from . import shipped_workflows as shipped
 from . import workflow
-from .errors import PromptValidationError, RunError, WorkflowError
+from .errors import PromptValidationError, RunError, RunInterrupted, WorkflowError
 from .host import start_host
 from .host_options import HostOptions
 from .logs import errors_held_back
@@ -155,23 +158,67 @@ def _guess_arch(prompt: dict) -> str:
     return "sdxl_lite" if "xl" in names else "sd15_lite"
 
 
+@contextlib.contextmanager
+def stop_on_ctrl_c(host):
+    """While a prompt runs, the first Ctrl-C asks the host to stop at its next step boundary (the host's interrupt,
+    the UI's Cancel: nodes and samplers check it between steps); a second one stops at once (KeyboardInterrupt).
+    Signal handlers live in the main thread only; elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    presses = []
+
+    def on_sigint(signum, frame):
+        presses.append(signum)
+        if len(presses) > 1:
+            raise KeyboardInterrupt
+        sys.stderr.write("\nstopping at the next step (Ctrl-C again stops at once)\n")
+        host.model_management.interrupt_current_processing(True)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def execute(host, prompt: dict, progress: ProgressPrinter | None, label: str = "", fresh: bool = True):
     """Run a prepared prompt; RunError (naming the failing node: a GTexError's message only, other exceptions with
-    their traceback) when it did not finish. ``fresh``: no node outputs cached from earlier runs (batches pass
-    False so loaded models are reused between items)."""
+    their traceback) when it did not finish, RunInterrupted (with ``written``: what the run wrote before it stopped)
+    when Ctrl-C stopped it. ``fresh``: no node outputs cached from earlier runs (batches pass False so loaded
+    models are reused between items)."""
     if progress is not None:
         progress.start(prompt, label)
         host.server.listeners.append(progress)
     try:
         # The executor logs a failing node's traceback; the RunError below reports it (one line for a GTexError).
-        with errors_held_back(host.execution.__file__):
+        with stop_on_ctrl_c(host), errors_held_back(host.execution.__file__):
             result = host.run_prompt(prompt, fresh_executor=fresh, check=False)
     finally:
         if progress is not None:
             host.server.listeners.remove(progress)
+    if result.interrupted:
+        at = next((f"{e.get('node_type')} (node {e.get('node_id')})" for e in result.errors if e.get("node_id")),
+                  "a node")
+        exc = RunInterrupted(f"interrupted in {at}")
+        exc.written = written_files(host, result)
+        raise exc
     if not result.success or result.errors:
         raise RunError(f"the workflow failed: {result.error_summary(brief_gtex_errors=True).strip()}")
     return result
+
+
+def remove_written(host, paths: list[str]) -> list[str]:
+    """Delete files an interrupted run wrote (only under the host's output folder); returns what was removed."""
+    root = Path(host.output_dir).resolve()
+    removed = []
+    for p in map(Path, paths):
+        # a GLB's sidecar (prefix_00001_.genesistex.json) shares its counter but is not in the UI outputs
+        for f in (p, p.with_name(p.name[:-4] + ".genesistex.json")) if p.suffix == ".glb" else (p,):
+            if f.resolve().is_relative_to(root) and f.is_file():
+                f.unlink()
+                removed.append(str(f))
+    return removed
 
 
 def written_files(host, result) -> list[str]:
@@ -191,5 +238,10 @@ def run_workflow(comfy_path: Path, workflow_name: str, overrides: Overrides, mes
     """``run``: one workflow on the installation; {"result", "prompt", "written" (absolute paths)}."""
     host = start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     prompt = prepare(host, workflow_name, overrides, mesh, tiny_models)
-    result = execute(host, prompt, progress)
+    try:
+        result = execute(host, prompt, progress)
+    except RunInterrupted as exc:  # one run's outputs belong together: none of an unfinished run is kept
+        removed = remove_written(host, exc.written)
+        raise RunInterrupted(f"{exc}; " + (f"removed what it had written ({', '.join(removed)})" if removed
+                                           else "it had written nothing")) from None
     return {"result": result, "prompt": prompt, "written": written_files(host, result)}

@@ -66,6 +66,19 @@ def _rows(opts: dict, cond: torch.Tensor, rows: slice) -> tuple[torch.Tensor, di
     return cond[rows], opts
 
 
+def _from_table(opts: dict, cameras: CameraSet) -> list | None:
+    """A GTexViewPrompts entry re-made for ``cameras`` (one row each, pooled output alike); None for other
+    entries."""
+    table = opts.get(VIEW_PROMPTS_KEY)
+    if not isinstance(table, EncodedViewPrompts):
+        return None
+    c, pooled = table.batch(cameras)
+    new = dict(opts)
+    if pooled is not None:
+        new["pooled_output"] = pooled
+    return [c, new]
+
+
 def for_views(conditioning, cameras: CameraSet, node: str, what: str):
     """The conditioning for sampling all of ``cameras`` as one batch: a GTexViewPrompts entry is re-made for these
     cameras (one row each), a one-prompt entry is shared, an entry with one prompt per camera is kept; any other
@@ -73,17 +86,10 @@ def for_views(conditioning, cameras: CameraSet, node: str, what: str):
     n = len(cameras)
     out = []
     for cond, opts in conditioning:
-        table = opts.get(VIEW_PROMPTS_KEY)
-        if isinstance(table, EncodedViewPrompts):
-            c, pooled = table.batch(cameras)
-            new = dict(opts)
-            if pooled is not None:
-                new["pooled_output"] = pooled
-            out.append([c, new])
-        elif cond.shape[0] in (1, n):
-            out.append([cond, opts])
-        else:
+        entry = _from_table(opts, cameras)
+        if entry is None and cond.shape[0] not in (1, n):
             raise _count_error(node, what, int(cond.shape[0]), n)
+        out.append(entry or [cond, opts])
     return out
 
 
@@ -92,17 +98,13 @@ def for_view(conditioning, cameras: CameraSet, index: int, node: str, what: str)
     n = len(cameras)
     out = []
     for cond, opts in conditioning:
-        table = opts.get(VIEW_PROMPTS_KEY)
-        if isinstance(table, EncodedViewPrompts):
-            c, pooled = table.batch(cameras.subset([index]))
-            new = dict(opts)
-            if pooled is not None:
-                new["pooled_output"] = pooled
-            out.append([c, new])
-        elif cond.shape[0] == 1:
-            out.append([cond, opts])
-        elif cond.shape[0] == n:
-            out.append(list(_rows(opts, cond, slice(index, index + 1))))
-        else:
-            raise _count_error(node, what, int(cond.shape[0]), n)
+        entry = _from_table(opts, cameras.subset([index]))
+        if entry is None:
+            if cond.shape[0] == 1:
+                entry = [cond, opts]
+            elif cond.shape[0] == n:
+                entry = list(_rows(opts, cond, slice(index, index + 1)))
+            else:
+                raise _count_error(node, what, int(cond.shape[0]), n)
+        out.append(entry)
     return out

@@ -128,12 +128,18 @@ class GTexTextureSpaceSampler:
             if not value > 0:  # also refuses NaN
                 raise gs.SamplingError(f"{name} must be positive, got {value}")
         views = gs.build_latent_views(mesh, cameras, lt_size, float(align_temperature), full_views=full_views)
+        h, w = cameras.height // 8, cameras.width // 8
         if not bool(views.covered.any()):
-            raise gs.SamplingError(f"no texel of {mesh.source} is visible from the cameras; check the cameras.")
+            # the full-size views see the mesh (checked above), so the latents are what is too small: a texel
+            # counts only where its whole bilinear footprint in the latent lies on the mesh
+            raise gs.SamplingError(
+                f"{NODE}: at {cameras.width}x{cameras.height} views the latents are {w}x{h} pixels, too few to "
+                f"lie wholly on {mesh.source} for texture-space sampling (no texel is usable); set view_size to 128 "
+                "or more (the paper: 512), or move the cameras closer so the mesh fills more of each view."
+            )
         hints = torch.stack([grender.depth_hint(v) for v in full_views])[..., None].expand(-1, -1, -1, 3)
         hints = hints.contiguous()
         n = len(cameras)
-        h, w = cameras.height // 8, cameras.width // 8
 
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
         if control_net is not None:

@@ -218,3 +218,126 @@ def test_demo_writes_glb_and_turntable(capsys, comfy, tmp_path):
     assert os.path.isfile(glb) and glb.startswith(str(tmp_path / "demo"))
     assert Image.open(strip).size == (8 * 256, 256)
     assert "tiny random-weight models" in out and "real checkpoints" in out and "run genesistex_paper_sd15" in out
+
+
+
+def _press_ctrl_c_after_export(monkeypatch, plugin_host, on_call=1):
+    """Make the ``on_call``-th GTexExportGLB run press the host's interrupt (what the CLI's Ctrl-C does) once it
+    has written its GLB: the run stops at the next node, with a file of it already on disk."""
+    from . import harness
+
+    cls = harness.plugin_module(plugin_host, "nodes.export_nodes").GTexExportGLB
+    original = getattr(cls, cls.FUNCTION)
+    calls = []
+
+    def export_then_interrupt(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        calls.append(1)
+        if len(calls) == on_call:
+            plugin_host.model_management.interrupt_current_processing(True)
+        return out
+
+    monkeypatch.setattr(cls, cls.FUNCTION, export_then_interrupt)
+    return calls
+
+
+def test_ctrl_c_in_a_run_keeps_nothing_of_it(capsys, comfy, plugin_host, inputs, mesh_path, tmp_path, monkeypatch):
+    """The interrupted run's GLB (written before Ctrl-C) is removed; the exit code is 130; the next run works."""
+    _press_ctrl_c_after_export(monkeypatch, plugin_host)
+    out_dir = tmp_path / "out"
+    code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
+                           str(mesh_path("fuze.obj")), "--output", str(out_dir))
+    assert code == 130, err
+    assert "stopped: interrupted in" in err and "removed what it had written" in err and ".glb" in err
+    assert not [p for p in out_dir.rglob("*") if p.is_file()]
+    monkeypatch.undo()
+    code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
+                           str(mesh_path("fuze.obj")), "--output", str(out_dir))
+    assert code == 0, err  # the interrupt flag did not outlive the stopped run
+
+
+def test_ctrl_c_in_a_batch_leaves_no_orphan_when_it_resumes(capsys, comfy, plugin_host, inputs, mesh_path, tmp_path,
+                                                            monkeypatch):
+    """Stopped in item 2 after its GLB was written: item 1 is kept, item 2 leaves nothing; the rerun skips item 1
+    and item 2's folder then holds exactly one GLB (a resumed batch used to leave the first attempt's beside it)."""
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    for name in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"):
+        shutil.copy(mesh_path(name), meshes / name)
+    shutil.copy(mesh_path("ico4uv.obj"), meshes / "ico4uv.obj")
+    out_dir = tmp_path / "batch"
+    _press_ctrl_c_after_export(monkeypatch, plugin_host, on_call=2)
+    code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
+                           "--output", str(out_dir))
+    assert code == 130, err
+    assert "item 2 of 2" in err and "its unfinished folder was removed" in err and "1 item(s) finished" in err
+    folders = sorted(p.name for p in out_dir.iterdir())
+    assert len(folders) == 1 and folders[0].startswith("fuze-")  # ico4uv sorts after fuze: it was item 2
+    assert (out_dir / folders[0] / batch.DONE_FILE).is_file()
+
+    monkeypatch.undo()
+    stray = out_dir / (folders[0].replace("fuze", "ico4uv", 1) + batch.PARTIAL_SUFFIX)
+    code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
+                           "--output", str(out_dir))
+    assert code == 0, err
+    assert "1 done, 1 skipped, 0 failed" in out
+    assert not list(out_dir.glob(f"*{batch.PARTIAL_SUFFIX}")) and not stray.exists()
+    ico = next(out_dir.glob("ico4uv-*"))
+    assert len(list(ico.rglob("*.glb"))) == 1
+    record = json.loads((ico / batch.DONE_FILE).read_text())
+    assert Path(record["glb"]).is_file() and Path(record["glb"]).is_relative_to(ico)
+
+
+def test_a_stale_partial_folder_is_removed_and_an_error_folder_replaced(capsys, comfy, inputs, mesh_path, tmp_path):
+    """What a killed batch (second Ctrl-C, a crash) left in ``<key>.partial`` never reaches the item's folder; an
+    earlier failure's error file goes when the item succeeds."""
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    shutil.copy(mesh_path("ico4uv.obj"), meshes / "ico4uv.obj")
+    (item,) = batch.batch_items(str(meshes), None)
+    out_dir = tmp_path / "batch"
+    partial = out_dir / f"{item.key}{batch.PARTIAL_SUFFIX}" / "GenesisTex"
+    partial.mkdir(parents=True)
+    (partial / "genesistex_fast_preview_00001_.glb").write_bytes(b"half a GLB")
+    (out_dir / item.key).mkdir()
+    (out_dir / item.key / batch.ERROR_FILE).write_text("failed last time\n")
+    code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
+                           "--output", str(out_dir))
+    assert code == 0, err
+    assert sorted(p.name for p in out_dir.iterdir()) == [item.key]
+    files = {p.name for p in (out_dir / item.key).rglob("*") if p.is_file()}
+    assert batch.ERROR_FILE not in files and batch.DONE_FILE in files
+    glbs = list((out_dir / item.key).rglob("*.glb"))
+    assert len(glbs) == 1 and glbs[0].read_bytes()[:4] == b"glTF"
+
+
+def test_ctrl_c_reaches_the_cli_process(comfy, inputs, mesh_path, tmp_path):
+    """The real key press: SIGINT to ``python -m comfyui_genesistex run`` while it samples stops it at the next
+    step with exit code 130 and no GLB, and says how to stop at once."""
+    import signal
+    import time
+
+    env = {k: v for k, v in os.environ.items() if k not in cli.ENV_COMFYUI}
+    out_dir = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "comfyui_genesistex", "run", FAST, "--comfyui", comfy,
+                             "--tiny-models", "--cpu", "--threads", "1", "--mesh", str(mesh_path("ico4uv.obj")),
+                             "--steps", "200", "--output", str(out_dir)],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    err_lines = []
+    deadline = time.time() + 300
+    try:
+        for line in proc.stderr:  # progress lines name the node that runs
+            err_lines.append(line)
+            if "Texture-space sampler" in line or time.time() > deadline:
+                break
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=300)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = "".join(err_lines) + (rest or "")
+    assert proc.returncode == 130, err[-3000:]
+    assert "stopping at the next step (Ctrl-C again stops at once)" in err
+    assert "stopped: interrupted in GTexTextureSpaceSampler" in err, err[-3000:]
+    assert "Traceback" not in err
+    assert not out_dir.exists() or not list(out_dir.rglob("*.glb"))

@@ -179,3 +179,13 @@ def test_refinement_views_larger_than_memory_holds_are_refused_up_front(plugin_h
     assert "GTexRefInpaint: inpainting over 3 views of 4096x4096" in msg
     assert "the cameras' view size to 1024" in msg
     assert any(total == 2 for _, total in r.progress)  # the sampler before it ran (2 steps)
+
+
+def test_views_too_small_for_their_latents_say_so(plugin_host, inputs):
+    """At 64² views (8x8 latents) no texel's latent footprint lies wholly on the mesh; the error used to say "no
+    texel is visible from the cameras; check the cameras", which sent users after the cameras."""
+    r = plugin_host.run_prompt(sampler_prompt(plugin_host, size=64), check=False)
+    assert not r.success
+    msg = r.error_summary()
+    assert "at 64x64 views the latents are 8x8 pixels" in msg and "set view_size to 128 or more" in msg
+    assert "check the cameras" not in msg
