@@ -59,7 +59,9 @@ class Server:
         return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
 
 
-@pytest.fixture(scope="session")
+# package scope: the server and Chromium stop after tests/browser (kept for the whole session, they took a fifth
+# of a CPU from every later test)
+@pytest.fixture(scope="package")
 def comfy_server(tmp_path_factory, mesh_path):
     try:
         comfy = locate.find_comfyui_path()
@@ -108,7 +110,7 @@ def comfy_server(tmp_path_factory, mesh_path):
         shutil.copy(log, artifacts_dir() / "server.log")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser(comfy_server, tmp_path_factory):
     try:
         from selenium import webdriver
