@@ -102,6 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--meshes", metavar="DIR", help="every mesh file in this folder")
     batch.add_argument("--csv", metavar="FILE", help="CSV with a header: mesh,prompt[,negative][,seed]; mesh "
                                                      "paths relative to the CSV's folder")
+    batch.add_argument("--server", action="append", metavar="URL", default=[],
+                       help="run the items on this running ComfyUI server through its HTTP API (repeatable; "
+                            "e.g. http://gpu1:8188); --comfyui is then not needed")
+    batch.add_argument("--servers-file", metavar="FILE", help="one server URL per line (# comments)")
+    batch.add_argument("--server-header", action="append", metavar="'NAME: VALUE'", default=[],
+                       help="HTTP header sent to every server (e.g. 'Authorization: Bearer TOKEN'); never printed")
+    batch.add_argument("--per-server", type=int, default=1, metavar="N",
+                       help="items in flight per server (default 1)")
+    batch.add_argument("--item-timeout", type=float, default=3600.0, metavar="S",
+                       help="seconds an item may take on a server before it goes to another (default 3600)")
     _add_overrides(batch)
     _add_common(batch)
 
@@ -205,6 +215,8 @@ def main(argv=None) -> int:
                   "  python -m comfyui_genesistex run genesistex_paper_sd15 --comfyui /path/to/ComfyUI "
                   "--mesh your_mesh.glb --prompt \"...\"")
             return 0
+        if args.command == "batch" and (args.server or args.servers_file):
+            return _remote_batch(args)
         path = comfyui_path(args.comfyui)
         overrides = runs.overrides_from_args(args)
         if args.command == "run":
@@ -234,6 +246,22 @@ def main(argv=None) -> int:
         print("interrupted: finished outputs are kept", file=sys.stderr)
         return 130
     return 2
+
+
+def _remote_batch(args) -> int:
+    from .headless import remote
+
+    if not args.meshes and not args.csv:
+        raise RunError("batch needs --meshes DIR and/or --csv FILE")
+    if not args.output:
+        raise RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
+    servers = remote.parse_servers(args.server, args.servers_file, args.server_header)
+    items = batch.batch_items(args.meshes, args.csv)
+    log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    report = remote.RemoteBatch(servers, args.workflow, items, runs.overrides_from_args(args), Path(args.output),
+                                args.tiny_models, args.per_server, args.item_timeout, log).run()
+    print(report.table())
+    return 0 if not report.failed else 1
 
 
 def _check_output_folder(path: Path) -> None:

@@ -54,9 +54,14 @@ def resolve_workflow(name_or_path: str) -> Path:
 
 def load_prompt(name_or_path: str, host) -> dict:
     """The API prompt of a workflow file in either format, checked against the host's node definitions."""
+    return prompt_for_specs(name_or_path, workflow.node_specs(host.node_class_mappings))
+
+
+def prompt_for_specs(name_or_path: str, specs: dict) -> dict:
+    """The API prompt of a workflow file in either format for these node definitions (a host's, or a server's
+    ``/object_info``)."""
     path = resolve_workflow(name_or_path)
     data = workflow.load_json(path)
-    specs = workflow.node_specs(host.node_class_mappings)
     if workflow.is_ui_format(data):
         left_out: list[str] = []
         try:

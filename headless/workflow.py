@@ -79,9 +79,8 @@ class NodeSpec:
         return sum(2 if w.has_control_widget else 1 for w in self.widgets)
 
 
-def node_spec(class_type: str, cls, display_name: str = "") -> NodeSpec:
-    """The definition of one node class (V1 API)."""
-    types = cls.INPUT_TYPES()
+def _input_specs(types: dict) -> tuple[InputSpec, ...]:
+    """InputSpecs of an INPUT_TYPES dict (a class's, or the ``input`` of a server's ``/object_info`` entry)."""
     inputs = []
     for section in ("required", "optional"):
         for name, entry in (types.get(section) or {}).items():
@@ -91,10 +90,57 @@ def node_spec(class_type: str, cls, display_name: str = "") -> NodeSpec:
             else:
                 choices = tuple(opts["options"]) if kind == "COMBO" and "options" in opts else None
                 inputs.append(InputSpec(name, str(kind), opts, section == "required", choices))
+    return tuple(inputs)
+
+
+def node_spec(class_type: str, cls, display_name: str = "") -> NodeSpec:
+    """The definition of one node class (V1 API)."""
     ret = tuple(str(t) if not isinstance(t, (list, tuple)) else "COMBO" for t in getattr(cls, "RETURN_TYPES", ()))
     names = tuple(getattr(cls, "RETURN_NAMES", None) or ret)
-    return NodeSpec(class_type, tuple(inputs), tuple(zip(names, ret)), bool(getattr(cls, "OUTPUT_NODE", False)),
-                    getattr(cls, "CATEGORY", ""), display_name)
+    return NodeSpec(class_type, _input_specs(cls.INPUT_TYPES()), tuple(zip(names, ret)),
+                    bool(getattr(cls, "OUTPUT_NODE", False)), getattr(cls, "CATEGORY", ""), display_name)
+
+
+def specs_from_object_info(info: dict) -> dict[str, NodeSpec]:
+    """Node definitions as a running server describes them (``GET /object_info``)."""
+    out = {}
+    for ctype, d in info.items():
+        ret = tuple("COMBO" if isinstance(t, (list, tuple)) else str(t) for t in d.get("output") or ())
+        names = tuple(d.get("output_name") or ret)
+        out[ctype] = NodeSpec(ctype, _input_specs(d.get("input") or {}), tuple(zip(names, ret)),
+                              bool(d.get("output_node")), str(d.get("category", "")),
+                              str(d.get("display_name") or ctype))
+    return out
+
+
+def check_prompt(prompt: dict, specs: dict[str, NodeSpec], values_set_later: Iterable[tuple[str, str]] = ()
+                 ) -> list[str]:
+    """What an API prompt asks of node definitions that they do not offer: unknown node types, inputs the node
+    does not have (another plugin version), required inputs left out, COMBO values it does not list (model files
+    included). ``values_set_later``: (node type, input) pairs whose value is given later (a batch's mesh per item),
+    so not checked against the list. Empty when the prompt fits."""
+    later = set(values_set_later)
+    problems = []
+    for nid, node in sorted(prompt.items()):
+        ctype = node.get("class_type")
+        spec = specs.get(ctype)
+        if spec is None:
+            problems.append(f"node {nid}: node type {ctype!r} is not installed")
+            continue
+        given = node.get("inputs") or {}
+        for name, value in given.items():
+            inp = spec.input(name)
+            if inp is None:
+                problems.append(f"node {nid} ({ctype}): has no input {name!r} (another version of the node)")
+            elif (inp.choices is not None and not isinstance(value, list) and value not in inp.choices
+                  and (ctype, name) not in later):
+                shown = ", ".join(map(str, inp.choices[:8])) + (" ..." if len(inp.choices) > 8 else "")
+                problems.append(f"node {nid} ({ctype}): {name} {value!r} is not one of its values ({shown or 'none'})")
+        for inp in spec.inputs:
+            if inp.required and inp.name not in given:
+                problems.append(f"node {nid} ({ctype}): required input {inp.name!r} is missing (another version "
+                                "of the node)")
+    return problems
 
 
 def node_specs(node_class_mappings: dict, display_names: dict | None = None,

@@ -9,13 +9,9 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
+import comfy_servers
 import pytest
 
 from comfyui_genesistex.headless import locate
@@ -33,30 +29,10 @@ def _missing(what: str):
     pytest.skip(what)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def artifacts_dir() -> Path:
     d = Path(os.environ.get("GTEX_ARTIFACTS_DIR", REPO / "test-artifacts")) / "browser"
     d.mkdir(parents=True, exist_ok=True)
     return d
-
-
-class Server:
-    def __init__(self, url: str, proc: subprocess.Popen, workdir: Path, log: Path, comfy: Path):
-        self.url, self.proc, self.workdir, self.log, self.comfy = url, proc, workdir, log, comfy
-
-    def get(self, path: str, timeout: float = 10):
-        import json
-
-        with urllib.request.urlopen(self.url + path, timeout=timeout) as r:
-            return json.loads(r.read().decode())
-
-    def log_tail(self, n: int = 60) -> str:
-        return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
 
 
 # package scope: the server and Chromium stop after tests/browser (kept for the whole session, they took a fifth
@@ -68,46 +44,17 @@ def comfy_server(tmp_path_factory, mesh_path):
     except HostNotFoundError as exc:
         _missing(str(exc))
     work = tmp_path_factory.mktemp("comfy_server")
-    for d in ("input/3d", "output", "temp", "custom_nodes", "user"):
-        (work / d).mkdir(parents=True, exist_ok=True)
+    (work / "input" / "3d").mkdir(parents=True)
     shutil.copy(mesh_path("spot.obj"), work / "input" / "3d" / "spot.obj")
-    (work / "custom_nodes" / locate.PLUGIN_DIR_NAME).symlink_to(locate.REPO_ROOT, target_is_directory=True)
-    (work / "custom_nodes" / locate.TINY_MODELS_DIR_NAME).symlink_to(locate.TINY_MODELS_DIR, target_is_directory=True)
-    # extra_model_paths.yaml's custom_nodes entry adds our folder to the host's custom node search path
-    (work / "extra_paths.yaml").write_text(f"gtex:\n  base_path: {work}\n  custom_nodes: custom_nodes\n")
-    port = _free_port()
-    cmd = [sys.executable, "main.py", "--cpu", "--listen", "127.0.0.1", "--port", str(port), "--disable-auto-launch",
-           "--input-directory", str(work / "input"), "--output-directory", str(work / "output"),
-           "--temp-directory", str(work / "temp"), "--extra-model-paths-config", str(work / "extra_paths.yaml")]
-    if "--user-directory" in (comfy / "comfy" / "cli_args.py").read_text():
-        cmd += ["--user-directory", str(work / "user")]
-    log = work / "server.log"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen(cmd, cwd=comfy, stdout=fh, stderr=subprocess.STDOUT, env=env)
-    server = Server(f"http://127.0.0.1:{port}", proc, work, log, comfy)
     try:
-        deadline = time.time() + 240
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"ComfyUI server exited with {proc.returncode}:\n{server.log_tail()}", pytrace=False)
-            try:
-                info = server.get("/object_info/GTexLoadMesh", timeout=5)
-                if info:
-                    break
-            except OSError:
-                pass
-            if time.time() > deadline:
-                pytest.fail(f"ComfyUI server did not come up in 240 s:\n{server.log_tail()}", pytrace=False)
-            time.sleep(1)
-        yield server
+        with comfy_servers.comfy_server(work, comfy) as server:
+            assert server.get("/object_info/GTexLoadMesh", timeout=10), server.log_tail()
+            yield server
+    except comfy_servers.ServerStartError as exc:
+        pytest.fail(str(exc), pytrace=False)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        shutil.copy(log, artifacts_dir() / "server.log")
+        if (work / "server.log").is_file():
+            shutil.copy(work / "server.log", artifacts_dir() / "server.log")
 
 
 @pytest.fixture(scope="package")
