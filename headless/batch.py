@@ -157,19 +157,23 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
         work_dir = output_dir / f"{item.key}{PARTIAL_SUFFIX}"
         if work_dir.exists():  # an earlier batch stopped inside this item: what it wrote is incomplete
             shutil.rmtree(work_dir)
+        # The output folder stays the batch's for every item and the item's folder is in the save nodes'
+        # filename_prefix: core SaveImage keeps the output folder it was created with, and the executor keeps
+        # node objects between items (per-item output folders put item 2's texture in item 1's folder).
         ov = Overrides(prompt=item.prompt if item.prompt is not None else overrides.prompt,
                        negative=item.negative if item.negative is not None else overrides.negative,
                        seed=item.seed if item.seed is not None else overrides.seed,
-                       checkpoint=overrides.checkpoint, controlnet=overrides.controlnet)
+                       checkpoint=overrides.checkpoint, controlnet=overrides.controlnet,
+                       filename_prefix=work_dir.name)
         try:
             work_dir.mkdir(parents=True)
-            host.set_output_directory(work_dir)
             prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)
             # the first item gets a fresh executor: node outputs cached by earlier runs in this process (same
             # graph, other output folder) would skip its export; later items reuse the loaded models
             result = execute(host, prompt, progress, label=f"item {k}/{len(items)} {item.key}", fresh=not ran)
             ran = True
-            files = [str(item_dir / Path(f).relative_to(work_dir)) for f in written_files(host, result)]
+            files = [str(item_dir / Path(f).relative_to(work_dir)) if Path(f).is_relative_to(work_dir) else f
+                     for f in written_files(host, result)]  # (other save nodes keep their own prefix)
             glb = next((f for f in files if f.endswith(".glb")), "")
             (work_dir / DONE_FILE).write_text(json.dumps(
                 {"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative, "seed": item.seed,
@@ -189,6 +193,4 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
             item_dir.mkdir(parents=True, exist_ok=True)
             (item_dir / ERROR_FILE).write_text(f"{item}\n{exc}\n")
             report.failed.append((item.key, str(exc)))
-        finally:
-            host.set_output_directory(output_dir)
     return report

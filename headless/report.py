@@ -157,7 +157,9 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
         seed = item.seed if item.seed is not None else (overrides.seed or 0)
         ref = reference_prompt(tex_prompt, _node_input(tex_prompt, "GTexLoadMesh", "mesh_file"), text,
                                negative, seed, f"reference/{item.key}")
-        host.set_output_directory(item_dir)
+        # (the output folder stays the report's: the executor keeps core SaveImage objects, with the folder
+        # they were made with, from item to item; the prefix puts the images in reference/)
+        host.set_output_directory(output_dir)
         try:
             host.validate_prompt(ref)
         except Exception as exc:

@@ -272,7 +272,7 @@ def test_ctrl_c_in_a_batch_leaves_no_orphan_when_it_resumes(capsys, comfy, plugi
     assert code == 130, err
     assert "item 2 of 2" in err and "its unfinished folder was removed" in err and "1 item(s) finished" in err
     folders = sorted(p.name for p in out_dir.iterdir())
-    assert len(folders) == 1 and folders[0].startswith("fuze-")  # ico4uv sorts after fuze: it was item 2
+    assert len(folders) == 1 and folders[0].startswith("fuze-"), (folders, [str(p) for p in out_dir.rglob("*")])
     assert (out_dir / folders[0] / batch.DONE_FILE).is_file()
 
     monkeypatch.undo()
