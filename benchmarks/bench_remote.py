@@ -50,7 +50,11 @@ def main() -> None:
 
     t0 = time.perf_counter()
     report = batch.run_batch(comfy, "genesistex_fast_preview", items, ov, work / "in_process", tiny_models=True)
-    rows.append(("in process (one engine)", len(report.done), time.perf_counter() - t0))
+    rows.append(("in process, engine start included", len(report.done), time.perf_counter() - t0))
+    warm = [batch.BatchItem(i.mesh, f"{i.prompt} again", None, i.seed) for i in items]
+    t0 = time.perf_counter()
+    report = batch.run_batch(comfy, "genesistex_fast_preview", warm, ov, work / "in_process", tiny_models=True)
+    rows.append(("in process, engine running", len(report.done), time.perf_counter() - t0))
 
     with comfy_servers.comfy_server(work / "server_a", comfy) as a, comfy_servers.comfy_server(work / "server_b",
                                                                                               comfy) as b:
@@ -61,9 +65,9 @@ def main() -> None:
             report = run.run()
             rows.append((f"--server x {len(servers)}", len(report.done), time.perf_counter() - t0))
 
-    base = rows[0][2] / max(1, rows[0][1])
+    base = rows[1][2] / max(1, rows[1][1])  # the running engine: what a server is
     print(f"| batch ({args.items} items, tiny models, CPU) | done | seconds | items / min | s / item | "
-          "vs in process per item |")
+          "vs in process (running) per item |")
     print("|---|---|---|---|---|---|")
     for label, done, secs in rows:
         per = secs / max(1, done)

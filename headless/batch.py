@@ -12,6 +12,7 @@ removing the unfinished item's folder. A single run is :mod:`.runs`'s; this modu
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -160,11 +161,12 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
         # The output folder stays the batch's for every item and the item's folder is in the save nodes'
         # filename_prefix: core SaveImage keeps the output folder it was created with, and the executor keeps
         # node objects between items (per-item output folders put item 2's texture in item 1's folder).
-        ov = Overrides(prompt=item.prompt if item.prompt is not None else overrides.prompt,
-                       negative=item.negative if item.negative is not None else overrides.negative,
-                       seed=item.seed if item.seed is not None else overrides.seed,
-                       checkpoint=overrides.checkpoint, controlnet=overrides.controlnet,
-                       filename_prefix=work_dir.name)
+        # (every batch-wide override applies: --steps, --view-size, --texture-size and --lora were dropped here)
+        ov = dataclasses.replace(overrides,
+                                 prompt=item.prompt if item.prompt is not None else overrides.prompt,
+                                 negative=item.negative if item.negative is not None else overrides.negative,
+                                 seed=item.seed if item.seed is not None else overrides.seed,
+                                 filename_prefix=work_dir.name)
         try:
             work_dir.mkdir(parents=True)
             prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)

@@ -302,8 +302,12 @@ def test_a_stale_partial_folder_is_removed_and_an_error_folder_replaced(capsys, 
     (out_dir / item.key).mkdir()
     (out_dir / item.key / batch.ERROR_FILE).write_text("failed last time\n")
     code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
-                           "--output", str(out_dir))
+                           "--output", str(out_dir), "--texture-size", "128", "--steps", "1")
     assert code == 0, err
+    from PIL import Image
+
+    (png,) = (out_dir / item.key).rglob("*.png")  # batch-wide overrides reach every item (they were dropped)
+    assert Image.open(png).size == (128, 128)
     assert sorted(p.name for p in out_dir.iterdir()) == [item.key]
     files = {p.name for p in (out_dir / item.key).rglob("*") if p.is_file()}
     assert batch.ERROR_FILE not in files and batch.DONE_FILE in files
