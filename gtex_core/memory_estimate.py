@@ -3,7 +3,7 @@ starts (not killed by the system after sampling, taking a shared ComfyUI server 
 
 The coefficients are bytes per pixel or texel measured on the CPU (peak RSS, ``benchmarks/bench_limits.py``,
 Dec 2026: spot 5.9k faces and the bunny 16k faces, 4 to 16 views, 256² to 1024² views, 1024² and 2048²
-textures), rounded up: the estimates came out 0 to 40 % above the measured peaks. Model weights and activations are
+textures), rounded up: the estimates came out 10 to 60 % above the measured peaks. Model weights and activations are
 not part of it (the host manages those).
 """
 
@@ -19,8 +19,10 @@ VIEW_PIXEL_BYTES = 64
 #: Per pixel of the largest view, while one view is rasterized (measured 236).
 RASTER_PIXEL_BYTES = 256
 #: Per texel of the texture: the texel geometry (mask, positions, normals, indices), the merged texture and the
-#: fill of unpainted texels (measured 80).
-TEXEL_BYTES = 96
+#: fill of unpainted texels (measured 80 to 110: 96 let a 256²-view run with a 1024² texture through 6 % low).
+TEXEL_BYTES = 128
+#: Allocator and interpreter overhead of the work, whatever its size (measured up to ~40 MB).
+FIXED_BYTES = 64 * 2**20
 #: Per texel per view: the view's projection of the texels and its inverse rendering (measured 47).
 TEXEL_VIEW_BYTES = 56
 
@@ -32,7 +34,7 @@ class ResourceLimitError(GTexError):
 def views_bytes(n_views: int, width: int, height: int) -> int:
     """N rendered views of ``width`` x ``height`` (the sampler keeps all; img2img holds one at a time)."""
     pixels = int(width) * int(height)
-    return int(n_views) * pixels * VIEW_PIXEL_BYTES + pixels * RASTER_PIXEL_BYTES
+    return int(n_views) * pixels * VIEW_PIXEL_BYTES + pixels * RASTER_PIXEL_BYTES + FIXED_BYTES
 
 
 def bake_bytes(n_views: int, texture_size: int) -> int:

@@ -18,7 +18,7 @@ class TestEstimates:
         assert gmem.sampler_bytes(8, 512, 256, 1024) > base
         assert gmem.sampler_bytes(4, 1024, 256, 1024) > base
         assert gmem.sampler_bytes(4, 512, 512, 1024) > base
-        assert gmem.sampler_bytes(4, 512, 256, 2048) > 3 * base  # the bake is quadratic in the texture size
+        assert gmem.bake_bytes(4, 2048) == 4 * gmem.bake_bytes(4, 1024)  # the bake is quadratic in the texture size
 
     def test_the_attacks_need_tens_of_gigabytes(self):
         assert gmem.sampler_bytes(64, 4096, 2048, 1024) > 64 * GB  # 64 views of 4096²
@@ -27,8 +27,8 @@ class TestEstimates:
 
     def test_the_paper_run_is_well_under_a_gigabyte(self):
         assert gmem.sampler_bytes(4, 512, 256, 1024) < 0.6 * GB
-        assert gmem.inpaint_bytes(13, 512, 1024) < 1.2 * GB
-        assert gmem.img2img_bytes(512, 1024) < 0.3 * GB
+        assert gmem.inpaint_bytes(13, 512, 1024) < 1.5 * GB
+        assert gmem.img2img_bytes(512, 1024) < 0.6 * GB
 
     def test_not_below_the_measured_peak(self):
         """One row of benchmarks/bench_limits.py: the estimate covers the real peak and is not far above it."""

@@ -165,7 +165,7 @@ def test_a_texture_larger_than_memory_holds_is_refused_up_front(plugin_host, inp
     p["gtex"]["inputs"]["texture_size"] = 8192
     r = plugin_host.run_prompt(p, check=False)
     assert not r.success
-    assert "into a 8192² texture needs about 20.0 GB" in r.error_summary()
+    assert "into a 8192² texture needs about 22.1 GB" in r.error_summary()
     assert "texture_size to 2048" in r.error_summary()
 
 
