@@ -47,6 +47,12 @@ class BatchItem:
         # 16 hex digits (64 bits): with 8, two of 50,000 distinct rows shared a key about one run in four
         return f"{stem}-{h.hexdigest()[:16]}"
 
+    def overrides(self, defaults: Overrides, **changes) -> Overrides:
+        """``defaults`` with this item's prompt, negative and seed where it has them, and ``changes``."""
+        return dataclasses.replace(defaults, prompt=self.prompt if self.prompt is not None else defaults.prompt,
+                                   negative=self.negative if self.negative is not None else defaults.negative,
+                                   seed=self.seed if self.seed is not None else defaults.seed, **changes)
+
 
 def batch_items(meshes_dir: str | None, csv_file: str | None) -> list[BatchItem]:
     """The items of ``--meshes DIR`` (every mesh file in it) and ``--csv FILE`` (header mesh,prompt[,negative][,seed];
@@ -162,11 +168,7 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
         # filename_prefix: core SaveImage keeps the output folder it was created with, and the executor keeps
         # node objects between items (per-item output folders put item 2's texture in item 1's folder).
         # (every batch-wide override applies: --steps, --view-size, --texture-size and --lora were dropped here)
-        ov = dataclasses.replace(overrides,
-                                 prompt=item.prompt if item.prompt is not None else overrides.prompt,
-                                 negative=item.negative if item.negative is not None else overrides.negative,
-                                 seed=item.seed if item.seed is not None else overrides.seed,
-                                 filename_prefix=work_dir.name)
+        ov = item.overrides(overrides, filename_prefix=work_dir.name)
         try:
             work_dir.mkdir(parents=True)
             prompt = prepare(host, workflow_name, ov, item.mesh, tiny_models)

@@ -18,6 +18,7 @@ values (``--server-header``, e.g. a token) are sent with every request and never
 from __future__ import annotations
 
 import collections
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -274,20 +275,17 @@ class RemoteBatch:
             raise RunError(f"{first.name}: does not answer as a ComfyUI server ({exc})") from None
         try:
             prompt = prompt_for_specs(self.workflow_name, specs)
-            ov = Overrides(checkpoint=self.overrides.checkpoint, controlnet=self.overrides.controlnet,
-                           steps=self.overrides.steps, view_size=self.overrides.view_size,
-                           texture_size=self.overrides.texture_size, lora=self.overrides.lora,
-                           lora_strength=self.overrides.lora_strength)
-            prompt = apply_overrides(prompt, ov)
+            # the batch-wide settings once; prompt, negative and seed are the item's (_item_prompt)
+            prompt = apply_overrides(prompt, dataclasses.replace(self.overrides, prompt=None, negative=None,
+                                                                 seed=None, mesh=None, filename_prefix=None))
         except WorkflowError as exc:
             raise RunError(str(exc)) from None
         return swap_loaders(prompt, _guess_arch(prompt)) if self.tiny_models else prompt
 
     def _item_prompt(self, base: dict, item: BatchItem, mesh_path: str) -> dict:
-        ov = Overrides(prompt=item.prompt if item.prompt is not None else self.overrides.prompt,
-                       negative=item.negative if item.negative is not None else self.overrides.negative,
-                       seed=item.seed if item.seed is not None else self.overrides.seed, mesh=mesh_path,
-                       filename_prefix=f"genesistex_remote/{item.key}-{uuid.uuid4().hex[:8]}")
+        per_item = Overrides(prompt=self.overrides.prompt, negative=self.overrides.negative, seed=self.overrides.seed)
+        ov = item.overrides(per_item, mesh=mesh_path,
+                            filename_prefix=f"genesistex_remote/{item.key}-{uuid.uuid4().hex[:8]}")
         try:
             return apply_overrides(base, ov)
         except WorkflowError as exc:
