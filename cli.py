@@ -20,7 +20,7 @@ from .gtex_core.errors import GTexError
 from .headless import batch, demo, locate, runs
 from .headless.errors import RunError, RunInterrupted
 from .headless.host_options import UNET_PRECISIONS, VAE_PRECISIONS, VRAM_MODES, HostOptions
-from .headless.progress import ProgressPrinter
+from .headless.progress import BatchBoard, ProgressPrinter
 
 ENV_COMFYUI = ("COMFYUI_PATH", "GTEX_COMFYUI_PATH")
 
@@ -257,9 +257,10 @@ def _remote_batch(args) -> int:
         raise RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
     servers = remote.parse_servers(args.server, args.servers_file, args.server_header)
     items = batch.batch_items(args.meshes, args.csv)
-    log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    board = None if args.quiet else BatchBoard(sys.stderr)
+    log = (lambda text: None) if args.quiet else board.log
     report = remote.RemoteBatch(servers, args.workflow, items, runs.overrides_from_args(args), Path(args.output),
-                                args.tiny_models, args.per_server, args.item_timeout, log).run()
+                                args.tiny_models, args.per_server, args.item_timeout, log, board=board).run()
     print(report.table())
     return 0 if not report.failed else 1
 

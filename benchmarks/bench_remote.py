@@ -3,7 +3,7 @@
     python benchmarks/bench_remote.py [--items N] [--threads T]
 
 Tiny models on the CPU, the fast-preview workflow at 128² views, 2 steps, 256² texture, so the numbers measure the
-batch machinery (upload, queue, poll, download) against the in-process engine, not a GPU. The servers are the
+batch machinery (upload, queue, follow, download) against the in-process engine, not a GPU. The servers are the
 test host's main.py (tests/comfy_servers.py) with ``--cpu``; on a machine with few cores two CPU servers share
 the same cores, so the second server shows the overlap of one item's HTTP work with another's compute, not a
 second GPU.
@@ -58,12 +58,19 @@ def main() -> None:
 
     with comfy_servers.comfy_server(work / "server_a", comfy) as a, comfy_servers.comfy_server(work / "server_b",
                                                                                               comfy) as b:
-        for label, servers in (("1 server", [a]), ("2 servers", [a, b])):
+        for s in (a, b):  # each server loads its models and nodes once, untimed (a running server's state)
+            remote.RemoteBatch([remote.Server(s.url)], "genesistex_fast_preview", items[:1], ov, work / "warm",
+                               tiny_models=True, log=lambda text: None).run()
+            shutil.rmtree(work / "warm")
+        for label, servers, follow in (("1 server, /history polled", [a], False), ("1 server, /ws", [a], True),
+                                       ("2 servers, /ws", [a, b], True)):
             t0 = time.perf_counter()
             run = remote.RemoteBatch([remote.Server(s.url) for s in servers], "genesistex_fast_preview", items, ov,
-                                     work / label.replace(" ", "_"), tiny_models=True, log=lambda text: None)
+                                     work / label.replace(" ", "_").replace(",", "").replace("/", ""),
+                                     tiny_models=True, log=lambda text: None, follow_events=follow)
             report = run.run()
-            rows.append((f"--server x {len(servers)}", len(report.done), time.perf_counter() - t0))
+            rows.append((f"--server x {len(servers)} ({label.split(', ')[1]})", len(report.done),
+                         time.perf_counter() - t0))
 
     base = rows[1][2] / max(1, rows[1][1])  # the running engine: what a server is
     print(f"| batch ({args.items} items, tiny models, CPU) | done | seconds | items / min | s / item | "

@@ -52,3 +52,66 @@ class ProgressPrinter:
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
+
+
+class BatchBoard:
+    """The server batch's display. On a terminal: a line per server slot (its item, the node running there, a step
+    bar) and an overall line, kept at the bottom while the log lines (queued, done, failed) scroll above; elsewhere
+    (a log file, a pipe) only the log lines. Redraws at most every ``interval`` seconds."""
+
+    def __init__(self, stream=None, width: int = 20, interval: float = 0.2):
+        self.stream = stream or sys.stderr
+        self.width, self.interval = width, interval
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._drawn = 0  # board lines now on the screen
+        self._last = 0.0
+        self._lines: list[str] = []
+
+    @staticmethod
+    def render(slots: list[tuple[str, str, float | None]], overall: str, width: int = 20) -> list[str]:
+        """The board's lines: ``slots`` as (slot name, what it does, step fraction or None), then ``overall``."""
+        pad = max((len(name) for name, _, _ in slots), default=0)
+        lines = []
+        for name, text, fraction in slots:
+            bar = ""
+            if fraction is not None:
+                filled = int(min(1.0, max(0.0, fraction)) * width)
+                bar = " [" + "#" * filled + "-" * (width - filled) + "]"
+            lines.append(f"{name.ljust(pad)}  {text}{bar}")
+        lines.append(overall)
+        return lines
+
+    def show(self, slots: list[tuple[str, str, float | None]], overall: str) -> None:
+        self._lines = self.render(slots, overall, self.width)
+        now = time.perf_counter()
+        if not self.tty or now - self._last < self.interval:
+            return
+        self._last = now
+        self._redraw()
+
+    def log(self, text: str) -> None:
+        if not self.tty:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+            return
+        self._erase()
+        self.stream.write(text + "\n")
+        self._redraw()
+
+    def _erase(self) -> None:
+        if self._drawn:
+            self.stream.write(f"\x1b[{self._drawn}F\x1b[J")  # up to the board's first line, clear below
+            self._drawn = 0
+
+    def _redraw(self) -> None:
+        self._erase()
+        for line in self._lines:
+            self.stream.write(line + "\n")
+        self._drawn = len(self._lines)
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Leave the final board on a terminal (nothing elsewhere)."""
+        if self.tty and self._lines:
+            self._redraw()
+            self._drawn = 0

@@ -1,12 +1,13 @@
 """``batch --server URL``: the items of a batch run on running ComfyUI servers through ComfyUI's own HTTP API.
 
-Per item: the mesh (and the companions inside its folder, the staging rules) is uploaded with ``/upload/image``
-into ``input/3d/genesistex_remote/<content hash>/``, the prompt is queued with ``/prompt``, followed on
-``/history/<id>`` (polled), and what the output nodes wrote is fetched with ``/view`` into the item's folder, with
-the same ``<key>.partial/`` → ``<key>/`` publishing, done and error markers and resume rules as the in-process
-batch (:mod:`.batch`). Before anything is queued every server must answer, have every node type and input the
-workflow uses (its ``/object_info``: a server with another GenesisTex version is named with the input that
-differs) and the model files the loaders name.
+Per item: the mesh (and the companions inside its folder, the staging rules) is uploaded with ``/upload/image`` into
+``input/3d/genesistex_remote/<content hash>/``, the prompt is queued with ``/prompt``, followed over ``/ws`` (node
+and step progress per server on the board; ``/history/<id>`` is read when the prompt ends, and polled when the
+socket cannot be opened), and what the output nodes wrote is fetched with ``/view`` into the item's folder, with the
+same ``<key>.partial/`` → ``<key>/`` publishing, done and error markers and resume rules as the in-process batch
+(:mod:`.batch`). Before anything is queued every server must answer, have every node type and input the workflow
+uses (its ``/object_info``: a server with another GenesisTex version is named with the input that differs) and the
+model files the loaders name.
 
 Faults: a server that stops answering (connection refused or reset, a timeout) is dropped and its item goes back
 to the queue for another server (at most :data:`MAX_SERVER_FAULTS` times per item); an item that fails in its
@@ -32,7 +33,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import workflow
+from . import remote_events, workflow
 from .batch import DONE_FILE, ERROR_FILE, PARTIAL_SUFFIX, BatchItem, BatchReport, _publish
 from .errors import RunError, RunInterrupted, WorkflowError
 from .overrides import Overrides, apply_overrides, swap_loaders
@@ -43,8 +44,10 @@ from .staging import MESH_SUFFIXES, companions
 REMOTE_MESHES = "3d/genesistex_remote"
 #: How often one item may go back to the queue because its server stopped answering.
 MAX_SERVER_FAULTS = 2
-#: Seconds between two looks at a queued prompt's history.
+#: Seconds between two looks at a queued prompt's history when its server's /ws cannot be followed.
 POLL_SECONDS = 0.5
+#: With /ws followed: seconds between two looks at the history anyway (a message lost on the way costs this).
+WS_CHECK_SECONDS = 10.0
 
 
 class ServerDown(Exception):
@@ -246,7 +249,7 @@ class RemoteBatch:
 
     def __init__(self, servers: list[Server], workflow_name: str, items: list[BatchItem], overrides: Overrides,
                  output_dir: Path, tiny_models: bool = False, per_server: int = 1, item_timeout: float = 3600.0,
-                 log=None):
+                 log=None, board=None, follow_events: bool = True):
         if not servers:
             raise RunError("--server: give at least one ComfyUI server address")
         if per_server < 1:
@@ -255,7 +258,7 @@ class RemoteBatch:
         self.output_dir = Path(output_dir).resolve()
         self.workflow_name, self.tiny_models = workflow_name, tiny_models
         self.per_server, self.item_timeout = per_server, item_timeout
-        self.log = log or (lambda text: sys.stderr.write(text + "\n"))
+        self.log = log or (board.log if board is not None else (lambda text: sys.stderr.write(text + "\n")))
         self.report = BatchReport()
         self.served: dict[str, str] = {}  # item key -> server name that finished it
         self._pending: collections.deque[_Job] = collections.deque()
@@ -264,6 +267,11 @@ class RemoteBatch:
         self._alive = {s.url for s in servers}
         self._running = 0  # items being run (one may come back to the queue when its server dies)
         self._in_flight: dict[str, tuple[Server, str, Path]] = {}  # item key -> (server, prompt id, work dir)
+        self._prompts: dict[str, tuple[str, dict, _Job]] = {}  # prompt id -> (slot, prompt, job)
+        self._slots: dict[str, str] = {}  # slot -> what it does (the board's lines)
+        self._fractions: dict[str, float | None] = {}
+        self._events: dict[str, remote_events.ServerEvents] = {}  # server url -> its /ws listener
+        self.follow_events, self.board = follow_events, board
         self._client_id = uuid.uuid4().hex
 
     # -- set-up
@@ -292,7 +300,30 @@ class RemoteBatch:
             raise ItemFailed(str(exc)) from None
 
     # -- one item on one server
-    def _run_item(self, server: Server, job: _Job, base: dict) -> None:
+    def _wait_for(self, server: Server, prompt_id: str, item: BatchItem) -> dict | None:
+        """The prompt's history entry once it has ended (None when the batch stops first). With the server's
+        socket open the end comes as a message and the history is read then (and every
+        :data:`WS_CHECK_SECONDS` in case a message went missing); without one the history is polled."""
+        events = self._events.get(server.url)
+        deadline = time.time() + self.item_timeout
+        while True:
+            if self._stop.is_set():
+                return None
+            ended = False
+            if events is not None and events.following:
+                ended = events.wait(prompt_id, WS_CHECK_SECONDS, self._stop)
+                if self._stop.is_set():
+                    return None
+            entry = _history_entry(server, prompt_id)
+            status = (entry or {}).get("status") or {}
+            if entry and (status.get("completed") or status.get("status_str") in ("success", "error")):
+                return entry
+            if time.time() > deadline:
+                raise ServerDown(f"{server.name}: item {item.key} did not finish in {self.item_timeout:.0f} s")
+            if ended or events is None or not events.following:
+                time.sleep(POLL_SECONDS)
+
+    def _run_item(self, server: Server, job: _Job, base: dict, slot: str) -> None:
         item = job.item
         item_dir = self.output_dir / item.key
         work_dir = self.output_dir / f"{item.key}{PARTIAL_SUFFIX}"
@@ -302,25 +333,26 @@ class RemoteBatch:
         t0 = time.perf_counter()
         label = f"[{server.name}] item {job.index}/{len(self.items)} {item.key}"
         try:
+            self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: uploading {Path(item.mesh).name}")
             mesh_path = upload_mesh(server, item.mesh)
             prompt = self._item_prompt(base, item, mesh_path)
+            self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: queueing")
             prompt_id = server.queue(prompt, self._client_id)
+            events = self._events.get(server.url)
+            if events is not None:
+                events.watch(prompt_id)
             with self._lock:
                 self._in_flight[item.key] = (server, prompt_id, work_dir)
+                self._prompts[prompt_id] = (slot, prompt, job)
             self.log(f"{label}: queued")
-            deadline = time.time() + self.item_timeout
-            while True:
-                if self._stop.is_set():
-                    return
-                entry = _history_entry(server, prompt_id)
-                status = (entry or {}).get("status") or {}
-                if entry and (status.get("completed") or status.get("status_str") in ("success", "error")):
-                    break
-                if time.time() > deadline:
-                    raise ServerDown(f"{server.name}: item {item.key} did not finish in {self.item_timeout:.0f} s")
-                time.sleep(POLL_SECONDS)
+            self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: queued")
+            entry = self._wait_for(server, prompt_id, item)
+            if entry is None:
+                return  # stopped
+            status = entry.get("status") or {}
             if status.get("status_str") == "error" or not status.get("completed", True):
                 raise ItemFailed(_failure_text(entry))
+            self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: downloading")
             files = []
             for out in _outputs(entry):
                 target = work_dir / out.get("subfolder", "") / out["filename"]
@@ -356,6 +388,17 @@ class RemoteBatch:
                 self.report.failed.append((item.key, str(exc)))
             self.log(f"{label}: FAILED: {str(exc).splitlines()[0][:200]}")
 
+    def _item_over(self, slot: str, server: Server) -> None:
+        with self._lock:
+            ours = [pid for pid, (sl, _, _) in self._prompts.items() if sl == slot]
+            for pid in ours:
+                del self._prompts[pid]
+        events = self._events.get(server.url)
+        for pid in ours:
+            if events is not None:
+                events.forget(pid)
+        self._show(slot, "idle")
+
     def _server_fault(self, server: Server, job: _Job, why: str) -> None:
         with self._lock:
             self._alive.discard(server.url)
@@ -374,7 +417,7 @@ class RemoteBatch:
             item_dir.mkdir(parents=True, exist_ok=True)
             (item_dir / ERROR_FILE).write_text(f"{job.item}\n{why}\n")
 
-    def _worker(self, server: Server, base: dict) -> None:
+    def _worker(self, server: Server, base: dict, slot: str) -> None:
         while not self._stop.is_set():
             with self._lock:
                 if server.url not in self._alive:
@@ -390,10 +433,12 @@ class RemoteBatch:
                 time.sleep(POLL_SECONDS)
                 continue
             try:
-                self._run_item(server, job, base)
+                self._run_item(server, job, base, slot)
             finally:
+                self._item_over(slot, server)
                 with self._lock:
                     self._running -= 1
+        self._show(slot, "stopped" if server.url not in self._alive else "finished")
 
     # -- the batch
     def run(self) -> BatchReport:
@@ -406,10 +451,61 @@ class RemoteBatch:
                 self.report.skipped.append((item.key, json.loads(marker.read_text()).get("glb", "")))
             else:
                 self._pending.append(_Job(item, k))
-        threads = [threading.Thread(target=self._worker, args=(s, base), name=f"gtex-{s.name}", daemon=True)
-                   for s in self.servers for _ in range(self.per_server)]
+        slots = [(s, s.name if self.per_server == 1 else f"{s.name} #{k + 1}")
+                 for s in self.servers for k in range(self.per_server)]
+        for _, slot in slots:
+            self._slots[slot] = "waiting"
+        if self.follow_events:
+            self._start_events()
+        threads = [threading.Thread(target=self._worker, args=(s, base, slot), name=f"gtex-{slot}", daemon=True)
+                   for s, slot in slots]
         for t in threads:
             t.start()
+        try:
+            return self._wait_for_workers(threads)
+        finally:
+            for events in self._events.values():
+                events.close()
+            if self.board is not None:
+                self.board.close()
+
+    def _start_events(self) -> None:
+        for s in self.servers:
+            events = remote_events.ServerEvents(s.url, s.headers, self._client_id,
+                                                on_change=lambda pid, state: self._progress(pid, state),
+                                                timeout=min(s.timeout, 10.0))
+            if events.start():
+                self._events[s.url] = events
+            else:  # polling then; the socket is not retried (the server or a proxy in front does not take it)
+                events.close()
+                self.log(f"[{s.name}] no websocket ({events.why_not}): following its prompts on /history")
+
+    def _progress(self, prompt_id: str, state: remote_events.PromptProgress) -> None:
+        with self._lock:
+            found = self._prompts.get(prompt_id)
+        if found is None or state.node is None:
+            return
+        slot, prompt, job = found
+        node = prompt.get(state.node, {})
+        title = node.get("_meta", {}).get("title") or node.get("class_type") or state.node
+        text = f"item {job.index}/{len(self.items)} {job.item.key}: {title}"
+        if state.max:
+            text += f" {state.value}/{state.max}"
+        self._show(slot, text, fraction=state.value / state.max if state.max else None)
+
+    def _show(self, slot: str, text: str, fraction: float | None = None) -> None:
+        with self._lock:
+            self._slots[slot] = text
+            self._fractions[slot] = fraction
+            if self.board is None:
+                return
+            lines = [(name, value, self._fractions.get(name)) for name, value in self._slots.items()]
+            done, failed, skipped = len(self.report.done), len(self.report.failed), len(self.report.skipped)
+        left = len(self.items) - done - failed - skipped
+        self.board.show(lines, f"{done + skipped}/{len(self.items)} done ({skipped} before), {failed} failed, "
+                               f"{left} to go")
+
+    def _wait_for_workers(self, threads: list[threading.Thread]) -> BatchReport:
         try:
             while any(t.is_alive() for t in threads):
                 for t in threads:

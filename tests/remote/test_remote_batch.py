@@ -17,7 +17,7 @@ import comfy_servers
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import batch, remote
+from comfyui_genesistex.headless import batch, remote, remote_events
 from comfyui_genesistex.headless.errors import RunError
 from comfyui_genesistex.headless.overrides import Overrides
 
@@ -87,6 +87,72 @@ def test_a_server_that_dies_mid_batch_has_its_item_redone_elsewhere(two_servers,
     assert any("stopped answering" in line and "goes to another server" in line for line in lines)
     done = _assert_complete(out_dir, 6)
     assert {r["server"] for r in done.values()} == {a.url}
+
+
+class _CountingServer(remote.Server):
+    """A Server that counts its requests by path (the /history looks)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.paths: list[str] = []
+
+    def request(self, method, path, *args, **kwargs):
+        self.paths.append(path.split("?")[0])
+        return super().request(method, path, *args, **kwargs)
+
+
+class _RecordingBoard:
+    def __init__(self):
+        self.shown: list[tuple[list, str]] = []
+        self.logged: list[str] = []
+
+    def show(self, slots, overall):
+        self.shown.append((slots, overall))
+
+    def log(self, text):
+        self.logged.append(text)
+
+    def close(self):
+        pass
+
+
+def test_progress_comes_over_the_websocket_per_server(two_servers, items_csv, tmp_path):
+    """Each server's /ws messages drive its board line (the node running, the sampler's steps); the history is
+    read about once per item instead of every half second."""
+    servers = [_CountingServer(s.url) for s in two_servers]
+    board = _RecordingBoard()
+    items = batch.batch_items(None, str(items_csv))[:4]
+    run = remote.RemoteBatch(servers, FAST, items, Overrides(steps=4, view_size=128, texture_size=256),
+                             tmp_path / "out", tiny_models=True, board=board)
+    report = run.run()
+    assert len(report.done) == 4 and not report.failed, board.logged
+    assert not any("no websocket" in line for line in board.logged)
+    for s in servers:
+        history_looks = sum(p.startswith("/history/") for p in s.paths)
+        ran = sum(1 for name in run.served.values() if name == s.name)
+        assert ran >= 1 and history_looks <= 2 * ran, (s.name, history_looks, ran)
+        steps = [text for slots, _ in board.shown for name, text, fraction in slots
+                 if name == s.name and fraction is not None]
+        assert any("Texture-space sampler" in t or "GTexTextureSpaceSampler" in t for t in steps), steps[:5]
+        assert any(t.endswith(" 4/4") for t in steps)  # the last step of 4
+    assert board.shown[-1][1].startswith("4/4 done")
+
+
+def test_without_a_websocket_the_history_is_polled(two_servers, items_csv, tmp_path, monkeypatch):
+    def refused(*args, **kwargs):
+        raise remote_events.WebSocketError("the server answered 'HTTP/1.1 403 Forbidden', not 101")
+
+    monkeypatch.setattr(remote_events, "WebSocket", refused)
+    server = _CountingServer(two_servers[0].url)
+    lines = []
+    items = batch.batch_items(None, str(items_csv))[:2]
+    report = remote.RemoteBatch([server], FAST, items, Overrides(steps=2, view_size=128, texture_size=256),
+                                tmp_path / "out", tiny_models=True, log=lines.append).run()
+    assert len(report.done) == 2 and not report.failed, lines
+    assert f"[{server.name}] no websocket (the server answered 'HTTP/1.1 403 Forbidden', not 101): following its " \
+           "prompts on /history" in lines
+    assert sum(p.startswith("/history/") for p in server.paths) > 2  # polled
+    _assert_complete(tmp_path / "out", 2)
 
 
 class _StubServer:
