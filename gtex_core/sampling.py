@@ -250,6 +250,26 @@ class NoiseSchedule:
         return torch.cat([sig, sig.new_zeros(1)])
 
 
+@dataclass
+class KnownContent:
+    """Existing texture that sampling keeps (local re-texturing), in each view's latent space.
+
+    Attributes:
+        latents: (N, C, h, w) the existing texture rendered into each view and encoded (the model's latent space).
+        keep: (N, 1, h, w) in [0, 1], how much of each latent pixel is kept surface (0: editable or background).
+    """
+
+    latents: torch.Tensor
+    keep: torch.Tensor
+
+    def to(self, device, dtype) -> KnownContent:
+        return KnownContent(self.latents.to(device, dtype), self.keep.to(device, dtype))
+
+    def tie(self, foreground: torch.Tensor) -> torch.Tensor:
+        """The x0 estimate of the foreground with the kept part replaced by the existing texture's latents."""
+        return torch.lerp(foreground, self.latents, self.keep)
+
+
 def texture_space_sampling(
     denoiser,
     sigmas: torch.Tensor,
@@ -259,6 +279,7 @@ def texture_space_sampling(
     eta: float = 1.0,
     callback=None,
     check_interrupt=None,
+    known: KnownContent | None = None,
 ) -> torch.Tensor:
     """Run Algorithm 1's denoising stage; return the final x0 of every view (N, C, h, w).
 
@@ -271,6 +292,10 @@ def texture_space_sampling(
         eta: DDIM eta (paper: 1).
         callback: ``callback(k, x, x0, sigma)`` after each step (previews, progress).
         check_interrupt: called before each model call; raises to stop.
+        known: existing texture to keep (:class:`KnownContent`): every step's foreground estimate is tied to it
+            where it is kept, the way inpainting ties known pixels (x = known + noise of the step there), so the
+            model paints the editable part in the context of the kept one; the caller blends the kept texels
+            back at the end (``edit.keep_outside``).
     """
     k_steps = int(sigmas.shape[0]) - 1
     if k_steps < 1:
@@ -281,6 +306,10 @@ def texture_space_sampling(
         raise SamplingError(f"noise is for {noise.background.shape[0]} views, the cameras have {views.num_views}")
     if bool((sigmas[:-1] <= 0).any()):
         raise SamplingError("sigmas must be positive except the last")
+    if known is not None and (known.latents.shape != noise.background.shape
+                              or known.keep.shape != views.mask.shape):
+        raise SamplingError(f"known content {tuple(known.latents.shape)} / keep {tuple(known.keep.shape)} does not "
+                            f"match the views {tuple(noise.background.shape)} / {tuple(views.mask.shape)}")
     m = views.mask
     # x0, eps and the aligned textures of the previous step (set by step 0, read from step 1 on)
     textures = x0_prev = eps_prev = torch.empty(0)
@@ -291,12 +320,15 @@ def texture_space_sampling(
         sigma = float(sigmas[k])
         alpha = alpha_of(sigma)
         if k == 0:
-            x = m * sigma * noise.eps_init + (1 - m) * noise.background * math.sqrt(1.0 + sigma * sigma)
+            fg0 = known.tie(torch.zeros_like(noise.eps_init)) if known is not None else 0.0
+            x = m * (fg0 + sigma * noise.eps_init) + (1 - m) * noise.background * math.sqrt(1.0 + sigma * sigma)
         else:
             s = ddim_sigma(alpha_prev, alpha, eta)
             c_eps = math.sqrt(max(1.0 - alpha - s * s, 0.0) / alpha)
             d_eps = s / math.sqrt(alpha)
             fg = views.render(textures, x0_prev)
+            if known is not None:
+                fg = known.tie(fg)
             x = m * fg + (1 - m) * x0_prev + c_eps * eps_prev + d_eps * noise.steps[k]
         x0 = denoiser(x, sigma)
         eps_prev = (x - x0) / sigma

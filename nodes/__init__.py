@@ -2,6 +2,7 @@
 
 from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
+from .edit_nodes import GTexEditMask, GTexMeshTexture
 from .export_nodes import GTexExportGLB
 from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
 from .prompt_nodes import GTexViewPrompts
@@ -26,6 +27,8 @@ NODE_CLASS_MAPPINGS = {
     "GTexExportGLB": GTexExportGLB,
     "GTexTextureQuality": GTexTextureQuality,
     "GTexToCoreMesh": GTexToCoreMesh,
+    "GTexMeshTexture": GTexMeshTexture,
+    "GTexEditMask": GTexEditMask,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -43,4 +46,6 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexExportGLB": "GenesisTex Export GLB",
     "GTexTextureQuality": "GenesisTex Texture Quality",
     "GTexToCoreMesh": "GenesisTex To Core MESH",
+    "GTexMeshTexture": "GenesisTex Mesh Texture",
+    "GTexEditMask": "GenesisTex Edit Mask",
 }

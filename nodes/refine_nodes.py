@@ -6,6 +6,7 @@ import torch
 
 from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
+from ..gtex_core import edit as gedit
 from ..gtex_core import fill as gfill
 from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import refine as grefine
@@ -35,6 +36,14 @@ _CANVAS_DEFAULT = "paper (reference | view)"
 _ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                           "tooltip": "DDIM eta of the refinement sampler: 1 = the paper's sigma_i (fresh noise "
                                      "each step, the host's euler_ancestral), 0 = deterministic DDIM."})}
+
+
+_EDIT_MASK = ("MASK", {"tooltip": "Local edit: texels (1, T, T) that may change (1); the rest of the texture is "
+                                   "kept exactly (the sampler's edit_mask)."})
+
+
+def _edit_mask(edit_mask, size: int):
+    return None if edit_mask is None else gedit.as_texel_mask(edit_mask, size)
 
 
 def view_seed(seed: int, view: int) -> int:
@@ -117,6 +126,7 @@ class GTexRefInpaint:
                 **_CONTROL,
                 "reference_cameras": ("GTEX_CAMERAS", {"tooltip": "Camera set the reference view is taken from "
                                                                   "(connect the sampling cameras)."}),
+                "edit_mask": _EDIT_MASK,
             },
         }
 
@@ -130,7 +140,8 @@ class GTexRefInpaint:
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, canvas=_CANVAS_DEFAULT, control_net=None, reference_cameras=None):
+                match_colours=True, canvas=_CANVAS_DEFAULT, control_net=None, reference_cameras=None,
+                edit_mask=None):
         finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta)
         if canvas not in _CANVAS:
             raise grefine.RefineError(f"GTexRefInpaint: canvas must be one of {list(_CANVAS)}, got {canvas!r}")
@@ -142,6 +153,8 @@ class GTexRefInpaint:
         if coverage.ndim != 3 or coverage.shape[0] != 1:
             raise grefine.RefineError(f"coverage must be a MASK of shape (1, T, T), got {tuple(coverage.shape)}")
         grefine.check_texture(tex, coverage[0])
+        edit = _edit_mask(edit_mask, tex.shape[0])
+        painted = coverage[0].bool() if edit is None else coverage[0].bool() | (edit == 0)  # kept: not repainted
         if len(cameras) == 0:
             raise grefine.RefineError("the inpainting camera set is empty")
         if reference_cameras is None:
@@ -171,12 +184,14 @@ class GTexRefInpaint:
             bar.update_absolute(count["n"], len(cameras))
             return out
 
-        out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, coverage[0].bool(), ref, inpaint_fn,
+        out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, painted, ref, inpaint_fn,
                                               int(blur_radius), device=_models.load_device(model),
                                               match_colours=bool(match_colours), layout=_CANVAS[canvas])
         cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, _CANVAS[canvas])
         views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
         out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
+        if edit is not None:
+            out = gedit.keep_outside(out, tex, edit)
         return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
 
 
@@ -198,7 +213,7 @@ class GTexImg2ImgRefine:
                 "match_space": (list(gcolor.SPACES), {"tooltip": "Colour space of the histogram matching."}),
                 **_ETA,
             },
-            "optional": {**_CONTROL},
+            "optional": {**_CONTROL, "edit_mask": _EDIT_MASK},
         }
 
     RETURN_TYPES = ("IMAGE", "IMAGE")
@@ -209,7 +224,8 @@ class GTexImg2ImgRefine:
     DESCRIPTION = "Img2img epoch with histogram matching and similarity-weighted update (paper Sec. 3.4.2)."
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
-               control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None):
+               control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None,
+               edit_mask=None):
         finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta)
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
         _check_schedule(model, "GTexImg2ImgRefine", steps, strength, eta)
@@ -219,6 +235,7 @@ class GTexImg2ImgRefine:
         require_uvs(mesh, "GTexImg2ImgRefine", "refining a texture")
         tex = single_texture(texture)
         grefine.check_texture(tex)
+        edit = _edit_mask(edit_mask, tex.shape[0])
         if len(cameras) == 0:
             raise grefine.RefineError("the img2img camera set is empty")
         prompts = _prompts_per_view(positive, negative, cameras, "GTexImg2ImgRefine")
@@ -240,6 +257,8 @@ class GTexImg2ImgRefine:
 
         out, views = grefine.img2img_epoch(mesh, cameras, tex, img2img_fn, bool(histogram_matching), match_space,
                                            device=_models.load_device(model))
+        if edit is not None:
+            out = gedit.keep_outside(out, tex, edit)
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1))
 
 

@@ -4,15 +4,32 @@ from __future__ import annotations
 
 import torch
 
+from ..gtex_core import edit as gedit
 from ..gtex_core import fill as gfill
 from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _conditioning, _host, _inputs, _models
-from ._checks import check_memory, finite_numbers, require_uvs
+from ._checks import NodeInputError, check_memory, finite_numbers, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
+
+
+def _edit_inputs(texture, edit_mask, texture_size: int):
+    """(original (T, T, 3), edit mask (T, T)) at the output's size, or None; both inputs or neither."""
+    if texture is None and edit_mask is None:
+        return None
+    if texture is None or edit_mask is None:
+        given, missing = ("texture", "edit_mask") if edit_mask is None else ("edit_mask", "texture")
+        raise NodeInputError(f"{NODE}: {given} is connected but {missing} is not; a local edit needs both (the "
+                             "existing texture, e.g. GTexMeshTexture's, and the mask of what to repaint)")
+    original = gedit.as_texture(single_texture(texture), texture_size)
+    mask = gedit.as_texel_mask(edit_mask, texture_size)
+    if not bool((mask > 0).any()):
+        raise NodeInputError(f"{NODE}: edit_mask is 0 everywhere, so nothing would be repainted; draw the region "
+                             "to repaint (1 = repaint) or disconnect texture and edit_mask")
+    return original, mask
 
 
 def default_latent_texture_size(cameras) -> int:
@@ -67,6 +84,13 @@ class GTexTextureSpaceSampler:
             "optional": {
                 "control_net": _inputs.described(_inputs.CONTROL_NET, "Depth ControlNet; hints come from the mesh, "
                                                                              "one per view in camera order."),
+                "texture": _inputs.described(_inputs.TEXTURE, "Existing texture (1, T, T, 3) in the mesh's UVs "
+                                                              "(GTexMeshTexture): with edit_mask, only the masked "
+                                                              "region is repainted and the rest is kept."),
+                "edit_mask": ("MASK", {"tooltip": "Texels (1, T, T) to repaint (1) in the texture; 0 keeps the "
+                                                  "existing texture exactly, soft values blend "
+                                                  "(GTexEditMask grows/feathers a mask or lifts one drawn on "
+                                                  "a view)."}),
             },
         }
 
@@ -81,7 +105,8 @@ class GTexTextureSpaceSampler:
 
     def sample(self, model, positive, negative, vae, mesh, cameras, schedule, seed, steps, cfg, eta,
                control_strength, control_start, control_end, control_uncond, view_size, latent_texture_size,
-               texture_size, merge_temperature, align_temperature=grender.ALIGN_TEMPERATURE, control_net=None):
+               texture_size, merge_temperature, align_temperature=grender.ALIGN_TEMPERATURE, control_net=None,
+               texture=None, edit_mask=None):
         # --- validate everything before any long work
         finite_numbers(NODE, cfg=cfg, eta=eta, control_strength=control_strength, control_start=control_start,
                        control_end=control_end, merge_temperature=merge_temperature,
@@ -99,6 +124,7 @@ class GTexTextureSpaceSampler:
         if cameras.width % 8 or cameras.height % 8:
             raise gs.SamplingError(f"view size {cameras.width}x{cameras.height} must be a multiple of 8")
         require_uvs(mesh, NODE, "texture-space sampling")
+        edit = _edit_inputs(texture, edit_mask, int(texture_size))
         # one prompt for all views, or one per camera (GTexViewPrompts), in camera order
         positive = _conditioning.for_views(positive, cameras, NODE, "positive")
         negative = _conditioning.for_views(negative, cameras, NODE, "negative")
@@ -149,7 +175,14 @@ class GTexTextureSpaceSampler:
 
         sigmas = schedule_sigmas.float()
         noise = gs.SamplerNoise.generate((n, 4, h, w), int(steps), int(seed))
-        samples = self._run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w)
+        known = None
+        if edit is not None:  # the kept texture as every view shows it, encoded: sampling is tied to it there
+            original, emask = edit
+            pixels = gedit.known_views(full_views, original)
+            latents = vae.encode(pixels)[:, :4].float().cpu()
+            known = gs.KnownContent(latents, gedit.view_keep_weights(full_views, emask))
+        samples = self._run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w,
+                            known)
 
         decoded = _models.decode_views(vae, samples)
         if decoded.shape[:3] != (n, cameras.height, cameras.width):
@@ -162,10 +195,13 @@ class GTexTextureSpaceSampler:
         # texels no view saw take the colour of the painted surface near them (not black); coverage still says
         # which were painted, so inpainting repaints them
         texture = gfill.fill_unpainted(mesh, texture, coverage)
+        if edit is not None:  # kept texels exactly as they were, the feathered band blended
+            texture = gedit.keep_outside(texture, edit[0], edit[1])
+            coverage = coverage | (edit[1] == 0)
         return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
 
     @staticmethod
-    def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w):
+    def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w, known=None):
         import comfy.sample
         import comfy.samplers
         import latent_preview
@@ -174,6 +210,10 @@ class GTexTextureSpaceSampler:
             extra_args = extra_args or {}
             lv = views.to(x.device, x.dtype)
             nz = noise.to(x.device, x.dtype)
+            kn = None
+            if known is not None:  # the VAE's latents in the model's space (the host's latent format)
+                kn = gs.KnownContent(model.model.process_latent_in(known.latents.to(x.device, x.dtype)),
+                                     known.keep.to(x.device, x.dtype))
             s_in = x.new_ones([x.shape[0]])
 
             def denoise(xx, sigma):
@@ -184,7 +224,7 @@ class GTexTextureSpaceSampler:
                     callback({"x": xx, "i": k, "sigma": sigma, "sigma_hat": sigma, "denoised": x0})
 
             return gs.texture_space_sampling(denoise, sigmas_dev, lv, nz, c_weights, float(eta), step_callback,
-                                             _host.check_interrupted)
+                                             _host.check_interrupted, known=kn)
 
         sampler = comfy.samplers.KSAMPLER(sampler_function)
         latent = torch.zeros((n, 4, h, w))

@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from .. import align as galign
 from .. import cameras as gcam
 from .. import consistency as gcons
+from .. import edit as gedit
 from .. import fill as gfill
 from .. import refine as grefine
 from .. import render as grender
@@ -201,11 +202,23 @@ def _oracle_targets(mesh, views, size, gt, name):
     return cams, torch.stack([grender.render_texture(v, gt, 1.0) for v in geo])
 
 
+@dataclass
+class EditInputs:
+    """A local re-texturing run: the existing texture (T, T, 3) and the (T, T) edit mask (1 = repaint).
+    ``tie``: sampling ties the kept part of the views to the existing texture (False: the kept texels are only
+    pasted back at the end, the comparison)."""
+
+    texture: torch.Tensor
+    mask: torch.Tensor
+    tie: bool = True
+
+
 def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_texture: torch.Tensor | None = None,
-                 on_stage=None) -> PipelineResult:
+                 on_stage=None, edit: EditInputs | None = None) -> PipelineResult:
     """Sampling -> inpainting -> img2img + histogram matching with oracle models (the switches in ``config``).
 
-    ``on_stage(name)`` is called as each stage starts (progress)."""
+    ``on_stage(name)`` is called as each stage starts (progress). ``edit``: repaint only the edit mask's region
+    of an existing texture (what the nodes do with an ``edit_mask``)."""
     config.validate()
     size = config.view_size
     gt = gt_texture if gt_texture is not None else ground_truth_texture(mesh, config.texture_size)
@@ -237,12 +250,19 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
     def denoiser(x, sigma):
         return styled + tau2 / (tau2 + sigma ** 2) * (x - styled)
 
-    x0 = gs.texture_space_sampling(denoiser, sigmas, views, noise, schedule.weights(config.steps))
+    known = None
+    if edit is not None and edit.tie:  # the identity VAE: a latent is the view at 1/8
+        lat = F.avg_pool2d(gedit.known_views(full_views, edit.texture).permute(0, 3, 1, 2), 8)
+        known = gs.KnownContent(lat, gedit.view_keep_weights(full_views, edit.mask))
+    x0 = gs.texture_space_sampling(denoiser, sigmas, views, noise, schedule.weights(config.steps), known=known)
     decoded = _upsample(x0, size).clamp(0, 1)
     texture, coverage = grender.bake_views(mesh, cams, decoded, config.texture_size, config.merge_temperature,
                                            views=full_views, falloff=config.merge_falloff)
     if config.fill_unpainted:
         texture = gfill.fill_unpainted(mesh, texture, coverage)
+    if edit is not None:
+        texture = gedit.keep_outside(texture, edit.texture, edit.mask)
+        coverage = coverage | (edit.mask == 0)  # kept texels count as painted: inpainting leaves them
     stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0))
 
     # --- reference-based inpainting -------------------------------------------------------------------------
@@ -265,6 +285,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
                                                      blend=config.inpaint_blend, layout=config.inpaint_layout)
         if config.fill_unpainted:
             texture = gfill.fill_unpainted(mesh, texture, coverage)
+        if edit is not None:
+            texture = gedit.keep_outside(texture, edit.texture, edit.mask)
         stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))
 
     # --- img2img + histogram matching -----------------------------------------------------------------------
@@ -282,6 +304,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             return torch.where(request.mask[..., None], (out * gain + offset).clamp(0, 1), image)
 
         texture, _ = grefine.img2img_epoch(mesh, rcams, texture, img2img)
+        if edit is not None:
+            texture = gedit.keep_outside(texture, edit.texture, edit.mask)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))
     return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 
