@@ -1,0 +1,90 @@
+"""Local re-texturing through the host with the tiny models: the file's own texture (GTexMeshTexture), a mask drawn
+on a view (core SolidMask + MaskComposite) lifted by GTexEditMask, the sampler and both refiners with the edit
+mask: kept texels come out bit-identical, the region is repainted."""
+
+from __future__ import annotations
+
+import torch
+
+from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+
+from .test_sampler_graph import sampler_prompt
+
+
+def edit_prompt(host, refine: bool = True, edit: bool = True):
+    p = sampler_prompt(host, steps=2)
+    del p["sink"]
+    p["uv"]["inputs"]["mode"] = "keep existing if valid"  # fuze's own UVs, so its own texture applies
+    g = PromptBuilder.for_nodes(host.node_class_mappings)
+    own = g.add("own", "GTexMeshTexture", mesh=Output("uv", 0), texture_size=128)
+    blank = g.add("blank", "SolidMask", value=0.0, width=128, height=128)
+    stroke = g.add("stroke", "SolidMask", value=1.0, width=40, height=40)
+    drawn = g.add("drawn", "MaskComposite", destination=blank, source=stroke, x=44, y=44, operation="add")
+    emask = g.add("emask", "GTexEditMask", mesh=Output("uv", 0), texture_size=128, grow=2, feather=4.0,
+                  view_mask=drawn, cameras=Output("cams", 0), view_index=0)
+    p.update(g.prompt())
+    if edit:
+        p["gtex"]["inputs"].update(texture=["own", 0], edit_mask=["emask", 0])
+    sinks = {"sink": {"class_type": "GTexTestSink", "inputs": {"value": ["gtex", 0]}},
+             "sink_own": {"class_type": "GTexTestSink", "inputs": {"value": ["own", 0]}},
+             "sink_mask": {"class_type": "GTexTestSink", "inputs": {"value": ["emask", 0]}}}
+    p.update(sinks)
+    if refine:
+        g = PromptBuilder.for_nodes(host.node_class_mappings)
+        models = {"model": Output("ckpt", 0), "positive": Output("pos", 0), "negative": Output("neg", 0),
+                  "vae": Output("ckpt", 2), "mesh": Output("uv", 0)}
+        icams = g.add("icams", "GTexCameraSet", preset="custom (lists below)", elevations="0, 60",
+                      azimuths="45, 0", width=128, height=128)
+        inpaint = g.add("inpaint", "GTexRefInpaint", **models, texture=Output("gtex", 0), coverage=Output("gtex", 1),
+                        cameras=icams, seed=3, steps=2, cfg=5.0, blur_radius=4, edit_mask=Output("emask", 0))
+        img2img = g.add("img2img", "GTexImg2ImgRefine", **models, texture=inpaint, cameras=Output("cams", 0),
+                        strength=0.5, seed=4, steps=2, cfg=5.0, edit_mask=Output("emask", 0))
+        g.add("sink_refined", "GTexTestSink", value=img2img)
+        p.update(g.prompt())
+    return p
+
+
+def test_an_edit_repaints_the_region_and_keeps_every_other_texel(plugin_host, inputs):
+    r = plugin_host.run_prompt(edit_prompt(plugin_host))
+    own, charts = r.output("own", 0), r.output("own", 1)
+    mask = r.output("emask", 0)[0]
+    assert own.shape == (1, 128, 128, 3) and charts.shape == (1, 128, 128) and mask.shape == (128, 128)
+    assert 0.02 < float(mask[charts[0] > 0.5].mean()) < 0.5  # the stroke covers part of what view 0 sees
+    assert float(mask[charts[0] < 0.5].max()) == 0
+    kept = mask == 0
+    region = mask >= 1
+    for node in ("gtex", "inpaint", "img2img"):
+        tex = r.output(node, 0)[0]
+        assert torch.equal(tex[kept], own[0][kept]), node  # bit-identical outside the mask
+        assert float((tex[region] - own[0][region]).abs().mean()) > 0.02, node  # repainted inside
+    soft = (mask > 0) & (mask < 1)
+    assert bool(soft.any())  # the feathered band blends
+
+
+def test_without_an_edit_mask_the_whole_texture_is_painted(plugin_host, inputs):
+    r = plugin_host.run_prompt(edit_prompt(plugin_host, refine=False, edit=False))
+    own, mask, tex = r.output("own", 0)[0], r.output("emask", 0)[0], r.output("gtex", 0)[0]
+    kept = mask == 0
+    assert float((tex[kept] - own[kept]).abs().mean()) > 0.02
+
+
+def test_an_edit_needs_both_texture_and_mask(plugin_host, inputs):
+    p = edit_prompt(plugin_host, refine=False)
+    del p["gtex"]["inputs"]["edit_mask"]
+    r = plugin_host.run_prompt(p, check=False)
+    assert "texture is connected but edit_mask is not" in r.error_summary()
+
+
+def test_the_file_texture_needs_the_files_uvs(plugin_host, inputs):
+    p = edit_prompt(plugin_host, refine=False, edit=False)
+    p["uv"]["inputs"]["mode"] = "always xatlas"
+    r = plugin_host.run_prompt(p, check=False)
+    assert "has no texture of its own here" in r.error_summary() and "GTexUVUnwrap" in r.error_summary()
+
+
+def test_a_stroke_off_the_mesh_is_refused(plugin_host, inputs):
+    p = edit_prompt(plugin_host, refine=False)
+    p["drawn"]["inputs"].update(x=0, y=0)
+    p["stroke"]["inputs"].update(width=6, height=6)
+    r = plugin_host.run_prompt(p, check=False)
+    assert "covers no texel of the mesh" in r.error_summary()
