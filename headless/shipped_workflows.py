@@ -5,6 +5,8 @@
 - ``genesistex_fast_preview``: texture-space sampling only (no refinement), for quick looks.
 - ``genesistex_fewstep_sd15``: the full pipeline for few-step models (LCM, Turbo, Hyper-SD, DMD2): 6 sampling steps,
   low CFG, core ModelSamplingDiscrete in front of every stage.
+- ``genesistex_retexture_region``: local re-texturing of a textured mesh: a region drawn on a view is repainted
+  by every stage, the rest of the file's own texture is kept.
 """
 
 from __future__ import annotations
@@ -54,6 +56,8 @@ class Variant:
     sampling: str | None = None  # core ModelSamplingDiscrete in front of the model ("lcm", "eps", ...), or none
     cfg: float | None = None  # sampler and refiners; None keeps the nodes' defaults (paper: 7.5)
     refine_steps: int | None = None  # inpainting and img2img steps; None keeps the nodes' defaults
+    edit: bool = False  # re-texture a region of the mesh's own texture (the rest is kept)
+    mesh: str = DEFAULT_MESH
 
 
 _SD15_NOTE = """GenesisTex: the paper's full pipeline (SD1.5)
@@ -89,6 +93,14 @@ Models:
 
 CFG 1.5 (few-step models are distilled for little or no guidance). Stages as in the paper workflow; output in output/GenesisTex/."""
 
+_EDIT_NOTE = """GenesisTex: re-texture a region of a textured mesh (the rest of its texture is kept)
+
+Mesh: a textured OBJ/GLB in input/3d whose own UVs can be kept (UV unwrap mode "keep existing if valid"); Mesh texture reads its texture. Models: as in the paper workflow (SD1.5 + depth ControlNet v1.1).
+
+The region: "Stroke on view 1" is a rectangle drawn on sampling view 1 (the second image of "Your texture, sampling views 0-3"; view_index on Edit mask says which view). To draw your own: save that view, load it in a Load Image node, paint the region in its mask editor, and connect Load Image's MASK to Edit mask's view_mask instead (or give a mask in the texture's UV space to uv_mask). Edit mask grows the region and feathers its edge; only texels inside it change.
+
+The prompt says what the region becomes. Every stage (sampling, inpainting, img2img) repaints only the region; texels outside it are the file's own, bit for bit. Output: output/GenesisTex/ (GLB + texture PNG)."""
+
 VARIANTS = {
     "genesistex_paper_sd15": Variant("genesistex_paper_sd15", "GenesisTex paper pipeline (SD1.5)",
                                      SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024,
@@ -103,7 +115,21 @@ VARIANTS = {
                                        "dreamshaper_8LCM.safetensors", SD15_DEPTH_CONTROLNET, 512, 1024,
                                        "sd15_lite", True, True, 6, _FEWSTEP_NOTE, sampling="lcm", cfg=1.5,
                                        refine_steps=4),
+    "genesistex_retexture_region": Variant("genesistex_retexture_region",
+                                           "GenesisTex re-texture a region (SD1.5, the rest kept)",
+                                           SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024, "sd15_lite", True,
+                                           True, 20, _EDIT_NOTE, edit=True, mesh="3d/fuze.obj"),
 }
+
+EDIT_PROMPT = "a label with bright blue and white stripes"
+#: The re-texture workflow's default region: a rectangle on sampling view EDIT_VIEW (fuze.obj's label side), as
+#: (x, y, width, height) fractions of the view.
+EDIT_VIEW = 1
+EDIT_STROKE = (11 / 32, 3 / 8, 5 / 16, 1 / 4)
+
+
+def edit_stroke_pixels(side: int) -> tuple[int, int, int, int]:
+    return tuple(int(round(f * side)) for f in EDIT_STROKE)  # type: ignore[return-value]
 
 GROUP_GAP = 90
 _COLORS = {"models": "#8A8", "mesh": "#88A", "sample": "#b06634", "inpaint": "#a1309b", "img2img": "#3f789e",
@@ -130,12 +156,13 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     cnet = g.add("ControlNetLoader", 0, title="Load depth ControlNet",
                  widgets={"control_net_name": variant.controlnet}, properties=model_hints(variant.controlnet))
     # the cameras first: the prompt node gives each sampling camera its own prompt (placed in column 1 below)
-    load = g.add("GTexLoadMesh", 1, title="Load mesh", widgets={"mesh_file": DEFAULT_MESH})
+    load = g.add("GTexLoadMesh", 1, title="Load mesh", widgets={"mesh_file": variant.mesh})
     unwrap = g.add("GTexUVUnwrap", 1, title="UV unwrap", widgets={"texture_size": variant.texture_size},
                    inputs={"mesh": load.out("mesh")})
     sample_cams = g.add("GTexCameraSet", 1, title="Sampling cameras (4)",
                         widgets={"preset": "paper sampling (4 views)", **cams})
-    pos = g.add("GTexViewPrompts", 0, title="Positive prompt (per view)", widgets={"text": DEFAULT_PROMPT},
+    pos = g.add("GTexViewPrompts", 0, title="Positive prompt (per view)",
+                widgets={"text": EDIT_PROMPT if variant.edit else DEFAULT_PROMPT},
                 inputs={"clip": ckpt.out("CLIP"), "cameras": sample_cams.out("cameras")}, color="#232")
     neg = g.add("CLIPTextEncode", 0, title="Negative prompt", widgets={"text": DEFAULT_NEGATIVE},
                 inputs={"clip": ckpt.out("CLIP")}, color="#322")
@@ -168,6 +195,9 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
         mesh_nodes += [inpaint_cams, img2img_cams]
     g.group("Mesh and cameras", mesh_nodes, _COLORS["mesh"])
     mesh = unwrap.out("mesh")
+    edit_inputs: dict = {}
+    if variant.edit:
+        edit_inputs = _edit_region(g, variant, mesh, sample_cams)
 
     # column 2: sampling
     sched = g.add("GTexDynamicAlignSchedule", 2, title="Dynamic alignment c(t)",
@@ -176,7 +206,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                     widgets={"seed": 0, "steps": variant.steps, "texture_size": variant.texture_size, **guidance},
                     inputs={"model": s_model, "positive": pos.out(0), "negative": neg.out(0), "vae": s_vae,
                             "mesh": mesh, "cameras": sample_cams.out("cameras"), "schedule": sched.out("schedule"),
-                            "control_net": cnet.out(0)})
+                            "control_net": cnet.out(0), **edit_inputs})
     views_prev = g.add("PreviewImage", 2, title="Sampled views", inputs={"images": sampler.out("views")})
     hints_prev = g.add("PreviewImage", 2, title="Depth hints", inputs={"images": sampler.out("depth_hints")})
     g.group("1 Texture-space sampling", [sched, sampler, views_prev, hints_prev], _COLORS["sample"])
@@ -189,7 +219,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                         inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                 "mesh": mesh, "texture": texture, "coverage": sampler.out("coverage"),
                                 "cameras": inpaint_cams.out("cameras"), "control_net": cnet.out(0),
-                                "reference_cameras": sample_cams.out("cameras")})
+                                "reference_cameras": sample_cams.out("cameras"), **_mask_only(edit_inputs)})
         inpaint_prev = g.add("PreviewImage", 3, title="Reference | inpainted view",
                              inputs={"images": inpaint.out("inpainted_views")})
         g.group("2 Reference-based inpainting", [inpaint, inpaint_prev], _COLORS["inpaint"])
@@ -198,7 +228,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
                        widgets={"seed": 2, **guidance, **refine_steps},
                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
-                               "control_net": cnet.out(0)})
+                               "control_net": cnet.out(0), **_mask_only(edit_inputs)})
         refine_prev = g.add("PreviewImage", 3, title="Refined views", inputs={"images": refine.out("refined_views")})
         g.group("3 Img2img refinement + histogram matching", [refine, refine_prev], _COLORS["img2img"])
         texture = refine.out("texture")
@@ -217,6 +247,33 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     g.group("4 Export and preview", [export, preview3d, save_tex, render, render_prev], _COLORS["export"])
     ui = g.ui(variant.title)
     return ui, g.api()
+
+
+def _edit_region(g: GraphBuilder, variant: Variant, mesh, sample_cams) -> dict:
+    """Column 1 below the cameras: the file's texture, the region (a rectangle on view 0) lifted into the texture,
+    and the texture seen from the sampling cameras; returns the sampler's edit inputs."""
+    own = g.add("GTexMeshTexture", 1, title="Mesh texture (kept outside the region)",
+                widgets={"texture_size": variant.texture_size}, inputs={"mesh": mesh})
+    side = variant.view_size
+    x, y, w, h = edit_stroke_pixels(side)
+    blank = g.add("SolidMask", 1, title="View-sized blank", widgets={"value": 0.0, "width": side, "height": side})
+    stroke = g.add("SolidMask", 1, title="The stroke", widgets={"value": 1.0, "width": w, "height": h})
+    drawn = g.add("MaskComposite", 1, title=f"Stroke on view {EDIT_VIEW}",
+                  widgets={"x": x, "y": y, "operation": "add"},
+                  inputs={"destination": blank.out(0), "source": stroke.out(0)})
+    emask = g.add("GTexEditMask", 1, title="Edit mask (region to repaint)",
+                  widgets={"texture_size": variant.texture_size, "view_index": EDIT_VIEW},
+                  inputs={"mesh": mesh, "view_mask": drawn.out(0), "cameras": sample_cams.out("cameras")})
+    seen = g.add("GTexRenderViews", 1, title="Your texture from the sampling cameras",
+                 inputs={"mesh": mesh, "cameras": sample_cams.out("cameras"), "texture": own.out("texture")})
+    seen_prev = g.add("PreviewImage", 1, title="Your texture, sampling views 0-3",
+                      inputs={"images": seen.out("textured")})
+    g.group("Region to repaint", [own, blank, stroke, drawn, emask, seen, seen_prev], "#a88")
+    return {"texture": own.out("texture"), "edit_mask": emask.out("edit_mask")}
+
+
+def _mask_only(edit_inputs: dict) -> dict:
+    return {"edit_mask": edit_inputs["edit_mask"]} if edit_inputs else {}
 
 
 def build_all(specs: dict[str, NodeSpec]) -> dict[str, tuple[dict, dict]]:

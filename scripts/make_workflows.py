@@ -61,6 +61,11 @@ def write_thumbnails(size: int = 384) -> list[Path]:
     for name, variant in shipped_workflows.VARIANTS.items():
         config = oracle.PipelineConfig(view_size=256, texture_size=512, steps=20, inpainting=variant.refine,
                                        img2img=variant.refine, style_consistency=variant.style_consistency)
+        if variant.edit:
+            path = OUT / f"{name}.jpg"
+            Image.fromarray(_edit_thumbnail(config, size), "RGB").save(path, quality=88)
+            written.append(path)
+            continue
         texture = oracle.run_pipeline(mesh, config).stages[-1].texture
         # as the exported GLB shows it: gutters filled, so filtering at chart edges does not draw dark seams
         texture = guv.fill_gutters(texture, guv.chart_mask(mesh, texture.shape[0], texture.shape[1]))
@@ -72,6 +77,41 @@ def write_thumbnails(size: int = 384) -> list[Path]:
             Image.fromarray(arr, "RGB").save(path, **({"quality": 88} if path.suffix == ".jpg" else {}))
             written.append(path)
     return written
+
+
+def _edit_thumbnail(config, size: int):
+    """The re-texture workflow's picture: its mesh (fuze.obj, with its own UVs and texture) with the workflow's
+    region (the rectangle on the label side) repainted in blue and white stripes by the oracle pipeline, the rest
+    kept."""
+    import torch
+
+    from comfyui_genesistex.gtex_core import cameras as gcam
+    from comfyui_genesistex.gtex_core import edit as gedit
+    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import render as grender
+    from comfyui_genesistex.gtex_core import uv as guv
+    from comfyui_genesistex.gtex_core.evaluation import oracle
+
+    textured = oracle.evaluation_mesh(gmesh.load_mesh(str(Path(__file__).resolve().parents[2] / "shared" / "meshes"
+                                                      / "fuze.obj")))
+    t, v = config.texture_size, config.view_size
+    own = oracle.ground_truth_texture(textured, t)
+    drawn = torch.zeros(v, v)
+    x, y, w, h = shipped_workflows.edit_stroke_pixels(v)
+    drawn[y:y + h, x:x + w] = 1
+    cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, v, v, name="sampling")
+    charts = grender.texel_geometry(textured, t).mask
+    mask = gedit.grow_and_feather(gedit.lift_view_mask(textured, cams[shipped_workflows.EDIT_VIEW], drawn, t), 2,
+                                  6.0, charts)
+    rows = torch.arange(t, dtype=torch.float32)[:, None].expand(t, t)
+    stripes = torch.where((rows // 12) % 2 == 0, torch.tensor([0.1, 0.3, 0.9])[:, None, None],
+                          torch.tensor([0.95, 0.95, 0.95])[:, None, None]).permute(1, 2, 0)
+    truth = torch.where(mask[..., None] > 0, stripes, own)
+    texture = oracle.run_pipeline(textured, config, truth, edit=oracle.EditInputs(own, mask)).stages[-1].texture
+    texture = guv.fill_gutters(texture, charts)
+    hero = gcam.make_camera_set([(20.0, 105.0)], size, size, name="thumbnail")
+    image = grender.render_view_maps(textured, hero, texture, 1.0).color[0]
+    return (image.clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
 
 
 def main(argv=None) -> int:

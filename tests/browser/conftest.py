@@ -46,6 +46,8 @@ def comfy_server(tmp_path_factory, mesh_path):
     work = tmp_path_factory.mktemp("comfy_server")
     (work / "input" / "3d").mkdir(parents=True)
     shutil.copy(mesh_path("spot.obj"), work / "input" / "3d" / "spot.obj")
+    for name in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg"):  # the re-texture workflow's mesh (own texture)
+        shutil.copy(mesh_path(name), work / "input" / "3d" / name)
     try:
         with comfy_servers.comfy_server(work, comfy) as server:
             assert server.get("/object_info/GTexLoadMesh", timeout=10), server.log_tail()

@@ -88,3 +88,26 @@ def test_a_stroke_off_the_mesh_is_refused(plugin_host, inputs):
     p["stroke"]["inputs"].update(width=6, height=6)
     r = plugin_host.run_prompt(p, check=False)
     assert "covers no texel of the mesh" in r.error_summary()
+
+
+def test_the_shipped_re_texture_workflow_keeps_the_rest_of_the_texture(plugin_host, inputs):
+    """genesistex_retexture_region's API twin (tiny models, 128² views): the texture it exports is the mesh's own
+    outside the edit mask, and repainted inside."""
+    import json
+
+    from comfyui_genesistex.headless import locate, overrides
+
+    name = "genesistex_retexture_region"
+    prompt = json.loads((locate.REPO_ROOT / "workflows" / "api" / f"{name}.api.json").read_text())
+    prompt = overrides.apply_overrides(overrides.swap_loaders(prompt, "sd15_lite"),
+                                       overrides.Overrides(view_size=128, steps=2))
+    ids = {n["class_type"]: k for k, n in prompt.items()}
+    r = plugin_host.run_prompt(prompt)
+    own = r.output(ids["GTexMeshTexture"], 0)[0]
+    mask = r.output(ids["GTexEditMask"], 0)[0]
+    final = r.output(ids["GTexImg2ImgRefine"], 0)[0]
+    assert own.shape == final.shape == (1024, 1024, 3)
+    kept, region = mask == 0, mask >= 1
+    assert 0.005 < float(region.float().mean()) < 0.3
+    assert torch.equal(final[kept], own[kept])
+    assert float((final[region] - own[region]).abs().mean()) > 0.02

@@ -19,7 +19,7 @@ RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in N
 #: Workflows whose run uses smaller views than they ship with. Few-step: the paper graph with other settings. SDXL:
 #: at its 1024² views this one test ran 20+ min of CI; at 512² its graph and SDXL conditioning (pooled output, size
 #: inputs) are still what runs.
-REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 512}
+REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 512, "genesistex_retexture_region": 128}
 
 
 def _load(name, api=False):
@@ -185,6 +185,8 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     saved = result.outputs[by_type["SaveImage"][0]]["images"][0]
     png = plugin_host.output_dir / saved["subfolder"] / saved["filename"]
     assert Image.open(png).size == (variant.texture_size, variant.texture_size)
-    renders = result.output(by_type["GTexRenderViews"][0], 3)
+    # the render of the result (the re-texture workflow also renders the mesh's own texture first)
+    render_id = next(k for k in by_type["GTexRenderViews"] if prompt[k]["inputs"].get("texture") == src)
+    renders = result.output(render_id, 3)
     assert renders.shape[0] == (8 if variant.refine else 4)
     assert renders.shape[1:3] == (view_size, view_size)
