@@ -16,11 +16,11 @@ def edit_prompt(host, refine: bool = True, edit: bool = True):
     del p["sink"]
     p["uv"]["inputs"]["mode"] = "keep existing if valid"  # fuze's own UVs, so its own texture applies
     g = PromptBuilder.for_nodes(host.node_class_mappings)
-    own = g.add("own", "GTexMeshTexture", mesh=Output("uv", 0), texture_size=128)
+    g.add("own", "GTexMeshTexture", mesh=Output("uv", 0), texture_size=128)
     blank = g.add("blank", "SolidMask", value=0.0, width=128, height=128)
     stroke = g.add("stroke", "SolidMask", value=1.0, width=40, height=40)
     drawn = g.add("drawn", "MaskComposite", destination=blank, source=stroke, x=44, y=44, operation="add")
-    emask = g.add("emask", "GTexEditMask", mesh=Output("uv", 0), texture_size=128, grow=2, feather=4.0,
+    g.add("emask", "GTexEditMask", mesh=Output("uv", 0), texture_size=128, grow=2, feather=4.0,
                   view_mask=drawn, cameras=Output("cams", 0), view_index=0)
     p.update(g.prompt())
     if edit:
