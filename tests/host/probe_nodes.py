@@ -110,7 +110,8 @@ class GTexTestRecordCalls:
                             "chunks": list(args.get("cond_or_uncond", [])),
                             "control": c.get("control") is not None,
                             "context": tuple(c["c_crossattn"].shape) if "c_crossattn" in c else None,
-                            "y": tuple(c["y"].shape) if c.get("y") is not None else None})
+                            "y": tuple(c["y"].shape) if c.get("y") is not None else None,
+                            "input": args["input"].detach().float().cpu().clone()})
             if previous is not None:
                 return previous(apply_model, args)
             return apply_model(args["input"], args["timestep"], **args["c"])

@@ -111,3 +111,28 @@ def test_the_shipped_re_texture_workflow_keeps_the_rest_of_the_texture(plugin_ho
     assert 0.005 < float(region.float().mean()) < 0.3
     assert torch.equal(final[kept], own[kept])
     assert float((final[region] - own[region]).abs().mean()) > 0.02
+
+
+def test_sampling_is_tied_to_the_kept_texture(plugin_host, inputs):
+    """The UNet sees the existing texture where it is kept: with another existing texture (the file's, inverted)
+    its inputs change there from the first step on; without an edit mask the texture input changes nothing."""
+    from .probe_nodes import GTexTestRecordCalls
+
+    def unet_inputs(invert: bool, edit: bool = True):
+        p = edit_prompt(plugin_host, refine=False, edit=edit)
+        p["rec"] = {"class_type": "GTexTestRecordCalls", "inputs": {"model": ["ckpt", 0], "key": "edit_tie"}}
+        p["gtex"]["inputs"]["model"] = ["rec", 0]
+        if invert:
+            p["inv"] = {"class_type": "ImageInvert", "inputs": {"image": ["own", 0]}}
+            if edit:
+                p["gtex"]["inputs"]["texture"] = ["inv", 0]
+            p["sink_inv"] = {"class_type": "GTexTestSink", "inputs": {"value": ["inv", 0]}}
+        plugin_host.run_prompt(p)
+        return [c["input"] for c in GTexTestRecordCalls.RECORDS["edit_tie"]]
+
+    plain, inverted = unet_inputs(False), unet_inputs(True)
+    assert len(plain) == len(inverted) >= 2  # 2 steps (the host may split cond and uncond into two calls)
+    for a, b in zip(plain, inverted):
+        assert float((a - b).abs().max()) > 1e-3  # the kept content reaches the model at every step
+    untied = unet_inputs(False, edit=False), unet_inputs(True, edit=False)
+    assert all(torch.equal(a, b) for a, b in zip(*untied))
