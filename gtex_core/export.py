@@ -169,13 +169,53 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
         baseColorTexture=Image.fromarray(arr, "RGB"), metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
     )
     # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
-    visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=material)
-    tm = trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual, process=False)
+    if mesh.scene is not None and mesh.scene.num_parts > 1:
+        scene = _scene_of_parts(mesh, uvs, material)
+    else:
+        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=material)
+        scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
+                                              process=False))
     def add_extras(tree: dict) -> None:
         if metadata:
             tree.setdefault("asset", {})["extras"] = {str(k): str(v) for k, v in metadata.items()}
 
-    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(trimesh.Scene(tm), tree_postprocessor=add_extras))
+    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=add_extras))
+
+
+def _scene_of_parts(mesh: GTexMesh, uvs: torch.Tensor, material):
+    """The source's scene rebuilt: every node with its name, parent and transform; each part's faces as the
+    geometry of its node, in the node's own frame (so world positions and units are the source's). Parts share
+    the one material and texture atlas; instances of one geometry became unique parts (their own texels)."""
+    import trimesh
+
+    layout = mesh.scene
+    assert layout is not None
+    world_vertices = mesh.original_vertices().numpy()
+    faces_all = mesh.faces.numpy()
+    part_of = layout.face_part.numpy()
+    uv_all = uvs.numpy().astype(np.float64)
+    scene = trimesh.Scene()
+    used_names: set[str] = set()
+    for node in layout.nodes:
+        local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
+        parent = node.parent or scene.graph.base_frame
+        if node.part < 0:
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
+            continue
+        faces = faces_all[part_of == node.part]
+        used, remapped = np.unique(faces, return_inverse=True)
+        world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
+        points = np.c_[world_vertices[used], np.ones(len(used))] @ np.linalg.inv(world).T
+        visual = trimesh.visual.TextureVisuals(uv=uv_all[used], material=material)
+        geometry = trimesh.Trimesh(points[:, :3], remapped.reshape(-1, 3), visual=visual, process=False)
+        name = node.geometry or node.name
+        k = 1
+        while name in used_names:  # an instance made unique: its own copy of the geometry
+            name, k = f"{node.geometry or node.name}.{k}", k + 1
+        used_names.add(name)
+        scene.add_geometry(geometry, node_name=node.name, geom_name=name, parent_node_name=parent,
+                           transform=local)
+    return scene
 
 
 def read_glb_metadata(path: str) -> dict:

@@ -39,6 +39,45 @@ class MissingUVsError(MeshError):
     """A mesh without UVs reached a step that needs a UV layout (bake, texture render, export, evaluation)."""
 
 
+@dataclass(frozen=True)
+class SceneNode:
+    """One node of the source file's scene tree.
+
+    Attributes:
+        name: the node's name in the file.
+        parent: its parent's name, or "" at the root.
+        local: 16 floats, its transform relative to the parent (row-major 4x4, the file's units).
+        world: 16 floats, its transform in the file's world frame.
+        part: index of the geometry part it places (faces with that ``face_part``), or -1 (an empty node).
+        geometry: the name of the geometry it places in the file ("" for an empty node); two nodes with the same
+            name were instances of one geometry.
+    """
+
+    name: str
+    parent: str
+    local: tuple[float, ...]
+    world: tuple[float, ...]
+    part: int = -1
+    geometry: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class SceneLayout:
+    """The scene a multi-object file held, so the export gives back the same objects (names, tree, transforms).
+
+    Attributes:
+        nodes: every node, parents before children.
+        face_part: (F,) int64, which part (``SceneNode.part``) each face of the flattened mesh belongs to.
+    """
+
+    nodes: tuple[SceneNode, ...]
+    face_part: torch.Tensor
+
+    @property
+    def num_parts(self) -> int:
+        return sum(1 for n in self.nodes if n.part >= 0)
+
+
 @dataclass(frozen=True, eq=False)
 class GTexMesh:
     """A validated triangle mesh in normalised render space.
@@ -53,6 +92,7 @@ class GTexMesh:
         source: where the mesh came from (file name or "MESH input").
         geometry_count: number of geometries the source held (UVs are kept only for one).
         notes: what loading and validation did (triangulated, dropped faces, why UVs were dropped, ...).
+        scene: the source's scene tree when it held several objects (:class:`SceneLayout`), else None.
     """
 
     vertices: torch.Tensor
@@ -64,6 +104,7 @@ class GTexMesh:
     source: str
     geometry_count: int = 1
     notes: tuple[str, ...] = ()
+    scene: SceneLayout | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -138,6 +179,7 @@ def mesh_from_arrays(
     source: str = "mesh",
     geometry_count: int = 1,
     notes: tuple[str, ...] = (),
+    scene: tuple[tuple[SceneNode, ...], np.ndarray] | None = None,
 ) -> GTexMesh:
     """Validate raw arrays and build a normalised :class:`GTexMesh`.
 
@@ -147,6 +189,8 @@ def mesh_from_arrays(
         uvs: optional (V, 2) v-up texture coordinates.
         texture: optional (H, W, 3) image in [0, 1] (array, tensor or PIL image).
         source: name used in messages.
+        scene: the source's scene nodes and the (F,) part index of every face in ``faces`` (kept through
+            triangulation and the removal of degenerate faces).
 
     Raises:
         MeshError: no faces, non-finite vertices, indices out of range, too many faces, all faces degenerate.
@@ -180,8 +224,13 @@ def mesh_from_arrays(
             f"found indices from {int(f.min())} to {int(f.max())}. The file is corrupt or faces and vertices "
             "come from different objects."
         )
+    face_part = None if scene is None else np.asarray(scene[1], dtype=np.int64)
+    if face_part is not None and face_part.shape != (f.shape[0],):
+        raise MeshError(f"{source}: {face_part.shape} part indices for {f.shape[0]} faces")
     if f.shape[1] > 3:
         n_poly, k = f.shape
+        if face_part is not None:
+            face_part = np.repeat(face_part, k - 2)  # fan triangulation keeps each polygon's triangles together
         f = _fan_triangulate(f)
         note_list.append(f"triangulated {n_poly} {k}-sided polygons into {f.shape[0]} triangles")
     if f.shape[0] > MAX_FACES:
@@ -203,6 +252,8 @@ def mesh_from_arrays(
     if degenerate.any():
         n_bad = int(degenerate.sum())
         f = f[~degenerate]
+        if face_part is not None:
+            face_part = face_part[~degenerate]
         note_list.append(f"dropped {n_bad} degenerate faces")
         log.info("%s: dropped %d degenerate faces (zero area or repeated vertices)", source, n_bad)
 
@@ -231,6 +282,7 @@ def mesh_from_arrays(
         source=source,
         geometry_count=geometry_count,
         notes=tuple(note_list),
+        scene=None if scene is None else SceneLayout(tuple(scene[0]), torch.from_numpy(face_part)),
     )
 
 
@@ -369,8 +421,9 @@ def _check_content(path: str, name: str, ext: str) -> None:
 def load_mesh(path: str) -> GTexMesh:
     """Load an OBJ (+MTL, textures), PLY, STL, OFF or GLB/glTF file.
 
-    Scenes are flattened with their node transforms applied, one copy per instance. UVs and the base-colour
-    texture are kept when the file holds exactly one textured geometry.
+    Scenes are flattened with their node transforms applied, one copy per instance; the scene's node tree is kept
+    in ``scene`` (the export rebuilds it). UVs and the base-colour texture are kept when the file holds exactly
+    one textured geometry.
 
     Raises:
         MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry.
@@ -435,10 +488,9 @@ def load_mesh(path: str) -> GTexMesh:
         notes.append(f"dropped {n_bad_faces} faces on NaN/infinite vertices")
         log.warning("%s: dropped %d of %d faces on NaN/infinite vertices", name, n_bad_faces, n_faces)
 
-    parts = scene.dump(concatenate=False) if len(scene.geometry) else []
-    meshes = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces) > 0]
+    meshes, nodes = _scene_parts(scene)
     if not meshes:
-        n_points = sum(len(getattr(p, "vertices", ())) for p in parts)
+        n_points = sum(len(getattr(g, "vertices", ())) for g in scene.geometry.values())
         raise MeshError(
             f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
@@ -448,11 +500,52 @@ def load_mesh(path: str) -> GTexMesh:
         uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = _material_image(m.visual) if uvs is not None else None
         return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name, notes=tuple(notes))
-    notes.append(f"merged {len(meshes)} geometries; their UVs are not kept (unwrap to get one atlas)")
+    shared = len({n.geometry for n in nodes if n.part >= 0})
+    notes.append(f"merged {len(meshes)} objects ({shared} geometries) of the scene; their UVs are not kept (unwrap "
+                 "to get one atlas); the export gives back the same objects, names and transforms"
+                 + (", instances made unique (each gets its own texels)" if shared < len(meshes) else ""))
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
     verts = np.concatenate([m.vertices for m in meshes])
     faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
-    return mesh_from_arrays(verts, faces, source=name, geometry_count=len(meshes), notes=tuple(notes))
+    face_part = np.concatenate([np.full(len(m.faces), k, dtype=np.int64) for k, m in enumerate(meshes)])
+    return mesh_from_arrays(verts, faces, source=name, geometry_count=len(meshes), notes=tuple(notes),
+                            scene=(tuple(nodes), face_part))
+
+
+def _matrix(m) -> tuple[float, ...]:
+    return tuple(float(x) for x in np.asarray(m, dtype=np.float64).reshape(16))
+
+
+def _scene_parts(scene) -> tuple[list, list[SceneNode]]:
+    """The scene's triangle meshes in world space (one per node that places a geometry, instances included) and
+    every node of its tree, parents first (what the export rebuilds)."""
+    import trimesh
+
+    graph = scene.graph
+    children = graph.transforms.children
+    order: list[str] = []
+    queue = list(children.get(graph.base_frame, []))
+    while queue:  # breadth first: parents before children
+        node = queue.pop(0)
+        order.append(node)
+        queue.extend(children.get(node, []))
+    meshes: list = []
+    nodes: list[SceneNode] = []
+    parents = graph.transforms.parents
+    for node in order:
+        world, geom_name = graph.get(node)
+        parent = parents.get(node, graph.base_frame)
+        local = graph.get(frame_to=node, frame_from=parent)[0]
+        geom = scene.geometry.get(geom_name) if geom_name else None
+        part = -1
+        if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
+            placed = geom.copy()
+            placed.apply_transform(world)
+            part = len(meshes)
+            meshes.append(placed)
+        nodes.append(SceneNode(str(node), "" if parent == graph.base_frame else str(parent), _matrix(local),
+                               _matrix(world), part, str(geom_name or "") if part >= 0 else ""))
+    return meshes, nodes
 
 
 def _single_item(value, name: str, source: str, count: int | None = None) -> torch.Tensor:

@@ -130,3 +130,32 @@ class TestBadInputInTheEngine:
         p["4"] = {"class_type": "GTexTestValue", "inputs": {"key": "two_textures"}}
         result = plugin_host.run_prompt(p, check=False)
         assert "batch of 2" in result.error_summary()
+
+
+def test_a_scene_exports_as_the_same_objects(plugin_host, inputs):
+    """A multi-object GLB through Load Mesh -> UV Unwrap -> Export GLB: the node tree, names and world positions
+    come back (units kept), one texture atlas; Load Mesh says the instances were made unique."""
+    import json
+    import struct
+
+    import scene_files
+    import trimesh
+
+    scene_files.truck_glb(inputs / "truck.glb")
+    g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
+    mesh = g.add("load", "GTexLoadMesh", mesh_file="3d/truck.glb")
+    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, texture_size=256, padding=2)
+    image = g.add("img", "LoadImage", image="fuze_texture.jpg")
+    g.add("export", "GTexExportGLB", mesh=uv, texture=image, filename_prefix="GenesisTex/truck")
+    r = plugin_host.run_prompt(g.prompt())
+    assert "instances made unique" in r.output("load", 1)
+    data = (plugin_host.output_dir / r.output("export", 0)).read_bytes()
+    tree = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    assert {n["name"] for n in tree["nodes"]} == {"Truck", "Body", "Cab", "Tank", "Axles", "WheelsFront",
+                                                  "WheelsBack"}
+    assert len(tree["images"]) == 1
+    src = trimesh.load(str(inputs / "truck.glb"), force="scene")
+    out = trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene")
+    assert np.allclose(out.bounds, src.bounds, atol=1e-3)  # in the file's units (x 100), where it was
+    for node in ("Body", "WheelsBack"):
+        assert np.allclose(out.graph.get(node)[0], src.graph.get(node)[0], atol=1e-6)
