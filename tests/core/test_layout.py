@@ -65,8 +65,9 @@ def test_loaders_carry_download_hints_the_frontend_accepts():
             assert hint["url"].startswith(_ALLOWED_SOURCES) and hint["name"].endswith(_ALLOWED_SUFFIXES)
             assert hint["url"].rsplit("/", 1)[-1] == value  # the file downloaded is the file the loader names
             hinted += 1
-    # every SD1.5 and SDXL loader but the LCM checkpoint: 2 + 2 + 2 + 1
-    assert hinted == 7
+    # every SD1.5 and SDXL loader but the LCM checkpoint: 2 (paper SD1.5) + 2 (SDXL) + 2 (fast) + 1 (few-step) +
+    # 2 (re-texture)
+    assert hinted == 9
 
 
 def _registry_check():
