@@ -7,6 +7,7 @@ writes one line per node. It only formats what the executor reports; it never ch
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 
@@ -66,6 +67,7 @@ class BatchBoard:
         self._drawn = 0  # board lines now on the screen
         self._last = 0.0
         self._lines: list[str] = []
+        self._lock = threading.Lock()  # workers and socket listeners write from their own threads
 
     @staticmethod
     def render(slots: list[tuple[str, str, float | None]], overall: str, width: int = 20) -> list[str]:
@@ -82,21 +84,23 @@ class BatchBoard:
         return lines
 
     def show(self, slots: list[tuple[str, str, float | None]], overall: str) -> None:
-        self._lines = self.render(slots, overall, self.width)
-        now = time.perf_counter()
-        if not self.tty or now - self._last < self.interval:
-            return
-        self._last = now
-        self._redraw()
+        with self._lock:
+            self._lines = self.render(slots, overall, self.width)
+            now = time.perf_counter()
+            if not self.tty or now - self._last < self.interval:
+                return
+            self._last = now
+            self._redraw()
 
     def log(self, text: str) -> None:
-        if not self.tty:
+        with self._lock:
+            if not self.tty:
+                self.stream.write(text + "\n")
+                self.stream.flush()
+                return
+            self._erase()
             self.stream.write(text + "\n")
-            self.stream.flush()
-            return
-        self._erase()
-        self.stream.write(text + "\n")
-        self._redraw()
+            self._redraw()
 
     def _erase(self) -> None:
         if self._drawn:
@@ -112,6 +116,7 @@ class BatchBoard:
 
     def close(self) -> None:
         """Leave the final board on a terminal (nothing elsewhere)."""
-        if self.tty and self._lines:
-            self._redraw()
-            self._drawn = 0
+        with self._lock:
+            if self.tty and self._lines:
+                self._redraw()
+                self._drawn = 0
