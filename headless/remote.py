@@ -268,8 +268,7 @@ class RemoteBatch:
         self._running = 0  # items being run (one may come back to the queue when its server dies)
         self._in_flight: dict[str, tuple[Server, str, Path]] = {}  # item key -> (server, prompt id, work dir)
         self._prompts: dict[str, tuple[str, dict, _Job]] = {}  # prompt id -> (slot, prompt, job)
-        self._slots: dict[str, str] = {}  # slot -> what it does (the board's lines)
-        self._fractions: dict[str, float | None] = {}
+        self._slots: dict[str, tuple[str, float | None]] = {}  # slot -> (what it does, step fraction): the board
         self._events: dict[str, remote_events.ServerEvents] = {}  # server url -> its /ws listener
         self.follow_events, self.board = follow_events, board
         self._client_id = uuid.uuid4().hex
@@ -454,7 +453,7 @@ class RemoteBatch:
         slots = [(s, s.name if self.per_server == 1 else f"{s.name} #{k + 1}")
                  for s in self.servers for k in range(self.per_server)]
         for _, slot in slots:
-            self._slots[slot] = "waiting"
+            self._slots[slot] = ("waiting", None)
         if self.follow_events:
             self._start_events()
         threads = [threading.Thread(target=self._worker, args=(s, base, slot), name=f"gtex-{slot}", daemon=True)
@@ -495,11 +494,10 @@ class RemoteBatch:
 
     def _show(self, slot: str, text: str, fraction: float | None = None) -> None:
         with self._lock:
-            self._slots[slot] = text
-            self._fractions[slot] = fraction
+            self._slots[slot] = (text, fraction)
             if self.board is None:
                 return
-            lines = [(name, value, self._fractions.get(name)) for name, value in self._slots.items()]
+            lines = [(name, value, frac) for name, (value, frac) in self._slots.items()]
             done, failed, skipped = len(self.report.done), len(self.report.failed), len(self.report.skipped)
         left = len(self.items) - done - failed - skipped
         self.board.show(lines, f"{done + skipped}/{len(self.items)} done ({skipped} before), {failed} failed, "

@@ -3,10 +3,19 @@ wheels instanced on two nodes), built with trimesh."""
 
 from __future__ import annotations
 
+import json
+import struct
+
 import numpy as np
 import trimesh
 
 T = trimesh.transformations
+
+
+def glb_json(data: bytes) -> dict:
+    """The JSON chunk of GLB bytes (nodes, meshes, images)."""
+    length = struct.unpack("<I", data[12:16])[0]
+    return json.loads(data[20:20 + length])
 
 
 def truck_glb(path):

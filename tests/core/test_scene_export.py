@@ -4,9 +4,6 @@ vertices where they were in the file's units, sharing one texture atlas."""
 
 from __future__ import annotations
 
-import json
-import struct
-
 import numpy as np
 import pytest
 import scene_files
@@ -16,11 +13,6 @@ import trimesh
 from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import uv as guv
-
-
-def _glb_json(data: bytes) -> dict:
-    length = struct.unpack("<I", data[12:16])[0]
-    return json.loads(data[20:20 + length])
 
 
 def _world_tree(scene) -> dict:
@@ -48,7 +40,7 @@ def truck(tmp_path):
 
 
 def test_the_input_is_instanced(truck):
-    tree = _glb_json(truck.read_bytes())
+    tree = scene_files.glb_json(truck.read_bytes())
     nodes = {n["name"]: n for n in tree["nodes"]}
     assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
     assert len({n.get("mesh") for n in tree["nodes"] if "mesh" in n}) == 4
@@ -75,7 +67,7 @@ def test_the_scene_tree_survives_load_unwrap_and_export(truck):
             assert bounds2 is None, node
         else:
             assert np.allclose(bounds2, bounds, atol=1e-3), node  # the geometry where it was, in centimetres
-    tree = _glb_json(data)
+    tree = scene_files.glb_json(data)
     assert len(tree["images"]) == 1 and len(tree["materials"]) == 1  # one shared atlas
     names = {n["name"]: n for n in tree["nodes"]}
     assert names["WheelsBack"]["mesh"] != names["WheelsFront"]["mesh"]  # made unique: each has its own texels

@@ -135,9 +135,6 @@ class TestBadInputInTheEngine:
 def test_a_scene_exports_as_the_same_objects(plugin_host, inputs):
     """A multi-object GLB through Load Mesh -> UV Unwrap -> Export GLB: the node tree, names and world positions
     come back (units kept), one texture atlas; Load Mesh says the instances were made unique."""
-    import json
-    import struct
-
     import scene_files
     import trimesh
 
@@ -150,7 +147,7 @@ def test_a_scene_exports_as_the_same_objects(plugin_host, inputs):
     r = plugin_host.run_prompt(g.prompt())
     assert "instances made unique" in r.output("load", 1)
     data = (plugin_host.output_dir / r.output("export", 0)).read_bytes()
-    tree = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    tree = scene_files.glb_json(data)
     assert {n["name"] for n in tree["nodes"]} == {"Truck", "Body", "Cab", "Tank", "Axles", "WheelsFront",
                                                   "WheelsBack"}
     assert len(tree["images"]) == 1
