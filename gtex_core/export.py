@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import object_textures as gobject_textures
 from .cameras import CameraSet, make_camera_set
 from .errors import GTexError
 from .mesh import GTexMesh
@@ -156,23 +157,29 @@ def texture_to_png(texture: torch.Tensor) -> bytes:
     return buf.getvalue()
 
 
-def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None) -> bytes:
-    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
-    e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
-    frontends look for a graph to restore."""
+def _material(texture: torch.Tensor, name: str | None = None):
     import trimesh
     from PIL import Image
 
-    uvs = mesh.require_uvs("export")
     arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
-    material = trimesh.visual.material.PBRMaterial(
-        baseColorTexture=Image.fromarray(arr, "RGB"), metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
-    )
+    return trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(arr, "RGB"),
+                                               metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
+
+
+def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
+              per_object: bool = False) -> bytes:
+    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
+    e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
+    frontends look for a graph to restore. ``per_object``: a scene's objects each get a material and texture of
+    their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas."""
+    import trimesh
+
+    uvs = mesh.require_uvs("export")
     # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
     if mesh.scene is not None and mesh.scene.num_parts > 1:
-        scene = _scene_of_parts(mesh, uvs, material)
+        scene = _scene_of_parts(mesh, _object_geometry(mesh, uvs, texture, per_object))
     else:
-        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=material)
+        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture))
         scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
                                               process=False))
     def add_extras(tree: dict) -> None:
@@ -182,39 +189,57 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
     return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=add_extras))
 
 
-def _scene_of_parts(mesh: GTexMesh, uvs: torch.Tensor, material):
+def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, per_object: bool):
+    """part -> (world vertices (N, 3), faces (M, 3), uvs (N, 2), material) for every part that owns texels."""
+    assert mesh.scene is not None
+    if per_object:
+        names = {n.part: n.geometry or n.name for n in mesh.scene.nodes if n.part >= 0}
+        return {part: (o.vertices, o.faces, o.uvs, _material(o.texture, names[part]))
+                for part, o in gobject_textures.split_textures(mesh, texture).items()}
+    material = _material(texture)
+    world = mesh.original_vertices().numpy()
+    part_of = mesh.scene.face_part.numpy()
+    faces_all = mesh.faces.numpy()
+    uv_all = uvs.numpy().astype(np.float64)
+    out = {}
+    for part in sorted(set(mesh.instance_of.values())):
+        used, remapped = np.unique(faces_all[part_of == part], return_inverse=True)
+        out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material)
+    return out
+
+
+def _scene_of_parts(mesh: GTexMesh, geometry: dict):
     """The source's scene rebuilt: every node with its name, parent and transform; each part's faces as the
-    geometry of its node, in the node's own frame (so world positions and units are the source's). Parts share
-    the one material and texture atlas; instances of one geometry became unique parts (their own texels)."""
+    geometry of its node, in the node's own frame (so world positions and units are the source's). An instance
+    that shares an earlier instance's texels places that instance's geometry again (instancing kept); one that
+    got texels of its own (after an unwrap) becomes a geometry of its own (made unique)."""
     import trimesh
 
     layout = mesh.scene
     assert layout is not None
-    world_vertices = mesh.original_vertices().numpy()
-    faces_all = mesh.faces.numpy()
-    part_of = layout.face_part.numpy()
-    uv_all = uvs.numpy().astype(np.float64)
     scene = trimesh.Scene()
     used_names: set[str] = set()
+    placed: dict[int, str] = {}
     for node in layout.nodes:
         local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
         parent = node.parent or scene.graph.base_frame
-        if node.part < 0:
-            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
+        owner = mesh.instance_of.get(node.part, node.part)
+        if node.part < 0 or owner in placed and owner != node.part:
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local,
+                               **({"geometry": placed[owner]} if node.part >= 0 else {}))
             continue
-        faces = faces_all[part_of == node.part]
-        used, remapped = np.unique(faces, return_inverse=True)
+        points_world, faces, uv, material = geometry[node.part]
         world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
-        points = np.c_[world_vertices[used], np.ones(len(used))] @ np.linalg.inv(world).T
-        visual = trimesh.visual.TextureVisuals(uv=uv_all[used], material=material)
-        geometry = trimesh.Trimesh(points[:, :3], remapped.reshape(-1, 3), visual=visual, process=False)
+        points = np.c_[points_world, np.ones(len(points_world))] @ np.linalg.inv(world).T
+        visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
+        shape = trimesh.Trimesh(points[:, :3], faces, visual=visual, process=False)
         name = node.geometry or node.name
         k = 1
         while name in used_names:  # an instance made unique: its own copy of the geometry
             name, k = f"{node.geometry or node.name}.{k}", k + 1
         used_names.add(name)
-        scene.add_geometry(geometry, node_name=node.name, geom_name=name, parent_node_name=parent,
-                           transform=local)
+        placed[node.part] = name
+        scene.add_geometry(shape, node_name=node.name, geom_name=name, parent_node_name=parent, transform=local)
     return scene
 
 
@@ -240,14 +265,21 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
     lines = [f"# GenesisTex export of {mesh.source}", f"mtllib {base}.mtl", "usemtl genesistex"]
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
     lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
-    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]
+    if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
+        part_of = mesh.scene.face_part.numpy()
+        for node in mesh.scene.nodes:
+            if node.part >= 0:
+                lines.append(f"o {node.name}")
+                lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f[part_of == node.part]]
+    else:
+        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]
     mtl = f"newmtl genesistex\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n"
     return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
 
 
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
                 formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None,
-                metadata: dict[str, str] | None = None) -> ExportResult:
+                metadata: dict[str, str] | None = None, per_object: bool = False) -> ExportResult:
     """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
 
     Args:
@@ -255,6 +287,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         formats: any of "glb", "obj".
         sidecar: :func:`sidecar_data` to write beside the GLB as ``<prefix>_NNNNN_.genesistex.json`` (needs "glb").
         metadata: string values for the GLB's ``asset.extras`` (provenance: prompt, workflow).
+        per_object: the GLB gives each object of a scene its own material and texture (the OBJ keeps the atlas).
 
     The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
     """
@@ -280,7 +313,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         raise ExportError(f"'{subfolder}' links outside the output folder {output_dir}; choose another prefix.")
     payloads: dict[str, bytes] = {}
     if "glb" in formats:
-        payloads["glb"] = glb_bytes(mesh, texture, metadata)
+        payloads["glb"] = glb_bytes(mesh, texture, metadata, per_object)
     if "obj" in formats:
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite.
         counter = _next_counter(folder, name)
@@ -291,7 +324,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
             for p in paths:
                 os.unlink(p)
-            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata, per_object)
     else:
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import LOGGER_NAME
+from . import LOGGER_NAME, obj_objects
 from .errors import GTexError
 from .mesh_files import contained_resolver
 
@@ -131,6 +131,37 @@ class GTexMesh:
     def vertex_normals(self) -> torch.Tensor:
         """(V, 3) unit, area-weighted normals, welded by position so UV seams do not split them."""
         return _welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
+
+    @functools.cached_property
+    def instance_of(self) -> dict[int, int]:
+        """Scene part -> the part whose texels it shares: an instance of a geometry whose faces carry the same UVs
+        as an earlier instance (the file's own UVs) shares that one's texels; every other part maps to itself.
+        Empty without a scene or UVs."""
+        if self.scene is None or self.uvs is None:
+            return {}
+        part_of = self.scene.face_part
+        corners = {}
+        out: dict[int, int] = {}
+        first_of: dict[str, int] = {}
+        for node in self.scene.nodes:
+            if node.part < 0:
+                continue
+            corners[node.part] = self.uvs[self.faces[part_of == node.part]]
+            primary = first_of.setdefault(node.geometry, node.part)
+            a, b = corners[primary], corners[node.part]
+            same = primary != node.part and a.shape == b.shape and bool(torch.allclose(a, b, atol=1e-6))
+            out[node.part] = primary if same else node.part
+        return out
+
+    @functools.cached_property
+    def texel_faces(self) -> torch.Tensor:
+        """(F',) int64 indices of the faces that own texels in the UV layout: all faces, less those of instances
+        that share an earlier instance's texels (:attr:`instance_of`), so each texel has one surface point."""
+        shared = [p for p, q in self.instance_of.items() if p != q]
+        if not shared:
+            return torch.arange(self.num_faces)
+        assert self.scene is not None
+        return (~torch.isin(self.scene.face_part, torch.tensor(shared))).nonzero().squeeze(1)
 
     def require_uvs(self, purpose: str = "this step") -> torch.Tensor:
         """The (V, 2) UVs; raises :class:`MissingUVsError` naming ``purpose`` when the mesh has none."""
@@ -445,10 +476,14 @@ def load_mesh(path: str) -> GTexMesh:
     _check_content(path, name, ext)
     refused: list[str] = []
     resolver = contained_resolver(Path(path), refused)
+    obj_text = _obj_text(path) if ext == ".obj" else None
+    # an OBJ naming several objects/groups is split by them, so each face's object can be told (obj_objects)
+    split: dict[str, typing.Any] = {"split_objects": True, "split_groups": True} if obj_text is not None else {}
     try:
         # process=False: trimesh's processing silently drops faces on NaN/inf vertices (a mesh could turn into
         # "a point cloud"); those are counted and dropped here first, then each geometry is processed as usual.
-        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False, resolver=resolver))
+        scene = typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False, resolver=resolver,
+                                                        **split))
     except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"
         if refused:
             raise MeshError(f"{name}: it needs {', '.join(map(repr, refused))}, outside the mesh's folder, which is "
@@ -457,6 +492,10 @@ def load_mesh(path: str) -> GTexMesh:
         raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
 
     notes = []
+    obj_parts = None if obj_text is None else obj_objects.match_geometries(scene.geometry, obj_text)
+    if obj_text is not None and obj_parts is None:
+        notes.append("the OBJ's objects and groups could not be told apart; it is kept as one object")
+        log.warning("%s: %s", name, notes[-1])
     if refused:
         notes.append(f"did not read {', '.join(map(repr, refused))}: outside the mesh's folder (copy the files "
                      "next to the mesh to use them)")
@@ -488,7 +527,14 @@ def load_mesh(path: str) -> GTexMesh:
         notes.append(f"dropped {n_bad_faces} faces on NaN/infinite vertices")
         log.warning("%s: dropped %d of %d faces on NaN/infinite vertices", name, n_bad_faces, n_faces)
 
-    meshes, nodes = _scene_parts(scene)
+    if obj_parts is not None:
+        meshes, mesh_part, nodes = _obj_scene_parts(scene, obj_parts, Path(path).stem)
+    elif ext == ".obj":  # one object (trimesh splits it by material): no transforms, no scene to keep
+        meshes = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        mesh_part, nodes = [0] * len(meshes), []
+    else:
+        meshes, nodes = _scene_parts(scene)
+        mesh_part = list(range(len(meshes)))
     if not meshes:
         n_points = sum(len(getattr(g, "vertices", ())) for g in scene.geometry.values())
         raise MeshError(
@@ -500,20 +546,107 @@ def load_mesh(path: str) -> GTexMesh:
         uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = _material_image(m.visual) if uvs is not None else None
         return mesh_from_arrays(m.vertices, m.faces, uvs=uvs, texture=image, source=name, notes=tuple(notes))
-    shared = len({n.geometry for n in nodes if n.part >= 0})
-    notes.append(f"merged {len(meshes)} objects ({shared} geometries) of the scene; their UVs are not kept (unwrap "
-                 "to get one atlas); the export gives back the same objects, names and transforms"
-                 + (", instances made unique (each gets its own texels)" if shared < len(meshes) else ""))
+    uvs, image, why_not = _shared_uv_space(meshes)
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
     verts = np.concatenate([m.vertices for m in meshes])
     faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
-    face_part = np.concatenate([np.full(len(m.faces), k, dtype=np.int64) for k, m in enumerate(meshes)])
-    return mesh_from_arrays(verts, faces, source=name, geometry_count=len(meshes), notes=tuple(notes),
-                            scene=(tuple(nodes), face_part))
+    n_parts = max(mesh_part) + 1
+    if n_parts == 1:  # one object in several materials (an OBJ): no scene to keep
+        if uvs is None:
+            notes.append(f"its UVs are not kept ({why_not}); unwrap to get one atlas")
+        return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, notes=tuple(notes),
+                                geometry_count=1 if uvs is not None else len(meshes))
+    shared = len({n.geometry for n in nodes if n.part >= 0})
+    if uvs is not None:
+        notes.append(f"kept the scene's {n_parts} objects ({shared} geometries) in the file's own UVs"
+                     + (" and its one texture" if image is not None else "") + ", which they share; the export "
+                     "gives back the same objects, names and transforms"
+                     + (", instances sharing their texels" if shared < n_parts else ""))
+    else:
+        notes.append(f"merged {n_parts} objects ({shared} geometries) of the scene; their UVs are not kept ({why_not}; "
+                     "unwrap to get one atlas); the export gives back the same objects, names and transforms"
+                     + (", instances made unique (each gets its own texels)" if shared < n_parts else ""))
+    face_part = np.concatenate([np.full(len(m.faces), k, dtype=np.int64) for k, m in zip(mesh_part, meshes)])
+    return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=n_parts,
+                            notes=tuple(notes), scene=(tuple(nodes), face_part))
+
+
+def _obj_text(path: str) -> str | None:
+    """The text of an OBJ file that names several objects or groups, else None."""
+    with open(path, "rb") as fh:
+        text = fh.read().decode("utf-8", errors="replace")
+    return text if obj_objects.names_several_parts(text) else None
+
+
+def _same_image(a, b) -> bool:
+    if a is b:
+        return True
+    if a is None or b is None or getattr(a, "size", None) != getattr(b, "size", None):
+        return False
+    return a.convert("RGB").tobytes() == b.convert("RGB").tobytes()
+
+
+def _shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
+    """The concatenated UVs and the one base-colour image of ``meshes`` when they share one UV space (every part
+    has UVs, and all use one image or none), else (None, None, why not)."""
+    uvs, images = [], []
+    for m in meshes:
+        uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
+        if uv is None or len(uv) != len(m.vertices):
+            return None, None, "some objects have no UVs"
+        uvs.append(np.asarray(uv, dtype=np.float64))
+        images.append(_material_image(m.visual))
+    first = images[0]
+    if any(not _same_image(first, img) for img in images[1:]):
+        return None, None, "the objects use different textures, each with its own UV space"
+    return np.concatenate(uvs), first, ""
 
 
 def _matrix(m) -> tuple[float, ...]:
     return tuple(float(x) for x in np.asarray(m, dtype=np.float64).reshape(16))
+
+
+def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[SceneNode]]:
+    """An OBJ's objects and groups as scene nodes: one node per object at the root (named by ``o``), one per group
+    beneath its object (or at the root before any ``o``), in the order the file uses them; a node places the faces
+    of exactly its (object, group). OBJ has no transforms: every node is the identity."""
+    identity = _matrix(np.eye(4))
+    keys: list = []
+    for _, part in parts:
+        if part not in keys:
+            keys.append(part)
+    names: set[str] = set()
+
+    def unique(base: str) -> str:
+        out, k = base, 1
+        while out in names:
+            out, k = f"{base}.{k}", k + 1
+        names.add(out)
+        return out
+
+    nodes: list[SceneNode] = []
+    object_node: dict = {}
+    part_node: dict = {}
+    for key in keys:
+        if key.obj is not None and key.obj not in object_node:
+            object_node[key.obj] = len(nodes)
+            nodes.append(SceneNode(unique(key.obj), "", identity, identity))
+        if key.group is None or key.obj is None:  # the object's own faces, or a top-level group
+            label = key.group if key.obj is None else key.obj
+            if key.obj is not None:
+                index = object_node[key.obj]
+            else:
+                index = len(nodes)
+                nodes.append(SceneNode(unique(label or stem), "", identity, identity))
+        else:
+            index = len(nodes)
+            nodes.append(SceneNode(unique(key.group), nodes[object_node[key.obj]].name, identity, identity))
+        part_node[key] = index
+    for k, key in enumerate(keys):
+        node = nodes[part_node[key]]
+        nodes[part_node[key]] = dataclasses.replace(node, part=k, geometry=node.name)
+    meshes = [scene.geometry[name] for name, _ in parts]
+    return meshes, [keys.index(part) for _, part in parts], nodes
 
 
 def _scene_parts(scene) -> tuple[list, list[SceneNode]]:

@@ -11,6 +11,7 @@ The module is about 400 lines on purpose: R, R^-1 and the cached texel/view geom
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 from dataclasses import dataclass
@@ -178,7 +179,14 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragm
     uvs = mesh.require_uvs("a UV-space raster")
     height = width if height is None else height
     xy = ggrid.uv_to_pixels(uvs, width, height)
-    return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height, perspective=False)
+    owners = mesh.texel_faces  # instances sharing texels leave them to one instance (one point per texel)
+    if owners.numel() == mesh.num_faces:
+        return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height,
+                         perspective=False)
+    frags = rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces[owners], width, height,
+                      perspective=False)
+    face_id = torch.where(frags.face_id >= 0, owners[frags.face_id.clamp_min(0)], frags.face_id)
+    return dataclasses.replace(frags, face_id=face_id)
 
 
 #: Texel geometries by geometry, UVs and size (~130 MB at 2048²), kept while the meshes they were made for live.
@@ -190,7 +198,9 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
     if int(size) != size or size <= 0:
         raise RenderError(f"texture size must be a positive integer, got {size}")
     uvs = mesh.require_uvs("texturing or baking")
-    key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size))
+    owners = mesh.texel_faces  # which faces own texels depends on the scene too (instances sharing texels)
+    key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size),
+           None if owners.numel() == mesh.num_faces else hashlib.sha256(owners.numpy().tobytes()).hexdigest())
     hit = TEXEL_CACHE.get(key, owner=mesh)
     if hit is not None:
         return hit

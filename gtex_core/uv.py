@@ -1,7 +1,8 @@
 """UV layouts: keep a mesh's own UVs when they are valid for baking, otherwise unwrap with xatlas; gutter fill.
 
-Existing UVs are valid for baking when the mesh is one geometry, every UV lies in [0, 1] (no REPEAT tiling) and no
-two charts overlap (each texel centre is covered by at most one face). xatlas is single-threaded and slow on big
+Existing UVs are valid for baking when they are one UV space (one geometry, or a scene whose objects share one
+texture), every UV lies in [0, 1] (no REPEAT tiling) and no two charts overlap (each texel centre is covered by at
+most one face; instances of one geometry that share its texels count once). xatlas is single-threaded and slow on big
 meshes (~1 s for 12k faces, ~2 min for 300k), so unwraps are cached by a hash of the geometry and options.
 """
 
@@ -47,7 +48,7 @@ def check_existing_uvs(mesh: GTexMesh, resolution: int = 1024) -> UVCheck:
     """Decide whether ``mesh.uvs`` are valid for baking (see module docstring)."""
     if mesh.uvs is None:
         return UVCheck(False, "the mesh has no UVs")
-    if mesh.geometry_count != 1:
+    if mesh.geometry_count != 1 and mesh.scene is None:
         return UVCheck(False, f"the file holds {mesh.geometry_count} geometries, each with its own UV space")
     uv = mesh.uvs
     lo, hi = uv.min(dim=0).values, uv.max(dim=0).values
@@ -58,7 +59,9 @@ def check_existing_uvs(mesh: GTexMesh, resolution: int = 1024) -> UVCheck:
             f"UVs leave [0, 1] (u in [{lo[0]:.3g}, {hi[0]:.3g}], v in [{lo[1]:.3g}, {hi[1]:.3g}]): the texture "
             "repeats, so one texel would be painted from several places",
         )
-    counts = coverage_count(uv_to_pixels(uv.clamp(0, 1), resolution), mesh.faces, resolution, resolution)
+    # instances sharing an earlier instance's texels are meant to overlap it: only texel owners are counted
+    counts = coverage_count(uv_to_pixels(uv.clamp(0, 1), resolution), mesh.faces[mesh.texel_faces], resolution,
+                            resolution)
     covered = int((counts > 0).sum())
     if covered == 0:
         return UVCheck(False, "the UV charts have zero area")

@@ -75,6 +75,10 @@ def provenance(prompt, extra_pnginfo) -> dict[str, str]:
     return out
 
 
+TEXTURES_ATLAS = "one atlas"
+TEXTURES_PER_OBJECT = "one per object"
+
+
 class GTexExportGLB:
     @classmethod
     def INPUT_TYPES(cls):
@@ -102,6 +106,12 @@ class GTexExportGLB:
                 "coverage": ("MASK", {"tooltip": "Painted texels (1, T, T) of the texture. When connected, chart "
                                                  "texels outside it take the colour of the painted surface near "
                                                  "them instead of staying as they are (e.g. black)."}),
+                "textures": ([TEXTURES_ATLAS, TEXTURES_PER_OBJECT], {
+                    "default": TEXTURES_ATLAS,
+                    "tooltip": "For a file of several objects: one texture atlas shared by all (as painted), or "
+                               "one material and texture per object, each laid out in UVs of its own at the texel "
+                               "density it had in the atlas (instances sharing texels share it). The OBJ keeps "
+                               "the atlas."}),
             },
             "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
@@ -128,7 +138,10 @@ class GTexExportGLB:
         return True
 
     def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
-               prompt=None, extra_pnginfo=None, unique_id=None):
+               textures=TEXTURES_ATLAS, prompt=None, extra_pnginfo=None, unique_id=None):
+        if textures not in (TEXTURES_ATLAS, TEXTURES_PER_OBJECT):
+            raise NodeInputError(f"GTexExportGLB: textures must be '{TEXTURES_ATLAS}' or '{TEXTURES_PER_OBJECT}', "
+                                 f"got '{textures}'")
         tex = single_texture(texture)
         workflow = extra_pnginfo.get("workflow") if isinstance(extra_pnginfo, dict) else None
         filename_prefix = gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), int(tex.shape[1]),
@@ -147,7 +160,7 @@ class GTexExportGLB:
         sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
         metadata = provenance(prompt, extra_pnginfo) if save_metadata and not _host.metadata_disabled() else None
         result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar,
-                                     metadata)
+                                     metadata, per_object=textures == TEXTURES_PER_OBJECT)
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
         return {"ui": {"3d": ui}, "result": (glb,)}

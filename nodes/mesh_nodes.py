@@ -52,7 +52,8 @@ class GTexLoadMesh:
                 "mesh_file": (list_input_meshes(), {
                     "file_upload": True,
                     "tooltip": "Mesh in ComfyUI's input folder (or input/3d): OBJ (+MTL, textures), PLY, STL, "
-                               "OFF, GLB or glTF. Scenes are flattened with their node transforms.",
+                               "OFF, GLB or glTF. Scenes (glTF nodes, OBJ objects and groups) are flattened with their "
+                               "node transforms; the export gives back the same objects.",
                 }),
             },
             "optional": {
@@ -114,8 +115,9 @@ class GTexUVUnwrap:
             "required": {
                 "mesh": ("GTEX_MESH", {"tooltip": "Mesh from GTexLoadMesh."}),
                 "mode": ([_MODE_KEEP, _MODE_XATLAS], {
-                    "tooltip": "Keep the file's UVs when they can be baked into (one geometry, all in [0,1], no "
-                               "overlapping charts), otherwise unwrap with xatlas; or always unwrap."}),
+                    "tooltip": "Keep the file's UVs when they can be baked into (one UV space: one geometry, or "
+                               "objects sharing one texture; all in [0,1], no overlapping charts), otherwise "
+                               "unwrap with xatlas; or always unwrap."}),
                 "texture_size": ("INT", {"default": 1024, "min": 64, "max": 8192, "step": 64,
                                          "tooltip": "Texture size the padding is measured in; use the texture "
                                                     "size you will bake at."}),

@@ -12,6 +12,8 @@ import trimesh
 
 from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import object_textures as gobject_textures
+from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import uv as guv
 
 
@@ -85,3 +87,122 @@ def test_faces_keep_their_part_when_degenerate_ones_are_dropped():
 
 def test_a_single_object_file_has_no_scene_layout(mesh_path):
     assert gmesh.load_mesh(str(mesh_path("spot.obj"))).scene is None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# A textured scene: every geometry's UVs in one shared image (as the Cesium truck is)
+
+
+@pytest.fixture
+def textured_truck(tmp_path):
+    path = tmp_path / "textured_truck.glb"
+    scene_files.truck_glb(path, textured=True)
+    return path
+
+
+def _parts(mesh) -> dict[str, int]:
+    return {n.name: n.part for n in mesh.scene.nodes if n.part >= 0}
+
+
+def _wheels(mesh) -> tuple[int, int]:
+    """(the wheel part that owns the wheels' texels, the one that shares them): the first in the node tree owns."""
+    parts = _parts(mesh)
+    first = next(n.name for n in mesh.scene.nodes if n.name.startswith("Wheels"))
+    other = "WheelsBack" if first == "WheelsFront" else "WheelsFront"
+    return parts[first], parts[other]
+
+
+def test_a_textured_scene_keeps_its_uvs_and_texture(textured_truck):
+    mesh = gmesh.load_mesh(str(textured_truck))
+    assert mesh.uvs is not None and mesh.texture is not None and tuple(mesh.texture.shape) == (128, 128, 3)
+    assert np.array_equal((mesh.texture.numpy() * 255 + 0.5).astype(np.uint8), scene_files.quarter_image())
+    assert any("instances sharing their texels" in note for note in mesh.notes)
+    check = guv.check_existing_uvs(mesh)
+    assert check.valid, check.reason
+    parts = _parts(mesh)
+    primary, shared = _wheels(mesh)
+    assert mesh.instance_of[shared] == primary  # the file's instancing, the same UVs: one set of texels
+    assert all(mesh.instance_of[parts[n]] == parts[n] for n in ("Body", "Cab", "Tank"))
+    assert mesh.instance_of[primary] == primary
+    shared_faces = int((mesh.scene.face_part == shared).sum())
+    assert mesh.texel_faces.numel() == mesh.num_faces - shared_faces
+
+
+def test_texels_shared_by_instances_have_one_surface_point(textured_truck):
+    mesh = gmesh.load_mesh(str(textured_truck))
+    primary, shared = _wheels(mesh)
+    face_id = grender.rasterize_uv(mesh, 128).face_id
+    owners = mesh.scene.face_part[face_id[face_id >= 0]]
+    assert not bool((owners == shared).any())  # one instance owns the wheels' texels
+    assert bool((owners == primary).any())
+    # the other still shows that texture: both instances sample the same UVs
+    wheels_uv = mesh.uvs[mesh.faces[mesh.scene.face_part == primary]]
+    assert torch.equal(wheels_uv, mesh.uvs[mesh.faces[mesh.scene.face_part == shared]])
+
+
+def test_instances_sharing_texels_stay_instanced(textured_truck):
+    mesh = gmesh.load_mesh(str(textured_truck))
+    data = gexport.glb_bytes(mesh, mesh.texture)
+    tree = scene_files.glb_json(data)
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
+    assert len(tree["meshes"]) == 4 and len(tree["images"]) == 1
+    before = _world_tree(trimesh.load(str(textured_truck), force="scene"))
+    after = _world_tree(trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene"))
+    for node, (parent, world, bounds) in before.items():
+        assert after[node][0] == parent and np.allclose(after[node][1], world, atol=1e-6), node
+        if bounds is not None:
+            assert np.allclose(after[node][2], bounds, atol=1e-3), node
+
+
+def test_an_unwrap_gives_instances_texels_of_their_own(textured_truck):
+    unwrapped = guv.xatlas_unwrap(gmesh.load_mesh(str(textured_truck)))
+    assert all(p == q for p, q in unwrapped.instance_of.items())
+    tree = scene_files.glb_json(gexport.glb_bytes(unwrapped, torch.rand(64, 64, 3)))
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    assert nodes["WheelsBack"]["mesh"] != nodes["WheelsFront"]["mesh"] and len(tree["meshes"]) == 5
+
+
+class TestOneTexturePerObject:
+    def test_each_object_gets_its_own_material_and_texture(self, textured_truck):
+        mesh = gmesh.load_mesh(str(textured_truck))
+        data = gexport.glb_bytes(mesh, mesh.texture, per_object=True)
+        tree = scene_files.glb_json(data)
+        assert len(tree["images"]) == 4 and len(tree["materials"]) == 4  # the wheels' instances share one
+        assert {m["name"] for m in tree["materials"]} == set(scene_files.QUARTERS)
+        nodes = {n["name"]: n for n in tree["nodes"]}
+        assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
+        out = trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene")
+        assert np.allclose(out.bounds, trimesh.load(str(textured_truck), force="scene").bounds, atol=1e-3)
+
+    def test_the_object_textures_show_what_the_atlas_showed(self, textured_truck):
+        mesh = gmesh.load_mesh(str(textured_truck))
+        atlas = mesh.texture
+        objects = gobject_textures.split_textures(mesh, atlas)
+        parts = {n.geometry: n.part for n in mesh.scene.nodes if n.part >= 0 and mesh.instance_of[n.part] == n.part}
+        assert sorted(objects) == sorted(parts.values())
+        for geometry, part in parts.items():
+            obj = objects[part]
+            faces = mesh.faces[mesh.scene.face_part == part]
+            # the colour at every face's centre, from the object's texture and from the atlas
+            own_uv = torch.from_numpy(obj.uvs[obj.faces]).float().mean(dim=1)
+            atlas_uv = mesh.uvs[faces].mean(dim=1)
+            own = grender.sample_texture(obj.texture, own_uv)
+            painted = grender.sample_texture(atlas, atlas_uv)
+            assert float((own - painted).abs().max()) < 0.06, geometry
+            assert float((own[:, 2] - scene_files.QUARTER_BLUE[geometry]).abs().max()) < 0.02, geometry
+            side = obj.texture.shape[0]
+            assert side % 64 == 0 and 64 <= side <= 128
+
+    def test_the_side_keeps_the_density(self):
+        assert gobject_textures.object_side(1000, 4000, 1024) == 512  # a quarter of the texels: half the side
+        assert gobject_textures.object_side(3000, 4000, 1000) == 896  # 866 rounded up to a multiple of 64
+        assert gobject_textures.object_side(10, 4000, 1024) == 64
+        assert gobject_textures.object_side(4000, 4000, 1024) == 1024
+
+    def test_a_single_object_has_no_objects_to_split(self, mesh_path):
+        mesh = gmesh.load_mesh(str(mesh_path("fuze.obj")))
+        with pytest.raises(guv.UVError, match="one object"):
+            gobject_textures.split_textures(mesh, mesh.texture)
+        data = gexport.glb_bytes(mesh, mesh.texture, per_object=True)  # the export keeps the one atlas
+        assert len(scene_files.glb_json(data)["images"]) == 1

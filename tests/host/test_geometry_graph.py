@@ -156,3 +156,48 @@ def test_a_scene_exports_as_the_same_objects(plugin_host, inputs):
     assert np.allclose(out.bounds, src.bounds, atol=1e-3)  # in the file's units (x 100), where it was
     for node in ("Body", "WheelsBack"):
         assert np.allclose(out.graph.get(node)[0], src.graph.get(node)[0], atol=1e-6)
+
+
+def test_a_textured_scene_keeps_its_texture_and_instances(plugin_host, inputs):
+    """A multi-object GLB whose objects share one texture (as the Cesium truck): Load Mesh -> UV Unwrap (keep) ->
+    Mesh Texture -> Export GLB with one texture per object. The file's UVs and texture are kept (the scene's
+    texture can start an edit), the wheels stay one instanced mesh, and each object gets a texture of its own."""
+    import scene_files
+
+    scene_files.truck_glb(inputs / "textured_truck.glb", textured=True)
+    g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
+    mesh = g.add("load", "GTexLoadMesh", mesh_file="3d/textured_truck.glb")
+    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="keep existing if valid", texture_size=256, padding=2)
+    own = g.add("own", "GTexMeshTexture", mesh=uv, texture_size=0)
+    g.add("export", "GTexExportGLB", mesh=uv, texture=own, filename_prefix="GenesisTex/truck",
+          textures="one per object")
+    r = plugin_host.run_prompt(g.prompt())
+    assert "instances sharing their texels" in r.output("load", 1)
+    assert r.output("uv", 1).startswith("kept the mesh's own UVs")
+    assert tuple(r.output("own", 0).shape) == (1, 128, 128, 3)
+    tree = scene_files.glb_json((plugin_host.output_dir / r.output("export", 0)).read_bytes())
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
+    assert len(tree["images"]) == 4 and {m["name"] for m in tree["materials"]} == set(scene_files.QUARTERS)
+
+
+def test_obj_objects_come_back_as_objects(plugin_host, inputs):
+    """An OBJ with objects and a group: the GLB has one node per object/group (the group beneath its object),
+    the OBJ beside it one ``o`` per object."""
+    import scene_files
+
+    scene_files.objects_obj(inputs)
+    g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
+    mesh = g.add("load", "GTexLoadMesh", mesh_file="3d/crates.obj")
+    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="always xatlas", texture_size=256, padding=2)
+    image = g.add("img", "LoadImage", image="fuze_texture.jpg")
+    g.add("export", "GTexExportGLB", mesh=uv, texture=image, filename_prefix="GenesisTex/crates", also_obj=True)
+    r = plugin_host.run_prompt(g.prompt())
+    glb = plugin_host.output_dir / r.output("export", 0)
+    tree = scene_files.glb_json(glb.read_bytes())
+    names = [n["name"] for n in tree["nodes"]]
+    assert sorted(names) == ["Barrel", "Crate", "Lid"]
+    barrel = next(n for n in tree["nodes"] if n["name"] == "Barrel")
+    assert [tree["nodes"][k]["name"] for k in barrel["children"]] == ["Lid"]
+    obj_text = glb.with_suffix(".obj").read_text()
+    assert [line for line in obj_text.splitlines() if line.startswith("o ")] == ["o Crate", "o Barrel", "o Lid"]

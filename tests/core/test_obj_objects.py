@@ -1,0 +1,120 @@
+"""An OBJ's objects and groups (``o`` / ``g``): read per face, kept as the scene's objects through load, export
+(GLB and OBJ) and a reload; files that name one object stay one object."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scene_files
+import torch
+import trimesh
+from PIL import Image
+
+from comfyui_genesistex.gtex_core import export as gexport
+from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import obj_objects
+from comfyui_genesistex.gtex_core import uv as guv
+
+SQUARE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+class TestScanStates:
+    def test_states_persist_and_an_object_does_not_reset_the_group(self):
+        text = SQUARE + "g left\nf 1 2 3\no B\nf 1 3 4\ng right\nusemtl red\nf 2 3 4\n"
+        states = obj_objects.scan_states(text)
+        assert list(states) == [(None, None, "left"), (None, "B", "left"), ("red", "B", "right")]
+        assert states[(None, "B", "left")] == {(0.0, 0.0, 0.0), (1.0, 1.0, 0.0), (0.0, 1.0, 0.0)}
+
+    def test_relative_indices_and_texture_indices(self):
+        text = SQUARE + "vt 0 0\no A\nf -4/1 -3/1 -2/1\n"
+        assert obj_objects.scan_states(text)[(None, "A", None)] == {(0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
+                                                                   (1.0, 1.0, 0.0)}
+
+    def test_only_files_naming_several_parts_are_split(self):
+        assert not obj_objects.names_several_parts(SQUARE + "o only\nf 1 2 3\n")
+        assert not obj_objects.names_several_parts(SQUARE + "o same\nf 1 2 3\no same\nf 1 3 4\n")
+        assert obj_objects.names_several_parts(SQUARE + "o A\nf 1 2 3\ng lid\nf 1 3 4\n")
+
+    def test_a_geometry_no_state_explains_is_not_matched(self):
+        text = SQUARE + "o A\nf 1 2 3\no B\nf 1 3 4\n"
+        wrong = trimesh.Trimesh([[0, 0, 0], [5, 0, 0], [0, 5, 0]], [[0, 1, 2]], process=False)
+        assert obj_objects.match_geometries({"x": wrong}, text) is None
+
+
+@pytest.fixture
+def crates(tmp_path):
+    return tmp_path / scene_files.objects_obj(tmp_path)
+
+
+def _nodes(mesh) -> list[tuple[str, str, int]]:
+    return [(n.name, n.parent, int((mesh.scene.face_part == n.part).sum())) for n in mesh.scene.nodes]
+
+
+class TestObjectsKept:
+    def test_objects_and_a_group_become_the_scene(self, crates):
+        mesh = gmesh.load_mesh(str(crates))
+        text = crates.read_text()
+        lines = text.split("\n")
+        lid = lines.index("g Lid")
+        barrel = lines.index("o Barrel")
+        n_crate = barrel - lines.index("o Crate") - 1
+        assert _nodes(mesh) == [("Crate", "", n_crate), ("Barrel", "", lid - barrel - 1),
+                                ("Lid", "Barrel", len(lines) - 1 - lid - 1)]
+        # one texture for all of them: the file's UVs and image kept, valid for baking
+        assert mesh.uvs is not None and mesh.texture is not None
+        assert guv.check_existing_uvs(mesh).valid
+
+    def test_the_glb_gives_back_the_objects(self, crates):
+        mesh = gmesh.load_mesh(str(crates))
+        tree = scene_files.glb_json(gexport.glb_bytes(mesh, mesh.texture))
+        nodes = {n["name"]: n for n in tree["nodes"]}
+        assert set(nodes) == {"Crate", "Barrel", "Lid"}
+        assert [tree["nodes"][k]["name"] for k in nodes["Barrel"].get("children", [])] == ["Lid"]
+        out = trimesh.load(trimesh.util.wrap_as_stream(gexport.glb_bytes(mesh, mesh.texture)), file_type="glb",
+                           force="scene")
+        assert np.allclose(out.bounds, trimesh.load(str(crates), force="scene").bounds, atol=1e-5)
+
+    def test_the_obj_export_reloads_as_the_same_objects(self, crates, tmp_path):
+        mesh = gmesh.load_mesh(str(crates))
+        payloads = gexport.obj_payloads(mesh, mesh.texture, "again")
+        out = tmp_path / "out"
+        out.mkdir()
+        for ext, data in payloads.items():
+            (out / f"again.{ext}").write_bytes(data)
+        again = gmesh.load_mesh(str(out / "again.obj"))
+        # OBJ has no hierarchy: the group comes back as an object of its own, with its faces
+        assert [(name, count) for name, _, count in _nodes(again)] == [(n, c) for n, _, c in _nodes(mesh)]
+        assert torch.allclose(again.original_vertices().min(0).values, mesh.original_vertices().min(0).values,
+                              atol=1e-6)
+
+    def test_an_unmatched_split_keeps_one_object(self, crates, monkeypatch):
+        monkeypatch.setattr(obj_objects, "match_geometries", lambda geometries, text: None)
+        mesh = gmesh.load_mesh(str(crates))
+        assert mesh.scene is None and mesh.num_faces == gmesh.load_mesh(str(crates)).num_faces
+        assert any("could not be told apart" in note for note in mesh.notes)
+
+
+class TestOneObject:
+    def _two_materials(self, tmp_path, same_image: bool):
+        Image.fromarray(scene_files.quarter_image(), "RGB").save(tmp_path / "a.png")
+        Image.fromarray(255 - scene_files.quarter_image(), "RGB").save(tmp_path / "b.png")
+        second = "a.png" if same_image else "b.png"
+        (tmp_path / "m.mtl").write_text(f"newmtl red\nmap_Kd a.png\nnewmtl blue\nmap_Kd {second}\n")
+        (tmp_path / "one.obj").write_text("mtllib m.mtl\n" + SQUARE + "vt 0 0\nvt 0.5 0\nvt 0.5 0.5\nvt 0 0.5\n"
+                                          "o Sign\nusemtl red\nf 1/1 2/2 3/3\nusemtl blue\nf 1/1 3/3 4/4\n")
+        return gmesh.load_mesh(str(tmp_path / "one.obj"))
+
+    def test_one_object_in_two_materials_sharing_an_image(self, tmp_path):
+        mesh = self._two_materials(tmp_path, same_image=True)
+        assert mesh.scene is None and mesh.num_faces == 2
+        assert mesh.uvs is not None and mesh.texture is not None and guv.check_existing_uvs(mesh).valid
+
+    def test_two_images_are_two_uv_spaces(self, tmp_path):
+        mesh = self._two_materials(tmp_path, same_image=False)
+        assert mesh.scene is None and mesh.uvs is None
+        assert any("different textures" in note for note in mesh.notes)
+
+    def test_groups_alone_are_objects_at_the_root(self, tmp_path):
+        (tmp_path / "g.obj").write_text(SQUARE + "g top\nf 1 2 3\ng bottom\nf 1 3 4\n")
+        mesh = gmesh.load_mesh(str(tmp_path / "g.obj"))
+        assert _nodes(mesh) == [("top", "", 1), ("bottom", "", 1)]
