@@ -98,7 +98,7 @@ def lift_view_mask(mesh: GTexMesh, camera: Camera, view_mask: torch.Tensor, text
 
     Each texel the view sees (the visibility test of R^-1: facing the camera, not occluded) takes the mask's value
     at its projection (bilinear); texels the view does not see get 0, so a stroke on the front never reaches the
-    back of the mesh."""
+    back of the mesh. Instances that share texels are each tested: a stroke on any of them marks the texels."""
     m = view_mask.detach().float().cpu()
     if m.ndim == 3 and m.shape[0] == 1:
         m = m[0]
@@ -107,9 +107,13 @@ def lift_view_mask(mesh: GTexMesh, camera: Camera, view_mask: torch.Tensor, text
     h, w = m.shape
     mesh.require_uvs("lifting a view mask into the texture")
     view = grender.view_geometry(mesh, camera, w, h)
-    texels = grender.texel_geometry(mesh, int(texture_size))
-    tview = grender.texel_view(texels, view)
-    return grender.inverse_render(m[..., None], tview)[..., 0].clamp(0, 1)
+    lifted = None
+    for owners in mesh.instance_layers():
+        texels = grender.texel_geometry(mesh, int(texture_size), owners=owners)
+        layer = grender.inverse_render(m[..., None], grender.texel_view(texels, view))[..., 0]
+        lifted = layer if lifted is None else torch.maximum(lifted, layer)
+    assert lifted is not None
+    return lifted.clamp(0, 1)
 
 
 def keep_outside(new: torch.Tensor, original: torch.Tensor, edit: torch.Tensor) -> torch.Tensor:

@@ -163,6 +163,22 @@ class GTexMesh:
         assert self.scene is not None
         return (~torch.isin(self.scene.face_part, torch.tensor(shared))).nonzero().squeeze(1)
 
+    def instance_layers(self) -> list[torch.Tensor]:
+        """Face subsets, each giving every texel at most one surface point: :attr:`texel_faces` first, then one
+        per further instance (the k-th instance of every geometry whose instances share texels). Work that must
+        reach every instance of a shared texel (a mask drawn on any of them) runs once per layer."""
+        layers = [self.texel_faces]
+        groups: dict[int, list[int]] = {}
+        for part, owner in self.instance_of.items():
+            if part != owner:
+                groups.setdefault(owner, []).append(part)
+        depth = max((len(g) for g in groups.values()), default=0)
+        assert self.scene is not None or depth == 0
+        for k in range(depth):
+            parts = torch.tensor([g[k] for g in groups.values() if len(g) > k])
+            layers.append(torch.isin(self.scene.face_part, parts).nonzero().squeeze(1))  # type: ignore[union-attr]
+        return layers
+
     def require_uvs(self, purpose: str = "this step") -> torch.Tensor:
         """The (V, 2) UVs; raises :class:`MissingUVsError` naming ``purpose`` when the mesh has none."""
         if self.uvs is None:

@@ -173,13 +173,15 @@ def geometry_device(device=None) -> torch.device:
     return device if _DEVICE_OK[key] else torch.device("cpu")
 
 
-def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragments:
+def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None,
+                 owners: torch.Tensor | None = None) -> Fragments:
     """Rasterize the UV layout of ``mesh`` into a ``width`` x ``height`` texture (row 0 is v = 1): the fragments
-    say which face (and where in it) each texel centre lies in."""
+    say which face (and where in it) each texel centre lies in. ``owners``: the faces rasterized (default
+    ``mesh.texel_faces``: instances sharing texels leave them to one instance, one point per texel)."""
     uvs = mesh.require_uvs("a UV-space raster")
     height = width if height is None else height
     xy = ggrid.uv_to_pixels(uvs, width, height)
-    owners = mesh.texel_faces  # instances sharing texels leave them to one instance (one point per texel)
+    owners = mesh.texel_faces if owners is None else owners
     if owners.numel() == mesh.num_faces:
         return rasterize(xy, torch.ones(xy.shape[0], dtype=torch.float64), mesh.faces, width, height,
                          perspective=False)
@@ -193,18 +195,20 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None) -> Fragm
 TEXEL_CACHE = OwnedCache("texel geometry", max_bytes=2**30)
 
 
-def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
-    """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size)."""
+def texel_geometry(mesh: GTexMesh, size: int, owners: torch.Tensor | None = None) -> TexelGeometry:
+    """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size); ``owners`` as in
+    :func:`rasterize_uv` (one of ``mesh.instance_layers()``)."""
     if int(size) != size or size <= 0:
         raise RenderError(f"texture size must be a positive integer, got {size}")
     uvs = mesh.require_uvs("texturing or baking")
-    owners = mesh.texel_faces  # which faces own texels depends on the scene too (instances sharing texels)
+    # which faces own texels depends on the scene too (instances sharing texels)
+    owners = mesh.texel_faces if owners is None else owners
     key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size),
            None if owners.numel() == mesh.num_faces else hashlib.sha256(owners.numpy().tobytes()).hexdigest())
     hit = TEXEL_CACHE.get(key, owner=mesh)
     if hit is not None:
         return hit
-    frags = rasterize_uv(mesh, size)
+    frags = rasterize_uv(mesh, size, owners=owners)
     pos = interpolate(mesh.vertices, mesh.faces, frags)
     n = interpolate(mesh.vertex_normals, mesh.faces, frags)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]

@@ -10,6 +10,8 @@ import scene_files
 import torch
 import trimesh
 
+from comfyui_genesistex.gtex_core import cameras as gcam
+from comfyui_genesistex.gtex_core import edit as gedit
 from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import object_textures as gobject_textures
@@ -206,3 +208,23 @@ class TestOneTexturePerObject:
             gobject_textures.split_textures(mesh, mesh.texture)
         data = gexport.glb_bytes(mesh, mesh.texture, per_object=True)  # the export keeps the one atlas
         assert len(scene_files.glb_json(data)["images"]) == 1
+
+
+def test_a_stroke_on_either_instance_marks_their_shared_texels(textured_truck):
+    """A mask drawn over one wheel instance on a view lifts onto the wheels' texels whichever instance owns them."""
+    mesh = gmesh.load_mesh(str(textured_truck))
+    primary, shared = _wheels(mesh)
+    cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, 128, 128, name="sampling")
+    wheel_texels = grender.texel_geometry(mesh, 128).mask & torch.isin(
+        mesh.scene.face_part[grender.rasterize_uv(mesh, 128).face_id.clamp_min(0)], torch.tensor([primary]))
+    for instance in (primary, shared):
+        best = None
+        for cam in cams:  # the view that sees most of this instance
+            view = grender.view_geometry(mesh, cam, 128, 128)
+            on = view.mask & (mesh.scene.face_part[view.frags.face_id.clamp_min(0)] == instance)
+            if best is None or int(on.sum()) > int(best[1].sum()):
+                best = (cam, on)
+        cam, stroke = best
+        lifted = gedit.lift_view_mask(mesh, cam, stroke.float(), 128)
+        assert float(lifted[wheel_texels].sum()) > 0.1 * float(stroke.sum()), instance
+        assert float(lifted[~wheel_texels].max()) < 1.0  # other objects only where a filtered edge touches
