@@ -9,7 +9,9 @@ uses.
 
 from __future__ import annotations
 
+import math
 import re
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,43 +52,45 @@ def _normalise(text: str) -> str:
     return text.replace("\r\n", "\n").replace("\\\n", "")
 
 
-def scan_states(text: str) -> dict[StateKey, set[tuple[float, float, float]]]:
-    """The vertex positions the faces of each (material, object, group) state use.
+def scan_states(text: str) -> dict[StateKey, np.ndarray]:
+    """The vertex positions the faces of each (material, object, group) state use: (K, 3) float64, unique rows in
+    sorted order.
 
     Statements persist until the next of their kind (an ``o`` does not reset the group), as in the OBJ
     specification and trimesh. Negative (relative) face indices are resolved. Lines that cannot be parsed are
     skipped here; trimesh reports them when it loads the file.
     """
-    positions: list[tuple[float, float, float]] = []
-    used: dict[StateKey, set[tuple[float, float, float]]] = {}
+    positions = array("d")
+    used: dict[StateKey, array] = {}
     material = obj = group = None
     for raw in _normalise(text).split("\n"):
         line = raw.strip()
         if line.startswith("v "):
             parts = line.split()
             try:
-                positions.append((float(parts[1]), float(parts[2]), float(parts[3])))
+                positions.extend((float(parts[1]), float(parts[2]), float(parts[3])))
             except (IndexError, ValueError):
-                positions.append((float("nan"),) * 3)
+                positions.extend((math.nan,) * 3)
         elif line.startswith("f "):
-            key = (material, obj, group)
-            target = used.setdefault(key, set())
+            target = used.setdefault((material, obj, group), array("q"))
+            count = len(positions) // 3
             for token in line.split()[1:]:
-                head = token.split("/", 1)[0]
                 try:
-                    k = int(head)
+                    k = int(token.split("/", 1)[0])
                 except ValueError:
                     continue
-                k = k - 1 if k > 0 else len(positions) + k
-                if 0 <= k < len(positions):
-                    target.add(positions[k])
+                k = k - 1 if k > 0 else count + k
+                if 0 <= k < count:
+                    target.append(k)
         elif line.startswith("usemtl"):
             material = line[6:].strip()
         elif raw.startswith("o "):
             obj = raw[2:].strip()
         elif raw.startswith("g "):
             group = raw[2:].strip()
-    return used
+    points = np.frombuffer(positions, dtype=np.float64).reshape(-1, 3)
+    return {key: np.unique(points[np.unique(np.frombuffer(idx, dtype=np.int64))], axis=0)
+            for key, idx in used.items()}
 
 
 def match_geometries(geometries: dict, text: str) -> list[tuple[str, ObjPart]] | None:
@@ -99,15 +103,15 @@ def match_geometries(geometries: dict, text: str) -> list[tuple[str, ObjPart]] |
         (geometry name, :class:`ObjPart`) pairs, or None when some geometry matches no state (a file trimesh
         reads differently from this scan; the caller then keeps the file as one object).
     """
-    have: dict[str, frozenset] = {}
+    have: dict[str, np.ndarray] = {}
     for name, geom in geometries.items():
         verts = getattr(geom, "vertices", None)
         if verts is not None and len(getattr(geom, "faces", ())):
-            have[name] = frozenset(map(tuple, np.asarray(verts, dtype=np.float64).tolist()))
+            have[name] = np.unique(np.asarray(verts, dtype=np.float64), axis=0)
     out: list[tuple[str, ObjPart]] = []
     for key, positions in scan_states(text).items():
-        want = frozenset(positions)
-        name = next((n for n, p in have.items() if p == want), None)
+        name = next((n for n, p in have.items()
+                     if p.shape == positions.shape and np.array_equal(p, positions, equal_nan=True)), None)
         if name is None:
             return None
         del have[name]  # identical copies in two states: each geometry is claimed once

@@ -23,12 +23,12 @@ class TestScanStates:
         text = SQUARE + "g left\nf 1 2 3\no B\nf 1 3 4\ng right\nusemtl red\nf 2 3 4\n"
         states = obj_objects.scan_states(text)
         assert list(states) == [(None, None, "left"), (None, "B", "left"), ("red", "B", "right")]
-        assert states[(None, "B", "left")] == {(0.0, 0.0, 0.0), (1.0, 1.0, 0.0), (0.0, 1.0, 0.0)}
+        assert states[(None, "B", "left")].tolist() == [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
 
     def test_relative_indices_and_texture_indices(self):
         text = SQUARE + "vt 0 0\no A\nf -4/1 -3/1 -2/1\n"
-        assert obj_objects.scan_states(text)[(None, "A", None)] == {(0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
-                                                                   (1.0, 1.0, 0.0)}
+        assert obj_objects.scan_states(text)[(None, "A", None)].tolist() == [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0],
+                                                                            [1.0, 1.0, 0.0]]
 
     def test_only_files_naming_several_parts_are_split(self):
         assert not obj_objects.names_several_parts(SQUARE + "o only\nf 1 2 3\n")
