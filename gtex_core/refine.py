@@ -168,10 +168,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     dev = grender.geometry_device(device)
     texture = texture.to(dev, copy=True)
     coverage = coverage.to(dev, copy=True).bool()
-    texels = grender.texel_geometry(mesh, size).to(dev)
     w, h = cameras.width, cameras.height
     views = [grender.view_geometry(mesh, cam, w, h, dev) for cam in cameras]
-    seen = [grender.texel_view(texels, v) for v in views]
+    seen = [grender.instance_texel_view(mesh, size, v, dev) for v in views]
     ref_view = grender.view_geometry(mesh, reference, w, h, dev)
     ref_hint = grender.depth_hint(ref_view)
     remaining = list(range(len(cameras)))
@@ -238,7 +237,6 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     home = texture.device
     dev = grender.geometry_device(device)
     texture = texture.to(dev, copy=True)
-    texels = grender.texel_geometry(mesh, size).to(dev)
     outputs = []
     for i, cam in enumerate(cameras):
         view = grender.view_geometry(mesh, cam, cameras.width, cameras.height, dev)
@@ -250,7 +248,7 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
         if histogram_matching:
             m = view.mask[None].float()
             out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]
-        tv = grender.texel_view(texels, view)
+        tv = grender.instance_texel_view(mesh, size, view, dev)
         texture = similarity_update(texture, grender.inverse_render(out.float(), tv), tv.similarity)
         outputs.append(out.to(home))
         if on_iteration is not None:

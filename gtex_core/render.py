@@ -315,6 +315,26 @@ def texel_views(texels: TexelGeometry, views: list[ViewGeometry], **kwargs) -> l
     return [texel_view(texels, v, **kwargs) for v in views]
 
 
+def instance_texel_view(mesh: GTexMesh, size: int, view: ViewGeometry, device=None, **kwargs) -> TexelView:
+    """What ``view`` sees of the ``size``² texels of ``mesh``, every instance that shares texels included: a
+    texel is seen when the view sees it on any instance and is read where the view sees it most directly (the
+    instance with the highest similarity). Without shared instances this is :func:`texel_view`."""
+    layers = mesh.instance_layers()
+    best = texel_view(texel_geometry(mesh, size).to(device), view, **kwargs)
+    if len(layers) == 1:
+        return best
+    h, w = best.view_size
+    for owners in layers[1:]:
+        tv = texel_view(texel_geometry(mesh, size, owners=owners).to(device), view, **kwargs)
+        take = tv.visible & (~best.visible | (tv.similarity > best.similarity))
+        visible = best.visible | tv.visible
+        xy = torch.where(take[..., None], tv.xy, best.xy)
+        vis_idx = visible.reshape(-1).nonzero().squeeze(1)
+        best = TexelView(visible, torch.where(take, tv.similarity, best.similarity), xy, (h, w), vis_idx,
+                         ggrid.pixels_to_grid(xy.reshape(-1, 2)[vis_idx], w, h))
+    return best
+
+
 #: Softmax temperature of the RGB bake (the sampler's decoded views, paper Eq. 5). At the paper's 1 the merge is
 #: nearly an average (a texel keeps ~0.4 of a second view that sees it at cos 0.6 beside one at 0.8); at 0.05 a
 #: texel comes from the view that saw it most directly, blended over a few degrees where two views tie
@@ -427,10 +447,9 @@ def bake_views(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture
     """
     if images.ndim != 4 or images.shape[0] != len(cameras):
         raise RenderError(f"images must have shape (N={len(cameras)}, H, W, C), got {tuple(images.shape)}")
-    texels = texel_geometry(mesh, texture_size)
     h, w = images.shape[1:3]
     if views is None or tuple(views[0].frags.face_id.shape) != (h, w):
         views = [view_geometry(mesh, cam, w, h) for cam in cameras]
-    tviews = [texel_view(texels, v, **visibility) for v in views]
+    tviews = [instance_texel_view(mesh, texture_size, v, **visibility) for v in views]
     per_view = torch.stack([inverse_render(img, tv) for img, tv in zip(images, tviews)])
     return merge_textures(per_view, tviews, temperature, falloff)

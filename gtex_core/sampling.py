@@ -102,7 +102,6 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
         )
     mesh.require_uvs("texture-space sampling")
     h, w = cameras.height // downscale, cameras.width // downscale
-    texels = grender.texel_geometry(mesh, latent_texture_size)
     size = latent_texture_size
     masks: list[torch.Tensor] = []
     grids: list[torch.Tensor] = []
@@ -118,7 +117,7 @@ def build_latent_views(mesh: GTexMesh, cameras: CameraSet, latent_texture_size: 
         grids.append(ggrid.uv_to_grid(lat.uv))
         # Visibility from the full-resolution depth map (a depth test at latent resolution rejects almost every
         # inclined surface), then restricted to texels whose bilinear footprint in the latent is all foreground.
-        tv = grender.texel_view(texels, full)
+        tv = grender.instance_texel_view(mesh, size, full)  # every instance sharing texels counts
         inner = ggrid.erode(lat.mask, 1)
         g = ggrid.pixels_to_grid(tv.xy, cameras.width, cameras.height)
         px = ((g[..., 0] + 1) * 0.5 * w).floor().long().clamp(0, w - 1)

@@ -9,6 +9,7 @@ import pytest
 import scene_files
 import torch
 import trimesh
+from PIL import Image
 
 from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import edit as gedit
@@ -16,6 +17,7 @@ from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import object_textures as gobject_textures
 from comfyui_genesistex.gtex_core import render as grender
+from comfyui_genesistex.gtex_core import sampling as gsampling
 from comfyui_genesistex.gtex_core import uv as guv
 
 
@@ -228,3 +230,39 @@ def test_a_stroke_on_either_instance_marks_their_shared_texels(textured_truck):
         lifted = gedit.lift_view_mask(mesh, cam, stroke.float(), 128)
         assert float(lifted[wheel_texels].sum()) > 0.1 * float(stroke.sum()), instance
         assert float(lifted[~wheel_texels].max()) < 1.0  # other objects only where a filtered edge touches
+
+
+def test_views_paint_shared_texels_on_every_instance(tmp_path):
+    """Two instances of a textured box, the second turned half a turn: one front view sees the box's front on the
+    first and its back on the second, so both sides' texels are painted (each is seen on some instance)."""
+    box = scene_files._in_quarter(trimesh.creation.box((1.0, 1.0, 1.0)), "BodyMesh", trimesh.visual.material.
+                                  PBRMaterial(baseColorTexture=Image.fromarray(scene_files.quarter_image())))
+    scene = trimesh.Scene()
+    T = trimesh.transformations
+    scene.add_geometry(box, node_name="A", geom_name="Box", transform=T.translation_matrix([-1.0, 0, 0]))
+    scene.add_geometry(box, node_name="B", geom_name="Box",
+                       transform=T.translation_matrix([1.0, 0, 0]) @ T.rotation_matrix(np.pi, [0, 1, 0]))
+    path = tmp_path / "two_boxes.glb"
+
+    def instance(tree):  # B places A's glTF mesh
+        nodes = {n["name"]: n for n in tree["nodes"]}
+        nodes["B"]["mesh"] = nodes["A"]["mesh"]
+
+    path.write_bytes(trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=instance))
+    mesh = gmesh.load_mesh(str(path))
+    owner = mesh.instance_of[1]
+    assert owner == mesh.instance_of[0] and mesh.texel_faces.numel() == 12
+    cams = gcam.make_camera_set([(0, 0)], 128, 128, name="front")
+    _, coverage = grender.bake_views(mesh, cams, torch.ones(1, 128, 128, 3), 128)
+    face_id = grender.rasterize_uv(mesh, 128).face_id
+    v = mesh.vertices[mesh.faces]
+    normal_z = torch.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], dim=1)[:, 2]  # on the owning instance
+    inside = face_id >= 0
+    facing = torch.zeros_like(inside)
+    facing[inside] = normal_z[face_id[inside]] > 0
+    away = inside & ~facing & (normal_z[face_id.clamp_min(0)] < 0)
+    assert float(coverage[facing].float().mean()) > 0.8  # chart borders at the silhouette are left out
+    assert float(coverage[away].float().mean()) > 0.8  # seen on the turned instance (0 on the owner alone)
+    # the sampler's latent views see them too (Algorithm 1 ties the views through these texels)
+    latent = gsampling.build_latent_views(mesh, cams, 128)
+    assert float(latent.covered[0, 0][away].float().mean()) > 0.5
