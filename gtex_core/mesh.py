@@ -568,7 +568,7 @@ def load_mesh(path: str) -> GTexMesh:
     faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
     n_parts = max(mesh_part) + 1
     if n_parts == 1:  # one object in several materials (an OBJ): no scene to keep
-        if uvs is None:
+        if uvs is None and why_not != NO_UVS:
             notes.append(f"its UVs are not kept ({why_not}); unwrap to get one atlas")
         return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, notes=tuple(notes),
                                 geometry_count=1 if uvs is not None else len(meshes))
@@ -602,10 +602,16 @@ def _same_image(a, b) -> bool:
     return a.convert("RGB").tobytes() == b.convert("RGB").tobytes()
 
 
+NO_UVS = "the file has no UVs"
+
+
 def _shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
     """The concatenated UVs and the one base-colour image of ``meshes`` when they share one UV space (every part
     has UVs, and all use one image or none), else (None, None, why not)."""
     uvs, images = [], []
+    if not any(getattr(m.visual, "kind", None) == "texture" and getattr(m.visual, "uv", None) is not None
+               for m in meshes):
+        return None, None, NO_UVS
     for m in meshes:
         uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         if uv is None or len(uv) != len(m.vertices):
