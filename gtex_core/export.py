@@ -203,8 +203,10 @@ def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, p
     uv_all = uvs.numpy().astype(np.float64)
     out = {}
     for part in sorted(set(mesh.instance_of.values())):
-        used, remapped = np.unique(faces_all[part_of == part], return_inverse=True)
-        out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material)
+        faces = faces_all[part_of == part]
+        if len(faces):  # every face of a part can have been dropped as degenerate: its node stays, empty
+            used, remapped = np.unique(faces, return_inverse=True)
+            out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material)
     return out
 
 
@@ -224,9 +226,10 @@ def _scene_of_parts(mesh: GTexMesh, geometry: dict):
         local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
         parent = node.parent or scene.graph.base_frame
         owner = mesh.instance_of.get(node.part, node.part)
-        if node.part < 0 or owner in placed and owner != node.part:
+        if node.part < 0 or owner not in geometry or owner in placed and owner != node.part:
+            shared = owner in placed and node.part >= 0
             scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local,
-                               **({"geometry": placed[owner]} if node.part >= 0 else {}))
+                               **({"geometry": placed[owner]} if shared else {}))
             continue
         points_world, faces, uv, material = geometry[node.part]
         world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
@@ -269,7 +272,7 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
         part_of = mesh.scene.face_part.numpy()
         for node in mesh.scene.nodes:
             if node.part >= 0:
-                lines.append(f"o {node.name}")
+                lines.append("o " + " ".join(node.name.split()))  # one line, whatever the name holds
                 lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f[part_of == node.part]]
     else:
         lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]

@@ -149,7 +149,9 @@ class GTexMesh:
             corners[node.part] = self.uvs[self.faces[part_of == node.part]]
             primary = first_of.setdefault(node.geometry, node.part)
             a, b = corners[primary], corners[node.part]
-            same = primary != node.part and a.shape == b.shape and bool(torch.allclose(a, b, atol=1e-6))
+            # a mirrored instance (negative determinant) has its winding reversed by the flattening: c, b, a
+            same = primary != node.part and a.numel() > 0 and a.shape == b.shape and (
+                bool(torch.allclose(a, b, atol=1e-6)) or bool(torch.allclose(a, b.flip(1), atol=1e-6)))
             out[node.part] = primary if same else node.part
         return out
 
@@ -176,7 +178,9 @@ class GTexMesh:
         assert self.scene is not None or depth == 0
         for k in range(depth):
             parts = torch.tensor([g[k] for g in groups.values() if len(g) > k])
-            layers.append(torch.isin(self.scene.face_part, parts).nonzero().squeeze(1))  # type: ignore[union-attr]
+            faces = torch.isin(self.scene.face_part, parts).nonzero().squeeze(1)  # type: ignore[union-attr]
+            if faces.numel():
+                layers.append(faces)
         return layers
 
     def require_uvs(self, purpose: str = "this step") -> torch.Tensor:
@@ -633,10 +637,7 @@ def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[Sce
     beneath its object (or at the root before any ``o``), in the order the file uses them; a node places the faces
     of exactly its (object, group). OBJ has no transforms: every node is the identity."""
     identity = _matrix(np.eye(4))
-    keys: list = []
-    for _, part in parts:
-        if part not in keys:
-            keys.append(part)
+    keys = list(dict.fromkeys(part for _, part in parts))  # in the order the file first uses them
     names: set[str] = set()
 
     def unique(base: str) -> str:
@@ -652,7 +653,7 @@ def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[Sce
     for key in keys:
         if key.obj is not None and key.obj not in object_node:
             object_node[key.obj] = len(nodes)
-            nodes.append(SceneNode(unique(key.obj), "", identity, identity))
+            nodes.append(SceneNode(unique(key.obj or stem), "", identity, identity))
         if key.group is None or key.obj is None:  # the object's own faces, or a top-level group
             label = key.group if key.obj is None else key.obj
             if key.obj is not None:
@@ -662,13 +663,14 @@ def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[Sce
                 nodes.append(SceneNode(unique(label or stem), "", identity, identity))
         else:
             index = len(nodes)
-            nodes.append(SceneNode(unique(key.group), nodes[object_node[key.obj]].name, identity, identity))
+            nodes.append(SceneNode(unique(key.group or "group"), nodes[object_node[key.obj]].name, identity,
+                                   identity))
         part_node[key] = index
     for k, key in enumerate(keys):
         node = nodes[part_node[key]]
         nodes[part_node[key]] = dataclasses.replace(node, part=k, geometry=node.name)
-    meshes = [scene.geometry[name] for name, _ in parts]
-    return meshes, [keys.index(part) for _, part in parts], nodes
+    index = {key: k for k, key in enumerate(keys)}
+    return [scene.geometry[name] for name, _ in parts], [index[part] for _, part in parts], nodes
 
 
 def _scene_parts(scene) -> tuple[list, list[SceneNode]]:

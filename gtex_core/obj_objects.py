@@ -52,9 +52,9 @@ def _normalise(text: str) -> str:
     return text.replace("\r\n", "\n").replace("\\\n", "")
 
 
-def scan_states(text: str) -> dict[StateKey, np.ndarray]:
-    """The vertex positions the faces of each (material, object, group) state use: (K, 3) float64, unique rows in
-    sorted order.
+def scan_states(text: str) -> dict[StateKey, tuple[np.ndarray, int]]:
+    """The vertex positions the faces of each (material, object, group) state use ((K, 3) float64, unique rows in
+    sorted order) and how many triangles its faces make (a k-sided face makes k - 2, as trimesh triangulates).
 
     Statements persist until the next of their kind (an ``o`` does not reset the group), as in the OBJ
     specification and trimesh. Negative (relative) face indices are resolved. Lines that cannot be parsed are
@@ -62,6 +62,7 @@ def scan_states(text: str) -> dict[StateKey, np.ndarray]:
     """
     positions = array("d")
     used: dict[StateKey, array] = {}
+    triangles: dict[StateKey, int] = {}
     material = obj = group = None
     for raw in _normalise(text).split("\n"):
         line = raw.strip()
@@ -72,9 +73,12 @@ def scan_states(text: str) -> dict[StateKey, np.ndarray]:
             except (IndexError, ValueError):
                 positions.extend((math.nan,) * 3)
         elif line.startswith("f "):
-            target = used.setdefault((material, obj, group), array("q"))
+            key = (material, obj, group)
+            target = used.setdefault(key, array("q"))
             count = len(positions) // 3
-            for token in line.split()[1:]:
+            tokens = line.split()[1:]
+            triangles[key] = triangles.get(key, 0) + max(len(tokens) - 2, 0)
+            for token in tokens:
                 try:
                     k = int(token.split("/", 1)[0])
                 except ValueError:
@@ -84,12 +88,13 @@ def scan_states(text: str) -> dict[StateKey, np.ndarray]:
                     target.append(k)
         elif line.startswith("usemtl"):
             material = line[6:].strip()
-        elif raw.startswith("o "):
-            obj = raw[2:].strip()
-        elif raw.startswith("g "):
-            group = raw[2:].strip()
+        elif raw.startswith(("o ", "g ")) and raw[2:].strip():  # a statement without a name sets nothing (trimesh)
+            if raw[0] == "o":
+                obj = raw[2:].strip()
+            else:
+                group = raw[2:].strip()
     points = np.frombuffer(positions, dtype=np.float64).reshape(-1, 3)
-    return {key: np.unique(points[np.unique(np.frombuffer(idx, dtype=np.int64))], axis=0)
+    return {key: (np.unique(points[np.unique(np.frombuffer(idx, dtype=np.int64))], axis=0), triangles[key])
             for key, idx in used.items()}
 
 
@@ -103,17 +108,17 @@ def match_geometries(geometries: dict, text: str) -> list[tuple[str, ObjPart]] |
         (geometry name, :class:`ObjPart`) pairs, or None when some geometry matches no state (a file trimesh
         reads differently from this scan; the caller then keeps the file as one object).
     """
-    have: dict[str, np.ndarray] = {}
+    have: dict[str, tuple[np.ndarray, int]] = {}
     for name, geom in geometries.items():
         verts = getattr(geom, "vertices", None)
         if verts is not None and len(getattr(geom, "faces", ())):
-            have[name] = np.unique(np.asarray(verts, dtype=np.float64), axis=0)
+            have[name] = (np.unique(np.asarray(verts, dtype=np.float64), axis=0), len(geom.faces))
     out: list[tuple[str, ObjPart]] = []
-    for key, positions in scan_states(text).items():
-        name = next((n for n, p in have.items()
-                     if p.shape == positions.shape and np.array_equal(p, positions, equal_nan=True)), None)
-        if name is None:
+    for key, (positions, triangles) in scan_states(text).items():
+        hits = [n for n, (p, t) in have.items()
+                if t == triangles and p.shape == positions.shape and np.array_equal(p, positions, equal_nan=True)]
+        if len(hits) != 1:  # none, or several states alike in positions and size: cannot tell which is which
             return None
-        del have[name]  # identical copies in two states: each geometry is claimed once
-        out.append((name, ObjPart(key[1], key[2])))
+        del have[hits[0]]
+        out.append((hits[0], ObjPart(key[1], key[2])))
     return out if not have else None

@@ -56,7 +56,7 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
 
     Args:
         mesh: a mesh with a scene (``mesh.scene``) and UVs.
-        texture: (T, T, 3) in [0, 1], the shared atlas in ``mesh.uvs``.
+        texture: (H, W, 3) in [0, 1], the shared atlas in ``mesh.uvs``.
         padding: texels between charts in each object's texture.
     Returns:
         part -> :class:`ObjectTexture` for every part that owns texels (instances that share an earlier
@@ -65,23 +65,33 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
     if mesh.scene is None:
         raise guv.UVError(f"{mesh.source} is one object; one texture per object needs a scene of several")
     uvs = mesh.require_uvs("one texture per object")
-    if texture.ndim != 3 or texture.shape[0] != texture.shape[1]:
-        raise guv.UVError(f"the atlas must have shape (T, T, 3), got {tuple(texture.shape)}")
-    side_t = int(texture.shape[0])
+    if texture.ndim != 3 or texture.shape[-1] < 3:
+        raise guv.UVError(f"the atlas must have shape (H, W, 3), got {tuple(texture.shape)}")
+    height, width = int(texture.shape[0]), int(texture.shape[1])
+    side_t = max(64, int(math.sqrt(height * width)))  # a non-square atlas's density in square terms
     part_of = mesh.scene.face_part
-    owned = grender.rasterize_uv(mesh, side_t).face_id
+    owned = grender.rasterize_uv(mesh, width, height).face_id
     owned_part = torch.where(owned >= 0, part_of[owned.clamp_min(0)], torch.full_like(owned, -1))
     atlas_texels = int((owned_part >= 0).sum())
     owners = sorted(set(mesh.instance_of.values()))
     out: dict[int, ObjectTexture] = {}
     for part in owners:
         face_ids = (part_of == part).nonzero().squeeze(1)
+        if face_ids.numel() == 0:  # all its faces dropped as degenerate: nothing to texture
+            continue
         faces = mesh.faces[face_ids]
         used, remap = torch.unique(faces.reshape(-1), return_inverse=True)
         own = mesh.replace(vertices=mesh.vertices[used].contiguous(), faces=remap.reshape(-1, 3).contiguous(),
                            uvs=None, texture=None, scene=None, geometry_count=1, notes=())
         side = object_side(int((owned_part == part).sum()), atlas_texels, side_t)
-        laid = guv.xatlas_unwrap(own, guv.UnwrapOptions(texture_size=side, padding=padding))
+        while True:  # a small side for an object of many charts can overflow one atlas: grow it
+            try:
+                laid = guv.xatlas_unwrap(own, guv.UnwrapOptions(texture_size=side, padding=padding))
+                break
+            except guv.UVError:
+                if side >= max(side_t, 4096):
+                    raise
+                side *= 2
         frags = grender.rasterize_uv(laid, side)
         corners = uvs[faces].double()  # (M, 3, 2): xatlas keeps the face order, so face k is the part's face k
         where = (frags.bary.double()[..., None] * corners[frags.face_id.clamp_min(0)]).sum(dim=-2)

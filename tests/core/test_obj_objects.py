@@ -23,11 +23,13 @@ class TestScanStates:
         text = SQUARE + "g left\nf 1 2 3\no B\nf 1 3 4\ng right\nusemtl red\nf 2 3 4\n"
         states = obj_objects.scan_states(text)
         assert list(states) == [(None, None, "left"), (None, "B", "left"), ("red", "B", "right")]
-        assert states[(None, "B", "left")].tolist() == [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+        assert states[(None, "B", "left")][0].tolist() == [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+        assert states[("red", "B", "right")][1] == 1 and obj_objects.scan_states(SQUARE + "f 1 2 3 4\n")[
+            (None, None, None)][1] == 2  # triangles: a quad makes two
 
     def test_relative_indices_and_texture_indices(self):
         text = SQUARE + "vt 0 0\no A\nf -4/1 -3/1 -2/1\n"
-        assert obj_objects.scan_states(text)[(None, "A", None)].tolist() == [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0],
+        assert obj_objects.scan_states(text)[(None, "A", None)][0].tolist() == [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0],
                                                                             [1.0, 1.0, 0.0]]
 
     def test_only_files_naming_several_parts_are_split(self):
@@ -118,3 +120,27 @@ class TestOneObject:
         (tmp_path / "g.obj").write_text(SQUARE + "g top\nf 1 2 3\ng bottom\nf 1 3 4\n")
         mesh = gmesh.load_mesh(str(tmp_path / "g.obj"))
         assert _nodes(mesh) == [("top", "", 1), ("bottom", "", 1)]
+
+
+CUBE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
+
+
+class TestMatching:
+    def test_groups_on_one_vertex_pool_are_told_apart_by_their_faces(self, tmp_path):
+        # both groups use all 8 corners: the triangle counts (2 quads vs 4 quads) tell them apart
+        (tmp_path / "cube.obj").write_text(CUBE + "g caps\nf 1 4 3 2\nf 5 6 7 8\n"
+                                           "g sides\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
+        mesh = gmesh.load_mesh(str(tmp_path / "cube.obj"))
+        assert _nodes(mesh) == [("caps", "", 4), ("sides", "", 8)]
+
+    def test_states_alike_in_positions_and_size_keep_one_object(self, tmp_path):
+        (tmp_path / "twin.obj").write_text(SQUARE + "g a\nf 1 2 3 4\ng b\nf 1 3 2 4\n")
+        mesh = gmesh.load_mesh(str(tmp_path / "twin.obj"))
+        assert mesh.scene is None and mesh.num_faces == 4
+        assert any("could not be told apart" in note for note in mesh.notes)
+
+    def test_faces_before_any_name_are_named_after_the_file(self, tmp_path):
+        # an "o" without a name sets nothing (as trimesh reads it)
+        (tmp_path / "plain.obj").write_text(SQUARE + "o \nf 1 2 3\ng lid\nf 1 3 4\ng top\nf 2 3 4\n")
+        mesh = gmesh.load_mesh(str(tmp_path / "plain.obj"))
+        assert [n.name for n in mesh.scene.nodes] == ["plain", "lid", "top"]

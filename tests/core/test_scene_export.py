@@ -266,3 +266,40 @@ def test_views_paint_shared_texels_on_every_instance(tmp_path):
     # the sampler's latent views see them too (Algorithm 1 ties the views through these texels)
     latent = gsampling.build_latent_views(mesh, cams, 128)
     assert float(latent.covered[0, 0][away].float().mean()) > 0.5
+
+
+def _two_boxes(tmp_path, second):
+    """Two nodes placing one textured box (glTF instancing); ``second`` is the second node's transform."""
+    box = scene_files._in_quarter(trimesh.creation.box((1.0, 1.0, 1.0)), "BodyMesh", trimesh.visual.material.
+                                  PBRMaterial(baseColorTexture=Image.fromarray(scene_files.quarter_image())))
+    scene = trimesh.Scene()
+    scene.add_geometry(box, node_name="A", geom_name="Box",
+                       transform=trimesh.transformations.translation_matrix([-1.0, 0, 0]))
+    scene.add_geometry(box, node_name="B", geom_name="Box", transform=second)
+
+    def instance(tree):
+        nodes = {n["name"]: n for n in tree["nodes"]}
+        nodes["B"]["mesh"] = nodes["A"]["mesh"]
+
+    path = tmp_path / "two_boxes.glb"
+    path.write_bytes(trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=instance))
+    return gmesh.load_mesh(str(path))
+
+
+def test_a_mirrored_instance_shares_texels_too(tmp_path):
+    mirror = trimesh.transformations.translation_matrix([1.0, 0, 0]) @ np.diag([-1.0, 1.0, 1.0, 1.0])
+    mesh = _two_boxes(tmp_path, mirror)
+    parts = _parts(mesh)
+    assert mesh.instance_of[parts["B"]] == mesh.instance_of[parts["A"]]
+    assert guv.check_existing_uvs(mesh).valid
+    tree = scene_files.glb_json(gexport.glb_bytes(mesh, mesh.texture))
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    assert nodes["A"]["mesh"] == nodes["B"]["mesh"]
+
+
+def test_one_texture_per_object_from_a_non_square_atlas(textured_truck):
+    mesh = gmesh.load_mesh(str(textured_truck))
+    atlas = torch.nn.functional.interpolate(mesh.texture.permute(2, 0, 1)[None], size=(64, 128),
+                                            mode="bilinear")[0].permute(1, 2, 0)
+    objects = gobject_textures.split_textures(mesh, atlas)
+    assert len(objects) == 4 and all(o.texture.shape[0] == o.texture.shape[1] for o in objects.values())
