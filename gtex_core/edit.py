@@ -107,13 +107,7 @@ def lift_view_mask(mesh: GTexMesh, camera: Camera, view_mask: torch.Tensor, text
     h, w = m.shape
     mesh.require_uvs("lifting a view mask into the texture")
     view = grender.view_geometry(mesh, camera, w, h)
-    lifted = None
-    for owners in mesh.instance_layers():
-        texels = grender.texel_geometry(mesh, int(texture_size), owners=owners)
-        layer = grender.inverse_render(m[..., None], grender.texel_view(texels, view))[..., 0]
-        lifted = layer if lifted is None else torch.maximum(lifted, layer)
-    assert lifted is not None
-    return lifted.clamp(0, 1)
+    return grender.lift_to_texels(m[..., None], mesh, int(texture_size), view)[..., 0].clamp(0, 1)
 
 
 def keep_outside(new: torch.Tensor, original: torch.Tensor, edit: torch.Tensor) -> torch.Tensor:

@@ -195,20 +195,19 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None,
 TEXEL_CACHE = OwnedCache("texel geometry", max_bytes=2**30)
 
 
-def texel_geometry(mesh: GTexMesh, size: int, owners: torch.Tensor | None = None) -> TexelGeometry:
-    """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size); ``owners`` as in
-    :func:`rasterize_uv` (one of ``mesh.instance_layers()``)."""
+def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
+    """Rasterize the UV layout of ``mesh`` at ``size``² (cached by geometry, UVs and size); a texel shared by
+    instances holds its owner's point (:attr:`GTexMesh.texel_faces`; :func:`instance_texel_points` the others)."""
     if int(size) != size or size <= 0:
         raise RenderError(f"texture size must be a positive integer, got {size}")
     uvs = mesh.require_uvs("texturing or baking")
-    # which faces own texels depends on the scene too (instances sharing texels)
-    owners = mesh.texel_faces if owners is None else owners
+    owners = mesh.texel_faces  # which faces own texels depends on the scene too (instances sharing texels)
     key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size),
            None if owners.numel() == mesh.num_faces else hashlib.sha256(owners.numpy().tobytes()).hexdigest())
     hit = TEXEL_CACHE.get(key, owner=mesh)
     if hit is not None:
         return hit
-    frags = rasterize_uv(mesh, size, owners=owners)
+    frags = rasterize_uv(mesh, size)
     pos = interpolate(mesh.vertices, mesh.faces, frags)
     n = interpolate(mesh.vertex_normals, mesh.faces, frags)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]
@@ -315,24 +314,92 @@ def texel_views(texels: TexelGeometry, views: list[ViewGeometry], **kwargs) -> l
     return [texel_view(texels, v, **kwargs) for v in views]
 
 
-def instance_texel_view(mesh: GTexMesh, size: int, view: ViewGeometry, device=None, **kwargs) -> TexelView:
+@dataclass
+class TexelPoints:
+    """The texels one further instance layer (``mesh.instance_layers()[1:]``) places, compactly: only the K texels
+    it covers, since a layer holds the shared geometry only (a scene of many instances would otherwise keep one
+    full-size texel geometry per instance).
+
+    Attributes:
+        index: (K,) flat texel indices.
+        position: (K, 3) surface points on this layer's instances.
+        normal: (K, 3) unit normals there.
+    """
+
+    index: torch.Tensor
+    position: torch.Tensor
+    normal: torch.Tensor
+
+    def to(self, device) -> TexelPoints:
+        return TexelPoints(self.index.to(device), self.position.to(device), self.normal.to(device))
+
+
+#: The further instance layers' texel points by geometry, UVs and size, kept while their meshes live.
+LAYER_CACHE = OwnedCache("instance texel points", max_bytes=2**29)
+
+
+def instance_texel_points(mesh: GTexMesh, size: int) -> list[TexelPoints]:
+    """:class:`TexelPoints` of every further instance layer of ``mesh`` at ``size``² ([] without shared
+    instances); cached."""
+    layers = mesh.instance_layers()[1:]
+    if not layers:
+        return []
+    uvs = mesh.require_uvs("texturing or baking")
+    key = (mesh.geometry_hash, hashlib.sha256(uvs.numpy().tobytes()).hexdigest(), int(size),
+           hashlib.sha256(torch.cat(layers).numpy().tobytes()).hexdigest())
+    hit = LAYER_CACHE.get(key, owner=mesh)
+    if hit is not None:
+        return hit
+    out = []
+    for owners in layers:
+        frags = rasterize_uv(mesh, size, owners=owners)
+        idx = frags.mask.reshape(-1).nonzero().squeeze(1)
+        pos = interpolate(mesh.vertices, mesh.faces, frags).reshape(-1, 3)[idx]
+        n = interpolate(mesh.vertex_normals, mesh.faces, frags).reshape(-1, 3)[idx]
+        out.append(TexelPoints(idx, pos, n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)))
+    return LAYER_CACHE.put(key, out, owner=mesh)
+
+
+def instance_texel_view(mesh: GTexMesh, size: int, view: ViewGeometry, device=None, depth_tolerance: float = 0.02,
+                        erode: int = 1, min_similarity: float = 0.0) -> TexelView:
     """What ``view`` sees of the ``size``² texels of ``mesh``, every instance that shares texels included: a
     texel is seen when the view sees it on any instance and is read where the view sees it most directly (the
     instance with the highest similarity). Without shared instances this is :func:`texel_view`."""
-    layers = mesh.instance_layers()
-    best = texel_view(texel_geometry(mesh, size).to(device), view, **kwargs)
-    if len(layers) == 1:
+    best = texel_view(texel_geometry(mesh, size).to(device), view, depth_tolerance, erode, min_similarity)
+    layers = instance_texel_points(mesh, size)
+    if not layers:
         return best
+    visible = best.visible.reshape(-1).clone()
+    similarity = best.similarity.reshape(-1).clone()
+    xy = best.xy.reshape(-1, 2).clone()
+    for layer in layers:
+        layer = layer.to(visible.device)
+        ok, pxy, sim = visible_points(layer.position, layer.normal, view, depth_tolerance, erode, min_similarity)
+        take = ok & (~visible[layer.index] | (sim.float() > similarity[layer.index]))
+        at = layer.index[take]
+        visible[at] = True
+        similarity[at] = sim[take].float()
+        xy[at] = pxy[take].float()
     h, w = best.view_size
-    for owners in layers[1:]:
-        tv = texel_view(texel_geometry(mesh, size, owners=owners).to(device), view, **kwargs)
-        take = tv.visible & (~best.visible | (tv.similarity > best.similarity))
-        visible = best.visible | tv.visible
-        xy = torch.where(take[..., None], tv.xy, best.xy)
-        vis_idx = visible.reshape(-1).nonzero().squeeze(1)
-        best = TexelView(visible, torch.where(take, tv.similarity, best.similarity), xy, (h, w), vis_idx,
-                         ggrid.pixels_to_grid(xy.reshape(-1, 2)[vis_idx], w, h))
-    return best
+    vis_idx = visible.nonzero().squeeze(1)
+    return TexelView(visible.reshape(size, size), similarity.reshape(size, size), xy.reshape(size, size, 2),
+                     (h, w), vis_idx, ggrid.pixels_to_grid(xy[vis_idx], w, h))
+
+
+def lift_to_texels(image: torch.Tensor, mesh: GTexMesh, size: int, view: ViewGeometry) -> torch.Tensor:
+    """(H, W, C) image on ``view`` -> (T, T, C): each texel takes the image where the view sees it, on any
+    instance that shares it (the largest value where several are seen); 0 where the view sees it on none."""
+    out = inverse_render(image, texel_view(texel_geometry(mesh, size), view)).reshape(size * size, -1)
+    h, w = view.frags.face_id.shape
+    for layer in instance_texel_points(mesh, size):
+        ok, xy, _ = visible_points(layer.position, layer.normal, view)
+        if bool(ok.any()):
+            grid = ggrid.pixels_to_grid(xy[ok].float(), w, h).reshape(1, 1, -1, 2)
+            vals = F.grid_sample(image.permute(2, 0, 1)[None].float(), grid.to(image.device), mode="bilinear",
+                                 padding_mode="border", align_corners=False)[0, :, 0].T
+            at = layer.index[ok].to(out.device)
+            out[at] = torch.maximum(out[at], vals.to(out.dtype))
+    return out.reshape(size, size, -1)
 
 
 #: Softmax temperature of the RGB bake (the sampler's decoded views, paper Eq. 5). At the paper's 1 the merge is

@@ -303,3 +303,15 @@ def test_one_texture_per_object_from_a_non_square_atlas(textured_truck):
                                             mode="bilinear")[0].permute(1, 2, 0)
     objects = gobject_textures.split_textures(mesh, atlas)
     assert len(objects) == 4 and all(o.texture.shape[0] == o.texture.shape[1] for o in objects.values())
+
+
+def test_further_instances_keep_only_their_texels(textured_truck):
+    """The sharing instance's texel points are kept compactly: exactly the texels the owning wheels cover."""
+    mesh = gmesh.load_mesh(str(textured_truck))
+    primary, shared = _wheels(mesh)
+    (layer,) = grender.instance_texel_points(mesh, 128)
+    face_id = grender.rasterize_uv(mesh, 128).face_id.reshape(-1)
+    owned = ((face_id >= 0) & (mesh.scene.face_part[face_id.clamp_min(0)] == primary)).nonzero().squeeze(1)
+    assert torch.equal(layer.index, owned)
+    assert layer.position.shape == (owned.numel(), 3)
+    assert not torch.allclose(layer.position, grender.texel_geometry(mesh, 128).position.reshape(-1, 3)[owned])
