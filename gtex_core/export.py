@@ -198,12 +198,11 @@ def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, p
                 for part, o in gobject_textures.split_textures(mesh, texture).items()}
     material = _material(texture)
     world = mesh.original_vertices().numpy()
-    part_of = mesh.scene.face_part.numpy()
     faces_all = mesh.faces.numpy()
     uv_all = uvs.numpy().astype(np.float64)
     out = {}
     for part in sorted(set(mesh.instance_of.values())):
-        faces = faces_all[part_of == part]
+        faces = faces_all[mesh.part_faces[part].numpy()]
         if len(faces):  # every face of a part can have been dropped as degenerate: its node stays, empty
             used, remapped = np.unique(faces, return_inverse=True)
             out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material)
@@ -269,11 +268,10 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
     lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
     if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
-        part_of = mesh.scene.face_part.numpy()
         for node in mesh.scene.nodes:
             if node.part >= 0:
                 lines.append("o " + " ".join(node.name.split()))  # one line, whatever the name holds
-                lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f[part_of == node.part]]
+                lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f[mesh.part_faces[node.part].numpy()]]
     else:
         lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]
     mtl = f"newmtl genesistex\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n"

@@ -133,20 +133,31 @@ class GTexMesh:
         return _welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
 
     @functools.cached_property
+    def part_faces(self) -> tuple[torch.Tensor, ...]:
+        """Per scene part, the (F_p,) int64 indices of its faces in face order (one sort, not a scan per part);
+        () without a scene."""
+        if self.scene is None:
+            return ()
+        part_of = self.scene.face_part
+        n = max((node.part for node in self.scene.nodes), default=-1) + 1
+        order = torch.argsort(part_of, stable=True)
+        counts = torch.bincount(part_of, minlength=n)[:n]
+        return tuple(torch.split(order, counts.tolist()))
+
+    @functools.cached_property
     def instance_of(self) -> dict[int, int]:
         """Scene part -> the part whose texels it shares: an instance of a geometry whose faces carry the same UVs
         as an earlier instance (the file's own UVs) shares that one's texels; every other part maps to itself.
         Empty without a scene or UVs."""
         if self.scene is None or self.uvs is None:
             return {}
-        part_of = self.scene.face_part
         corners = {}
         out: dict[int, int] = {}
         first_of: dict[str, int] = {}
         for node in self.scene.nodes:
             if node.part < 0:
                 continue
-            corners[node.part] = self.uvs[self.faces[part_of == node.part]]
+            corners[node.part] = self.uvs[self.faces[self.part_faces[node.part]]]
             primary = first_of.setdefault(node.geometry, node.part)
             a, b = corners[primary], corners[node.part]
             # a mirrored instance (negative determinant) has its winding reversed by the flattening: c, b, a

@@ -73,17 +73,18 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
     owned = grender.rasterize_uv(mesh, width, height).face_id
     owned_part = torch.where(owned >= 0, part_of[owned.clamp_min(0)], torch.full_like(owned, -1))
     atlas_texels = int((owned_part >= 0).sum())
+    texels_of = torch.bincount(owned_part[owned_part >= 0], minlength=len(mesh.part_faces))
     owners = sorted(set(mesh.instance_of.values()))
     out: dict[int, ObjectTexture] = {}
     for part in owners:
-        face_ids = (part_of == part).nonzero().squeeze(1)
+        face_ids = mesh.part_faces[part]
         if face_ids.numel() == 0:  # all its faces dropped as degenerate: nothing to texture
             continue
         faces = mesh.faces[face_ids]
         used, remap = torch.unique(faces.reshape(-1), return_inverse=True)
         own = mesh.replace(vertices=mesh.vertices[used].contiguous(), faces=remap.reshape(-1, 3).contiguous(),
                            uvs=None, texture=None, scene=None, geometry_count=1, notes=())
-        side = object_side(int((owned_part == part).sum()), atlas_texels, side_t)
+        side = object_side(int(texels_of[part]), atlas_texels, side_t)
         while True:  # a small side for an object of many charts can overflow one atlas: grow it
             try:
                 laid = guv.xatlas_unwrap(own, guv.UnwrapOptions(texture_size=side, padding=padding))
