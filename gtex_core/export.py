@@ -225,10 +225,11 @@ def _scene_of_parts(mesh: GTexMesh, geometry: dict):
         local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
         parent = node.parent or scene.graph.base_frame
         owner = mesh.instance_of.get(node.part, node.part)
-        if node.part < 0 or owner not in geometry or owner in placed and owner != node.part:
-            shared = owner in placed and node.part >= 0
-            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local,
-                               **({"geometry": placed[owner]} if shared else {}))
+        if node.part >= 0 and owner in placed:  # an instance sharing an earlier instance's texels: its mesh again
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local, geometry=placed[owner])
+            continue
+        if node.part not in geometry:  # an empty node, or a part whose faces were all dropped as degenerate
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
             continue
         points_world, faces, uv, material = geometry[node.part]
         world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)

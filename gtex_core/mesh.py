@@ -185,11 +185,8 @@ class GTexMesh:
         for part, owner in self.instance_of.items():
             if part != owner:
                 groups.setdefault(owner, []).append(part)
-        depth = max((len(g) for g in groups.values()), default=0)
-        assert self.scene is not None or depth == 0
-        for k in range(depth):
-            parts = torch.tensor([g[k] for g in groups.values() if len(g) > k])
-            faces = torch.isin(self.scene.face_part, parts).nonzero().squeeze(1)  # type: ignore[union-attr]
+        for k in range(max((len(g) for g in groups.values()), default=0)):
+            faces = torch.cat([self.part_faces[g[k]] for g in groups.values() if len(g) > k]).sort().values
             if faces.numel():
                 layers.append(faces)
         return layers
@@ -664,19 +661,13 @@ def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[Sce
     for key in keys:
         if key.obj is not None and key.obj not in object_node:
             object_node[key.obj] = len(nodes)
-            nodes.append(SceneNode(unique(key.obj or stem), "", identity, identity))
-        if key.group is None or key.obj is None:  # the object's own faces, or a top-level group
-            label = key.group if key.obj is None else key.obj
-            if key.obj is not None:
-                index = object_node[key.obj]
-            else:
-                index = len(nodes)
-                nodes.append(SceneNode(unique(label or stem), "", identity, identity))
-        else:
-            index = len(nodes)
-            nodes.append(SceneNode(unique(key.group or "group"), nodes[object_node[key.obj]].name, identity,
-                                   identity))
-        part_node[key] = index
+            nodes.append(SceneNode(unique(key.obj), "", identity, identity))
+        if key.obj is not None and key.group is None:  # the object's own faces
+            part_node[key] = object_node[key.obj]
+        else:  # a group beneath its object, or at the root (faces before any name: the file's stem)
+            parent = "" if key.obj is None else nodes[object_node[key.obj]].name
+            part_node[key] = len(nodes)
+            nodes.append(SceneNode(unique(key.group or stem), parent, identity, identity))
     for k, key in enumerate(keys):
         node = nodes[part_node[key]]
         nodes[part_node[key]] = dataclasses.replace(node, part=k, geometry=node.name)

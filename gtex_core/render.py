@@ -293,6 +293,12 @@ def texel_view(
                      (h, w), vis_idx, grid)
 
 
+def _sample_at(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """(H, W, C) image at (K, 2) grid_sample coordinates -> (K, C) float32, bilinear."""
+    return F.grid_sample(image.permute(2, 0, 1)[None].float(), grid.to(image.device).reshape(1, 1, -1, 2),
+                         mode="bilinear", padding_mode="border", align_corners=False)[0, :, 0].T
+
+
 def inverse_render(image: torch.Tensor, tview: TexelView) -> torch.Tensor:
     """R^-1: (H, W, C) view image -> (T, T, C) texture (zero where the view does not see the texel).
 
@@ -302,9 +308,7 @@ def inverse_render(image: torch.Tensor, tview: TexelView) -> torch.Tensor:
         raise RenderError(f"image must have shape (H, W, C), got {tuple(image.shape)}")
     size = tview.visible.shape[0]
     c = image.shape[-1]
-    grid = tview.grid.to(image.device).reshape(1, 1, -1, 2)
-    vals = F.grid_sample(image.permute(2, 0, 1)[None].float(), grid, mode="bilinear", padding_mode="border",
-                         align_corners=False)[0, :, 0].T
+    vals = _sample_at(image, tview.grid)
     out = torch.zeros((size * size, c), dtype=vals.dtype, device=image.device)
     out[tview.visible_index.to(image.device)] = vals
     return out.reshape(size, size, c)
@@ -394,9 +398,7 @@ def lift_to_texels(image: torch.Tensor, mesh: GTexMesh, size: int, view: ViewGeo
     for layer in instance_texel_points(mesh, size):
         ok, xy, _ = visible_points(layer.position, layer.normal, view)
         if bool(ok.any()):
-            grid = ggrid.pixels_to_grid(xy[ok].float(), w, h).reshape(1, 1, -1, 2)
-            vals = F.grid_sample(image.permute(2, 0, 1)[None].float(), grid.to(image.device), mode="bilinear",
-                                 padding_mode="border", align_corners=False)[0, :, 0].T
+            vals = _sample_at(image, ggrid.pixels_to_grid(xy[ok].float(), w, h))
             at = layer.index[ok].to(out.device)
             out[at] = torch.maximum(out[at], vals.to(out.dtype))
     return out.reshape(size, size, -1)
