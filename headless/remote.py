@@ -27,18 +27,20 @@ import sys
 import threading
 import time
 import urllib.error
-import urllib.parse
-import urllib.request
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from . import remote_events, workflow
+from . import remote_answers, remote_events, workflow
 from .batch import DONE_FILE, ERROR_FILE, PARTIAL_SUFFIX, BatchItem, BatchReport, _publish
 from .errors import RunError, RunInterrupted, WorkflowError
 from .overrides import Overrides, apply_overrides, swap_loaders
+from .remote_http import BadAnswer, ItemFailed, Server, ServerDown, check_header, printable
 from .runs import _guess_arch, prompt_for_specs
 from .staging import MESH_SUFFIXES, companions
+
+__all__ = ["BadAnswer", "ItemFailed", "RemoteBatch", "Server", "ServerDown", "check_servers", "parse_servers",
+           "upload_mesh"]
 
 #: Where uploaded meshes go on a server, under its input folder (content-addressed, as the CLI's staging).
 REMOTE_MESHES = "3d/genesistex_remote"
@@ -50,119 +52,27 @@ POLL_SECONDS = 0.5
 WS_CHECK_SECONDS = 10.0
 
 
-class ServerDown(Exception):
-    """The server did not answer (refused, reset, timed out, or a 5xx): its items go to another server."""
-
-
-class ItemFailed(Exception):
-    """The item's own fault (its graph failed, the server refused its prompt): recorded, not retried."""
-
-
-def _multipart(fields: dict[str, str], file_field: str, filename: str, data: bytes) -> tuple[bytes, str]:
-    boundary = uuid.uuid4().hex
-    parts = []
-    for name, value in fields.items():
-        parts.append(f"--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"\r\n\r\n{value}\r\n".encode())
-    parts.append(f"--{boundary}\r\nContent-Disposition: form-data; name=\"{file_field}\"; filename=\"{filename}\"\r\n"
-                 "Content-Type: application/octet-stream\r\n\r\n".encode() + data + b"\r\n")
-    parts.append(f"--{boundary}--\r\n".encode())
-    return b"".join(parts), f"multipart/form-data; boundary={boundary}"
-
-
-@dataclass
-class Server:
-    """One ComfyUI server's HTTP API. ``headers`` (auth) go with every request and never into a message."""
-
-    url: str
-    headers: dict = field(default_factory=dict, repr=False)
-    timeout: float = 60.0
-    name: str = ""
-
-    def __post_init__(self):
-        self.url = self.url.rstrip("/")
-        if not self.url.startswith(("http://", "https://")):
-            raise RunError(f"--server {self.url}: give the server's address with http:// or https://")
-        self.name = self.name or self.url
-        self._uploaded: set[str] = set()  # input paths this batch uploaded or found identical there
-        self._upload_lock = threading.Lock()
-
-    def request(self, method: str, path: str, body: bytes | None = None, content_type: str | None = None,
-                timeout: float | None = None) -> bytes:
-        headers = dict(self.headers)
-        if content_type:
-            headers["Content-Type"] = content_type
-        req = urllib.request.Request(self.url + path, data=body, method=method, headers=headers)
-        try:
-            with urllib.request.urlopen(req, timeout=timeout or self.timeout) as r:
-                return r.read()
-        except urllib.error.HTTPError as exc:
-            text = exc.read().decode(errors="replace")[:2000]
-            if exc.code >= 500:
-                raise ServerDown(f"{self.name}: {method} {path} answered {exc.code}") from None
-            raise urllib.error.HTTPError(exc.url, exc.code, text, exc.headers, None) from None
-        except (urllib.error.URLError, ConnectionError, TimeoutError, OSError) as exc:
-            reason = getattr(exc, "reason", exc)
-            raise ServerDown(f"{self.name}: {method} {path} failed ({reason})") from None
-
-    def get_json(self, path: str, timeout: float | None = None):
-        return json.loads(self.request("GET", path, timeout=timeout))
-
-    def post_json(self, path: str, obj) -> bytes:
-        return self.request("POST", path, json.dumps(obj).encode(), "application/json")
-
-    def upload(self, local: Path, subfolder: str) -> str:
-        """Upload ``local`` into ``input/<subfolder>/``; returns the path the server stored it under (relative to
-        its input folder). An identical file already there is reused (older servers would store a second copy
-        under another name); a different one of that name is an error."""
-        data = local.read_bytes()
-        stored = f"{subfolder}/{local.name}"
-        with self._upload_lock:
-            if stored in self._uploaded:
-                return stored
-        try:
-            there = self.view(local.name, subfolder, "input")
-        except urllib.error.HTTPError:
-            there = None  # not there (404)
-        if there is not None:
-            if there != data:
-                raise RunError(f"{self.name}: {stored} exists there with other content; remove that folder on the "
-                               "server")
-            with self._upload_lock:
-                self._uploaded.add(stored)
-            return stored
-        body, ctype = _multipart({"subfolder": subfolder, "type": "input"}, "image", local.name, data)
-        try:
-            answer = json.loads(self.request("POST", "/upload/image", body, ctype))
-        except urllib.error.HTTPError as exc:
-            raise RunError(f"{self.name}: uploading {local.name} was refused ({exc.code}: {exc.msg})") from None
-        if answer.get("name") != local.name:  # renamed: another file of that name, and the references would break
-            raise RunError(f"{self.name}: {subfolder}/{local.name} exists there with other content (the server "
-                           f"stored the upload as {answer.get('name')!r}); remove that folder on the server")
-        with self._upload_lock:
-            self._uploaded.add(stored)
-        return stored
-
-    def queue(self, prompt: dict, client_id: str) -> str:
-        try:
-            answer = json.loads(self.post_json("/prompt", {"prompt": prompt, "client_id": client_id}))
-        except urllib.error.HTTPError as exc:
-            raise ItemFailed(f"{self.name} refused the prompt ({exc.code}): {exc.msg}") from None
-        if answer.get("node_errors"):
-            raise ItemFailed(f"{self.name} refused the prompt: {json.dumps(answer['node_errors'])[:1500]}")
-        return str(answer["prompt_id"])
-
-    def view(self, filename: str, subfolder: str, kind: str = "output") -> bytes:
-        q = urllib.parse.urlencode({"filename": filename, "subfolder": subfolder, "type": kind})
-        return self.request("GET", f"/view?{q}", timeout=max(self.timeout, 300))
-
-    def interrupt(self, prompt_id: str) -> None:
-        self.post_json("/interrupt", {"prompt_id": prompt_id})
-
-    def delete_queued(self, prompt_ids: list[str]) -> None:
-        self.post_json("/queue", {"delete": prompt_ids})
-
-
 # ---------------------------------------------------------------------------------------------------- checks
+
+
+class NotComfyUI(Exception):
+    """What answers at the address is not a ComfyUI server we can use; the message says what it answered."""
+
+
+def node_specs(server: Server) -> dict:
+    """The server's node definitions (``/object_info``), checked: NotComfyUI when it does not answer, answers
+    something else than ComfyUI's node definitions, or more than this client takes."""
+    try:
+        info = server.get_object("/object_info", "GET /object_info", timeout=60)
+        return workflow.specs_from_object_info(info)
+    except (ServerDown, ItemFailed) as exc:
+        raise NotComfyUI(f"{server.name}: not a ComfyUI server we can use ({printable(str(exc))[:300]})") from None
+    except urllib.error.HTTPError as exc:
+        raise NotComfyUI(f"{server.name}: not a ComfyUI server we can use (GET /object_info answered "
+                         f"{exc.code})") from None
+    except (AttributeError, TypeError, ValueError, KeyError):  # node definitions of another shape
+        raise NotComfyUI(f"{server.name}: not a ComfyUI server we can use (its /object_info does not hold "
+                         "ComfyUI's node definitions)") from None
 
 
 def check_servers(servers: list[Server], prompt: dict) -> dict[str, dict]:
@@ -171,11 +81,10 @@ def check_servers(servers: list[Server], prompt: dict) -> dict[str, dict]:
     problems, specs = [], {}
     for s in servers:
         try:
-            info = s.get_json("/object_info", timeout=60)
-        except (ServerDown, urllib.error.HTTPError, ValueError) as exc:
-            problems.append(f"{s.name}: does not answer as a ComfyUI server ({exc})")
+            specs[s.url] = node_specs(s)
+        except NotComfyUI as exc:
+            problems.append(str(exc))
             continue
-        specs[s.url] = workflow.specs_from_object_info(info)
         found = workflow.check_prompt(prompt, specs[s.url], [("GTexLoadMesh", "mesh_file")])  # uploaded per item
         if any("GTex" in p for p in found if "is not installed" in p):
             found.insert(0, "GenesisTex nodes are missing: install ComfyUI-GenesisTex there and restart it")
@@ -210,30 +119,8 @@ def upload_mesh(server: Server, mesh: Path) -> str:
     return stored
 
 
-def _history_entry(server: Server, prompt_id: str):
-    history = server.get_json(f"/history/{urllib.parse.quote(prompt_id)}")
-    return history.get(prompt_id)
-
-
-def _failure_text(entry: dict) -> str:
-    for ev, data in (entry.get("status") or {}).get("messages") or []:
-        if ev == "execution_error":
-            return (f"{data.get('node_type')} (node {data.get('node_id')}): {data.get('exception_type', '')}: "
-                    f"{data.get('exception_message', '')}".strip())
-        if ev == "execution_interrupted":
-            return f"interrupted on the server in {data.get('node_type')} (node {data.get('node_id')})"
-    return json.dumps(entry.get("status"))[:1000]
-
-
-def _outputs(entry: dict) -> list[dict]:
-    """The files the output nodes wrote (``type`` output): GLBs (``3d``) and images."""
-    found = []
-    for node in (entry.get("outputs") or {}).values():
-        for key in ("3d", "images"):
-            for item in node.get(key) or []:
-                if isinstance(item, dict) and item.get("filename") and item.get("type", "output") == "output":
-                    found.append(item)
-    return found
+class ItemTimedOut(ItemFailed):
+    """The item did not finish within ``--item-timeout``: taken off its server, recorded, not retried."""
 
 
 @dataclass
@@ -275,11 +162,10 @@ class RemoteBatch:
 
     # -- set-up
     def _base_prompt(self) -> dict:
-        first = self.servers[0]
         try:
-            specs = workflow.specs_from_object_info(first.get_json("/object_info", timeout=60))
-        except (ServerDown, urllib.error.HTTPError, ValueError) as exc:
-            raise RunError(f"{first.name}: does not answer as a ComfyUI server ({exc})") from None
+            specs = node_specs(self.servers[0])
+        except NotComfyUI as exc:
+            raise RunError(str(exc)) from None
         try:
             prompt = prompt_for_specs(self.workflow_name, specs)
             # the batch-wide settings once; prompt, negative and seed are the item's (_item_prompt)
@@ -310,15 +196,15 @@ class RemoteBatch:
                 return None
             ended = False
             if events is not None and events.following:
-                ended = events.wait(prompt_id, WS_CHECK_SECONDS, self._stop)
+                ended = events.wait(prompt_id, max(0.0, min(WS_CHECK_SECONDS, deadline - time.time())), self._stop)
                 if self._stop.is_set():
                     return None
-            entry = _history_entry(server, prompt_id)
-            status = (entry or {}).get("status") or {}
-            if entry and (status.get("completed") or status.get("status_str") in ("success", "error")):
+            entry = server.history_entry(prompt_id)
+            if remote_answers.ended(entry):
                 return entry
             if time.time() > deadline:
-                raise ServerDown(f"{server.name}: item {item.key} did not finish in {self.item_timeout:.0f} s")
+                raise ItemTimedOut(f"{server.name}: item {item.key} did not finish in {self.item_timeout:.0f} s "
+                                   "(--item-timeout); it was taken off the server")
             if ended or events is None or not events.following:
                 time.sleep(POLL_SECONDS)
 
@@ -326,11 +212,14 @@ class RemoteBatch:
         item = job.item
         item_dir = self.output_dir / item.key
         work_dir = self.output_dir / f"{item.key}{PARTIAL_SUFFIX}"
-        if work_dir.exists():
+        if work_dir.is_symlink():  # never followed: made by someone else, not a folder of ours
+            work_dir.unlink()
+        elif work_dir.exists():
             shutil.rmtree(work_dir)
         work_dir.mkdir(parents=True)
         t0 = time.perf_counter()
         label = f"[{server.name}] item {job.index}/{len(self.items)} {item.key}"
+        prompt_id = None
         try:
             self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: uploading {Path(item.mesh).name}")
             mesh_path = upload_mesh(server, item.mesh)
@@ -348,16 +237,15 @@ class RemoteBatch:
             entry = self._wait_for(server, prompt_id, item)
             if entry is None:
                 return  # stopped
-            status = entry.get("status") or {}
-            if status.get("status_str") == "error" or not status.get("completed", True):
-                raise ItemFailed(_failure_text(entry))
+            if remote_answers.failed(entry):
+                raise ItemFailed(remote_answers.failure_text(entry))
             self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: downloading")
             files = []
-            for out in _outputs(entry):
-                target = work_dir / out.get("subfolder", "") / out["filename"]
+            for out in remote_answers.outputs(entry, reserved=(DONE_FILE, ERROR_FILE)):
+                target = work_dir / out.relative
                 target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(server.view(out["filename"], out.get("subfolder", "")))
-                files.append(str(item_dir / target.relative_to(work_dir)))
+                server.download(out.filename, out.subfolder, target)
+                files.append(str(item_dir / out.relative))
             glb = next((f for f in files if f.endswith(".glb")), "")
             (work_dir / DONE_FILE).write_text(json.dumps(
                 {"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative, "seed": item.seed,
@@ -378,14 +266,25 @@ class RemoteBatch:
             shutil.rmtree(work_dir, ignore_errors=True)
             self._server_fault(server, job, str(exc))
         except (ItemFailed, RunError) as exc:
-            with self._lock:
-                self._in_flight.pop(item.key, None)
-            shutil.rmtree(work_dir, ignore_errors=True)
-            item_dir.mkdir(parents=True, exist_ok=True)
-            (item_dir / ERROR_FILE).write_text(f"{item}\nserver {server.name}\n{exc}\n")
-            with self._lock:
-                self.report.failed.append((item.key, str(exc)))
-            self.log(f"{label}: FAILED: {str(exc).splitlines()[0][:200]}")
+            if isinstance(exc, ItemTimedOut) and prompt_id is not None:
+                server.cancel(prompt_id)
+            self._item_failed(server, job, work_dir, str(exc))
+        except Exception as exc:  # noqa: BLE001 - whatever else an answer caused: the item ends failed, never lost
+            self._item_failed(server, job, work_dir, f"{server.name}: {type(exc).__name__}: {exc}")
+
+    def _item_failed(self, server: Server, job: _Job, work_dir: Path, why: str) -> None:
+        """Record the item as failed: its error file holds the reason (secrets and control codes removed)."""
+        item, why = job.item, server.redact(why)
+        with self._lock:
+            self._in_flight.pop(item.key, None)
+        shutil.rmtree(work_dir, ignore_errors=True)
+        item_dir = self.output_dir / item.key
+        item_dir.mkdir(parents=True, exist_ok=True)
+        (item_dir / ERROR_FILE).write_text(f"{item}\nserver {server.name}\n{why}\n")
+        with self._lock:
+            self.report.failed.append((item.key, why))
+        first = why.splitlines()[0][:200] if why.strip() else why
+        self.log(f"[{server.name}] item {job.index}/{len(self.items)} {item.key}: FAILED: {first}")
 
     def _item_over(self, slot: str, server: Server) -> None:
         with self._lock:
@@ -399,6 +298,7 @@ class RemoteBatch:
         self._show(slot, "idle")
 
     def _server_fault(self, server: Server, job: _Job, why: str) -> None:
+        why = server.redact(why)
         with self._lock:
             self._alive.discard(server.url)
             job.faults += 1
@@ -525,6 +425,11 @@ class RemoteBatch:
             for job in self._pending:  # every server is gone
                 self.report.failed.append((job.item.key, "no server left to run it"))
             self._pending.clear()
+            accounted = {key for key, _ in self.report.done + self.report.failed + self.report.skipped}
+            for item in self.items:  # a worker that ended without recording its item (a bug): never a silent gap
+                if item.key not in accounted:
+                    self.report.failed.append((item.key, "its worker stopped before the item ended (see the log)"))
+                    shutil.rmtree(self.output_dir / f"{item.key}{PARTIAL_SUFFIX}", ignore_errors=True)
         return self.report
 
     def _cancel(self) -> None:
@@ -533,14 +438,7 @@ class RemoteBatch:
             flights = list(self._in_flight.values())
             self._in_flight.clear()
         for server, prompt_id, work_dir in flights:
-            try:
-                server.delete_queued([prompt_id])  # when it still waits in the server's queue
-                running = server.get_json("/queue").get("queue_running") or []
-                # only when it is ours that runs: older servers' /interrupt stops whatever runs, any client's
-                if any(len(r) > 1 and r[1] == prompt_id for r in running):
-                    server.interrupt(prompt_id)
-            except (ServerDown, urllib.error.HTTPError, ValueError):
-                pass
+            server.cancel(prompt_id)
             shutil.rmtree(work_dir, ignore_errors=True)
             self.log(f"[{server.name}] cancelled prompt {prompt_id}")
 
@@ -562,6 +460,7 @@ def parse_servers(urls: list[str], servers_file: str | None, headers: list[str])
         name, sep, value = h.partition(":")
         if not sep or not name.strip():
             raise RunError("--server-header must look like 'Name: value' (the value is not shown here)")
+        check_header(name.strip(), value.strip(" \t"))
         parsed[name.strip()] = value.strip()
     servers = [Server(u, parsed) for u in all_urls]
     seen = collections.Counter(s.url for s in servers)

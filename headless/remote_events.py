@@ -35,6 +35,15 @@ class PromptProgress:
     messages: int = 0
 
 
+def _count(value) -> int:
+    """A step count from a message: a non-negative int (a bool, text or a float with a fraction is refused)."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+        raise ValueError(f"not a step count: {value!r}")
+    return max(0, int(value))
+
+
 class ServerEvents:
     """The ``/ws`` listener of one server for one client id. ``on_change(prompt_id, progress)`` is called on the
     listener thread after each message about one of the batch's prompts."""
@@ -51,6 +60,7 @@ class ServerEvents:
         self.following = False
         self.why_not = ""  # why the socket is not open (for the log)
         self.messages = 0
+        self.malformed = 0  # messages dropped because they were not what ComfyUI sends
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._ws: WebSocket | None = None
@@ -77,6 +87,15 @@ class ServerEvents:
             self._ws, self.following, self.why_not = ws, True, ""
 
     def _listen(self) -> None:
+        try:
+            self._listen_until_closed()
+        except Exception as exc:  # noqa: BLE001 - a bug or an answer we did not foresee: the batch polls instead
+            with self._cond:
+                self._ws, self.following = None, False
+                self.why_not = f"the listener stopped ({type(exc).__name__}: {exc})"
+                self._cond.notify_all()
+
+    def _listen_until_closed(self) -> None:
         while not self._stop.is_set():
             ws = self._ws
             if ws is None or not self.following:
@@ -98,13 +117,19 @@ class ServerEvents:
                 self._message(data)
 
     def _message(self, data: bytes) -> None:
+        """One message from the server; one that is not what ComfyUI sends (other types, a value that is not a
+        number) is counted in :attr:`malformed` and changes nothing."""
         try:
             msg = json.loads(data)
             event, body = msg.get("type"), msg.get("data") or {}
-        except (ValueError, AttributeError):
-            return
-        prompt_id = body.get("prompt_id") if isinstance(body, dict) else None
-        if not prompt_id:
+            prompt_id = body.get("prompt_id") if isinstance(body, dict) else None
+            if not isinstance(prompt_id, str) or not prompt_id:
+                return
+            node = body.get("node")
+            node = None if node is None else str(node)
+            value, most = (_count(body.get("value")), _count(body.get("max"))) if event == "progress" else (0, 0)
+        except (ValueError, AttributeError, TypeError, OverflowError):
+            self.malformed += 1
             return
         with self._cond:
             self.messages += 1
@@ -117,14 +142,14 @@ class ServerEvents:
                     self._unclaimed.popitem(last=False)
             state.messages += 1
             if event == "executing":
-                if body.get("node") is None:
+                if node is None:
                     state.ended = True
                 else:
-                    state.node, state.value, state.max = str(body["node"]), 0, 0
+                    state.node, state.value, state.max = node, 0, 0
             elif event == "progress":
-                state.value, state.max = int(body.get("value") or 0), int(body.get("max") or 0)
-                if body.get("node") is not None:
-                    state.node = str(body["node"])
+                state.value, state.max = min(value, most) if most else value, most
+                if node is not None:
+                    state.node = node
             elif event in _ENDING:
                 state.ended = True
             self._cond.notify_all()

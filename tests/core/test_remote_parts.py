@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from comfyui_genesistex.headless import remote, workflow
+from comfyui_genesistex.headless import remote, remote_http, workflow
 from comfyui_genesistex.headless.errors import RunError
 
 INFO = {
@@ -76,7 +76,7 @@ class TestPromptCheck:
 
 
 def test_multipart_body_carries_the_fields_and_the_file():
-    body, ctype = remote._multipart({"subfolder": "3d/x", "type": "input"}, "image", "a b.obj", b"v 0 0 0\n")
+    body, ctype = remote_http.multipart({"subfolder": "3d/x", "type": "input"}, "image", "a b.obj", b"v 0 0 0\n")
     boundary = ctype.split("boundary=")[1]
     assert ctype.startswith("multipart/form-data; ")
     assert body.count(f"--{boundary}".encode()) == 4 and body.endswith(f"--{boundary}--\r\n".encode())

@@ -90,15 +90,28 @@ def test_a_server_that_dies_mid_batch_has_its_item_redone_elsewhere(two_servers,
 
 
 class _CountingServer(remote.Server):
-    """A Server that counts its requests by path (the /history looks)."""
+    """A Server that records its requests by path (the /history looks), with the time of each."""
 
     def __post_init__(self):
         super().__post_init__()
         self.paths: list[str] = []
+        self.times: list[tuple[float, str]] = []
 
     def request(self, method, path, *args, **kwargs):
         self.paths.append(path.split("?")[0])
+        self.times.append((time.monotonic(), path.split("?")[0]))
         return super().request(method, path, *args, **kwargs)
+
+
+class _EndRecordingBatch(remote.RemoteBatch):
+    """Records when each prompt's end first came over the socket."""
+
+    ended_at: dict[str, float]
+
+    def _progress(self, prompt_id, state):
+        if state.ended:
+            self.ended_at.setdefault(prompt_id, time.monotonic())
+        super()._progress(prompt_id, state)
 
 
 class _RecordingBoard:
@@ -117,20 +130,32 @@ class _RecordingBoard:
 
 
 def test_progress_comes_over_the_websocket_per_server(two_servers, items_csv, tmp_path):
-    """Each server's /ws messages drive its board line (the node running, the sampler's steps); the history is
-    read about once per item instead of every half second."""
+    """Each server's /ws messages drive its board line (the node running, the sampler's steps); while a prompt
+    runs its history is read only every WS_CHECK_SECONDS, not every half second (what holds at any machine speed:
+    the socket's end message may come a while after the history shows the end, or before)."""
     servers = [_CountingServer(s.url) for s in two_servers]
     board = _RecordingBoard()
     items = batch.batch_items(None, str(items_csv))[:4]
-    run = remote.RemoteBatch(servers, FAST, items, Overrides(steps=4, view_size=128, texture_size=256),
+    run = _EndRecordingBatch(servers, FAST, items, Overrides(steps=4, view_size=128, texture_size=256),
                              tmp_path / "out", tiny_models=True, board=board)
+    run.ended_at = {}
     report = run.run()
     assert len(report.done) == 4 and not report.failed, board.logged
     assert not any("no websocket" in line for line in board.logged)
+    done = _items(tmp_path / "out")
+    assert len(run.ended_at) == 4  # every prompt's end came over the socket
     for s in servers:
-        history_looks = sum(p.startswith("/history/") for p in s.paths)
-        ran = sum(1 for name in run.served.values() if name == s.name)
-        assert ran >= 1 and history_looks <= 2 * ran, (s.name, history_looks, ran)
+        ran = [r["prompt_id"] for r in done.values() if r["server"] == s.name]
+        assert ran, s.name
+        for prompt_id in ran:
+            looks = [t for t, p in s.times if p == f"/history/{prompt_id}"]
+            before_end = [t for t in looks if t < run.ended_at[prompt_id]]
+            # the first look comes WS_CHECK_SECONDS after queueing at the earliest, then one per interval
+            span = run.ended_at[prompt_id] - min(looks + [run.ended_at[prompt_id]])
+            assert len(before_end) <= 1 + span / remote.WS_CHECK_SECONDS, (s.name, prompt_id, len(before_end))
+            after_end = [t for t in looks if t >= run.ended_at[prompt_id]]
+            gaps = [b - a for a, b in zip(after_end, after_end[1:])]
+            assert all(g >= 0.9 * remote.POLL_SECONDS for g in gaps), gaps  # then on the poll interval, no faster
         steps = [text for slots, _ in board.shown for name, text, fraction in slots
                  if name == s.name and fraction is not None]
         assert any("Texture-space sampler" in t or "GTexTextureSpaceSampler" in t for t in steps), steps[:5]
