@@ -36,6 +36,9 @@ def as_texel_mask(mask: torch.Tensor, size: int, name: str = "edit_mask") -> tor
     if m.shape[0] != m.shape[1]:
         raise EditError(f"{name} is {m.shape[1]}x{m.shape[0]}; a texture-space mask is square (the texture's "
                         "size)")
+    if m.shape[0] == 0:  # interpolate would fail with a bare RuntimeError
+        raise EditError(f"{name} is empty: expected one square mask (1, T, T), e.g. (1, {size}, {size}) at the "
+                        f"texture's size, got {tuple(mask.shape)}; connect a mask that holds pixels")
     if not bool(torch.isfinite(m).all()):
         raise EditError(f"{name} holds NaN or infinite values")
     if m.shape[0] != size:
@@ -50,9 +53,12 @@ def as_texture(texture: torch.Tensor, size: int, name: str = "texture") -> torch
     t = texture.detach().float().cpu()
     if t.ndim == 4 and t.shape[0] == 1:
         t = t[0]
-    if t.ndim != 3 or t.shape[-1] not in (3, 4) or t.shape[0] != t.shape[1]:
-        raise EditError(f"{name} must be one square texture (1, T, T, 3), got {tuple(texture.shape)}")
+    if t.ndim != 3 or t.shape[-1] not in (3, 4) or t.shape[0] != t.shape[1] or t.shape[0] == 0:
+        raise EditError(f"{name} must be one square texture (1, T, T, 3), e.g. (1, {size}, {size}, 3), got "
+                        f"{tuple(texture.shape)}")
     t = t[..., :3]
+    if not bool(torch.isfinite(t).all()):
+        raise EditError(f"{name} holds NaN or infinite values; give colours in [0, 1]")
     if t.shape[0] != size:
         mode = "area" if t.shape[0] > size else "bilinear"
         kwargs = {} if mode == "area" else {"align_corners": False}

@@ -45,12 +45,42 @@ class ExportError(GTexError):
 
 #: Longest file name part of a prefix: 255 bytes less the counter and the longest suffix (``_00001_.genesistex.json``).
 NAME_BYTES = 200
+#: The longest name an export appends to the file name part of a prefix (the sidecar's; the counter can grow).
+_LONGEST_SUFFIX = f"_00001_.{SIDECAR_EXT}"
+#: Linux's limits where ``os.pathconf`` cannot tell: bytes per path component, and per path (with its final NUL).
+NAME_MAX, PATH_MAX = 255, 4096
 _RESERVED_NAMES = {"CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)), *(f"LPT{i}" for i in range(1, 10))}
 
 
-def validate_prefix(filename_prefix: str) -> tuple[str, str]:
+def _fs_limit(folder: str | None, key: str, default: int) -> int:
+    """``os.pathconf`` of the nearest existing folder at or above ``folder`` (``PC_NAME_MAX``, ``PC_PATH_MAX``),
+    else ``default`` (no folder, no ``pathconf`` on this platform, or no limit it can tell)."""
+    if folder is None or not hasattr(os, "pathconf"):
+        return default
+    probe = os.path.abspath(folder)
+    while not os.path.isdir(probe) and os.path.dirname(probe) != probe:
+        probe = os.path.dirname(probe)
+    try:
+        value = os.pathconf(probe, key)
+    except (OSError, ValueError):
+        return default
+    return int(value) if value and value > 0 else default
+
+
+def mtl_safe_name(name: str) -> str:
+    """``name`` as an MTL/OBJ file reference reads back the same everywhere: one token (whitespace becomes ``_``;
+    readers that split ``map_Kd`` lines at whitespace take ``my mesh -x`` for the option ``-x``) that does not
+    start with ``-`` (read as an option)."""
+    safe = re.sub(r"\s", "_", name)
+    return "_" + safe if safe.startswith("-") else safe
+
+
+def validate_prefix(filename_prefix: str, output_dir: str | None = None) -> tuple[str, str]:
     """Split a ``filename_prefix`` like ``"GenesisTex/duck"`` into (subfolder, name), refusing anything that could
-    leave the output folder (absolute paths, drive letters, ``..``) or is empty."""
+    leave the output folder (absolute paths, drive letters, ``..``) or is empty, and names a file system cannot
+    take: a component longer than it takes, or (under ``output_dir``, or alone when that is not known) paths
+    longer than ``PC_PATH_MAX`` (else 4096 bytes), so the export fails here, before any work and before any folder
+    is made, not with a raw OSError after the whole pipeline."""
     if not isinstance(filename_prefix, str) or not filename_prefix.strip():
         raise ExportError("filename_prefix is empty; give a name such as 'GenesisTex/mesh'.")
     p = filename_prefix.strip().replace("\\", "/")
@@ -70,15 +100,31 @@ def validate_prefix(filename_prefix: str) -> tuple[str, str]:
     bad = [s for s in parts if re.search(r'[<>:"|?*\x00-\x1f]', s)]
     if bad:
         raise ExportError(f"filename_prefix '{filename_prefix}' has characters not allowed in file names: {bad[0]!r}")
+    folder = None if output_dir is None else os.path.join(os.path.abspath(output_dir), *parts[:-1])
+    name_max = _fs_limit(folder, "PC_NAME_MAX", NAME_MAX)
     for i, part in enumerate(parts):
-        limit = NAME_BYTES if i == len(parts) - 1 else 255
+        last = i == len(parts) - 1
+        limit = min(NAME_BYTES, name_max - len(_LONGEST_SUFFIX) - 1) if last else name_max
         if len(part.encode("utf-8")) > limit:
             raise ExportError(f"filename_prefix: '{part[:40]}...' is {len(part.encode('utf-8'))} bytes long; file "
-                              f"systems take 255 per name and the counter and suffix need the rest: keep it to "
-                              f"{limit} bytes.")
+                              f"systems take {name_max} per name"
+                              + (" and the counter and suffix need the rest" if last else "")
+                              + f": keep it to {limit} bytes.")
         if part.split(".")[0].upper() in _RESERVED_NAMES or part.endswith((".", " ")):
             raise ExportError(f"filename_prefix: '{part}' is a name Windows cannot use (a reserved device name, "
                               "or a trailing dot or space); choose another.")
+    # the longest path an export writes: the sidecar (or the OBJ's MTL/PNG, one byte longer for a leading '-')
+    path_max = _fs_limit(folder, "PC_PATH_MAX", PATH_MAX)
+    stem = "/".join(parts[:-1] + [mtl_safe_name(parts[-1])])
+    longest = os.path.join(os.path.abspath(output_dir), stem) if output_dir is not None else stem
+    need = len((longest + _LONGEST_SUFFIX).encode("utf-8")) + 1  # the path's final NUL counts
+    if need > path_max:
+        prefix_bytes = len("/".join(parts).encode("utf-8"))
+        room = prefix_bytes - (need - path_max)
+        where = "" if output_dir is None else f" under the output folder {os.path.abspath(output_dir)}"
+        raise ExportError(f"filename_prefix is {prefix_bytes} bytes long ({len(parts)} names), which makes paths of "
+                          f"{need - 1} bytes{where}; the file system takes at most {path_max - 1} bytes per path: "
+                          f"shorten the prefix to at most {max(room, 0)} bytes (fewer or shorter folders).")
     return "/".join(parts[:-1]), parts[-1]
 
 
@@ -97,13 +143,15 @@ def _inside(root: str, path: str) -> bool:
     return os.path.commonpath([root, os.path.realpath(path)]) == root
 
 
-def _next_counter(folder: str, name: str) -> int:
-    pat = re.compile(re.escape(name) + r"_(\d+)_\.")
+def _next_counter(folder: str, *names: str) -> int:
+    """One more than the highest counter of any file named ``<name>_NNNNN_.*`` for any of ``names``."""
+    pats = [re.compile(re.escape(name) + r"_(\d+)_\.") for name in dict.fromkeys(names)]
     best = 0
     for f in os.listdir(folder):
-        m = pat.match(f)
-        if m:
-            best = max(best, int(m.group(1)))
+        for pat in pats:
+            m = pat.match(f)
+            if m:
+                best = max(best, int(m.group(1)))
     return best + 1
 
 
@@ -114,11 +162,14 @@ def _file_mode() -> int:
     return 0o666 & ~umask
 
 
-def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, list[str]]:
-    """Write ``payloads`` (extension -> bytes) as ``name_NNNNN_.<ext>`` with one counter for all, never
-    replacing an existing file. Each file is written to a temp file first and hard-linked to its final name; the
-    files get the umask's mode like any file the host writes (``mkstemp`` alone would leave them 0600)."""
-    counter = _next_counter(folder, name)
+def _claim(folder: str, name: str, payloads: dict[str, bytes],
+           stems: dict[str, str] | None = None) -> tuple[int, list[str]]:
+    """Write ``payloads`` (extension -> bytes) as ``name_NNNNN_.<ext>`` (``stems[ext]`` instead of ``name`` where
+    given) with one counter for all, never replacing an existing file. Each file is written to a temp file first and
+    hard-linked to its final name; the files get the umask's mode like any file the host writes (``mkstemp`` alone
+    would leave them 0600)."""
+    stems = stems or {}
+    counter = _next_counter(folder, name, *stems.values())
     mode = _file_mode()
     while True:
         written: list[str] = []
@@ -133,7 +184,7 @@ def _claim(folder: str, name: str, payloads: dict[str, bytes]) -> tuple[int, lis
                     fh.flush()
                     os.fsync(fh.fileno())
             for (ext, _), tmp in zip(payloads.items(), temps):
-                final = os.path.join(folder, f"{name}_{counter:05}_.{ext}")
+                final = os.path.join(folder, f"{stems.get(ext, name)}_{counter:05}_.{ext}")
                 os.link(tmp, final)  # fails if the name exists: no overwrite, even under a race
                 written.append(final)
             return counter, written
@@ -261,11 +312,15 @@ def read_glb_metadata(path: str) -> dict:
 
 
 def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
-    """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem)."""
+    """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem) as
+    :func:`mtl_safe_name` writes it: store the MTL and the PNG as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``."""
+    base = mtl_safe_name(base)
     uv = mesh.require_uvs("export").numpy()
     v = mesh.original_vertices().numpy()
     f = mesh.faces.numpy() + 1
-    lines = [f"# GenesisTex export of {mesh.source}", f"mtllib {base}.mtl", "usemtl genesistex"]
+    # mtllib first: trimesh takes the first "mtllib" anywhere in the text (a source named so in the comment too)
+    lines = [f"mtllib {base}.mtl", f"# GenesisTex export of {' '.join(str(mesh.source).split())}",
+             "usemtl genesistex"]
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
     lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
     if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
@@ -305,7 +360,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
             raise ExportError(f"unknown export format '{fmt}' (use 'glb' and/or 'obj')")
     if sidecar is not None and "glb" not in formats:
         raise ExportError("the export sidecar describes a GLB; add 'glb' to the formats")
-    subfolder, name = validate_prefix(filename_prefix)
+    subfolder, name = validate_prefix(filename_prefix, output_dir)
     output_dir = os.path.abspath(output_dir)
     folder = os.path.join(output_dir, subfolder)
     if not _inside(output_dir, folder):
@@ -317,12 +372,14 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
     if "glb" in formats:
         payloads["glb"] = glb_bytes(mesh, texture, metadata, per_object)
     if "obj" in formats:
-        # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite.
-        counter = _next_counter(folder, name)
+        # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite. Those
+        # two are stored under the name the OBJ and MTL can spell (one token, no leading '-').
+        stems = {"mtl": mtl_safe_name(name), "png": mtl_safe_name(name)}
+        counter = _next_counter(folder, name, *stems.values())
         payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_"))
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
-        claimed, paths = _claim(folder, name, payloads)
+        claimed, paths = _claim(folder, name, payloads, stems)
         if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
             for p in paths:
                 os.unlink(p)

@@ -7,6 +7,7 @@ the references that leave it (``../``, absolute paths, links out), which callers
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from urllib.parse import unquote
 
@@ -51,10 +52,51 @@ def _obj_references(obj: Path) -> list[tuple[Path, str]]:
         for mline in mtl.read_text(errors="replace").splitlines():
             parts = mline.strip().split(None, 1)
             if len(parts) == 2 and parts[0].lower().startswith("map_"):
-                # options (-bm 1 ...) come before the file name
-                refs.append((mtl.parent, parts[1].split()[-1] if " -" in parts[1] or parts[1].startswith("-")
-                             else parts[1].strip()))
+                refs += [(mtl.parent, tex) for tex in texture_map_names(parts[1])]
     return refs
+
+
+#: The options of an MTL texture statement (``map_Kd -s 1 1 1 -bm 0.5 file.png``), from the MTL specification:
+#: (fewest values, most values, numeric); ``-o``/``-s``/``-t`` take one to three numbers, ``-clamp on`` a word.
+_MAP_OPTIONS = {"-blendu": (1, 1, False), "-blendv": (1, 1, False), "-bm": (1, 1, True), "-boost": (1, 1, True),
+                "-cc": (1, 1, False), "-clamp": (1, 1, False), "-imfchan": (1, 1, False), "-mm": (2, 2, True),
+                "-o": (1, 3, True), "-s": (1, 3, True), "-t": (1, 3, True), "-texres": (1, 1, True),
+                "-type": (1, 1, False)}
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def texture_map_names(argument: str) -> list[str]:
+    """The file names a texture statement's ``argument`` (what follows ``map_Kd``) can mean, first the one trimesh
+    loads, without duplicates.
+
+    trimesh takes the whole rest of the line as the file name (spaces, and anything that looks like an option,
+    included), so ``map_Kd my mesh -x.png`` is the file ``my mesh -x.png``. Readers that know the options
+    (Blender's, the MTL specification) first skip the leading ones, each with its values (``-bm 1``,
+    ``-s 1 1 1``), and take the rest of the line, spaces included, as the file name: ``-bm 1 tex/a b.png`` is
+    ``tex/a b.png``. Only leading options count; a ``-`` later in the name is part of it."""
+    text = argument.strip()
+    tokens = [(m.group(), m.end()) for m in re.finditer(r"\S+", text)]
+    start, i = 0, 0
+    while i < len(tokens) and tokens[i][0].lower() in _MAP_OPTIONS:
+        low, high, numeric = _MAP_OPTIONS[tokens[i][0].lower()]
+        j = i + 1
+        while j < len(tokens) and j - i - 1 < high and (not numeric or _is_number(tokens[j][0])):
+            j += 1
+        if j - i - 1 < low:
+            break  # an option without its values: not an option, the name starts here
+        start, i = tokens[j - 1][1], j
+    names = [text] if text else []
+    name = text[start:].strip()
+    if name and name not in names:
+        names.append(name)
+    return names
 
 
 def _gltf_references(gltf: Path) -> list[tuple[Path, str]]:

@@ -22,16 +22,40 @@ def finite_numbers(node: str, **values) -> None:
             raise NodeInputError(f"{node}: {name} is {value}; give a finite number.")
 
 
-def single_texture(image: torch.Tensor, name: str = "texture") -> torch.Tensor:
-    """(1, T, T, 3) IMAGE -> (T, T, 3) float; refuses batches instead of silently taking the first."""
+def finite_values(node: str | None, name: str, values: torch.Tensor, unit: str = "pixels",
+                  channels: bool = False, fix: str = "") -> None:
+    """Refuse NaN and infinity in an IMAGE or MASK input before any work: they pass every range check and
+    ``clamp`` (NaN stays NaN), then come out as a black texture or as a mask that "covers nothing". ``channels``:
+    the last axis holds a pixel's channels (an IMAGE), so the count is of pixels, not of values. The message
+    names ``node``, the input, how many ``unit`` are affected and ``fix`` (default: where such values come from)."""
+    nan, inf = torch.isnan(values), torch.isinf(values)
+    if channels and values.ndim:
+        nan, inf = nan.any(-1), inf.any(-1)
+    n_nan, n_inf = int(nan.sum()), int(inf.sum())
+    if not n_nan and not n_inf:
+        return
+    what = " and ".join(part for part in (f"NaN values at {n_nan}" if n_nan else "",
+                                          f"infinite values at {n_inf}" if n_inf else "") if part)
+    fix = fix or ("give values in [0, 1]: check the node that made it (a division by zero, or an fp16 VAE decode "
+                  "that overflowed, gives NaN)")
+    prefix = f"{node}: " if node else ""
+    raise NodeInputError(f"{prefix}{name} has {what} {unit} (of {int(nan.numel())}); {fix}.")
+
+
+def single_texture(image: torch.Tensor, name: str = "texture", node: str | None = None) -> torch.Tensor:
+    """(1, T, T, 3) IMAGE -> (T, T, 3) float; refuses batches instead of silently taking the first, and NaN or
+    infinite texels (:func:`finite_values`). ``node`` prefixes the messages."""
+    prefix = f"{node}: " if node else ""
     if image.ndim != 4 or image.shape[-1] < 3:
-        raise NodeInputError(f"{name} must be an IMAGE of shape (1, H, W, 3), got {tuple(image.shape)}")
+        raise NodeInputError(f"{prefix}{name} must be an IMAGE of shape (1, H, W, 3), got {tuple(image.shape)}")
     if image.shape[0] != 1:
         raise NodeInputError(
-            f"{name} holds a batch of {image.shape[0]} images; connect a single texture (e.g. pick one with "
-            "ImageFromBatch)."
+            f"{prefix}{name} holds a batch of {image.shape[0]} images; connect a single texture (e.g. pick one "
+            "with ImageFromBatch)."
         )
-    return image[0, ..., :3].float()
+    texture = image[0, ..., :3].float()
+    finite_values(node, name, texture, "texels", channels=True)
+    return texture
 
 
 def require_uvs(mesh: GTexMesh, node: str, purpose: str) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..gtex_core import edit as gedit
 from ..gtex_core import render as grender
-from ._checks import NodeInputError, require_uvs
+from ._checks import NodeInputError, finite_values, require_uvs
 
 
 class GTexMeshTexture:
@@ -37,6 +37,9 @@ class GTexMeshTexture:
                 f"GTexMeshTexture: {mesh.source} has no texture of its own here (the file has no base-colour image, "
                 "or GTexUVUnwrap replaced its UVs, which makes the file's texture meaningless: set its mode to "
                 "'keep existing if valid')")
+        finite_values("GTexMeshTexture", f"the texture of mesh ({mesh.source})", mesh.texture, "texels",
+                      channels=True, fix="give GTexLoadMesh a mesh (or a core MESH) whose texture holds colours in "
+                                         "[0, 1]")
         h, w = mesh.texture.shape[:2]
         size = int(texture_size) or max(h, w)
         tex = gedit.as_texture(_square(mesh.texture), size)
@@ -54,6 +57,29 @@ def _square(texture):
     side = max(h, w)
     return F.interpolate(texture.permute(2, 0, 1)[None].float(), size=(side, side), mode="bilinear",
                          align_corners=False)[0].permute(1, 2, 0)
+
+
+NODE_EDIT_MASK = "GTexEditMask"
+
+
+def _view_mask(view_mask, cameras, view_index: int):
+    """The (H, W) mask drawn on view ``view_index`` of ``cameras``, refused (naming its shape and the views' size)
+    unless it is one mask of finite values with the views' aspect ratio: a mask of another aspect ratio was not
+    drawn on these views, and lifting it would mark another part of the surface."""
+    node, h, w = NODE_EDIT_MASK, cameras.height, cameras.width
+    if view_mask.ndim == 3 and view_mask.shape[0] != 1:
+        raise NodeInputError(f"{node}: view_mask holds {view_mask.shape[0]} masks; give the one of view_index")
+    m = view_mask[0] if view_mask.ndim == 3 else view_mask
+    expected = (f"the cameras' views are {h}x{w} (H x W); give the mask drawn on view {view_index} of "
+                "GTexRenderViews with these cameras (at that size, or scaled with the same aspect ratio)")
+    if m.ndim != 2:
+        raise NodeInputError(f"{node}: view_mask must be one mask of shape (1, {h}, {w}), got "
+                             f"{tuple(view_mask.shape)}; {expected}")
+    mh, mw = int(m.shape[0]), int(m.shape[1])
+    if mh < 1 or mw < 1 or abs(mw - mh * w / h) > 1:
+        raise NodeInputError(f"{node}: view_mask is {mh}x{mw} (H x W) but {expected}")
+    finite_values(node, "view_mask", m, "pixels")
+    return m
 
 
 class GTexEditMask:
@@ -95,9 +121,10 @@ class GTexEditMask:
         if uv_mask is None and view_mask is None:
             raise NodeInputError("GTexEditMask: connect uv_mask (a mask in UV space) or view_mask (a mask drawn on "
                                  "a rendered view, with its cameras)")
-        region = None
+        # every input checked before the first rasterization
         if uv_mask is not None:
-            region = gedit.as_texel_mask(uv_mask, size, "uv_mask")
+            finite_values(NODE_EDIT_MASK, "uv_mask", uv_mask, "texels")
+        m = None
         if view_mask is not None:
             if cameras is None:
                 raise NodeInputError("GTexEditMask: view_mask needs the cameras the view was rendered with "
@@ -105,12 +132,16 @@ class GTexEditMask:
             if not 0 <= view_index < len(cameras):
                 raise NodeInputError(f"GTexEditMask: view_index {view_index} is outside the camera set "
                                      f"(0..{len(cameras) - 1})")
-            m = view_mask if view_mask.ndim == 2 else view_mask[0] if view_mask.shape[0] == 1 else None
-            if m is None:
-                raise NodeInputError(f"GTexEditMask: view_mask holds {view_mask.shape[0]} masks; give the one of "
-                                     "view_index")
-            cam = cameras.resized(int(m.shape[1]), int(m.shape[0]))[int(view_index)]
-            lifted = gedit.lift_view_mask(mesh, cam, m, size)
+            m = _view_mask(view_mask, cameras, int(view_index))
+        region = None
+        if uv_mask is not None:
+            try:
+                region = gedit.as_texel_mask(uv_mask, size, "uv_mask")
+            except gedit.EditError as exc:
+                raise gedit.EditError(f"{NODE_EDIT_MASK}: {exc}") from None
+        if m is not None:
+            # the camera as it is: its projection depends on the aspect ratio only, which _view_mask checked
+            lifted = gedit.lift_view_mask(mesh, cameras[int(view_index)], m, size)
             region = lifted if region is None else region.maximum(lifted)
         charts = grender.texel_geometry(mesh, size).mask
         if not bool((region * charts).max() > 0):

@@ -129,10 +129,16 @@ class GTexExportGLB:
     def VALIDATE_INPUTS(cls, filename_prefix):
         # At validation, before the sampler runs: a bad name would otherwise fail after the whole pipeline.
         # Widget tokens are checked for form only (their values come with the prompt); a linked prefix is None.
+        # The whole path counts too (under the output folder, when the host tells it): twenty 250-byte folders pass
+        # the per-name check and used to fail with a raw OSError after the pipeline, leaving empty folders.
         if not isinstance(filename_prefix, str):
             return True
         try:
-            gexport.validate_prefix(gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), 1, 1))
+            output_dir = _host.output_directory()
+        except Exception:  # no host here (a script calling the node): the prefix alone is checked
+            output_dir = None
+        try:
+            gexport.validate_prefix(gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), 1, 1), output_dir)
         except GTexError as exc:
             return str(exc)
         return True
@@ -146,7 +152,7 @@ class GTexExportGLB:
         workflow = extra_pnginfo.get("workflow") if isinstance(extra_pnginfo, dict) else None
         filename_prefix = gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), int(tex.shape[1]),
                                                 int(tex.shape[0]), gtokens.prompt_widget_lookup(prompt, workflow))
-        gexport.validate_prefix(filename_prefix)  # before any work
+        gexport.validate_prefix(filename_prefix, _host.output_directory())  # before any work
         require_uvs(mesh, "GTexExportGLB", "export")
         if coverage is not None:
             if coverage.ndim != 3 or coverage.shape[0] != 1 or tuple(coverage.shape[1:]) != tuple(tex.shape[:2]):

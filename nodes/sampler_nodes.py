@@ -10,7 +10,7 @@ from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from . import _conditioning, _host, _inputs, _models
-from ._checks import NodeInputError, check_memory, finite_numbers, require_uvs, single_texture
+from ._checks import NodeInputError, check_memory, finite_numbers, finite_values, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
 NODE = "GTexTextureSpaceSampler"
@@ -24,8 +24,9 @@ def _edit_inputs(texture, edit_mask, texture_size: int):
         given, missing = ("texture", "edit_mask") if edit_mask is None else ("edit_mask", "texture")
         raise NodeInputError(f"{NODE}: {given} is connected but {missing} is not; a local edit needs both (the "
                              "existing texture, e.g. GTexMeshTexture's, and the mask of what to repaint)")
-    original = gedit.as_texture(single_texture(texture), texture_size)
-    mask = gedit.as_texel_mask(edit_mask, texture_size)
+    original = gedit.as_texture(single_texture(texture, node=NODE), texture_size, f"{NODE}: texture")
+    finite_values(NODE, "edit_mask", edit_mask, "texels")
+    mask = gedit.as_texel_mask(edit_mask, texture_size, f"{NODE}: edit_mask")
     if not bool((mask > 0).any()):
         raise NodeInputError(f"{NODE}: edit_mask is 0 everywhere, so nothing would be repainted; draw the region "
                              "to repaint (1 = repaint) or disconnect texture and edit_mask")

@@ -11,6 +11,7 @@ from comfyui_genesistex.gtex_core import edit as gedit
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import sampling as gs
+from comfyui_genesistex.gtex_core.errors import GTexError
 from comfyui_genesistex.gtex_core.evaluation import edits, oracle
 
 
@@ -155,3 +156,87 @@ class TestOracleEdit:
         soft = self._run(setup, oracle.EditInputs(old, gedit.grow_and_feather(region, 2, 6, charts)))
         assert hard.kept_max_change == 0
         assert hard.edge_ratio > 2 * soft.edge_ratio
+
+
+class TestEditNodeInputs:
+    """GTexEditMask / GTexMeshTexture / the sampler's texture input, called outside ComfyUI: each bad input is
+    refused before any rasterization, naming the node, the input and what it should be."""
+
+    @pytest.fixture(scope="class")
+    @staticmethod
+    def cams():
+        return gcam.make_camera_set(gcam.PAPER_SAMPLING, 64, 64, name="sampling")
+
+    @staticmethod
+    def _make(mesh, **kw):
+        from comfyui_genesistex.nodes import edit_nodes
+
+        return edit_nodes.GTexEditMask().make(mesh, 64, 0, 0.0, **kw)
+
+    def test_nan_in_a_view_mask_is_named(self, duck, cams, monkeypatch):
+        monkeypatch.setattr(grender, "view_geometry", None)  # no rasterization before the checks
+        mask = torch.ones(1, 64, 64)
+        mask[0, :4, :5] = float("nan")  # used to lift to 0 there and be reported as "covers no texel"
+        with pytest.raises(GTexError, match=r"^GTexEditMask: view_mask has NaN values at 20 pixels.*\[0, 1\]"):
+            self._make(duck, view_mask=mask, cameras=cams)
+        mask[0, 10, 10] = float("inf")
+        with pytest.raises(GTexError, match="NaN values at 20 and infinite values at 1 pixels"):
+            self._make(duck, view_mask=mask, cameras=cams)
+
+    @pytest.mark.parametrize("shape", [(1, 13, 7), (13, 7), (1, 0, 0), (1, 64, 32)])
+    def test_a_view_mask_of_another_shape_names_both_shapes(self, duck, cams, shape):
+        # 13x7 used to blame the camera set ("width must be a multiple of 8, got 7")
+        with pytest.raises(GTexError) as info:
+            self._make(duck, view_mask=torch.ones(shape), cameras=cams)
+        text = str(info.value)
+        assert text.startswith("GTexEditMask: view_mask is ") and f"{shape[-2]}x{shape[-1]} (H x W)" in text
+        assert "views are 64x64 (H x W)" in text and "width" not in text
+
+    def test_a_view_mask_scaled_with_the_views_aspect_ratio_is_lifted_as_before(self, duck, cams):
+        small = torch.zeros(1, 64, 64)
+        small[0, 16:48, 16:48] = 1
+        big = small.repeat_interleave(3, 1).repeat_interleave(3, 2)  # 192x192: the render upscaled
+        charts = grender.texel_geometry(duck, 64).mask
+        before = gedit.lift_view_mask(duck, cams.resized(192, 192)[0], big[0], 64) * charts  # the camera set resized
+        out = self._make(duck, view_mask=big, cameras=cams)[0][0]
+        assert float(out.sum()) > 0 and torch.equal(out, before)
+        odd = small.repeat_interleave(2, 1).repeat_interleave(2, 2)[:, :127, :127]  # 127x127: no multiple of 8
+        assert float(self._make(duck, view_mask=odd, cameras=cams)[0].sum()) > 0
+
+    def test_an_empty_uv_mask_names_the_shapes(self, duck):
+        # used to fail inside F.interpolate with a bare RuntimeError
+        with pytest.raises(GTexError, match=r"^GTexEditMask: uv_mask is empty: expected one square mask "
+                                                  r"\(1, T, T\), e.g. \(1, 64, 64\).*got \(1, 0, 0\)"):
+            self._make(duck, uv_mask=torch.zeros(1, 0, 0))
+
+    def test_nan_in_a_uv_mask_is_named(self, duck):
+        mask = torch.ones(1, 64, 64)
+        mask[0, 0, :3] = float("nan")
+        with pytest.raises(GTexError, match="^GTexEditMask: uv_mask has NaN values at 3 texels"):
+            self._make(duck, uv_mask=mask)
+
+    def test_nan_texture_into_the_sampler_is_named(self):
+        from comfyui_genesistex.nodes import sampler_nodes
+
+        tex = torch.rand(1, 32, 32, 3)
+        tex[0, 3, 4, 1] = float("nan")  # clamp keeps NaN: it used to reach sampling as the kept texture
+        mask = torch.ones(1, 32, 32)
+        with pytest.raises(GTexError, match="^GTexTextureSpaceSampler: texture has NaN values at 1 texels"):
+            sampler_nodes._edit_inputs(tex, mask, 32)
+        tex[0, 3, 4, 1] = float("inf")
+        with pytest.raises(GTexError, match="^GTexTextureSpaceSampler: texture has infinite values at 1"):
+            sampler_nodes._edit_inputs(tex, mask, 32)
+        mask[0, 0, 0] = float("nan")
+        with pytest.raises(GTexError, match="^GTexTextureSpaceSampler: edit_mask has NaN values at 1"):
+            sampler_nodes._edit_inputs(torch.rand(1, 32, 32, 3), mask, 32)
+
+    def test_a_nan_mesh_texture_is_named(self, duck, monkeypatch):
+        from comfyui_genesistex.nodes import edit_nodes
+
+        tex = duck.texture.clone()
+        tex[:2, :2] = float("nan")  # e.g. a core MESH whose texture holds NaN
+        mesh = gmesh.mesh_from_arrays(duck.vertices, duck.faces, uvs=duck.uvs, texture=tex, source="nan.glb")
+        monkeypatch.setattr(grender, "texel_geometry", None)  # no rasterization before the check
+        with pytest.raises(GTexError, match=r"^GTexMeshTexture: the texture of mesh \(nan.glb\) has NaN "
+                                                  r"values at 4 texels"):
+            edit_nodes.GTexMeshTexture().texture(mesh, 0)

@@ -1,6 +1,7 @@
 import json
 import os
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,6 +73,40 @@ class TestGLB:
         assert back.num_faces == fuze.num_faces
 
 
+class TestObjNames:
+    """The OBJ's MTL and PNG are named so that every reader takes the name the export wrote: `map_Kd my mesh -x`
+    reads as the option -x in readers that split at whitespace, so the file was not staged or uploaded."""
+
+    @pytest.mark.parametrize(("prefix", "stem"), [("my mesh -x", "my_mesh_-x"), ("d/-lead  two", "_-lead__two")])
+    def test_a_name_with_spaces_and_dashes_reads_back(self, fuze, tmp_path, prefix, stem):
+        import trimesh
+
+        from comfyui_genesistex.gtex_core import mesh_files
+
+        name = prefix.split("/")[-1]
+        res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), prefix, ("glb", "obj"))
+        assert [os.path.basename(p) for p in res.paths] == [f"{name}_00001_.glb", f"{name}_00001_.obj",
+                                                             f"{stem}_00001_.mtl", f"{stem}_00001_.png"]
+        obj, mtl, png = (Path(p) for p in res.paths[1:])
+        assert f"mtllib {stem}_00001_.mtl" in obj.read_text().splitlines()
+        map_kd = [line for line in mtl.read_text().splitlines() if line.startswith("map_Kd")]
+        assert map_kd == [f"map_Kd {stem}_00001_.png"]
+        args = map_kd[0].split()[1:]
+        assert len(args) == 1 and not args[0].startswith("-")  # one token, not an option
+        loaded = trimesh.load(str(obj), force="mesh")
+        assert loaded.visual.material.image is not None
+        assert loaded.visual.material.image.size == (fuze.texture.shape[1], fuze.texture.shape[0])
+        assert gmesh.load_mesh(str(obj)).texture is not None
+        assert mesh_files.companion_files(obj) == ([mtl.resolve(), png.resolve()], [])
+
+    def test_the_counter_is_free_for_both_names(self, fuze, tmp_path):
+        (tmp_path / "my_mesh_00001_.png").write_bytes(b"another export's texture")
+        res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "my mesh", ("glb", "obj"))
+        assert res.filenames == ("my mesh_00002_.glb", "my mesh_00002_.obj", "my_mesh_00002_.mtl",
+                                 "my_mesh_00002_.png")
+        assert (tmp_path / "my_mesh_00001_.png").read_bytes() == b"another export's texture"
+
+
 class TestPrefix:
     @pytest.mark.parametrize("prefix", ["../evil", "a/../../b", "/tmp/abs", "C:/x", "~/x", "", "  ", "a/.."])
     def test_refused(self, prefix, fuze, tmp_path):
@@ -92,6 +127,24 @@ class TestPrefix:
     def test_subfolders_created(self, fuze, tmp_path):
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "a/b/c")
         assert res.subfolder == "a/b" and os.path.isfile(res.paths[0])
+
+    def test_a_path_too_long_is_refused_at_validation_and_creates_nothing(self, fuze, tmp_path, monkeypatch):
+        from comfyui_genesistex.nodes import _host, export_nodes
+
+        out = tmp_path / "out"
+        out.mkdir()
+        monkeypatch.setattr(_host, "output_directory", lambda: str(out))
+        prefix = "/".join(["d" * 250] * 20) + "/mesh"  # every name fits, the path does not
+        # used to pass validation, then fail after the whole pipeline with a raw OSError, leaving empty folders
+        message = export_nodes.GTexExportGLB.VALIDATE_INPUTS(prefix)
+        assert isinstance(message, str) and message.startswith(f"filename_prefix is {len(prefix)} bytes long")
+        assert "at most 4095 bytes per path" in message and str(out) in message
+        assert export_nodes.GTexExportGLB.VALIDATE_INPUTS("GenesisTex/mesh") is True
+        with pytest.raises(gexport.ExportError, match="bytes per path"):
+            gexport.export_mesh(fuze, fuze.texture, str(out), prefix, ("glb", "obj"))
+        with pytest.raises(gexport.ExportError, match="bytes per path"):
+            export_nodes.GTexExportGLB().export(fuze, fuze.texture[None], prefix, False, True)
+        assert list(out.iterdir()) == []
 
     def test_no_uvs(self, tmp_path):
         m = gmesh.mesh_from_arrays([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])

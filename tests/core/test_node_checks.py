@@ -38,3 +38,17 @@ class TestSingleTexture:
     def test_drops_alpha_and_batch(self):
         out = _checks.single_texture(torch.rand(1, 4, 4, 4))
         assert out.shape == (4, 4, 3) and out.dtype == torch.float32
+
+    def test_nan_and_infinity_refused_naming_the_node(self):
+        # clamp keeps NaN, so such a texture used to reach sampling, rendering or export unchecked
+        tex = torch.rand(1, 8, 8, 3)
+        tex[0, 0, 0, 2] = float("nan")
+        tex[0, 1, :2] = float("inf")
+        with pytest.raises(_checks.NodeInputError, match=r"^GTexRenderViews: texture has NaN values at 1 and "
+                                                         r"infinite values at 2 texels \(of 64\); give values in "):
+            _checks.single_texture(tex, node="GTexRenderViews")
+        with pytest.raises(_checks.NodeInputError, match="^texture has NaN values"):
+            _checks.single_texture(tex)
+        tex[torch.isinf(tex)] = 0.5
+        tex[0, 0, 0, 2] = 0.5
+        assert torch.equal(_checks.single_texture(tex), tex[0])

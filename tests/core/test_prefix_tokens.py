@@ -59,5 +59,32 @@ class TestNamesTheFileSystemRefuses:
             gexport.validate_prefix("d" * 256 + "/mesh")
         assert gexport.validate_prefix("GenesisTex/" + "m" * 200) == ("GenesisTex", "m" * 200)
 
+    def test_a_path_longer_than_the_file_system_takes(self, tmp_path):
+        # twenty 250-byte folders: each name passes, the path (5000+ bytes) does not; it used to fail with a raw
+        # OSError (ENAMETOOLONG) after the whole pipeline, leaving the folders it had made
+        prefix = "/".join(["d" * 250] * 20) + "/mesh"
+        with pytest.raises(gexport.ExportError) as info:
+            gexport.validate_prefix(prefix, str(tmp_path))
+        text = str(info.value)
+        assert text.startswith(f"filename_prefix is {len(prefix)} bytes long (21 names)")
+        assert "at most 4095 bytes per path" in text and str(tmp_path) in text and "shorten the prefix" in text
+        with pytest.raises(gexport.ExportError, match="at most 4095 bytes per path"):
+            gexport.validate_prefix(prefix)  # without the output folder: the prefix alone
+        assert list(tmp_path.iterdir()) == []
+
+    def test_the_path_limit_counts_the_output_folder(self, tmp_path, monkeypatch):
+        room = 150  # bytes of prefix the path limit leaves under tmp_path: the folder, '/', the counter, suffix, NUL
+        path_max = len(str(tmp_path)) + 1 + room + len("_00001_.genesistex.json") + 1
+        monkeypatch.setattr(gexport.os, "pathconf", lambda path, key: path_max if key == "PC_PATH_MAX" else 255)
+        fits = "a/" + "m" * (room - 2)
+        assert gexport.validate_prefix(fits, str(tmp_path)) == ("a", "m" * (room - 2))
+        with pytest.raises(gexport.ExportError, match=rf"is {room + 1} bytes long \(2 names\).*at most "
+                                                      rf"{path_max - 1} bytes per path: shorten the prefix to at "
+                                                      rf"most {room} bytes"):
+            gexport.validate_prefix(fits + "m", str(tmp_path))
+        monkeypatch.setattr(gexport.os, "pathconf", lambda path, key: 143)  # e.g. eCryptfs names
+        with pytest.raises(gexport.ExportError, match="take 143 per name: keep it to 143 bytes"):
+            gexport.validate_prefix("d" * 144 + "/m", str(tmp_path))
+
     def test_ordinary_names_pass(self):
         assert gexport.validate_prefix("GenesisTex/console/connie") == ("GenesisTex/console", "connie")

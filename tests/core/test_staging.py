@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
 import trimesh
 
 from comfyui_genesistex.headless import staging
@@ -53,6 +54,52 @@ class TestContainment:
         host = SimpleNamespace(input_dir=tmp_path / "input")
         assert staging.stage_mesh(host, src / "mesh.obj") == staging.stage_mesh(host, src / "mesh.obj")
         assert {p: p.read_bytes() for p in src.rglob("*") if p.is_file()} == before
+
+
+class TestTextureNames:
+    """map_Kd names read the way the readers read them: trimesh takes the whole rest of the line, Blender and the
+    MTL specification skip the leading options (each with its values) and take the rest, spaces included."""
+
+    @pytest.mark.parametrize(("statement", "name"), [
+        ("map_Kd my mesh -x_00001_.png", "my mesh -x_00001_.png"),  # used to stage "-x_00001_.png" (missing)
+        ("map_Kd -s 1 1 1 -bm 0.5 tex/a b.png", "tex/a b.png"),  # used to stage "b.png"
+        ("map_Kd -clamp on -o 0.5 0.5 -lead.png", "-lead.png"),
+        ("map_Kd -x.png", "-x.png"),  # not an option: trimesh loads that file
+    ])
+    def test_the_named_texture_is_staged(self, tmp_path, statement, name):
+        src = tmp_path / "src"
+        (src / "tex").mkdir(parents=True)
+        (src / name).write_bytes(b"png")
+        (src / "m.mtl").write_text(f"newmtl m\n{statement}\n")
+        (src / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+        host = SimpleNamespace(input_dir=tmp_path / "input")
+        assert _staged(host, staging.stage_mesh(host, src / "m.obj")) == {"m.obj", "m.mtl", name}
+
+    @pytest.mark.parametrize(("argument", "names"), [
+        ("a.png", ["a.png"]),
+        ("  my mesh -x.png ", ["my mesh -x.png"]),
+        ("-bm 1 tex/link.png", ["-bm 1 tex/link.png", "tex/link.png"]),
+        ("-s 1 2 x.png", ["-s 1 2 x.png", "x.png"]),
+        ("-s x.png", ["-s x.png"]),  # -s without its number is no option
+        ("-o 1 2", ["-o 1 2"]),
+        ("", []),
+    ])
+    def test_texture_map_names(self, argument, names):
+        from comfyui_genesistex.gtex_core.mesh_files import texture_map_names
+
+        assert texture_map_names(argument) == names
+
+    def test_an_exported_obj_named_with_a_dash_is_staged_whole(self, tmp_path, mesh_path):
+        from comfyui_genesistex.gtex_core import export as gexport
+        from comfyui_genesistex.gtex_core import mesh as gmesh
+
+        fuze = gmesh.load_mesh(mesh_path("fuze.obj"))
+        res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path / "out"), "my mesh -x", ("obj",))
+        host = SimpleNamespace(input_dir=tmp_path / "input")
+        rel = staging.stage_mesh(host, res.paths[0])
+        assert _staged(host, rel) == {"my mesh -x_00001_.obj", "my_mesh_-x_00001_.mtl", "my_mesh_-x_00001_.png"}
+        staged = gmesh.load_mesh(str(Path(host.input_dir) / rel))
+        assert staged.texture is not None and staged.texture.shape == fuze.texture.shape
 
 
 class TestGltf:
