@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from ..gtex_core import LOGGER_NAME
+from ..gtex_core.errors import GTexError
 
 
-class ModelCompatibilityError(TypeError):
-    """The given model, VAE or ControlNet cannot be used together; the message names both."""
+class ModelCompatibilityError(GTexError, TypeError):
+    """The given model, VAE or ControlNet cannot be used together; the message names both. A GTexError (the CLI
+    and the executor's report give its message in one line); TypeError kept as a base for callers that caught it."""
 
 
 def _text_context_and_adm(module):

@@ -112,18 +112,22 @@ class GTexTextureSpaceSampler:
         finite_numbers(NODE, cfg=cfg, eta=eta, control_strength=control_strength, control_start=control_start,
                        control_end=control_end, merge_temperature=merge_temperature,
                        align_temperature=align_temperature)
+        for name, value in (("merge_temperature", merge_temperature), ("align_temperature", align_temperature)):
+            if not value > 0:
+                raise gs.SamplingError(f"{NODE}: {name} must be positive, got {value}")
         if steps < 1:
-            raise gs.SamplingError(f"steps must be >= 1, got {steps}")
+            raise gs.SamplingError(f"{NODE}: steps must be >= 1, got {steps}")
         _models.unet_of(model, NODE)
         vae = bounded_attention_vae(vae)
         if control_net is not None:
             _models.check_control_net(model, control_net, NODE)
         if not 0.0 <= control_start <= control_end <= 1.0:
-            raise gs.SamplingError(f"need 0 <= control_start <= control_end <= 1, got {control_start}, {control_end}")
+            raise gs.SamplingError(f"{NODE}: need 0 <= control_start <= control_end <= 1, got {control_start}, "
+                                   f"{control_end}")
         if view_size:
             cameras = cameras.resized(view_size, view_size)
         if cameras.width % 8 or cameras.height % 8:
-            raise gs.SamplingError(f"view size {cameras.width}x{cameras.height} must be a multiple of 8")
+            raise gs.SamplingError(f"{NODE}: view size {cameras.width}x{cameras.height} must be a multiple of 8")
         require_uvs(mesh, NODE, "texture-space sampling")
         edit = _edit_inputs(texture, edit_mask, int(texture_size))
         # one prompt for all views, or one per camera (GTexViewPrompts), in camera order
@@ -149,11 +153,9 @@ class GTexTextureSpaceSampler:
         full_views = grender.render_geometry(mesh, cameras)  # once: hints, latent visibility and the bake
         if not any(bool(v.mask.any()) for v in full_views):
             raise gs.SamplingError(
-                f"{mesh.source} is outside every camera view (nothing to texture); check the camera distance/fov."
+                f"{NODE}: {mesh.source} is outside every camera view (nothing to texture); check the camera "
+                "distance/fov."
             )
-        for name, value in (("merge_temperature", merge_temperature), ("align_temperature", align_temperature)):
-            if not value > 0:  # also refuses NaN
-                raise gs.SamplingError(f"{name} must be positive, got {value}")
         views = gs.build_latent_views(mesh, cameras, lt_size, float(align_temperature), full_views=full_views)
         h, w = cameras.height // 8, cameras.width // 8
         if not bool(views.covered.any()):

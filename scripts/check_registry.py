@@ -1,13 +1,15 @@
 #!/usr/bin/env python
 """Check what the Comfy Registry checks before it publishes a node pack (``comfy node publish``), offline.
 
-    python scripts/check_registry.py          # exit 1 and list the problems, or print "registry check: ok"
+    python scripts/check_registry.py            # exit 1 and list the problems, or print "registry check: ok"
+    python scripts/check_registry.py --publish  # also require the addresses only the publisher can give
 
 - ``pyproject.toml``: ``[project]`` name (the node id: under 100 characters; letters, digits, ``-``, ``_``, ``.``;
   no two special characters in a row; starts with a letter; and, as the Registry asks, no "ComfyUI" in it),
-  a three-number version, a description, a licence, ``[project.urls]`` Repository (required), Issues and
-  Documentation as https addresses; ``[tool.comfy]`` PublisherId, DisplayName, an https Icon (when it points into
-  this repository's raw files, the file must exist here), ``requires-comfyui`` a valid version specifier;
+  a three-number version, a description, a licence, ``[project.urls]`` Repository (required to publish), Issues
+  and Documentation as https addresses; ``[tool.comfy]`` PublisherId, DisplayName, an https Icon (when it points
+  into this repository's raw files, the file must exist here); the addresses are the publisher's to give, so
+  they are required only with ``--publish``; ``requires-comfyui`` a valid version specifier;
   classifiers naming the operating system and the accelerator.
 - The Registry's code scan: ruff with the rules it runs (``S102`` exec, ``S307`` eval, ``E702`` several statements
   on one line) over the files it publishes (everything but what ``.comfyignore`` leaves out).
@@ -28,8 +30,14 @@ _PUBLISHER = re.compile(r"^[a-z][a-z0-9-]*$")
 _RAW_PREFIX = "https://raw.githubusercontent.com/"
 
 
-def metadata_problems(pyproject: dict, repo: Path = REPO) -> list[str]:
-    """What the Registry would refuse or warn about in a parsed ``pyproject.toml``; empty when it is fine."""
+#: The addresses only a publisher can give (of a repository they own): optional until ``--publish``.
+PUBLISHER_ADDRESSES = ("[project.urls] Repository", "[project.urls] Issues", "[project.urls] Documentation",
+                       "[tool.comfy] Icon")
+
+
+def metadata_problems(pyproject: dict, repo: Path = REPO, publishing: bool = False) -> list[str]:
+    """What the Registry would refuse or warn about in a parsed ``pyproject.toml``; empty when it is fine. The
+    addresses of :data:`PUBLISHER_ADDRESSES` may be absent unless ``publishing`` (given, they are checked)."""
     from packaging.specifiers import InvalidSpecifier, SpecifierSet
 
     out = []
@@ -54,6 +62,8 @@ def metadata_problems(pyproject: dict, repo: Path = REPO) -> list[str]:
     urls = project.get("urls") or {}
     for key in ("Repository", "Issues", "Documentation"):
         url = urls.get(key)
+        if not url and not publishing:
+            continue
         if not url:
             out.append(f"[project.urls] {key} is missing" + (" (the Registry requires it)" if key == "Repository"
                                                               else ""))
@@ -71,7 +81,9 @@ def metadata_problems(pyproject: dict, repo: Path = REPO) -> list[str]:
     if not comfy.get("DisplayName"):
         out.append("[tool.comfy] DisplayName is missing")
     icon = str(comfy.get("Icon", ""))
-    if not icon.startswith("https://"):
+    if not icon and not publishing:
+        pass
+    elif not icon.startswith("https://"):
         out.append(f"[tool.comfy] Icon must be an https address of a square image, got {icon!r}")
     else:
         repo_url = str(urls.get("Repository", "")).rstrip("/")
@@ -126,13 +138,15 @@ def code_problems(repo: Path = REPO) -> list[str]:
 def main() -> int:
     import tomllib
 
+    publishing = "--publish" in sys.argv[1:]
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
-    problems = metadata_problems(pyproject) + code_problems()
+    problems = metadata_problems(pyproject, publishing=publishing) + code_problems()
     for p in problems:
         print(p, file=sys.stderr)
     if problems:
         return 1
-    print("registry check: ok")
+    print("registry check: ok" + ("" if publishing else " (publishing also needs the addresses of "
+                                                         f"{', '.join(PUBLISHER_ADDRESSES)}: --publish checks them)"))
     return 0
 
 

@@ -86,6 +86,10 @@ def test_pyproject_passes_the_registry_metadata_check():
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
     assert check.metadata_problems(pyproject) == []
     assert (REPO / "assets" / "icon.png").is_file()
+    # no address nobody owns: the publisher gives them, and publishing without them is refused
+    assert "urls" not in pyproject["project"] and "Icon" not in pyproject["tool"]["comfy"]
+    publishing = " | ".join(check.metadata_problems(pyproject, publishing=True))
+    assert "Repository is missing" in publishing and "Icon must be an https address" in publishing
 
 
 def test_registry_check_names_what_is_wrong():
@@ -95,11 +99,15 @@ def test_registry_check_names_what_is_wrong():
 
     check = _registry_check()
     good = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    good["project"]["urls"] = {"Repository": "https://github.com/someone/pack", "Issues": "https://x.example/i",
+                               "Documentation": "https://x.example/d"}
+    good["tool"]["comfy"]["Icon"] = "https://raw.githubusercontent.com/someone/pack/main/assets/icon.png"
+    assert check.metadata_problems(good, publishing=True) == []
     cases = {
         ("project", "name"): ("ComfyUI--tex", ["should not contain 'ComfyUI'", "single '-'"]),
         ("project", "version"): ("1.0", ["must be X.Y.Z"]),
         ("tool", "comfy", "requires-comfyui"): ("at least 0.3", ["not a version specifier"]),
-        ("tool", "comfy", "Icon"): ("https://raw.githubusercontent.com/genesistex/ComfyUI-GenesisTex/main/x.png",
+        ("tool", "comfy", "Icon"): ("https://raw.githubusercontent.com/someone/pack/main/x.png",
                                     ["x.png, which is not in the repository"]),
     }
     for path, (value, expected) in cases.items():
@@ -113,7 +121,8 @@ def test_registry_check_names_what_is_wrong():
             assert text in problems, (path, problems)
     bad = copy.deepcopy(good)
     del bad["project"]["urls"]["Repository"]
-    assert any("Repository is missing" in p for p in check.metadata_problems(bad))
+    assert any("Repository is missing" in p for p in check.metadata_problems(bad, publishing=True))
+    assert not any("Repository" in p for p in check.metadata_problems(bad))
 
 
 def test_published_files_leave_out_what_comfyignore_names():

@@ -155,8 +155,14 @@ def test_flow_models_are_refused(plugin_host):
     if const is None or flow is None:
         pytest.skip("this host has no flow-matching sampling classes")
     ms = type("MS", (flow, const), {})(None)
-    with pytest.raises(_models.ModelCompatibilityError, match="flow-matching"):
+    with pytest.raises(_models.ModelCompatibilityError, match="flow-matching") as err:
         _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
+    # a GTexError: the CLI and the executor's report give its message in one line, no traceback
+    from comfyui_genesistex.gtex_core.errors import GTexError
+    from comfyui_genesistex.headless import execution
+
+    assert isinstance(err.value, GTexError) and isinstance(err.value, TypeError)
+    assert execution.is_gtex_error(f"{type(err.value).__module__}.{type(err.value).__name__}")
 
 
 def test_too_many_steps_for_the_grid(plugin_host, inputs):
