@@ -82,6 +82,20 @@ Promise.resolve(app.queuePrompt(0, 1)).then(() => setTimeout(() => done({
   .catch(e => done({error: String(e)}));
 """
 
+#: What a user does to try a workflow quickly: every "steps" widget set to 2 (the run proves the UI's graph queues
+#: and runs on the server; the prompt sent with the shipped values is compared to the API twin before this).
+_FEWER_STEPS = """
+const app = window.__gtexApp;
+let changed = 0;
+for (const node of app.graph._nodes) {
+  for (const w of node.widgets || []) {
+    if (w.name === "steps" && typeof w.value === "number") { w.value = Math.min(w.value, 2); changed++; }
+  }
+}
+app.graph.setDirtyCanvas(true, true);
+return changed;
+"""
+
 
 def _ui(name):
     return json.loads((WORKFLOWS / f"{name}.json").read_text())
@@ -183,7 +197,8 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
 
     if name in LOAD_ONLY:
         return
-    # queue it from the UI and wait until the server has run it
+    # queue it from the UI (with fewer steps) and wait until the server has run it
+    assert page.execute_script(_FEWER_STEPS) >= 1
     before = set(comfy_server.get("/history"))
     queued = page.execute_async_script(_QUEUE)
     assert "error" not in queued, queued

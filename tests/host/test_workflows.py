@@ -19,6 +19,8 @@ RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in N
 #: Workflows whose run uses smaller views than they ship with. Few-step: the paper graph with other settings. SDXL:
 #: at its 1024² views this one test ran 20+ min of CI; at 512² its graph and SDXL conditioning (pooled output, size
 #: inputs) are still what runs.
+#: Steps of every sampling and refinement stage in the headless runs.
+RUN_STEPS = 2
 REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 512, "genesistex_retexture_region": 128}
 
 
@@ -163,6 +165,9 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     view_size = REDUCED_VIEWS.get(name, variant.view_size)
     if view_size != variant.view_size:  # the graph's structure is under test; the paper run covers full sizes
         prompt = overrides.apply_overrides(prompt, overrides.Overrides(view_size=view_size))
+    # 2 steps per stage: every node, every view and every model call of a step still run (the CI budget; the
+    # step loops themselves are tested with their own step counts in the sampler and refiner tests)
+    prompt = overrides.apply_overrides(prompt, overrides.Overrides(steps=RUN_STEPS))
 
     result = plugin_host.run_prompt(prompt)
     by_type = {}
