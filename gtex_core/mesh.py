@@ -7,6 +7,7 @@ convention) and the file's own base-colour texture, plus the transform back to t
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import hashlib
@@ -29,6 +30,9 @@ log = logging.getLogger(LOGGER_NAME)
 SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 # Rendering works far beyond this; the limit keeps a mistaken multi-million-face scan from exhausting memory.
 MAX_FACES = 5_000_000
+#: Most nodes a scene (a glTF's node tree) may have: far beyond real assets; a file of more is refused with a message
+#: before its tree is walked. An OBJ's objects are capped in obj_objects (MAX_GEOMETRIES and the caps beside it).
+MAX_SCENE_NODES = 100_000
 
 
 class MeshError(GTexError):
@@ -484,8 +488,12 @@ def load_mesh(path: str) -> GTexMesh:
     in ``scene`` (the export rebuilds it). UVs and the base-colour texture are kept when the file holds exactly
     one textured geometry.
 
+    Loading is near-linear in the file's size; what would not be is refused with a message naming the numbers
+    (more than MAX_SCENE_NODES nodes, instances placing more than MAX_FACES faces, an OBJ past the caps of
+    :mod:`.obj_objects`) or, for an OBJ's objects and groups, read as one object with a note.
+
     Raises:
-        MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry.
+        MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry, past a cap.
     """
     import trimesh
 
@@ -504,9 +512,10 @@ def load_mesh(path: str) -> GTexMesh:
     _check_content(path, name, ext)
     refused: list[str] = []
     resolver = contained_resolver(Path(path), refused)
-    obj_text = _obj_text(path) if ext == ".obj" else None
+    notes: list[str] = []
+    obj_text, obj_states = _obj_states(path, name, notes) if ext == ".obj" else (None, None)
     # an OBJ naming several objects/groups is split by them, so each face's object can be told (obj_objects)
-    split: dict[str, typing.Any] = {"split_objects": True, "split_groups": True} if obj_text is not None else {}
+    split: dict[str, typing.Any] = {"split_objects": True, "split_groups": True} if obj_states is not None else {}
     try:
         # process=False: trimesh's processing silently drops faces on NaN/inf vertices (a mesh could turn into
         # "a point cloud"); those are counted and dropped here first, then each geometry is processed as usual.
@@ -519,9 +528,10 @@ def load_mesh(path: str) -> GTexMesh:
                             "fix the references.") from exc
         raise MeshError(f"could not read mesh file {path}: {type(exc).__name__}: {exc}") from exc
 
-    notes = []
-    obj_parts = None if obj_text is None else obj_objects.match_geometries(scene.geometry, obj_text)
-    if obj_text is not None and obj_parts is None:
+    obj_parts = None
+    if obj_text is not None and obj_states is not None:
+        obj_parts = obj_objects.match_geometries(scene.geometry, obj_text, states=obj_states)
+    if obj_states is not None and obj_parts is None:
         notes.append("the OBJ's objects and groups could not be told apart; it is kept as one object")
         log.warning("%s: %s", name, notes[-1])
     if refused:
@@ -561,7 +571,7 @@ def load_mesh(path: str) -> GTexMesh:
         meshes = [g for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         mesh_part, nodes = [0] * len(meshes), []
     else:
-        meshes, nodes = _scene_parts(scene)
+        meshes, nodes = _scene_parts(scene, name)
         mesh_part = list(range(len(meshes)))
     if not meshes:
         n_points = sum(len(getattr(g, "vertices", ())) for g in scene.geometry.values())
@@ -599,11 +609,29 @@ def load_mesh(path: str) -> GTexMesh:
                             notes=tuple(notes), scene=(tuple(nodes), face_part))
 
 
-def _obj_text(path: str) -> str | None:
-    """The text of an OBJ file that names several objects or groups, else None."""
+def _obj_states(path: str, name: str, notes: list[str]) -> tuple[str, dict | None]:
+    """An OBJ's text and, when it names several objects or groups that trimesh can split it by in near-linear
+    time, its (material, object, group) states (:func:`obj_objects.scan_states`); else None, with a note when
+    the split was passed over for its size.
+
+    Raises:
+        MeshError: a file trimesh cannot read in near-linear time even unsplit (too many materials).
+    """
     with open(path, "rb") as fh:
         text = fh.read().decode("utf-8", errors="replace")
-    return text if obj_objects.names_several_parts(text) else None
+    vertices = obj_objects.count_vertices(text)
+    why = obj_objects.material_refusal(text, vertices)
+    if why is not None:
+        raise MeshError(f"{name}: the OBJ uses {why}; merge materials (or split the file) and export it again.")
+    if not obj_objects.names_several_parts(text):
+        return text, None
+    states = obj_objects.scan_states(text)
+    why = obj_objects.split_refusal(states, vertices)
+    if why is not None:
+        notes.append(f"the OBJ's objects and groups are not kept apart ({why}); it is kept as one object")
+        log.warning("%s: %s", name, notes[-1])
+        return text, None
+    return text, states
 
 
 def _same_image(a, b) -> bool:
@@ -675,34 +703,87 @@ def _obj_scene_parts(scene, parts, stem: str) -> tuple[list, list[int], list[Sce
     return [scene.geometry[name] for name, _ in parts], [index[part] for _, part in parts], nodes
 
 
-def _scene_parts(scene) -> tuple[list, list[SceneNode]]:
+@dataclass(frozen=True, eq=False)
+class _Placed:
+    """A geometry placed in world space by one node: what the flattening reads of it (a fraction of the cost of
+    copying the trimesh object per instance). The visual is the geometry's own, shared and only read."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    visual: typing.Any
+
+
+def _place(geom, world: np.ndarray) -> _Placed:
+    """``geom`` transformed by ``world`` as trimesh's ``apply_transform`` does it: a transform that mirrors
+    reverses the faces' winding, so they keep facing out."""
+    from trimesh.transformations import flips_winding, transform_points
+
+    faces = np.asarray(geom.faces)
+    if np.abs(world[:3, :3] - np.eye(3)).max() >= 1e-6 and flips_winding(world):
+        faces = np.ascontiguousarray(np.fliplr(faces))
+    return _Placed(transform_points(geom.vertices, world), faces, geom.visual)
+
+
+def _scene_parts(scene, source: str = "scene") -> tuple[list, list[SceneNode]]:
     """The scene's triangle meshes in world space (one per node that places a geometry, instances included) and
-    every node of its tree, parents first (what the export rebuilds)."""
+    every node of its tree, parents first (what the export rebuilds).
+
+    One pass from the root: each node's world transform is its parent's times its own edge, read once from the
+    graph (trimesh's ``graph.get`` walks the whole path per node through ``multi_dot``, whose chain ordering is
+    cubic in the path: a 100-node chain took 8 s). Refuses, before copying any geometry, a scene whose placed
+    instances add up to more than MAX_FACES faces (a small file can place one mesh a million times).
+
+    Raises:
+        MeshError: more than MAX_SCENE_NODES nodes, or more than MAX_FACES placed faces.
+    """
     import trimesh
+    from trimesh.transformations import fix_rigid
 
     graph = scene.graph
     children = graph.transforms.children
-    order: list[str] = []
-    queue = list(children.get(graph.base_frame, []))
+    parents = graph.transforms.parents
+    edges = graph.transforms.edge_data
+    node_data = graph.transforms.node_data
+    repair = graph.repair_rigid
+    base = graph.base_frame
+    identity = np.eye(4)
+
+    def finish(matrix: np.ndarray) -> np.ndarray:  # what graph.get returns: rigid transforms repaired
+        return fix_rigid(matrix, max_deviance=repair) if repair is not None else matrix
+
+    n_nodes = len(node_data) - (base in node_data)
+    if n_nodes > MAX_SCENE_NODES:
+        raise MeshError(f"{source}: the scene has {n_nodes} nodes, more than the supported {MAX_SCENE_NODES}; "
+                        "merge or delete objects (e.g. join meshes in Blender) and export it again.")
+    raw_world: dict = {base: identity}
+    order: list = []
+    queue = collections.deque(children.get(base, []))
     while queue:  # breadth first: parents before children
-        node = queue.pop(0)
-        order.append(node)
+        node = queue.popleft()
+        if node in raw_world:  # a node reached twice (not a tree): the first path wins, as in trimesh's forest
+            continue
+        parent = parents.get(node, base)
+        local = np.asarray(edges.get((parent, node), {}).get("matrix", identity), dtype=np.float64)
+        raw_world[node] = raw_world.get(parent, identity) @ local
+        order.append((node, parent, local))
         queue.extend(children.get(node, []))
     meshes: list = []
     nodes: list[SceneNode] = []
-    parents = graph.transforms.parents
-    for node in order:
-        world, geom_name = graph.get(node)
-        parent = parents.get(node, graph.base_frame)
-        local = graph.get(frame_to=node, frame_from=parent)[0]
+    placed_faces = 0
+    for node, parent, local in order:
+        geom_name = node_data.get(node, {}).get("geometry")
         geom = scene.geometry.get(geom_name) if geom_name else None
+        world = finish(raw_world[node])
         part = -1
         if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
-            placed = geom.copy()
-            placed.apply_transform(world)
+            placed_faces += len(geom.faces)
+            if placed_faces > MAX_FACES:
+                raise MeshError(
+                    f"{source}: its nodes place more than the supported {MAX_FACES} faces in all (instances "
+                    f"counted, {len(meshes) + 1} placed so far); decimate the meshes or use fewer instances.")
             part = len(meshes)
-            meshes.append(placed)
-        nodes.append(SceneNode(str(node), "" if parent == graph.base_frame else str(parent), _matrix(local),
+            meshes.append(_place(geom, world))
+        nodes.append(SceneNode(str(node), "" if parent == base else str(parent), _matrix(finish(local)),
                                _matrix(world), part, str(geom_name or "") if part >= 0 else ""))
     return meshes, nodes
 

@@ -90,7 +90,7 @@ class TestObjectsKept:
                               atol=1e-6)
 
     def test_an_unmatched_split_keeps_one_object(self, crates, monkeypatch):
-        monkeypatch.setattr(obj_objects, "match_geometries", lambda geometries, text: None)
+        monkeypatch.setattr(obj_objects, "match_geometries", lambda geometries, text, states=None: None)
         mesh = gmesh.load_mesh(str(crates))
         assert mesh.scene is None and mesh.num_faces == gmesh.load_mesh(str(crates)).num_faces
         assert any("could not be told apart" in note for note in mesh.notes)
