@@ -119,7 +119,8 @@ class Server:
 
     def __post_init__(self):
         if not self.url.startswith(("http://", "https://")):
-            raise RunError(f"--server {printable(self.url)[:200]}: give the server's address with http:// or "
+            shown = re.sub(r"^([^/]*//)?[^@/]*@", r"\1***@", self.url)  # no user:password in the message
+            raise RunError(f"--server {printable(shown)[:200]}: give the server's address with http:// or "
                            "https://")
         parts = urllib.parse.urlsplit(self.url)
         self._secrets = [str(v) for v in self.headers.values()]

@@ -224,6 +224,9 @@ class TestCredentials:
             assert TOKEN not in str(e.value) and "line break" in str(e.value)
         with pytest.raises(RunError, match="not a valid header name"):
             remote.parse_servers(["http://127.0.0.1:1"], None, ["Bad Name: x"])
+        with pytest.raises(RunError, match="http:// or https://") as e:
+            remote.parse_servers([f"ftp://alice:{TOKEN}@gpu1:21"], None, [])
+        assert TOKEN not in str(e.value)
 
     def test_user_and_password_in_the_url_are_sent_and_never_shown(self, fake, one_item, tmp_path, capsys):
         echo = f"bad prompt from {TOKEN} (Authorization: %s)"

@@ -123,7 +123,8 @@ def _check_outputs(files):
 
 PRECISIONS = {  # name: (CLI flags, the UNet and VAE dtypes the host must report)
     "fp32": ((), ("float32", "float32")),
-    "bf16-unet": (("--bf16-unet",), ("bfloat16", "float32")),
+    # 1 step per stage: every stage, view and model call of the fp32 run, with bf16 weights (the CI budget)
+    "bf16-unet": (("--bf16-unet", "--steps", "1"), ("bfloat16", "float32")),
     "bf16": (("--bf16-unet", "--bf16-vae"), ("bfloat16", "bfloat16")),
 }
 
@@ -143,7 +144,7 @@ def test_paper_workflow_in_bf16_with_tiny_models(installation, tmp_path):
     """Every stage of the paper workflow with a bf16 UNet (weights; the host computes in fp32 on a CPU) and a bf16
     VAE (computed in bf16), on the tiny models: the dtypes meet in our patches, the decodes and the bakes."""
     files, proc = _cli(installation, tmp_path / "bf16", "genesistex_paper_sd15", "--bf16-unet", "--bf16-vae",
-                       models=("--tiny-models",), timeout=900)
+                       "--steps", "1", models=("--tiny-models",), timeout=900)
     _check_outputs(files)
     assert "device cpu, UNet bfloat16, VAE bfloat16" in proc.stderr
 
