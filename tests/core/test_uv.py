@@ -1,4 +1,3 @@
-import time
 
 import pytest
 import torch
@@ -48,15 +47,21 @@ class TestXatlas:
         assert torch.allclose(out.vertices[out.faces].mean(1).sum(0), m.vertices[m.faces].mean(1).sum(0), atol=1e-2)
         assert m.uvs is None  # input untouched
 
-    def test_cache_by_geometry(self, mesh_path):
+    def test_cache_by_geometry(self, mesh_path, monkeypatch):
+        import xatlas
+
         opts = guv.UnwrapOptions(texture_size=256, padding=1)
         m1 = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))
-        guv.xatlas_unwrap(m1, opts)
+        first = guv.xatlas_unwrap(m1, opts)
         m2 = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))  # a new object, same geometry
-        t = time.perf_counter()
+
+        def no_second_unwrap(*args, **kwargs):
+            raise AssertionError("xatlas ran again for a geometry it had unwrapped")
+
+        # what holds at any machine speed: the second unwrap is the cache's, xatlas is not asked again
+        monkeypatch.setattr(xatlas, "Atlas", no_second_unwrap)
         out = guv.xatlas_unwrap(m2, opts)
-        assert time.perf_counter() - t < 0.5
-        assert out.uvs is not None
+        assert out.uvs is not None and torch.equal(out.uvs, first.uvs)
 
     def test_padding_scales_with_resolution(self, mesh_path, monkeypatch):
         import xatlas
