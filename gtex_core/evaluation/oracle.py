@@ -31,10 +31,10 @@ from .. import align as galign
 from .. import cameras as gcam
 from .. import consistency as gcons
 from .. import edit as gedit
-from .. import fill as gfill
 from .. import refine as grefine
 from .. import render as grender
 from .. import sampling as gs
+from .. import stages as gstages
 from .. import uv as guv
 from ..errors import GTexError
 from ..mesh import GTexMesh
@@ -202,6 +202,34 @@ def _oracle_targets(mesh, views, size, gt, name):
     return cams, torch.stack([grender.render_texture(v, gt, 1.0) for v in geo])
 
 
+def oracle_inpainter(targets: torch.Tensor):
+    """The oracle inpainting model: a :class:`refine.PaintRequest` -> its canvas with the view half's masked area
+    replaced by ``targets[index]`` (N, H, W, 3), the ground truth rendered from the epoch's cameras."""
+
+    def paint(request: grefine.PaintRequest) -> torch.Tensor:
+        out = request.image.clone()
+        half = request.image.shape[1] // 2  # the canvas may be scaled (layout "compact")
+        m = request.mask[:, half:, None]
+        target = grefine.resize_image(targets[request.index], half, request.image.shape[0])
+        out[:, half:] = request.image[:, half:] * (1 - m) + target * m
+        return out
+
+    return paint
+
+
+def oracle_img2img(targets: torch.Tensor, strength: float, drift: tuple[float, float]):
+    """The oracle img2img model: moves the rendering ``strength`` of the way to ``targets[index]`` (N, H, W, 3) on
+    the foreground, with the VAE's colour drift ``(gain, offset)``."""
+    gain, offset = drift
+
+    def paint(request: grefine.PaintRequest) -> torch.Tensor:
+        image = request.image
+        out = (1 - strength) * image + strength * targets[request.index]
+        return torch.where(request.mask[..., None], (out * gain + offset).clamp(0, 1), image)
+
+    return paint
+
+
 @dataclass
 class EditInputs:
     """A local re-texturing run: the existing texture (T, T, 3) and the (T, T) edit mask (1 = repaint).
@@ -256,13 +284,11 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         known = gs.KnownContent(lat, gedit.view_keep_weights(full_views, edit.mask))
     x0 = gs.texture_space_sampling(denoiser, sigmas, views, noise, schedule.weights(config.steps), known=known)
     decoded = _upsample(x0, size).clamp(0, 1)
-    texture, coverage = grender.bake_views(mesh, cams, decoded, config.texture_size, config.merge_temperature,
-                                           views=full_views, falloff=config.merge_falloff)
-    if config.fill_unpainted:
-        texture = gfill.fill_unpainted(mesh, texture, coverage)
-    if edit is not None:
-        texture = gedit.keep_outside(texture, edit.texture, edit.mask)
-        coverage = coverage | (edit.mask == 0)  # kept texels count as painted: inpainting leaves them
+    kept = None if edit is None else gstages.Edit(edit.texture, edit.mask)
+    texture, coverage = gstages.bake_sampled_views(mesh, cams, decoded, config.texture_size,
+                                                   config.merge_temperature, views=full_views,
+                                                   falloff=config.merge_falloff, edit=kept,
+                                                   fill=config.fill_unpainted)
     stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0))
 
     # --- reference-based inpainting -------------------------------------------------------------------------
@@ -271,22 +297,10 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             on_stage("inpainting")
         t0 = time.perf_counter()
         icams, igt = _oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
-
-        def inpaint(request: grefine.PaintRequest) -> torch.Tensor:
-            out = request.image.clone()
-            half = request.image.shape[1] // 2  # the canvas may be scaled (layout "compact")
-            m = request.mask[:, half:, None]
-            target = grefine.resize_image(igt[request.index], half, request.image.shape[0])
-            out[:, half:] = request.image[:, half:] * (1 - m) + target * m
-            return out
-
-        texture, coverage, _ = grefine.inpaint_epoch(mesh, icams, texture, coverage, cams[0], inpaint,
-                                                     match_colours=config.inpaint_match_colours,
-                                                     blend=config.inpaint_blend, layout=config.inpaint_layout)
-        if config.fill_unpainted:
-            texture = gfill.fill_unpainted(mesh, texture, coverage)
-        if edit is not None:
-            texture = gedit.keep_outside(texture, edit.texture, edit.mask)
+        inpainted = gstages.inpaint(mesh, icams, texture, coverage, cams[0], oracle_inpainter(igt), edit=kept,
+                                    fill=config.fill_unpainted, match_colours=config.inpaint_match_colours,
+                                    blend=config.inpaint_blend, layout=config.inpaint_layout)
+        texture, coverage = inpainted.texture, inpainted.coverage
         stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))
 
     # --- img2img + histogram matching -----------------------------------------------------------------------
@@ -295,17 +309,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             on_stage("img2img")
         t0 = time.perf_counter()
         rcams, rgt = _oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
-        gain, offset = config.img2img_drift
-        s = config.img2img_strength
-
-        def img2img(request: grefine.PaintRequest) -> torch.Tensor:
-            image = request.image
-            out = (1 - s) * image + s * rgt[request.index]
-            return torch.where(request.mask[..., None], (out * gain + offset).clamp(0, 1), image)
-
-        texture, _ = grefine.img2img_epoch(mesh, rcams, texture, img2img)
-        if edit is not None:
-            texture = gedit.keep_outside(texture, edit.texture, edit.mask)
+        texture, _ = gstages.img2img(mesh, rcams, texture,
+                                     oracle_img2img(rgt, config.img2img_strength, config.img2img_drift), edit=kept)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))
     return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 
