@@ -4,7 +4,7 @@ patched vs unpatched, with CFG (batch 2N: cond and uncond chunks of N views). Pr
     python benchmarks/bench_consistency.py [--quick]
 
 Cases: N = 4 and 8 views at 64² latents and N = 16 at 32², for unpatched, all-view attention (the paper) and the
-reference + neighbours scope (4 views per query); cross-view group norm on in the patched cases. Each case runs in
+reference_neighbours scope (4 views per query); cross-view group norm on in the patched cases. Each case runs in
 its own process: "peak MB" is that process's peak resident memory (weights included), "extra MB" the peak above
 the memory held after building the model and its inputs. Needs the test host (python scripts/install_host.py).
 """
@@ -41,7 +41,7 @@ def run_case(views, size, variant, queue):
     host = harness.start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
     model, _ = build_full_sd15(control_net=False)
     if variant != "unpatched":
-        scope = "all views (paper)" if variant == "all views" else "reference + neighbours"
+        scope = "all_views" if variant == "all views" else "reference_neighbours"
         model = host.node_class_mappings["GTexStyleConsistency"]().patch(model, True, True, scope, 4, False,
                                                                           False)[0]
     import comfy.model_management as mm

@@ -87,10 +87,10 @@ def main():
             p.update({
                 "ckpt": {"class_type": "GTexTestTinyCheckpoint", "inputs": {"seed": 0, "arch": "sd15"}},
                 "mesh": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": "spot.obj"}},
-                "uv": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["mesh", 0], "mode": "keep existing if valid",
+                "uv": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["mesh", 0], "mode": "keep_if_valid",
                                                                 "texture_size": 1024, "padding": 4, "resolution": 0,
                                                                 "brute_force": False, "chart_iterations": 1}},
-                "cams": {"class_type": "GTexCameraSet", "inputs": {"preset": "custom (lists below)",
+                "cams": {"class_type": "GTexCameraSet", "inputs": {"preset": "custom",
                                                                    "elevations": "0", "azimuths": "90",
                                                                    "projection": "perspective", "fov": 40.0,
                                                                    "distance": 0.0, "ortho_scale": 1.1,

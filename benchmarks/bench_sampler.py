@@ -74,15 +74,15 @@ def node_prompt(steps, model_key=None, cnet_key=None, size=512):
         "neg": {"class_type": "CLIPTextEncode", "inputs": {"text": "blurry", "clip": ["ckpt", 1]}},
         "cnet": {"class_type": "GTexTestTinyControlNet", "inputs": {"seed": 0, "arch": "sd15"}},
         "mesh": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": "spot.obj"}},
-        "uv": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["mesh", 0], "mode": "keep existing if valid",
+        "uv": {"class_type": "GTexUVUnwrap", "inputs": {"mesh": ["mesh", 0], "mode": "keep_if_valid",
                                                         "texture_size": 1024, "padding": 4, "resolution": 0,
                                                         "brute_force": False, "chart_iterations": 1}},
-        "cams": {"class_type": "GTexCameraSet", "inputs": {"preset": "paper sampling (4 views)", "elevations": "0",
+        "cams": {"class_type": "GTexCameraSet", "inputs": {"preset": "paper_sampling", "elevations": "0",
                                                            "azimuths": "0", "projection": "perspective",
                                                            "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1,
                                                            "width": size, "height": size}},
         "sched": {"class_type": "GTexDynamicAlignSchedule", "inputs": {
-            "shape": "paper (weak, strong mid-term, weak)", "low": 0.1, "high": 0.9, "rise_end": 0.3,
+            "shape": "paper", "low": 0.1, "high": 0.9, "rise_end": 0.3,
             "fall_start": 0.7, "values": "0.5", "preview_steps": 20}},
         "gtex": {"class_type": "GTexTextureSpaceSampler", "inputs": {
             "model": ["ckpt", 0], "positive": ["pos", 0], "negative": ["neg", 0], "vae": ["ckpt", 2],

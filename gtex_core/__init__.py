@@ -4,7 +4,12 @@ Pure torch (+ numpy, trimesh, xatlas, kornia); never imports ComfyUI or the head
 each:
 
 - :mod:`.errors`   the one base error (`GTexError`) every module's errors derive from
-- :mod:`.mesh`     load, validate and normalise meshes (`GTexMesh`, `require_uvs`)
+- :mod:`.mesh`     the mesh data model, validated and normalised (`GTexMesh`, `require_uvs`); re-exports `load_mesh`
+- :mod:`.mesh_instances` the rules of scene instances that share texels
+- :mod:`.mesh_loading` loading mesh files (`load_mesh`): format checks, trimesh, repairs, the loader's notes
+- :mod:`.mesh_textures` a file's base-colour textures: found, bounded in size, shared across parts
+- :mod:`.scene_flatten` a glTF node tree or an OBJ's objects and groups as world-space parts and scene nodes
+- :mod:`.obj_objects`, :mod:`.mesh_files` an OBJ's objects and groups; the files a mesh names
 - :mod:`.uv`       keep-existing-UV rules, xatlas unwrap with cache, chart mask, gutter fill
 - :mod:`.cameras`  orbit cameras and the paper's camera sets (`Camera`, `CameraSet`, `resized`)
 - :mod:`.grid`     UV -> pixel -> grid_sample conversions and window filters (one convention)

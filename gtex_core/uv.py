@@ -111,7 +111,7 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         raise UVError(
             f"{mesh.source}: {mesh.num_faces} faces is more than xatlas can unwrap in reasonable time here "
             f"(limit {MAX_XATLAS_FACES}; ~2 min already at 300k). Decimate the mesh or give it UVs in your 3D tool "
-            "and use mode 'keep existing if valid'."
+            "and use UV unwrap mode 'keep_if_valid'."
         )
     key = (mesh.geometry_hash, options)
     hit = UNWRAP_CACHE.get(key, owner=mesh)

@@ -64,7 +64,7 @@ def reference_prompt(texture_prompt: dict, mesh_file: str, text: str, negative: 
         "ref4": {"class_type": "CLIPTextEncode", "inputs": {"text": negative, "clip": ["ref1", 1]}},
         "ref5": {"class_type": "GTexLoadMesh", "inputs": {"mesh_file": mesh_file}},
         "ref6": {"class_type": "GTexCameraSet", "inputs": {
-            "preset": "custom (lists below)", "elevations": elev, "azimuths": azim, "projection": "perspective",
+            "preset": "custom", "elevations": elev, "azimuths": azim, "projection": "perspective",
             "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": size, "height": size}},
         "ref7": {"class_type": "GTexRenderViews",
                  "inputs": {"mesh": ["ref5", 0], "cameras": ["ref6", 0], "background": 1.0}},

@@ -95,7 +95,7 @@ CFG 1.5 (few-step models are distilled for little or no guidance). Stages as in 
 
 _EDIT_NOTE = """GenesisTex: re-texture a region of a textured mesh (the rest of its texture is kept)
 
-Mesh: a textured OBJ/GLB in input/3d whose own UVs can be kept (UV unwrap mode "keep existing if valid"); Mesh texture reads its texture. Models: as in the paper workflow (SD1.5 + depth ControlNet v1.1).
+Mesh: a textured OBJ/GLB in input/3d whose own UVs can be kept (UV unwrap mode "keep_if_valid"); Mesh texture reads its texture. Models: as in the paper workflow (SD1.5 + depth ControlNet v1.1).
 
 The region: "Stroke on view 1" is a rectangle drawn on sampling view 1 (the second image of "Your texture, sampling views 0-3"; view_index on Edit mask says which view). To draw your own: save that view, load it in a Load Image node, paint the region in its mask editor, and connect Load Image's MASK to Edit mask's view_mask instead (or give a mask in the texture's UV space to uv_mask). Edit mask grows the region and feathers its edge; only texels inside it change.
 
@@ -160,7 +160,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     unwrap = g.add("GTexUVUnwrap", 1, title="UV unwrap", widgets={"texture_size": variant.texture_size},
                    inputs={"mesh": load.out("mesh")})
     sample_cams = g.add("GTexCameraSet", 1, title="Sampling cameras (4)",
-                        widgets={"preset": "paper sampling (4 views)", **cams})
+                        widgets={"preset": "paper_sampling", **cams})
     pos = g.add("GTexViewPrompts", 0, title="Positive prompt (per view)",
                 widgets={"text": EDIT_PROMPT if variant.edit else DEFAULT_PROMPT},
                 inputs={"clip": ckpt.out("CLIP"), "cameras": sample_cams.out("cameras")}, color="#232")
@@ -189,9 +189,9 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     mesh_nodes = [load, unwrap, sample_cams]
     if variant.refine:
         inpaint_cams = g.add("GTexCameraSet", 1, title="Inpainting cameras (13)",
-                             widgets={"preset": "paper inpainting (13 views)", **cams})
+                             widgets={"preset": "paper_inpainting", **cams})
         img2img_cams = g.add("GTexCameraSet", 1, title="Img2img cameras (8)",
-                             widgets={"preset": "paper img2img (8 views)", **cams})
+                             widgets={"preset": "paper_img2img", **cams})
         mesh_nodes += [inpaint_cams, img2img_cams]
     g.group("Mesh and cameras", mesh_nodes, _COLORS["mesh"])
     mesh = unwrap.out("mesh")

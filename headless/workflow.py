@@ -32,6 +32,9 @@ CONTROL_VALUES = ("fixed", "increment", "decrement", "randomize")
 #: Nodes that exist only in the frontend (never sent to the server).
 VIRTUAL_NODES = ("Note", "MarkdownNote", "Reroute", "PrimitiveNode")
 MODE_MUTED, MODE_BYPASSED = 2, 4
+#: The option of a GenesisTex COMBO that lists the labels earlier versions saved for its values (label -> value;
+#: ``nodes/_choices.py``): the node still takes them, so the checks here accept them too.
+LEGACY_VALUES_OPTION = "gtex_legacy_values"
 
 
 # ---------------------------------------------------------------------------- node definitions
@@ -44,6 +47,21 @@ class InputSpec:
     options: dict
     required: bool
     choices: tuple | None = None  # COMBO values
+
+    @property
+    def legacy_values(self) -> dict:
+        """{label an earlier version saved: the value it means} of a COMBO (empty for most)."""
+        legacy = self.options.get(LEGACY_VALUES_OPTION)
+        return legacy if isinstance(legacy, dict) else {}
+
+    def accepts(self, value) -> bool:
+        """A COMBO value the node takes: one of its values, or a label an earlier version saved for one."""
+        if self.choices is None:
+            return True
+        try:
+            return value in self.choices or value in self.legacy_values
+        except TypeError:  # an unhashable value (a list or dict where a name belongs) is no label
+            return False
 
     @property
     def is_widget(self) -> bool:
@@ -117,8 +135,9 @@ def check_prompt(prompt: dict, specs: dict[str, NodeSpec], values_set_later: Ite
                  ) -> list[str]:
     """What an API prompt asks of node definitions that they do not offer: unknown node types, inputs the node
     does not have (another plugin version), required inputs left out, COMBO values it does not list (model files
-    included). ``values_set_later``: (node type, input) pairs whose value is given later (a batch's mesh per item),
-    so not checked against the list. Empty when the prompt fits."""
+    included; a label an earlier version saved, :attr:`InputSpec.legacy_values`, counts as listed).
+    ``values_set_later``: (node type, input) pairs whose value is given later (a batch's mesh per item), so not
+    checked against the list. Empty when the prompt fits."""
     later = set(values_set_later)
     problems = []
     for nid, node in sorted(prompt.items()):
@@ -132,7 +151,7 @@ def check_prompt(prompt: dict, specs: dict[str, NodeSpec], values_set_later: Ite
             inp = spec.input(name)
             if inp is None:
                 problems.append(f"node {nid} ({ctype}): has no input {name!r} (another version of the node)")
-            elif (inp.choices is not None and not isinstance(value, list) and value not in inp.choices
+            elif (inp.choices is not None and not isinstance(value, list) and not inp.accepts(value)
                   and (ctype, name) not in later):
                 shown = ", ".join(map(str, inp.choices[:8])) + (" ..." if len(inp.choices) > 8 else "")
                 problems.append(f"node {nid} ({ctype}): {name} {value!r} is not one of its values ({shown or 'none'})")
@@ -294,7 +313,8 @@ def check_ui_workflow(ui: dict, specs: dict[str, NodeSpec], allowed_types: Itera
     """Every way ``ui`` disagrees with the node definitions, as messages (empty: it matches).
 
     Checks node types (against ``allowed_types`` too when given), widget counts and values (COMBO values must be
-    listed, except ``machine_lists`` (class, input) whose lists are the machine's files), that each link joins
+    listed or be labels an earlier version saved, except ``machine_lists`` (class, input) whose lists are the
+    machine's files), that each link joins
     an existing output to an existing input of matching types and that links agree with both nodes' slot lists,
     and that every required socket is connected.
     """
@@ -327,7 +347,7 @@ def check_ui_workflow(ui: dict, specs: dict[str, NodeSpec], allowed_types: Itera
             for w in spec.widgets:
                 v = values.get(w.name)
                 if w.type == "COMBO" and w.choices is not None and (ctype, w.name) not in machine \
-                        and v not in w.choices:
+                        and not w.accepts(v):
                     problems.append(f"{label}: {w.name}={v!r} is not one of {list(w.choices)}")
                 if w.type == "INT" and not (isinstance(v, int) and not isinstance(v, bool)):
                     problems.append(f"{label}: {w.name}={v!r} is not an INT")

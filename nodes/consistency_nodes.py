@@ -5,10 +5,19 @@ The patching itself is in :mod:`._style_patches`; this module is the node.
 
 from __future__ import annotations
 
-from ..gtex_core import consistency as gcons
+from ._choices import Choices
 from ._style_patches import patch_model, patch_vae
 
-_SCOPES = {"all views (paper)": "all", "reference + neighbours": "neighbours"}
+NODE = "GTexStyleConsistency"
+#: attention_scope value -> the core's scope (gtex_core.consistency.SCOPES)
+_SCOPES = {"all_views": "all", "reference_neighbours": "neighbours"}
+SCOPES = Choices(
+    values=tuple(_SCOPES),
+    legacy={"all views (paper)": "all_views", "reference + neighbours": "reference_neighbours"},
+    help={"all_views": "every view attends to all views of its chunk (the paper; memory grows with N)",
+          "reference_neighbours": "each view attends to the reference view 0 and its nearest views, scope_views "
+                                  "in all (a fixed cost)"},
+)
 
 
 class GTexStyleConsistency:
@@ -21,10 +30,9 @@ class GTexStyleConsistency:
                                                                                  "keys/values of other views."}),
                 "cross_view_group_norm": ("BOOLEAN", {"default": True, "tooltip": "Group norm statistics over all "
                                                                                   "views of a chunk."}),
-                "attention_scope": (list(_SCOPES), {"tooltip": "All views (paper; memory grows with N) or the "
-                                                               "reference view + nearest views (fixed cost)."}),
+                "attention_scope": SCOPES.input("all_views", "Which views each view's self-attention attends to."),
                 "scope_views": ("INT", {"default": 4, "min": 2, "max": 64,
-                                        "tooltip": "reference + neighbours: views each view attends to "
+                                        "tooltip": "reference_neighbours: views each view attends to "
                                                    "(itself and view 0 included)."}),
                 "vae_decoder": ("BOOLEAN", {"default": True, "tooltip": "Patch the VAE decoder (group norms and "
                                                                         "mid-block attention)."}),
@@ -42,12 +50,14 @@ class GTexStyleConsistency:
     CATEGORY = "GenesisTex/sampling"
     DESCRIPTION = "Cross-view style consistency (paper Sec. 3.3.2) for the UNet and the VAE decoder."
 
+    @classmethod
+    def VALIDATE_INPUTS(cls, attention_scope):
+        return SCOPES.validate(attention_scope, "attention_scope")  # labels of earlier versions load too
+
     def patch(self, model, cross_view_attention, cross_view_group_norm, attention_scope, scope_views,
               vae_decoder, vae_encoder, vae=None):
-        if attention_scope not in _SCOPES:
-            raise gcons.ConsistencyError(f"attention_scope must be one of {list(_SCOPES)}, got '{attention_scope}'")
-        m = patch_model(model, bool(cross_view_attention), bool(cross_view_group_norm), _SCOPES[attention_scope],
-                        int(scope_views))
+        scope = _SCOPES[SCOPES.resolve(attention_scope, NODE, "attention_scope")]
+        m = patch_model(model, bool(cross_view_attention), bool(cross_view_group_norm), scope, int(scope_views))
         v = None
         if vae is not None:
             v = patch_vae(vae, bool(vae_decoder), bool(vae_encoder)) if (vae_decoder or vae_encoder) else vae

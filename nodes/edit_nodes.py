@@ -14,7 +14,7 @@ class GTexMeshTexture:
         return {
             "required": {
                 "mesh": ("GTEX_MESH", {"tooltip": "A textured mesh whose own UVs were kept (GTexUVUnwrap mode "
-                                                  "'keep')."}),
+                                                  "'keep_if_valid')."}),
                 "texture_size": ("INT", {"default": 0, "min": 0, "max": 8192, "step": 8,
                                          "tooltip": "Resample to this size; 0 = the file's own size (square "
                                                     "textures) or its longer side."}),
@@ -36,7 +36,7 @@ class GTexMeshTexture:
             raise NodeInputError(
                 f"GTexMeshTexture: {mesh.source} has no texture of its own here (the file has no base-colour image, "
                 "or GTexUVUnwrap replaced its UVs, which makes the file's texture meaningless: set its mode to "
-                "'keep existing if valid')")
+                "'keep_if_valid')")
         finite_values("GTexMeshTexture", f"the texture of mesh ({mesh.source})", mesh.texture, "texels",
                       channels=True, fix="give GTexLoadMesh a mesh (or a core MESH) whose texture holds colours in "
                                          "[0, 1]")

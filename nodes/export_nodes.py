@@ -11,6 +11,7 @@ from ..gtex_core import uv as guv
 from ..gtex_core.errors import GTexError
 from . import _host
 from ._checks import NodeInputError, require_uvs, single_texture
+from ._choices import Choices
 
 # The nodes that paint texels from a camera set, and the stage name the export sidecar records for each.
 PAINTING_STAGES = {"GTexTextureSpaceSampler": "sampling", "GTexRefInpaint": "inpainting"}
@@ -75,8 +76,13 @@ def provenance(prompt, extra_pnginfo) -> dict[str, str]:
     return out
 
 
-TEXTURES_ATLAS = "one atlas"
-TEXTURES_PER_OBJECT = "one per object"
+TEXTURES = Choices(
+    values=("atlas", "per_object"),
+    legacy={"one atlas": "atlas", "one per object": "per_object"},
+    help={"atlas": "one texture atlas shared by all objects (as painted)",
+          "per_object": "one material and texture per object, each laid out in UVs of its own at the texel density "
+                        "it had in the atlas (instances sharing texels share it)"},
+)
 
 
 class GTexExportGLB:
@@ -106,12 +112,7 @@ class GTexExportGLB:
                 "coverage": ("MASK", {"tooltip": "Painted texels (1, T, T) of the texture. When connected, chart "
                                                  "texels outside it take the colour of the painted surface near "
                                                  "them instead of staying as they are (e.g. black)."}),
-                "textures": ([TEXTURES_ATLAS, TEXTURES_PER_OBJECT], {
-                    "default": TEXTURES_ATLAS,
-                    "tooltip": "For a file of several objects: one texture atlas shared by all (as painted), or "
-                               "one material and texture per object, each laid out in UVs of its own at the texel "
-                               "density it had in the atlas (instances sharing texels share it). The OBJ keeps "
-                               "the atlas."}),
+                "textures": TEXTURES.input("atlas", "For a file of several objects (the OBJ keeps the atlas)."),
             },
             "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
@@ -126,7 +127,10 @@ class GTexExportGLB:
                    "beside it recording the painting cameras (for quality reports).")
 
     @classmethod
-    def VALIDATE_INPUTS(cls, filename_prefix):
+    def VALIDATE_INPUTS(cls, filename_prefix, textures=None):
+        checked = TEXTURES.validate(textures, "textures")  # labels of earlier versions load too
+        if checked is not True:
+            return checked
         # At validation, before the sampler runs: a bad name would otherwise fail after the whole pipeline.
         # Widget tokens are checked for form only (their values come with the prompt); a linked prefix is None.
         # The whole path counts too (under the output folder, when the host tells it): twenty 250-byte folders pass
@@ -144,10 +148,8 @@ class GTexExportGLB:
         return True
 
     def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
-               textures=TEXTURES_ATLAS, prompt=None, extra_pnginfo=None, unique_id=None):
-        if textures not in (TEXTURES_ATLAS, TEXTURES_PER_OBJECT):
-            raise NodeInputError(f"GTexExportGLB: textures must be '{TEXTURES_ATLAS}' or '{TEXTURES_PER_OBJECT}', "
-                                 f"got '{textures}'")
+               textures="atlas", prompt=None, extra_pnginfo=None, unique_id=None):
+        textures = TEXTURES.resolve(textures, "GTexExportGLB", "textures")
         tex = single_texture(texture)
         workflow = extra_pnginfo.get("workflow") if isinstance(extra_pnginfo, dict) else None
         filename_prefix = gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), int(tex.shape[1]),
@@ -166,7 +168,7 @@ class GTexExportGLB:
         sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
         metadata = provenance(prompt, extra_pnginfo) if save_metadata and not _host.metadata_disabled() else None
         result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar,
-                                     metadata, per_object=textures == TEXTURES_PER_OBJECT)
+                                     metadata, per_object=textures == "per_object")
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
         return {"ui": {"3d": ui}, "result": (glb,)}

@@ -12,9 +12,19 @@ from ..gtex_core.errors import GTexError
 from ..gtex_core.mesh_files import companion_files
 from . import _host
 from ._checks import require_uvs, single_texture
+from ._choices import Choices
+from ._core_mesh import comfy_mesh_fields, mesh_from_comfy
 
-_MODE_KEEP = "keep existing if valid"
-_MODE_XATLAS = "always xatlas"
+#: mode value -> the core's rule (gtex_core.uv.ensure_uvs)
+_UV_RULES = {"keep_if_valid": "keep", "xatlas": "xatlas"}
+UV_MODES = Choices(
+    values=tuple(_UV_RULES),
+    legacy={"keep existing if valid": "keep_if_valid", "always xatlas": "xatlas"},
+    help={"keep_if_valid": "keep the file's UVs when they can be baked into (one UV space: one geometry, or "
+                           "objects sharing one texture; all in [0,1], no overlapping charts), otherwise unwrap "
+                           "with xatlas",
+          "xatlas": "always unwrap with xatlas"},
+)
 
 
 def list_input_meshes() -> list[str]:
@@ -73,7 +83,7 @@ class GTexLoadMesh:
 
     def load(self, mesh_file, mesh=None):
         if mesh is not None:
-            m = gmesh.mesh_from_comfy(mesh)
+            m = mesh_from_comfy(mesh)
         else:
             m = gmesh.load_mesh(resolve_input_mesh(mesh_file))
         info = m.describe() + "".join(f"\n- {n}" for n in m.notes)
@@ -114,10 +124,7 @@ class GTexUVUnwrap:
         return {
             "required": {
                 "mesh": ("GTEX_MESH", {"tooltip": "Mesh from GTexLoadMesh."}),
-                "mode": ([_MODE_KEEP, _MODE_XATLAS], {
-                    "tooltip": "Keep the file's UVs when they can be baked into (one UV space: one geometry, or "
-                               "objects sharing one texture; all in [0,1], no overlapping charts), otherwise "
-                               "unwrap with xatlas; or always unwrap."}),
+                "mode": UV_MODES.input("keep_if_valid", "Which UVs the mesh gets."),
                 "texture_size": ("INT", {"default": 1024, "min": 64, "max": 8192, "step": 64,
                                          "tooltip": "Texture size the padding is measured in; use the texture "
                                                     "size you will bake at."}),
@@ -140,12 +147,15 @@ class GTexUVUnwrap:
     CATEGORY = "GenesisTex/mesh"
     DESCRIPTION = "Give the mesh a single UV atlas that textures can be baked into (cached per geometry)."
 
+    @classmethod
+    def VALIDATE_INPUTS(cls, mode):
+        return UV_MODES.validate(mode, "mode")  # labels of earlier versions load too
+
     def unwrap(self, mesh, mode, texture_size, padding, resolution, brute_force, chart_iterations):
-        if mode not in (_MODE_KEEP, _MODE_XATLAS):
-            raise guv.UVError(f"mode must be '{_MODE_KEEP}' or '{_MODE_XATLAS}', got '{mode}'")
+        rule = _UV_RULES[UV_MODES.resolve(mode, "GTexUVUnwrap", "mode")]
         options = guv.UnwrapOptions(int(texture_size), int(padding), int(resolution), bool(brute_force),
                                     int(chart_iterations))
-        out, report = guv.ensure_uvs(mesh, "keep" if mode == _MODE_KEEP else "xatlas", options)
+        out, report = guv.ensure_uvs(mesh, rule, options)
         return (out, report)
 
 
@@ -176,7 +186,7 @@ class GTexToCoreMesh:
         if texture is not None:
             tex = single_texture(texture)
             require_uvs(mesh, "GTexToCoreMesh", "a texture on the MESH")
-        fields = gmesh.comfy_mesh_fields(mesh, tex)
+        fields = comfy_mesh_fields(mesh, tex)
         out = _host.make_core_mesh(fields)
         parts = [f"{mesh.num_vertices} vertices", f"{mesh.num_faces} faces"]
         if "uvs" in fields:

@@ -12,6 +12,7 @@ from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import refine as grefine
 from . import _conditioning, _host, _inputs, _models
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
+from ._choices import Choices
 from ._style_patches import bounded_attention_vae
 
 _MODEL_INPUTS = {
@@ -30,8 +31,14 @@ _SAMPLING_INPUTS = {
     "control_uncond": _inputs.CONTROL_UNCOND,
 }
 _CONTROL = {"control_net": _inputs.CONTROL_NET}
-_CANVAS = {"paper (reference | view)": "paper", "compact (the view's area)": "compact"}
-_CANVAS_DEFAULT = "paper (reference | view)"
+#: canvas value = the core's layout (gtex_core.refine.CANVAS_LAYOUTS)
+CANVASES = Choices(
+    values=("paper", "compact"),
+    legacy={"paper (reference | view)": "paper", "compact (the view's area)": "compact"},
+    help={"paper": "the paper's [reference | view] at the view size (twice the area SD was trained on)",
+          "compact": "the same scaled to the view's own area (nearer the model's native size; paints at 0.7x the "
+                     "view resolution)"},
+)
 # last in the widget list, so workflows saved before it keep their values
 _ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
                           "tooltip": "DDIM eta of the refinement sampler: 1 = the paper's sigma_i (fresh noise "
@@ -116,11 +123,7 @@ class GTexRefInpaint:
                                               "tooltip": "Shift each new patch's colour to the painted ring "
                                                          "around it (the model's and the VAE's colour drift) "
                                                          "before it is written."}),
-                "canvas": (list(_CANVAS), {"default": _CANVAS_DEFAULT,
-                                           "tooltip": "What the model paints: the paper's [reference | view] at "
-                                                      "the view size (twice the area SD was trained on), or the "
-                                                      "same scaled to the view's own area (nearer the model's "
-                                                      "native size; paints at 0.7x the view resolution)."}),
+                "canvas": CANVASES.input("paper", "What the model paints."),
             },
             "optional": {
                 **_CONTROL,
@@ -138,13 +141,16 @@ class GTexRefInpaint:
     CATEGORY = "GenesisTex/refine"
     DESCRIPTION = "Reference-based inpainting epoch: fills what the sampling views never saw (paper Sec. 3.4.1)."
 
+    @classmethod
+    def VALIDATE_INPUTS(cls, canvas=None):
+        return CANVASES.validate(canvas, "canvas")  # labels of earlier versions load too
+
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, canvas=_CANVAS_DEFAULT, control_net=None, reference_cameras=None,
+                match_colours=True, canvas="paper", control_net=None, reference_cameras=None,
                 edit_mask=None):
         finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta)
-        if canvas not in _CANVAS:
-            raise grefine.RefineError(f"GTexRefInpaint: canvas must be one of {list(_CANVAS)}, got {canvas!r}")
+        canvas = CANVASES.resolve(canvas, "GTexRefInpaint", "canvas")
         _check_model_inputs(model, control_net, "GTexRefInpaint")
         _check_schedule(model, "GTexRefInpaint", steps, denoise, eta)
         vae = bounded_attention_vae(vae)
@@ -186,8 +192,8 @@ class GTexRefInpaint:
 
         out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, painted, ref, inpaint_fn,
                                               int(blur_radius), device=_models.load_device(model),
-                                              match_colours=bool(match_colours), layout=_CANVAS[canvas])
-        cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, _CANVAS[canvas])
+                                              match_colours=bool(match_colours), layout=canvas)
+        cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
         views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
         out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
         if edit is not None:

@@ -197,10 +197,10 @@ class TestExportNode:
 
     PROMPT = {
         "cams": {"class_type": "GTexCameraSet", "inputs": {
-            "preset": "paper sampling (4 views)", "elevations": "0", "azimuths": "0", "projection": "perspective",
+            "preset": "paper_sampling", "elevations": "0", "azimuths": "0", "projection": "perspective",
             "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": 256, "height": 256}},
         "icams": {"class_type": "GTexCameraSet", "inputs": {
-            "preset": "custom (lists below)", "elevations": "30", "azimuths": "0, 120, 240",
+            "preset": "custom", "elevations": "30", "azimuths": "0, 120, 240",
             "projection": "orthographic", "fov": 40.0, "distance": 0.0, "ortho_scale": 1.2, "width": 128,
             "height": 128}},
         "sampler": {"class_type": "GTexTextureSpaceSampler", "inputs": {"cameras": ["cams", 0]}},

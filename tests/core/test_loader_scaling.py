@@ -18,7 +18,7 @@ import pytest
 import trimesh
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import obj_objects
+from comfyui_genesistex.gtex_core import obj_objects, scene_flatten
 
 
 def many_objects_obj(n: int, twins: int = 0) -> str:
@@ -188,7 +188,7 @@ class TestDeepChain:
         assert mesh.scene is None and np.allclose(mesh.original_vertices().numpy()[0], expect[:3, 3], atol=1e-3)
 
     def test_too_many_nodes_are_refused(self, tmp_path, monkeypatch):
-        monkeypatch.setattr(gmesh, "MAX_SCENE_NODES", 50)
+        monkeypatch.setattr(scene_flatten, "MAX_SCENE_NODES", 50)
         (tmp_path / "deep.gltf").write_text(chain_gltf(60))
         with pytest.raises(gmesh.MeshError, match=r"deep\.gltf: the scene has 60 nodes, more than the supported 50"):
             gmesh.load_mesh(str(tmp_path / "deep.gltf"))

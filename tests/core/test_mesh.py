@@ -1,4 +1,5 @@
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ import trimesh
 from PIL import Image
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import mesh_loading, mesh_textures
 
 
 class TestLoadFormats:
@@ -60,101 +62,6 @@ class TestLoadFormats:
         ov = m.original_vertices()
         assert float(ov[:, 0].max()) == pytest.approx(5.5, abs=1e-5)
         assert float(ov[:, 0].min()) == pytest.approx(-5.5, abs=1e-5)
-
-    def test_comfy_core_mesh(self):
-        class CoreMesh:  # the shape of ComfyUI core's MESH: batched tensors
-            vertices = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]])
-            faces = torch.tensor([[[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]])
-
-        m = gmesh.mesh_from_comfy(CoreMesh())
-        assert m.num_faces == 4
-
-    def test_comfy_core_mesh_batch_refused(self):
-        class CoreMesh:
-            vertices = torch.zeros(2, 3, 3)
-            faces = torch.zeros(2, 1, 3, dtype=torch.long)
-
-        with pytest.raises(gmesh.MeshError, match="batch of 2"):
-            gmesh.mesh_from_comfy(CoreMesh())
-
-
-
-class CoreMesh:
-    """The shape of ComfyUI core's MESH on newer hosts (v0.3.64's has only vertices and faces)."""
-
-    def __init__(self, vertices, faces, uvs=None, vertex_colors=None, texture=None, vertex_counts=None,
-                 face_counts=None):
-        self.vertices, self.faces, self.uvs = vertices, faces, uvs
-        self.vertex_colors, self.texture = vertex_colors, texture
-        self.vertex_counts, self.face_counts = vertex_counts, face_counts
-
-
-def _quad():
-    """A unit square in the xy plane, two triangles, UVs = (x, y) in our v-up convention."""
-    v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
-    f = torch.tensor([[0, 1, 2], [0, 2, 3]])
-    return v, f, v[:, :2].clone()
-
-
-class TestCoreMesh:
-    def test_uvs_follow_gltf_and_texture_rows_are_kept(self):
-        v, f, uv_ours = _quad()
-        uv_gltf = uv_ours.clone()
-        uv_gltf[:, 1] = 1 - uv_gltf[:, 1]
-        tex = torch.zeros(1, 8, 8, 3)
-        tex[0, 0] = 1.0  # the image's top row: glTF v = 0, our v = 1
-        m = gmesh.mesh_from_comfy(CoreMesh(v[None], f[None], uvs=uv_gltf[None], texture=tex))
-        assert torch.allclose(m.uvs, uv_ours)
-        assert torch.equal(m.texture, tex[0])
-        # the vertex at our v = 1 (y = 1) samples row 0 of the texture in both conventions
-        top = int(torch.argmax(m.uvs[:, 1]))
-        assert float(m.uvs[top, 1]) == 1.0 and float(uv_gltf[top, 1]) == 0.0
-
-    def test_round_trip_through_core_fields(self):
-        v, f, uv = _quad()
-        tex = torch.rand(16, 16, 3)
-        m = gmesh.mesh_from_arrays(v * 7 + 3, f, uvs=uv, texture=tex, source="quad")
-        fields = gmesh.comfy_mesh_fields(m)
-        assert fields["vertices"].shape == (1, 4, 3) and fields["vertices"].dtype == torch.float32
-        assert fields["faces"].shape == (1, 2, 3) and fields["faces"].dtype == torch.int64
-        assert fields["uvs"].shape == (1, 4, 2) and fields["texture"].shape == (1, 16, 16, 3)
-        assert torch.allclose(fields["vertices"][0], (v * 7 + 3), atol=1e-5)  # the user's units
-        assert torch.allclose(fields["uvs"][0, :, 1], 1 - uv[:, 1])
-        back = gmesh.mesh_from_comfy(CoreMesh(**fields))
-        assert torch.allclose(back.uvs, m.uvs, atol=1e-6) and torch.equal(back.texture, m.texture)
-        assert torch.allclose(back.original_vertices(), m.original_vertices(), atol=1e-5)
-
-    def test_fields_without_uvs_have_no_texture(self):
-        v, f, _ = _quad()
-        fields = gmesh.comfy_mesh_fields(gmesh.mesh_from_arrays(v, f), torch.rand(1, 8, 8, 3))
-        assert set(fields) == {"vertices", "faces"}
-
-    def test_padded_batch_of_one_is_trimmed_to_its_counts(self):
-        v, f, _ = _quad()
-        pad_v = torch.cat([v, torch.full((3, 3), 99.0)])[None]
-        pad_f = torch.cat([f, torch.zeros(2, 3, dtype=torch.long)])[None]
-        m = gmesh.mesh_from_comfy(CoreMesh(pad_v, pad_f, vertex_counts=torch.tensor([4]),
-                                           face_counts=torch.tensor([2])))
-        assert m.num_vertices == 4 and m.num_faces == 2
-        assert float(m.original_vertices().max()) == pytest.approx(1.0, abs=1e-6)  # padding is not geometry
-
-    def test_texture_without_uvs_and_vertex_colours_are_noted(self):
-        v, f, _ = _quad()
-        m = gmesh.mesh_from_comfy(CoreMesh(v[None], f[None], texture=torch.rand(1, 4, 4, 3),
-                                           vertex_colors=torch.rand(1, 4, 3)))
-        assert m.uvs is None and m.texture is None
-        assert any("texture" in n and "no UVs" in n for n in m.notes)
-        assert any("vertex colours" in n for n in m.notes)
-
-    def test_batched_uvs_refused_with_the_batch_size(self):
-        v, f, uv = _quad()
-        with pytest.raises(gmesh.MeshError, match="batch of 2"):
-            gmesh.mesh_from_comfy(CoreMesh(v[None], f[None], uvs=torch.stack([uv, uv])))
-
-    def test_channels_first_texture_refused_with_its_shape(self):
-        v, f, uv = _quad()
-        with pytest.raises(gmesh.MeshError, match=r"\(1, 3, 8, 8\)"):
-            gmesh.mesh_from_comfy(CoreMesh(v[None], f[None], uvs=uv[None], texture=torch.rand(1, 3, 8, 8)))
 
 
 class TestNormalise:
@@ -229,6 +136,38 @@ class TestValidation:
         m = gmesh.load_mesh(str(p))
         assert m.faces.shape[0] == 2 and torch.isfinite(m.vertices).all()
         assert "dropped 2 faces on NaN/infinite vertices" in m.notes
+
+    def test_each_note_is_logged_once(self, tmp_path, caplog):
+        # a loader note (faces on a NaN vertex: a warning) and a scene note (how the parts were kept: info)
+        scene = trimesh.Scene()
+        box = trimesh.creation.box()
+        box.vertices[0] = np.nan
+        move = trimesh.transformations.translation_matrix
+        scene.add_geometry(box, node_name="a", geom_name="box", transform=move([5, 0, 0]))
+        scene.add_geometry(box, node_name="b", geom_name="box", transform=move([-5, 0, 0]))
+        path = tmp_path / "twins.glb"
+        scene.export(path)
+        with caplog.at_level("INFO", logger="genesistex"):
+            m = gmesh.load_mesh(str(path))
+        messages = [r.getMessage() for r in caplog.records]
+        assert any("faces on NaN/infinite vertices" in n for n in m.notes)
+        assert any(n.startswith("merged 2 objects") for n in m.notes)
+        assert [messages.count(f"twins.glb: {n}") for n in m.notes] == [1] * len(m.notes)
+        assert len(messages) == len(m.notes)
+
+    def test_notes_are_worded_from_the_facts(self):
+        facts = mesh_loading.LoadFacts(refused=["../a.png"], nan_faces=3, textures=[
+            mesh_textures.TextureChange((9000, 100), (4500, 50)), mesh_textures.TextureChange((9000, 9000), None,
+                                                                                            "OSError")])
+        notes = mesh_loading.load_notes(facts)
+        assert [level for level, _ in notes] == [logging.WARNING] * 4
+        assert [text for _, text in notes] == [
+            "did not read '../a.png': outside the mesh's folder (copy the files next to the mesh to use them)",
+            "downscaled the file's 9000x100 texture to 4500x50 (GenesisTex reads textures up to 8192 per side)",
+            "left out the file's 9000x9000 texture: it could not be read (OSError)",
+            "dropped 3 faces on NaN/infinite vertices"]
+        one_object = mesh_loading.Merge(1, 1, False, False, mesh_textures.NO_UVS)  # nothing to say
+        assert mesh_loading.load_notes(mesh_loading.LoadFacts(merge=one_object)) == []
 
     def test_point_cloud(self, tmp_path):
         p = tmp_path / "cloud.ply"
@@ -386,7 +325,7 @@ def _glb_with_png(path, png):
 
 class TestFileTextureLimits:
     def test_a_texture_larger_than_the_limit_is_downscaled_with_a_note(self, tmp_path, monkeypatch):
-        monkeypatch.setattr(gmesh, "MAX_TEXTURE_SIDE", 64)
+        monkeypatch.setattr(mesh_textures, "MAX_TEXTURE_SIDE", 64)
         mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "big.glb", _png(300, 200))))
         assert tuple(mesh.texture.shape) == (40, 60, 3)  # a whole factor (5) on both sides
         assert torch.allclose(mesh.texture, torch.full_like(mesh.texture, 128 / 255))

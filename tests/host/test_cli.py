@@ -82,7 +82,7 @@ class TestErrors:
 
     def test_override_without_a_target(self, capsys, comfy, tmp_path):
         prompt = {"1": {"class_type": "GTexCameraSet", "inputs": {
-            "preset": "paper sampling (4 views)", "elevations": "0", "azimuths": "0", "projection": "perspective",
+            "preset": "paper_sampling", "elevations": "0", "azimuths": "0", "projection": "perspective",
             "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": 64, "height": 64}}}
         path = tmp_path / "cams.api.json"
         path.write_text(json.dumps(prompt))

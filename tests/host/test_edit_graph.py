@@ -14,7 +14,7 @@ from .test_sampler_graph import sampler_prompt
 def edit_prompt(host, refine: bool = True, edit: bool = True):
     p = sampler_prompt(host, steps=2)
     del p["sink"]
-    p["uv"]["inputs"]["mode"] = "keep existing if valid"  # fuze's own UVs, so its own texture applies
+    p["uv"]["inputs"]["mode"] = "keep_if_valid"  # fuze's own UVs, so its own texture applies
     g = PromptBuilder.for_nodes(host.node_class_mappings)
     g.add("own", "GTexMeshTexture", mesh=Output("uv", 0), texture_size=128)
     blank = g.add("blank", "SolidMask", value=0.0, width=128, height=128)
@@ -33,7 +33,7 @@ def edit_prompt(host, refine: bool = True, edit: bool = True):
         g = PromptBuilder.for_nodes(host.node_class_mappings)
         models = {"model": Output("ckpt", 0), "positive": Output("pos", 0), "negative": Output("neg", 0),
                   "vae": Output("ckpt", 2), "mesh": Output("uv", 0)}
-        icams = g.add("icams", "GTexCameraSet", preset="custom (lists below)", elevations="0, 60",
+        icams = g.add("icams", "GTexCameraSet", preset="custom", elevations="0, 60",
                       azimuths="45, 0", width=128, height=128)
         inpaint = g.add("inpaint", "GTexRefInpaint", **models, texture=Output("gtex", 0), coverage=Output("gtex", 1),
                         cameras=icams, seed=3, steps=2, cfg=5.0, blur_radius=4, edit_mask=Output("emask", 0))
@@ -77,7 +77,7 @@ def test_an_edit_needs_both_texture_and_mask(plugin_host, inputs):
 
 def test_the_file_texture_needs_the_files_uvs(plugin_host, inputs):
     p = edit_prompt(plugin_host, refine=False, edit=False)
-    p["uv"]["inputs"]["mode"] = "always xatlas"
+    p["uv"]["inputs"]["mode"] = "xatlas"
     r = plugin_host.run_prompt(p, check=False)
     assert "has no texture of its own here" in r.error_summary() and "GTexUVUnwrap" in r.error_summary()
 

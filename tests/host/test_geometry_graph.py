@@ -18,12 +18,12 @@ from . import harness
 NODE_IDS = ("GTexLoadMesh", "GTexUVUnwrap", "GTexCameraSet", "GTexRenderViews", "GTexExportGLB")
 
 
-def geometry_prompt(host, mesh_file="3d/fuze.obj", mode="keep existing if valid", width=64, height=64,
+def geometry_prompt(host, mesh_file="3d/fuze.obj", mode="keep_if_valid", width=64, height=64,
                     prefix="GenesisTex/fuze", fill_gutters=False, texture_image="fuze_texture.jpg", preset=None):
     g = PromptBuilder.for_nodes(host.node_class_mappings)
     mesh = g.add("1", "GTexLoadMesh")
     uv = g.add("2", "GTexUVUnwrap", mesh=mesh, mode=mode, texture_size=512, padding=2)
-    cams = g.add("3", "GTexCameraSet", preset=preset or "paper sampling (4 views)", azimuths="0, 90",
+    cams = g.add("3", "GTexCameraSet", preset=preset or "paper_sampling", azimuths="0, 90",
                  width=width, height=height)
     image = g.add("4", "LoadImage", image=texture_image)
     views = g.add("5", "GTexRenderViews", mesh=uv, cameras=cams, texture=image)
@@ -119,7 +119,7 @@ class TestBadInputInTheEngine:
         assert "width must be a multiple of 8" in result.error_summary()
 
     def test_mismatched_custom_lists(self, plugin_host, inputs):
-        p = geometry_prompt(plugin_host, preset="custom (lists below)")
+        p = geometry_prompt(plugin_host, preset="custom")
         p["3"]["inputs"]["elevations"] = "0, 10, 20"
         result = plugin_host.run_prompt(p, check=False)
         assert "3 elevations and 2 azimuths" in result.error_summary()
@@ -167,10 +167,10 @@ def test_a_textured_scene_keeps_its_texture_and_instances(plugin_host, inputs):
     scene_files.truck_glb(inputs / "textured_truck.glb", textured=True)
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
     mesh = g.add("load", "GTexLoadMesh", mesh_file="3d/textured_truck.glb")
-    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="keep existing if valid", texture_size=256, padding=2)
+    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="keep_if_valid", texture_size=256, padding=2)
     own = g.add("own", "GTexMeshTexture", mesh=uv, texture_size=0)
     g.add("export", "GTexExportGLB", mesh=uv, texture=own, filename_prefix="GenesisTex/truck",
-          textures="one per object")
+          textures="per_object")
     r = plugin_host.run_prompt(g.prompt())
     assert "instances sharing their texels" in r.output("load", 1)
     assert r.output("uv", 1).startswith("kept the mesh's own UVs")
@@ -189,7 +189,7 @@ def test_obj_objects_come_back_as_objects(plugin_host, inputs):
     scene_files.objects_obj(inputs)
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
     mesh = g.add("load", "GTexLoadMesh", mesh_file="3d/crates.obj")
-    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="always xatlas", texture_size=256, padding=2)
+    uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, mode="xatlas", texture_size=256, padding=2)
     image = g.add("img", "LoadImage", image="fuze_texture.jpg")
     g.add("export", "GTexExportGLB", mesh=uv, texture=image, filename_prefix="GenesisTex/crates", also_obj=True)
     r = plugin_host.run_prompt(g.prompt())

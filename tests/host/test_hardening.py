@@ -125,7 +125,7 @@ def test_free_memory_releases_the_geometry_caches(plugin_host, inputs):
     uv.UNWRAP_CACHE.clear()
     render.TEXEL_CACHE.clear()
     prompt = sampler_prompt(plugin_host, steps=1)
-    prompt["uv"]["inputs"]["mode"] = "always xatlas"
+    prompt["uv"]["inputs"]["mode"] = "xatlas"
     result = plugin_host.run_prompt(prompt, fresh_executor=False)
     assert len(uv.UNWRAP_CACHE) == 1 and len(render.TEXEL_CACHE) >= 1
     executor = result.executor

@@ -9,7 +9,7 @@ from .test_geometry_graph import geometry_prompt
 
 
 def quality_prompt(host, coverage_size=None, views=True):
-    p = geometry_prompt(host, preset="custom (lists below)")  # 2 views: azimuth 0 and 90
+    p = geometry_prompt(host, preset="custom")  # 2 views: azimuth 0 and 90
     p["3"]["inputs"]["elevations"] = "0"
     p["3"]["inputs"]["azimuths"] = "0, 30"
     p["8"] = {"class_type": "GTexTextureQuality", "inputs": {"mesh": ["2", 0], "texture": ["4", 0]}}

@@ -16,14 +16,14 @@ def refine_prompt(host, strength=0.35, texture_src=("gtex", 0), coverage_src=("g
     p = sampler_prompt(host, steps=2, views="0, 180")
     del p["sink"]
     g = PromptBuilder.for_nodes(host.node_class_mappings)
-    icams = g.add("icams", "GTexCameraSet", preset="custom (lists below)", elevations="0, 0, 60",
+    icams = g.add("icams", "GTexCameraSet", preset="custom", elevations="0, 0, 60",
                   azimuths="90, 270, 0", width=128, height=128)
     models = {"model": Output("ckpt", 0), "positive": Output("pos", 0), "negative": Output("neg", 0),
               "vae": Output("ckpt", 2), "mesh": Output("uv", 0), "control_net": Output("cnet", 0)}
     inpaint = g.add("inpaint", "GTexRefInpaint", **models, texture=Output(*texture_src),
                     coverage=Output(*coverage_src), cameras=icams, seed=3, steps=2, cfg=5.0, blur_radius=4,
                     reference_cameras=Output("cams", 0))
-    rcams = g.add("rcams", "GTexCameraSet", preset="custom (lists below)", azimuths="0, 90", width=128,
+    rcams = g.add("rcams", "GTexCameraSet", preset="custom", azimuths="0, 90", width=128,
                   height=128)
     img2img = g.add("img2img", "GTexImg2ImgRefine", **models, texture=inpaint, cameras=rcams, strength=strength,
                     seed=4, steps=2, cfg=5.0)

@@ -17,7 +17,7 @@ def sampler_prompt(host, seed=1, steps=3, cfg=5.0, arch="sd15", control=True, co
     neg = g.add("neg", "CLIPTextEncode", text="blurry", clip=ckpt[1])
     mesh = g.add("mesh", "GTexLoadMesh", mesh_file=mesh_file)
     uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, texture_size=256, padding=2)
-    cams = g.add("cams", "GTexCameraSet", preset="custom (lists below)", elevations="0", azimuths=views,
+    cams = g.add("cams", "GTexCameraSet", preset="custom", elevations="0", azimuths=views,
                  width=size, height=size)
     sched = g.add("sched", "GTexDynamicAlignSchedule")
     gtex = g.add("gtex", "GTexTextureSpaceSampler", model=ckpt[0], positive=pos, negative=neg, vae=ckpt[2],
@@ -102,7 +102,7 @@ def test_mesh_outside_views(plugin_host, inputs):
 
     trimesh.creation.torus(1.0, 0.2).export(inputs / "ring.obj")
     p = sampler_prompt(plugin_host, mesh_file="3d/ring.obj", views="0")
-    p["uv"]["inputs"]["mode"] = "always xatlas"
+    p["uv"]["inputs"]["mode"] = "xatlas"
     # along the ring axis (+Z)
     p["cams"]["inputs"].update({"elevations": "0", "projection": "orthographic", "ortho_scale": 0.3})
     r = plugin_host.run_prompt(p, check=False)

@@ -13,7 +13,7 @@ from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
 
 from . import harness
 
-SCOPE_ALL = "all views (paper)"
+SCOPE_ALL = "all_views"
 
 
 @pytest.fixture(scope="module")
@@ -159,7 +159,7 @@ class TestUNet:
 
     def test_neighbour_scope_runs_and_couples(self, plugin_host, models, arch):
         model, _, cond = models[arch]
-        m, _ = patched(plugin_host, model, scope="reference + neighbours", scope_views=3)
+        m, _ = patched(plugin_host, model, scope="reference_neighbours", scope_views=3)
         x = latents(6)
         y = x.clone()
         y[0] += 1.0  # the reference view reaches everyone

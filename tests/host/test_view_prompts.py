@@ -26,7 +26,7 @@ def _graph(host, *, view_prompts=True, probe=None, style=False, refine=False, se
         model = g.add("probe", "GTexTestRecordAttn2", model=model, **probe)[0]
     mesh = g.add("mesh", "GTexLoadMesh", mesh_file="3d/fuze.obj")
     uv = g.add("uv", "GTexUVUnwrap", mesh=mesh, texture_size=256, padding=2)
-    cams = g.add("cams", "GTexCameraSet", preset="custom (lists below)", elevations="0", azimuths=SAMPLING,
+    cams = g.add("cams", "GTexCameraSet", preset="custom", elevations="0", azimuths=SAMPLING,
                  width=128, height=128)
     if view_prompts:
         pos = g.add("vp", "GTexViewPrompts", clip=ckpt[1], cameras=cams, text="a painted can", back="its label")
@@ -38,7 +38,7 @@ def _graph(host, *, view_prompts=True, probe=None, style=False, refine=False, se
                  mesh=uv, cameras=cams, schedule=sched, seed=seed, steps=2, cfg=5.0, texture_size=128)
     out = gtex
     if refine:
-        icams = g.add("icams", "GTexCameraSet", preset="paper img2img (8 views)", width=128, height=128)
+        icams = g.add("icams", "GTexCameraSet", preset="paper_img2img", width=128, height=128)
         out = g.add("refine", "GTexImg2ImgRefine", model=model, positive=pos[0], negative=neg, vae=ckpt[2], mesh=uv,
                     texture=gtex[0], cameras=icams, steps=2)
     g.add("sink", "GTexTestSink", value=out)

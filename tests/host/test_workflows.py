@@ -63,7 +63,7 @@ def test_painting_nodes_get_view_aware_prompts(name):
         source = prompt[node["inputs"]["positive"][0]]
         assert source["class_type"] == "GTexViewPrompts"
         cams = prompt[source["inputs"]["cameras"][0]]
-        assert cams["inputs"]["preset"] == "paper sampling (4 views)"
+        assert cams["inputs"]["preset"] == "paper_sampling"
     sampler = next(n for n in painters.values() if n["class_type"] == "GTexTextureSpaceSampler")
     assert sampler["inputs"]["merge_temperature"] == 0.05 and sampler["inputs"]["align_temperature"] == 1.0
     for node in painters.values():

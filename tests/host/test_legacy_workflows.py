@@ -1,0 +1,88 @@
+"""Graphs saved before the COMBO values became short names still load: the shipped workflows as they were
+(tests/data/legacy_workflows, copied from the release that saved labels such as "paper sampling (4 views)") pass
+the headless checks and the real host's validator, and the quickest runs to the texture today's twin makes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
+
+LEGACY = Path(__file__).resolve().parents[1] / "data" / "legacy_workflows"
+WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
+NAMES = sorted(p.stem for p in LEGACY.glob("*.json"))
+RUN_STEPS = 2
+
+
+def _load(name, api=False, folder=LEGACY):
+    return json.loads((folder / "api" / f"{name}.api.json" if api else folder / f"{name}.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def specs(plugin_host):
+    return workflow.node_specs(plugin_host.node_class_mappings)
+
+
+def test_the_legacy_copies_are_the_shipped_set():
+    assert NAMES == sorted(shipped_workflows.VARIANTS)
+    assert sorted(p.name for p in (LEGACY / "api").glob("*.json")) == [f"{n}.api.json" for n in NAMES]
+
+
+def _labels(prompt: dict, specs) -> list[tuple[str, str, str]]:
+    """(node id, input, value) of every COMBO value that is an earlier version's label."""
+    return [(nid, name, value) for nid, node in prompt.items() for name, value in node["inputs"].items()
+            if node["class_type"] in specs and (inp := specs[node["class_type"]].input(name)) is not None
+            and not isinstance(value, list) and value in inp.legacy_values]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_legacy_ui_workflow_passes_the_checks(name, specs):
+    ui = _load(name)
+    assert workflow.check_ui_workflow(ui, specs, machine_lists=shipped_workflows.MACHINE_LISTS) == []
+    api = workflow.ui_to_api(ui, specs)
+    assert api == _load(name, api=True)  # the labels pass through, as the frontend sends them
+    assert len(_labels(api, specs)) >= 4  # preset, mode, shape, textures at least
+    assert _labels(_load(name, api=True, folder=WORKFLOWS), specs) == []  # today's twins: values only
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_legacy_api_prompt_passes_the_host_validator(plugin_host, name, inputs, specs):
+    """The host's own list check would refuse the labels: the nodes' VALIDATE_INPUTS take them over."""
+    variant = shipped_workflows.VARIANTS[name]
+    prompt = overrides.swap_loaders(_load(name, api=True), variant.arch)
+    assert workflow.check_prompt(prompt, specs, shipped_workflows.MACHINE_LISTS) == []
+    outputs = plugin_host.validate_prompt(prompt)
+    types = {prompt[o]["class_type"] for o in outputs}
+    assert {"GTexExportGLB", "Preview3D", "SaveImage", "PreviewImage"} <= types
+
+
+def test_an_unknown_value_is_still_refused_by_the_host(plugin_host, inputs):
+    name = "genesistex_fast_preview"
+    prompt = overrides.swap_loaders(_load(name, api=True), shipped_workflows.VARIANTS[name].arch)
+    cams = next(n for n in prompt.values() if n["class_type"] == "GTexCameraSet")
+    cams["inputs"]["preset"] = "paper sampling (5 views)"
+    from comfyui_genesistex.headless.errors import PromptValidationError
+
+    with pytest.raises(PromptValidationError, match=r"preset must be one of paper_sampling.*'paper sampling \(5"):
+        plugin_host.validate_prompt(prompt)
+
+
+def test_legacy_fast_preview_runs_headless_with_tiny_models(plugin_host, inputs):
+    """The quickest legacy workflow runs, every label resolved by its node, to the texture of today's twin."""
+    name = "genesistex_fast_preview"
+    variant = shipped_workflows.VARIANTS[name]
+    prompt = overrides.apply_overrides(overrides.swap_loaders(_load(name, api=True), variant.arch),
+                                       overrides.Overrides(steps=RUN_STEPS))
+    result = plugin_host.run_prompt(prompt)
+    export = next(k for k, n in prompt.items() if n["class_type"] == "GTexExportGLB")
+    src = prompt[export]["inputs"]["texture"]
+    texture = result.output(src[0], src[1])
+    new = _load(name, api=True, folder=WORKFLOWS)
+    new_sampler = next(n for n in new.values() if n["class_type"] == "GTexTextureSpaceSampler")
+    assert tuple(texture.shape) == (1, new_sampler["inputs"]["texture_size"], new_sampler["inputs"]["texture_size"], 3)
+    assert tuple(texture.shape) == (1, variant.texture_size, variant.texture_size, 3)
+    assert bool(texture.isfinite().all())
+    assert (plugin_host.output_dir / result.output(export)).is_file()
