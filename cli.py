@@ -17,10 +17,10 @@ import sys
 from pathlib import Path
 
 from .gtex_core.errors import GTexError
-from .headless import batch, demo, locate, runs
+from .headless import engine, runs, workflows
+from .headless.engine import UNET_PRECISIONS, VAE_PRECISIONS, VRAM_MODES, HostOptions
 from .headless.errors import RunError, RunInterrupted
-from .headless.host_options import UNET_PRECISIONS, VAE_PRECISIONS, VRAM_MODES, HostOptions
-from .headless.progress import BatchBoard, ProgressPrinter
+from .headless.runs import BatchBoard, ProgressPrinter
 
 ENV_COMFYUI = ("COMFYUI_PATH", "GTEX_COMFYUI_PATH")
 
@@ -170,7 +170,7 @@ def comfyui_path(arg: str | None, allow_test_host: bool = False) -> Path:
                 candidates.append((Path(os.environ[var]).expanduser(), f"${var}"))
                 break
         if not candidates and allow_test_host:
-            candidates.append((locate.DEFAULT_COMFYUI_PATH, "the default test host"))
+            candidates.append((engine.DEFAULT_COMFYUI_PATH, "the default test host"))
     if not candidates:
         raise RunError(
             "no ComfyUI given: pass --comfyui /path/to/ComfyUI (the folder with main.py) or set $COMFYUI_PATH")
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.command == "workflows":
-        for name, path, title in runs.shipped_workflows():
+        for name, path, title in workflows.shipped_workflows():
             print(f"{name:28s} {title}\n{'':28s} {path}")
         return 0
     try:
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
             return _report(args, progress, options)
         if args.command == "demo":
             path = comfyui_path(args.comfyui, allow_test_host=True)
-            out = demo.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
+            out = runs.run_demo(path, Path(args.output or "genesistex-output/demo"), args.workflow, args.mesh,
                                 progress, host_options=options)
             print(f"glb:       {out['glb']}\nturntable: {out['turntable']}\ntexture:   {out['texture']}")
             print("The demo used tiny random-weight models, so the texture is structured noise. Real textures "
@@ -231,9 +231,9 @@ def main(argv=None) -> int:
                 raise RunError("batch needs --meshes DIR and/or --csv FILE")
             if not args.output:
                 raise RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
-            items = batch.batch_items(args.meshes, args.csv)
-            report = batch.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
-                                     progress, host_options=options)
+            items = runs.batch_items(args.meshes, args.csv)
+            report = runs.run_batch(path, args.workflow, items, overrides, Path(args.output), args.tiny_models,
+                                    progress, host_options=options)
             print(report.table())
             return 0 if not report.failed else 1
     except RunInterrupted as exc:  # Ctrl-C: the host stopped at a step boundary
@@ -256,7 +256,7 @@ def _remote_batch(args) -> int:
     if not args.output:
         raise RunError("batch needs --output DIR (one subfolder per item; reruns skip finished ones)")
     servers = remote.parse_servers(args.server, args.servers_file, args.server_header)
-    items = batch.batch_items(args.meshes, args.csv)
+    items = runs.batch_items(args.meshes, args.csv)
     board = None if args.quiet else BatchBoard(sys.stderr)
     log = (lambda text: None) if args.quiet else board.log
     report = remote.RemoteBatch(servers, args.workflow, items, runs.overrides_from_args(args), Path(args.output),
@@ -323,9 +323,9 @@ def _fid(args) -> int:
 
 def _report(args, progress, options) -> int:
     from .gtex_core.evaluation import oracle
-    from .headless import report
+    from .headless.runs import report
 
-    items = batch.batch_items(None, args.csv)
+    items = runs.batch_items(None, args.csv)
     log = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     if args.workflow:
         out = report.run_report(items, Path(args.output), "models", comfy_path=comfyui_path(args.comfyui),

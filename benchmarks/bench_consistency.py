@@ -15,12 +15,9 @@ import argparse
 import multiprocessing as mp
 import os
 import resource
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _rss_mb() -> float:
@@ -32,13 +29,12 @@ def _rss_mb() -> float:
 
 
 def run_case(views, size, variant, queue):
-    sys.path.insert(0, str(REPO))
     import torch
 
-    from benchmarks.bench_sampler import build_full_sd15
-    from tests.host import harness
+    from comfyui_genesistex.headless.engine import start_host
+    from comfyui_genesistex.headless.testing.real_format_models import build_full_sd15
 
-    host = harness.start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
+    host = start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
     model, _ = build_full_sd15(control_net=False)
     if variant != "unpatched":
         scope = "all_views" if variant == "all views" else "reference_neighbours"

@@ -12,7 +12,7 @@ What it measures, per workflow:
 - peak VRAM (``torch.cuda.max_memory_allocated``) of the sampler with and without style consistency (the paper's
   patches; target <= 1.3x) and of the whole workflow, and the process's peak RSS.
 
-Full mode builds the random-weight files (``tests/host/real_format_models.py``) once into
+Full mode builds the random-weight files (``headless/testing/real_format_models.py``) once into
 ``.host/real_format_models`` (SD1.5 ~3 GB on disk, SDXL ~10 GB); weight values do not change time or memory.
 Needs the test host (python scripts/install_host.py) or ``--comfyui``.
 """
@@ -34,7 +34,6 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 MESHES = REPO.parent / "shared" / "meshes"
-sys.path.insert(0, str(REPO))
 
 #: The SDXL budget of the issue: the whole workflow must fit a 16 GB card.
 SDXL_BUDGET_GB = 16.0
@@ -111,16 +110,16 @@ def our_step_seconds(device, n_views, view_size, texture_latent, steps=20) -> fl
 
 
 def workflow_prompt(host, name, tiny, files, view_size=None, steps=None):
-    from comfyui_genesistex.headless import overrides, runs, shipped_workflows
+    from comfyui_genesistex.headless import workflows
 
-    prompt = runs.load_prompt(name, host)
-    ov = overrides.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
-                            texture_size=256 if tiny else None)
+    prompt = workflows.load_prompt(name, host)
+    ov = workflows.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
+                             texture_size=256 if tiny else None)
     if not tiny:
         ov = dataclasses.replace(ov, checkpoint=files["checkpoint"], controlnet=files["controlnet"])
-    prompt = overrides.apply_overrides(prompt, ov)
+    prompt = workflows.apply_overrides(prompt, ov)
     if tiny:
-        prompt = overrides.swap_loaders(prompt, shipped_workflows.VARIANTS[name].arch)
+        prompt = workflows.swap_loaders(prompt, workflows.shipped.VARIANTS[name].arch)
     return prompt
 
 
@@ -153,9 +152,9 @@ def sampler_only(prompt, steps, style=True, control_uncond=True):
 
 
 def bench_workflow(host, name, tiny, files, rows, view_size=None, steps=None):
-    from comfyui_genesistex.headless import shipped_workflows
+    from comfyui_genesistex.headless.workflows import shipped
 
-    variant = shipped_workflows.VARIANTS[name]
+    variant = shipped.VARIANTS[name]
     view = view_size or (128 if tiny else variant.view_size)  # 64² views: spot's 8² latents see no texel
     steps = steps or (2 if tiny else None)
     prompt = workflow_prompt(host, name, tiny, files, view_size=view if view != variant.view_size else None,
@@ -208,8 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
     args = ap.parse_args(argv)
 
-    from comfyui_genesistex.headless.host import HostOptions, start_host
-    from tests.host import real_format_models as rfm
+    from comfyui_genesistex.headless.engine import HostOptions, start_host
+    from comfyui_genesistex.headless.testing import real_format_models as rfm
 
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_gpu_"))
     host = start_host(work, args.comfyui, load_plugin=True, load_tiny_models=True,

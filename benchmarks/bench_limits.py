@@ -34,7 +34,6 @@ QUICK = CONFIGS[:2]
 _CHILD = r"""
 import json, sys
 from pathlib import Path
-sys.path.insert(0, sys.argv[1])
 import torch
 torch.set_num_threads(1)
 from comfyui_genesistex.gtex_core import cameras as gc, fill as gf, mesh as gm, render as gr, sampling as gs
@@ -44,7 +43,7 @@ def kb(field):
     return next(int(l.split()[1]) for l in Path("/proc/self/status").read_text().splitlines()
                 if l.startswith(field + ":"))
 
-path, n, size, lt, tsize = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
+path, n, size, lt, tsize = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 mesh = guv.xatlas_unwrap(gm.load_mesh(path), guv.UnwrapOptions(tsize))
 cams = gc.make_camera_set([(0, 360 * k / n) for k in range(n)], size, size)
 images = torch.rand(n, size, size, 3)
@@ -60,7 +59,7 @@ print(json.dumps({"peak": (kb("VmHWM") - base) * 1024, "faces": mesh.num_faces})
 
 def measure(mesh: str, n: int, size: int, lt: int, tsize: int) -> dict:
     """Peak bytes of the sampler's geometry work for one configuration, in a fresh process."""
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(REPO.parent), str(MESHES / mesh), str(n), str(size),
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(MESHES / mesh), str(n), str(size),
                           str(lt), str(tsize)], capture_output=True, text=True, check=True, timeout=1200)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -69,7 +68,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="two rows only")
     args = parser.parse_args()
-    sys.path.insert(0, str(REPO.parent))
     from comfyui_genesistex.gtex_core import memory_estimate as gmem
 
     print("| mesh (faces) | views | view | latent tex | texture | measured peak | estimate | estimate / peak |")

@@ -18,7 +18,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 MESHES = REPO.parent / "shared" / "meshes"
-sys.path.insert(0, str(REPO))
 
 
 def _status_kb(field: str) -> int:
@@ -63,11 +62,11 @@ def measure(host, prompt) -> tuple[float, list[tuple[str, str, float, float]]]:
 
 
 def main(argv=None) -> int:
-    from comfyui_genesistex.headless import overrides, runs, shipped_workflows
-    from comfyui_genesistex.headless.host import HostOptions, start_host
+    from comfyui_genesistex.headless import workflows
+    from comfyui_genesistex.headless.engine import HostOptions, start_host
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--workflows", nargs="*", default=list(shipped_workflows.VARIANTS))
+    ap.add_argument("--workflows", nargs="*", default=list(workflows.shipped.VARIANTS))
     ap.add_argument("--steps", type=int, default=1)
     ap.add_argument("--top", type=int, default=4, help="nodes listed per workflow")
     args = ap.parse_args(argv)
@@ -76,10 +75,10 @@ def main(argv=None) -> int:
     shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
     summary, details = [], []
     for name in args.workflows:
-        variant = shipped_workflows.VARIANTS[name]
-        prompt = runs.load_prompt(name, host)
-        prompt = overrides.apply_overrides(prompt, overrides.Overrides(mesh="spot.obj", steps=args.steps))
-        prompt = overrides.swap_loaders(prompt, variant.arch)
+        variant = workflows.shipped.VARIANTS[name]
+        prompt = workflows.load_prompt(name, host)
+        prompt = workflows.apply_overrides(prompt, workflows.Overrides(mesh="spot.obj", steps=args.steps))
+        prompt = workflows.swap_loaders(prompt, variant.arch)
         print(f"{name} ...", file=sys.stderr, flush=True)
         t = time.perf_counter()
         peak, rows = measure(host, prompt)

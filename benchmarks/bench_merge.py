@@ -90,7 +90,6 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="smaller views and texture, fewer steps")
     parser.add_argument("--mesh", default=None, help="mesh file (default: the package's spot.obj)")
     args = parser.parse_args(argv)
-    sys.path.insert(0, str(REPO.parent))
     import torch
 
     from comfyui_genesistex.gtex_core import DEMO_MESH

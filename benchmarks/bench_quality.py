@@ -12,7 +12,6 @@ does not depend on them).
 from __future__ import annotations
 
 import resource
-import sys
 import time
 from pathlib import Path
 
@@ -20,7 +19,6 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 MESHES = REPO.parent / "shared" / "meshes"
-sys.path.insert(0, str(REPO))
 
 
 def timed(fn):

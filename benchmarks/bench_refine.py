@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,7 +23,6 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 MESHES = REPO.parent / "shared" / "meshes"
-sys.path.insert(0, str(REPO))
 
 
 def our_costs():
@@ -62,10 +60,10 @@ def main():
     for r in rows:
         print("  ", *r, flush=True)
     if not args.skip_full:
-        from benchmarks.bench_sampler import build_full_sd15
-        from tests.host import harness
+        from comfyui_genesistex.headless.engine import start_host
+        from comfyui_genesistex.headless.testing.real_format_models import build_full_sd15
 
-        host = harness.start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
+        host = start_host(Path(tempfile.mkdtemp(prefix="gtex_bench_")))
         shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
         model, cnet = build_full_sd15()
         g = torch.Generator().manual_seed(0)

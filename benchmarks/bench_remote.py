@@ -4,9 +4,9 @@
 
 Tiny models on the CPU, the fast-preview workflow at 128² views, 2 steps, 256² texture, so the numbers measure the
 batch machinery (upload, queue, follow, download) against the in-process engine, not a GPU. The servers are the
-test host's main.py (tests/comfy_servers.py) with ``--cpu``; on a machine with few cores two CPU servers share
-the same cores, so the second server shows the overlap of one item's HTTP work with another's compute, not a
-second GPU.
+test host's main.py (``headless/testing/comfy_servers.py``) with ``--cpu``; on a machine with few cores two CPU
+servers share the same cores, so the second server shows the overlap of one item's HTTP work with another's
+compute, not a second GPU.
 """
 
 from __future__ import annotations
@@ -14,14 +14,11 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO.parent))
-sys.path.insert(0, str(REPO / "tests"))
 
 
 def main() -> None:
@@ -30,30 +27,30 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads per server process (0: default)")
     args = parser.parse_args()
 
-    import comfy_servers
+    from comfyui_genesistex.headless import remote, runs
+    from comfyui_genesistex.headless.engine import find_comfyui_path
+    from comfyui_genesistex.headless.testing import comfy_servers
+    from comfyui_genesistex.headless.workflows import Overrides
 
-    from comfyui_genesistex.headless import batch, locate, remote
-    from comfyui_genesistex.headless.overrides import Overrides
-
-    comfy = locate.find_comfyui_path()
+    comfy = find_comfyui_path()
     meshes = REPO.parent / "shared" / "meshes"
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_remote_"))
     table = work / "items.csv"
     for name in ("ico4uv.obj", "ico4uv.mtl"):
         shutil.copy(meshes / name, work / name)
     table.write_text("mesh,prompt,seed\n" + "".join(f"ico4uv.obj,item {k},{k}\n" for k in range(args.items)))
-    items = batch.batch_items(None, str(table))
+    items = runs.batch_items(None, str(table))
     ov = Overrides(steps=2, view_size=128, texture_size=256)
     if args.threads:
         os.environ["OMP_NUM_THREADS"] = str(args.threads)
     rows = []
 
     t0 = time.perf_counter()
-    report = batch.run_batch(comfy, "genesistex_fast_preview", items, ov, work / "in_process", tiny_models=True)
+    report = runs.run_batch(comfy, "genesistex_fast_preview", items, ov, work / "in_process", tiny_models=True)
     rows.append(("in process, engine start included", len(report.done), time.perf_counter() - t0))
-    warm = [batch.BatchItem(i.mesh, f"{i.prompt} again", None, i.seed) for i in items]
+    warm = [runs.BatchItem(i.mesh, f"{i.prompt} again", None, i.seed) for i in items]
     t0 = time.perf_counter()
-    report = batch.run_batch(comfy, "genesistex_fast_preview", warm, ov, work / "in_process", tiny_models=True)
+    report = runs.run_batch(comfy, "genesistex_fast_preview", warm, ov, work / "in_process", tiny_models=True)
     rows.append(("in process, engine running", len(report.done), time.perf_counter() - t0))
 
     with comfy_servers.comfy_server(work / "server_a", comfy) as a, comfy_servers.comfy_server(work / "server_b",

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,21 +23,6 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 MESHES = REPO.parent / "shared" / "meshes"
-sys.path.insert(0, str(REPO))
-
-from tests.host.real_format_models import SD15_UNET as SD15_FULL_UNET  # noqa: E402  (after the sys.path entry)
-
-
-def build_full_sd15(control_net: bool = True):
-    """A full-size SD1.5-architecture MODEL (and ControlNet) with random weights, built by the test host's
-    tiny-model code with the full config (the host must be started)."""
-    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels.models")][0]]
-    saved = tiny.SD15_UNET, tiny.SD15_HEADS
-    tiny.SD15_UNET, tiny.SD15_HEADS = SD15_FULL_UNET, {"num_heads": 8, "num_head_channels": -1}
-    try:
-        return tiny.build_model(0, "sd15"), (tiny.build_controlnet(0, "sd15") if control_net else None)
-    finally:
-        tiny.SD15_UNET, tiny.SD15_HEADS = saved
 
 
 def our_step_cost(device: str, steps: int = 20) -> float:
@@ -121,10 +105,11 @@ def main():
         ours_gpu = our_step_cost("cuda")
         rows.append(("our work per step (GPU)", f"{ours_gpu * 1000:.2f} ms"))
 
-    from tests.host import harness
+    from comfyui_genesistex.headless.engine import start_host
+    from comfyui_genesistex.headless.testing.real_format_models import build_full_sd15
 
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_"))
-    host = harness.start_host(work)
+    host = start_host(work)
     shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
     t = time.perf_counter()
     host.run_prompt(node_prompt(20))

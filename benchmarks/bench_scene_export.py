@@ -1,9 +1,9 @@
 """Scene export: one shared atlas vs one texture per object; prints a table.
 
-Scenes (built as the tests build them, ``tests/scene_files.py``): the CesiumMilkTruck-like GLB with its own UVs in
-one shared image (5 objects, 4 geometries, the wheels instanced), the same truck unwrapped by xatlas (instances
-made unique), and a multi-object OBJ (two objects and a group in one texture). The atlas is a real photograph
-(``fuze uv.jpg`` from ../shared/meshes) resized to the texture size.
+Scenes (built as the tests build them, ``headless/testing/scene_files.py``): the CesiumMilkTruck-like GLB with its
+own UVs in one shared image (5 objects, 4 geometries, the wheels instanced), the same truck unwrapped by xatlas
+(instances made unique), and a multi-object OBJ (two objects and a group in one texture). The atlas is a real
+photograph (``fuze uv.jpg`` from ../shared/meshes) resized to the texture size.
 
     python benchmarks/bench_scene_export.py [--texture-size 1024] [--samples 20000]
 
@@ -15,14 +15,11 @@ export time and the GLB's size.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO.parent))
-sys.path.insert(0, str(REPO / "tests"))
 
 
 def _surface_error(mesh, atlas, objects, samples: int, seed: int = 0):
@@ -52,7 +49,6 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=20000)
     args = parser.parse_args()
 
-    import scene_files
     import torch
     from PIL import Image
 
@@ -60,6 +56,7 @@ def main() -> None:
     from comfyui_genesistex.gtex_core import mesh as gmesh
     from comfyui_genesistex.gtex_core import object_textures as gobj
     from comfyui_genesistex.gtex_core import uv as guv
+    from comfyui_genesistex.headless.testing import scene_files
 
     t = args.texture_size
     photo = Image.open(REPO.parent / "shared" / "meshes" / "fuze uv.jpg").convert("RGB").resize((t, t))

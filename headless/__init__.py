@@ -1,23 +1,19 @@
-"""Headless execution of GenesisTex graphs in a ComfyUI engine in this process (the CLI, the tests, the benchmarks).
+"""Headless execution of GenesisTex graphs in a ComfyUI engine in this process (the CLI, the tests, the benchmarks),
+and the client of running ComfyUI servers. One subpackage per concern; each ``__init__`` is its public face.
 
-- ``locate``: where the ComfyUI installation and this package's folders are; the installation's version.
-- ``host_options``: ``HostOptions``, ComfyUI's own device and precision options for the engine.
-- ``host``: ``start_host`` and the one ``Host`` per process: ComfyUI loaded, its nodes and custom node packages.
-- ``execution``: validating and executing API-format prompts in the host; ``PromptResult``.
-- ``server_stub``: ``StubServer``, ComfyUI's prompt server as the executors see it, recording their messages.
-- ``logs``: collecting ComfyUI's log records and holding back the executor's node-exception records.
-- ``errors``: every headless error class, all ``GTexError`` subclasses.
-- ``workflow``: UI-format <-> API-format workflows and their checks against node definitions.
-- ``overrides``: the ``run``/``batch`` overrides, LoRA insertion and tiny-model loader swaps on API prompts.
-- ``api_prompt``: building API-format prompts from node definitions, in code.
-- ``builder``: building laid-out UI-format workflows in code; ``shipped_workflows``: the shipped ones.
-- ``runs``: one CLI run: load, override, check, validate and execute a workflow; the files it wrote.
-- ``staging``: copying a mesh given on the command line into the input folder.
-- ``progress``: ``ProgressPrinter``, the CLI's progress line.
-- ``batch``: resumable runs over many meshes / (mesh, prompt) items.
-- ``demo``: the shipped pipeline on the bundled mesh with tiny models, and turntable pictures.
-- ``report``: quality reports over (mesh, prompt) items.
+- ``engine``: the ComfyUI engine in this process: where ComfyUI is, its options, ``start_host`` and the ``Host``,
+  executing prompts, the stub prompt server, log capture.
+- ``workflows``: workflows as data: UI <-> API conversion and checks, workflow files (shipped or named by path),
+  run overrides and loader swaps, building prompts and UI workflows in code, the shipped workflows.
+- ``runs``: runs in this process: one run, staging meshes, progress displays, resumable batches, the demo and the
+  quality report's model runs.
+- ``remote``: ``batch --server``: the items of a batch on running ComfyUI servers over their HTTP API and ``/ws``.
+- ``testing``: test and benchmark facilities: real-format random-weight model files, a ComfyUI server on
+  loopback, test scenes.
 - ``tiny_models``: a custom node package of tiny random-weight SD models for the demo and the tests.
+- ``errors``: every headless error class, all ``GTexError`` subclasses (shared by all of the above).
 
-Nothing here is imported by the plugin itself (``__init__.py`` / ``nodes``).
+The layers: ``engine`` and ``workflows`` import neither each other nor the rest; ``runs`` uses both; ``remote``
+uses ``workflows`` and the batch rules of ``runs`` (it never starts the engine). Nothing here is imported by the plugin
+itself (``__init__.py`` / ``nodes``), and importing it imports no ComfyUI code.
 """

@@ -17,7 +17,7 @@ from ._checks import NodeInputError
 
 #: The INPUT_TYPES option of a COMBO that lists the labels earlier versions saved (label -> value): the headless
 #: workflow checks read it, from the node classes and from a server's ``/object_info`` alike (the frontend
-#: ignores options it does not know). ``headless/workflow.py`` has the same name.
+#: ignores options it does not know). ``headless/workflows/conversion.py`` has the same name.
 LEGACY_OPTION = "gtex_legacy_values"
 
 

@@ -7,9 +7,9 @@ import torch
 from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import edit as gedit
-from ..gtex_core import fill as gfill
 from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import refine as grefine
+from ..gtex_core import stages as gstages
 from . import _conditioning, _host, _inputs, _models
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 from ._choices import Choices
@@ -51,6 +51,35 @@ _EDIT_MASK = ("MASK", {"tooltip": "Local edit: texels (1, T, T) that may change 
 
 def _edit_mask(edit_mask, size: int):
     return None if edit_mask is None else gedit.as_texel_mask(edit_mask, size)
+
+
+def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net, control_strength, control_uncond,
+                 eta, node, total, masked):
+    """The host's side of a refinement epoch: ``paint(request) -> image`` diffuses one :class:`PaintRequest` with
+    the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
+    ``masked``), checks for interruption and advances the node's progress bar. Seeds follow the call order (an
+    inpainting epoch paints views by blank area, not by index)."""
+    bar = _host.progress_bar(total)
+    count = {"n": 0}
+
+    def paint(request: grefine.PaintRequest) -> torch.Tensor:
+        _host.check_interrupted()
+        pos, neg = prompts(request.index)  # the prompt of the view being painted
+        out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
+                                    steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
+                                    control_net=control_net, control_strength=control_strength,
+                                    control_uncond=bool(control_uncond), mask=request.mask if masked else None,
+                                    eta=eta, node=node)
+        count["n"] += 1
+        bar.update_absolute(count["n"], total)
+        return out
+
+    return paint
+
+
+def _edit(edit_mask, texture: torch.Tensor) -> gstages.Edit | None:
+    mask = _edit_mask(edit_mask, texture.shape[0])
+    return None if mask is None else gstages.Edit(texture, mask)
 
 
 def view_seed(seed: int, view: int) -> int:
@@ -159,8 +188,7 @@ class GTexRefInpaint:
         if coverage.ndim != 3 or coverage.shape[0] != 1:
             raise grefine.RefineError(f"coverage must be a MASK of shape (1, T, T), got {tuple(coverage.shape)}")
         grefine.check_texture(tex, coverage[0])
-        edit = _edit_mask(edit_mask, tex.shape[0])
-        painted = coverage[0].bool() if edit is None else coverage[0].bool() | (edit == 0)  # kept: not repainted
+        edit = _edit(edit_mask, tex)
         if len(cameras) == 0:
             raise grefine.RefineError("the inpainting camera set is empty")
         if reference_cameras is None:
@@ -174,31 +202,17 @@ class GTexRefInpaint:
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
                 if _models.is_inpaint_model(model) else
                 f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
-        bar = _host.progress_bar(len(cameras))
-        count = {"n": 0}
-
-        def inpaint_fn(request: grefine.PaintRequest) -> torch.Tensor:
-            _host.check_interrupted()
-            # Seeds follow the call order (the epoch paints views by blank area, not by index).
-            pos, neg = prompts(request.index)  # the prompt of the view being painted (right half)
-            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
-                                        steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
-                                        control_net=control_net, control_strength=control_strength,
-                                        control_uncond=bool(control_uncond), mask=request.mask, eta=eta,
-                                        node="GTexRefInpaint")
-            count["n"] += 1
-            bar.update_absolute(count["n"], len(cameras))
-            return out
-
-        out, cov, its = grefine.inpaint_epoch(mesh, cameras, tex, painted, ref, inpaint_fn,
-                                              int(blur_radius), device=_models.load_device(model),
-                                              match_colours=bool(match_colours), layout=canvas)
+        paint = host_painter(model, vae, prompts, seed=seed, steps=steps, cfg=cfg, denoise=denoise,
+                             control_net=control_net, control_strength=control_strength,
+                             control_uncond=control_uncond, eta=eta, node="GTexRefInpaint", total=len(cameras),
+                             masked=True)
+        result = gstages.inpaint(mesh, cameras, tex, coverage[0].bool(), ref, paint, edit=edit,
+                                 blur_radius=int(blur_radius), device=_models.load_device(model),
+                                 match_colours=bool(match_colours), layout=canvas)
         cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
+        its = result.iterations
         views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
-        out = gfill.fill_unpainted(mesh, out, cov)  # what no inpainting view reached: nearby colour, not black
-        if edit is not None:
-            out = gedit.keep_outside(out, tex, edit)
-        return (out[None].clamp(0, 1), cov[None].float(), views.clamp(0, 1), mode)
+        return (result.texture[None].clamp(0, 1), result.coverage[None].float(), views.clamp(0, 1), mode)
 
 
 class GTexImg2ImgRefine:
@@ -241,30 +255,19 @@ class GTexImg2ImgRefine:
         require_uvs(mesh, "GTexImg2ImgRefine", "refining a texture")
         tex = single_texture(texture)
         grefine.check_texture(tex)
-        edit = _edit_mask(edit_mask, tex.shape[0])
+        edit = _edit(edit_mask, tex)
         if len(cameras) == 0:
             raise grefine.RefineError("the img2img camera set is empty")
         prompts = _prompts_per_view(positive, negative, cameras, "GTexImg2ImgRefine")
         _check_epoch_memory("GTexImg2ImgRefine", model, cameras, tex.shape[0],
                             lambda n, view_size, texture_size: gmem.img2img_bytes(view_size, texture_size), "img2img")
-        bar = _host.progress_bar(len(cameras))
-        count = {"n": 0}
-
-        def img2img_fn(request: grefine.PaintRequest) -> torch.Tensor:
-            _host.check_interrupted()
-            pos, neg = prompts(request.index)
-            out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
-                                        steps=steps, cfg=cfg, denoise=strength, hint=request.hint,
-                                        control_net=control_net, control_strength=control_strength,
-                                        control_uncond=bool(control_uncond), eta=eta, node="GTexImg2ImgRefine")
-            count["n"] += 1
-            bar.update_absolute(count["n"], len(cameras))
-            return out
-
-        out, views = grefine.img2img_epoch(mesh, cameras, tex, img2img_fn, bool(histogram_matching), match_space,
-                                           device=_models.load_device(model))
-        if edit is not None:
-            out = gedit.keep_outside(out, tex, edit)
+        paint = host_painter(model, vae, prompts, seed=seed, steps=steps, cfg=cfg, denoise=strength,
+                             control_net=control_net, control_strength=control_strength,
+                             control_uncond=control_uncond, eta=eta, node="GTexImg2ImgRefine", total=len(cameras),
+                             masked=False)
+        out, views = gstages.img2img(mesh, cameras, tex, paint, edit=edit,
+                                     histogram_matching=bool(histogram_matching), space=match_space,
+                                     device=_models.load_device(model))
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1))
 
 

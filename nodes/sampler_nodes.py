@@ -5,10 +5,10 @@ from __future__ import annotations
 import torch
 
 from ..gtex_core import edit as gedit
-from ..gtex_core import fill as gfill
 from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
+from ..gtex_core import stages as gstages
 from . import _conditioning, _host, _inputs, _models
 from ._checks import NodeInputError, check_memory, finite_numbers, finite_values, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
@@ -193,14 +193,11 @@ class GTexTextureSpaceSampler:
                 f"{NODE}: the VAE decoded latents of {w}x{h} to {tuple(decoded.shape)}; expected "
                 f"({n}, {cameras.height}, {cameras.width}, 3). Use the VAE that matches the model."
             )
-        texture, coverage = grender.bake_views(mesh, cameras, decoded[..., :3].float(), int(texture_size),
-                                               float(merge_temperature), views=full_views)
-        # texels no view saw take the colour of the painted surface near them (not black); coverage still says
-        # which were painted, so inpainting repaints them
-        texture = gfill.fill_unpainted(mesh, texture, coverage)
-        if edit is not None:  # kept texels exactly as they were, the feathered band blended
-            texture = gedit.keep_outside(texture, edit[0], edit[1])
-            coverage = coverage | (edit[1] == 0)
+        # texels no view saw take the colour of the painted surface near them (not black; coverage still says
+        # which were painted, so inpainting repaints them); kept texels of an edit exactly as they were
+        texture, coverage = gstages.bake_sampled_views(
+            mesh, cameras, decoded[..., :3].float(), int(texture_size), float(merge_temperature), views=full_views,
+            edit=None if edit is None else gstages.Edit(edit[0], edit[1]))
         return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
 
     @staticmethod

@@ -22,7 +22,7 @@ What it does (each step is skipped when it is already done):
 ``--requirements-of DIR`` (repeatable) installs the requirements of another
 ComfyUI checkout (for example a v0.3.64 clone) the same way, pins included.
 The tests use the copy through ``GTEX_COMFYUI_PATH`` or its default location;
-see ``tests/host/harness.py``.
+see ``headless/engine/locate.py``.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """Write the shipped workflows into workflows/ (UI format) and workflows/api/ (API twins) from
-headless/shipped_workflows.py.
+headless/workflows/shipped.py.
 
     python scripts/make_workflows.py            # uses $GTEX_COMFYUI_PATH or .host/comfyui
     python scripts/make_workflows.py --check    # exit 1 when the files differ from what would be written
     python scripts/make_workflows.py --thumbnails   # also (re)write workflows/<name>.jpg and assets/icon.png
 
 The node definitions (widget lists, sockets) come from the host's loaded nodes, so the files always match the code;
-each UI workflow is also checked against them (``workflow.check_ui_workflow``, the frontend's view) before it is
+each UI workflow is also checked against them (``conversion.check_ui_workflow``, the frontend's view) before it is
 written, so a builder bug never reaches a shipped file.
 """
 
@@ -18,8 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from comfyui_genesistex.headless import shipped_workflows, workflow
-from comfyui_genesistex.headless.host import HostOptions, start_host
+from comfyui_genesistex.headless.engine import HostOptions, start_host
+from comfyui_genesistex.headless.workflows import conversion, shipped
 
 OUT = Path(__file__).resolve().parents[1] / "workflows"
 #: The Registry / Manager icon (pyproject's [tool.comfy] Icon): the paper workflow's picture, square, 400 px.
@@ -29,10 +29,10 @@ ICON_WORKFLOW = "genesistex_paper_sd15"
 
 
 def render_all(host) -> dict[str, str]:
-    specs = workflow.node_specs(host.node_class_mappings)
+    specs = conversion.node_specs(host.node_class_mappings)
     files = {}
-    for name, (ui, api) in shipped_workflows.build_all(specs).items():
-        problems = workflow.check_ui_workflow(ui, specs, machine_lists=shipped_workflows.MACHINE_LISTS)
+    for name, (ui, api) in shipped.build_all(specs).items():
+        problems = conversion.check_ui_workflow(ui, specs, machine_lists=shipped.MACHINE_LISTS)
         if problems:
             raise SystemExit(f"{name}: the built workflow disagrees with the node definitions:\n  "
                              + "\n  ".join(problems))
@@ -58,7 +58,7 @@ def write_thumbnails(size: int = 384) -> list[Path]:
     hero = gcam.make_camera_set([(15.0, 125.0)], size, size, name="thumbnail")
     icon_cams = gcam.make_camera_set([(15.0, 125.0)], ICON_SIZE, ICON_SIZE, name="icon")
     written = []
-    for name, variant in shipped_workflows.VARIANTS.items():
+    for name, variant in shipped.VARIANTS.items():
         config = oracle.PipelineConfig(view_size=256, texture_size=512, steps=20, inpainting=variant.refine,
                                        img2img=variant.refine, style_consistency=variant.style_consistency)
         if variant.edit:
@@ -97,11 +97,11 @@ def _edit_thumbnail(config, size: int):
     t, v = config.texture_size, config.view_size
     own = oracle.ground_truth_texture(textured, t)
     drawn = torch.zeros(v, v)
-    x, y, w, h = shipped_workflows.edit_stroke_pixels(v)
+    x, y, w, h = shipped.edit_stroke_pixels(v)
     drawn[y:y + h, x:x + w] = 1
     cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, v, v, name="sampling")
     charts = grender.texel_geometry(textured, t).mask
-    mask = gedit.grow_and_feather(gedit.lift_view_mask(textured, cams[shipped_workflows.EDIT_VIEW], drawn, t), 2,
+    mask = gedit.grow_and_feather(gedit.lift_view_mask(textured, cams[shipped.EDIT_VIEW], drawn, t), 2,
                                   6.0, charts)
     rows = torch.arange(t, dtype=torch.float32)[:, None].expand(t, t)
     stripes = torch.where((rows // 12) % 2 == 0, torch.tensor([0.1, 0.3, 0.9])[:, None, None],

@@ -17,7 +17,7 @@ import urllib.parse
 from contextlib import contextmanager
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-from comfyui_genesistex.headless import websocket
+from comfyui_genesistex.headless.remote import websocket
 
 #: The node definitions it claims (the inputs the tiny prompt uses).
 INFO = {

@@ -194,7 +194,7 @@ def _upsample(latents: torch.Tensor, size: int) -> torch.Tensor:
     return F.interpolate(latents, size=(size, size), mode="bilinear", align_corners=False).permute(0, 2, 3, 1)
 
 
-def _oracle_targets(mesh, views, size, gt, name):
+def oracle_targets(mesh, views, size, gt, name):
     """Cameras and ground-truth renders (N, H, W, 3) of a refinement camera set; the oracles paint the view a
     request names (``PaintRequest.index``) from its ground-truth render."""
     cams = gcam.make_camera_set(views, size, size, name=name)
@@ -296,7 +296,7 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("inpainting")
         t0 = time.perf_counter()
-        icams, igt = _oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
+        icams, igt = oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
         inpainted = gstages.inpaint(mesh, icams, texture, coverage, cams[0], oracle_inpainter(igt), edit=kept,
                                     fill=config.fill_unpainted, match_colours=config.inpaint_match_colours,
                                     blend=config.inpaint_blend, layout=config.inpaint_layout)
@@ -308,7 +308,7 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         if on_stage:
             on_stage("img2img")
         t0 = time.perf_counter()
-        rcams, rgt = _oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
+        rcams, rgt = oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
         texture, _ = gstages.img2img(mesh, rcams, texture,
                                      oracle_img2img(rgt, config.img2img_strength, config.img2img_drift), edit=kept)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))

@@ -7,7 +7,7 @@ with it is finished and skipped on a rerun. This module textures items with the 
 (:func:`oracle_results`), measures any textured mesh (:func:`texture_measures`, :func:`painted_coverage` from the
 cameras an export recorded), computes FID and KID over a whole set (:func:`dataset_fid_kid`) and writes the report
 (:func:`write_report`: ``report.md`` and ``report.html``, a new numbered name when one exists). Driving ComfyUI
-for the real-model mode is the headless layer's (:mod:`headless.report`); nothing here imports it.
+for the real-model mode is the headless layer's (:mod:`headless.runs.report`); nothing here imports it.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Tiny random-weight Stable Diffusion models as a ComfyUI custom node package, for the demo and the tests.
 
-Loaded by :mod:`..host` (``Host.load_tiny_models``) and by the browser tests' server as a custom node package
+Loaded by :mod:`..engine.host` (``Host.load_tiny_models``) and by the browser tests' server as a custom node package
 (V1 API), which is why this folder is a package with ``NODE_CLASS_MAPPINGS`` here and only relative imports inside.
 
 - :mod:`.models`: the tiny SD1.5/SDXL UNet, CLIP, VAE and ControlNet, built from the host's own classes.

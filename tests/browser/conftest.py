@@ -11,11 +11,11 @@ import os
 import shutil
 from pathlib import Path
 
-import comfy_servers
 import pytest
 
-from comfyui_genesistex.headless import locate
+from comfyui_genesistex.headless.engine import locate
 from comfyui_genesistex.headless.errors import HostNotFoundError
+from comfyui_genesistex.headless.testing import comfy_servers
 
 REPO = Path(__file__).resolve().parents[2]
 REQUIRE_ENV = "GTEX_REQUIRE_BROWSER"

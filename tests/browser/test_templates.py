@@ -13,7 +13,8 @@ import urllib.request
 
 import pytest
 
-from comfyui_genesistex.headless import locate, runs, shipped_workflows
+from comfyui_genesistex.headless.engine import locate
+from comfyui_genesistex.headless.workflows import files, shipped
 
 
 def _fetch(server, path: str) -> tuple[int, bytes, str]:
@@ -36,7 +37,7 @@ def templates(comfy_server):
 def test_every_shipped_workflow_is_listed_and_no_api_twin(templates):
     ours = templates.get(locate.PLUGIN_DIR_NAME)
     assert ours is not None, f"{locate.PLUGIN_DIR_NAME} not among {sorted(templates)}"
-    assert sorted(ours) == sorted(shipped_workflows.VARIANTS)
+    assert sorted(ours) == sorted(shipped.VARIANTS)
     assert not [n for n in ours if n.endswith(".api")]
 
 
@@ -45,6 +46,6 @@ def test_every_listed_template_opens_with_its_thumbnail(comfy_server, templates)
         status, body, _ = _fetch(comfy_server, f"/api/workflow_templates/{locate.PLUGIN_DIR_NAME}/{name}.json")
         assert status == 200, name
         ui = json.loads(body)
-        assert ui["nodes"] and ui == json.loads((runs.WORKFLOWS_DIR / f"{name}.json").read_text())
+        assert ui["nodes"] and ui == json.loads((files.WORKFLOWS_DIR / f"{name}.json").read_text())
         status, body, _ = _fetch(comfy_server, f"/api/workflow_templates/{locate.PLUGIN_DIR_NAME}/{name}.jpg")
         assert status == 200 and body[:3] == b"\xff\xd8\xff", name  # a JPEG

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
+from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
 
 from .conftest import artifacts_dir
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
-NAMES = sorted(shipped_workflows.VARIANTS)
+NAMES = sorted(shipped.VARIANTS)
 #: Loaded, rendered and converted in the browser (the frontend's prompt must equal the API twin), not queued:
 #: tests/host/test_workflows.py runs those twins. Few-step: the paper graph plus a ModelSamplingDiscrete node and
 #: other settings (a queued run at 512² costs minutes of CI). SDXL: the queued run at its 1024² views took 14 min
@@ -116,7 +116,7 @@ def _close_dialogs(page) -> None:
 
 
 def _input_names(server, class_type: str) -> set:
-    if class_type in workflow.VIRTUAL_NODES:
+    if class_type in conversion.VIRTUAL_NODES:
         return set()
     info = server.get(f"/object_info/{class_type}")[class_type]["input"]
     return {name for section in ("required", "optional") for name in (info.get(section) or {})}
@@ -149,7 +149,7 @@ def _wait_for_history(server, before: set, timeout: float) -> tuple[str, dict]:
 
 @pytest.mark.parametrize("name", NAMES)
 def test_workflow_loads_renders_and_runs(page, comfy_server, name):
-    ui = overrides.swap_loaders_ui(_ui(name), shipped_workflows.VARIANTS[name].arch)
+    ui = overrides.swap_loaders_ui(_ui(name), shipped.VARIANTS[name].arch)
     state = page.execute_async_script(_LOAD, ui)
     assert "error" not in state, state.get("error")
     assert not _missing_node_dialog(state["text"]), state["text"][:2000]
@@ -189,7 +189,7 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
     sent = page.execute_async_script(_TO_PROMPT)
     assert "error" not in sent, sent
     expected = overrides.swap_loaders(json.loads((WORKFLOWS / "api" / f"{name}.api.json").read_text()),
-                                     shipped_workflows.VARIANTS[name].arch)
+                                     shipped.VARIANTS[name].arch)
     # (inputs the node does not define are dropped by the server: v0.3.64's frontend adds Preview3D's "image")
     defined = {k: _input_names(comfy_server, v["class_type"]) for k, v in sent.items()}
     assert {k: (v["class_type"], {i: x for i, x in v["inputs"].items() if i in defined[k]})
@@ -257,7 +257,7 @@ def test_missing_models_dialog_offers_the_workflow_downloads(page):
     page.save_screenshot(str(artifacts_dir() / "missing_models_dialog.png"))
     text = state["text"]
     _close_dialogs(page)
-    for directory, name in (("checkpoints", shipped_workflows.SD15_CHECKPOINT),
-                            ("controlnet", shipped_workflows.SD15_DEPTH_CONTROLNET)):
+    for directory, name in (("checkpoints", shipped.SD15_CHECKPOINT),
+                            ("controlnet", shipped.SD15_DEPTH_CONTROLNET)):
         assert f"{directory} / {name}" in text, text[:3000]
     assert "Download not allowed" not in text and "Only allowed suffixes" not in text, text[:3000]

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from comfyui_genesistex.headless import batch
 from comfyui_genesistex.headless.errors import RunError
+from comfyui_genesistex.headless.runs import batch
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from comfyui_genesistex.gtex_core.errors import GTexError
-from comfyui_genesistex.headless import workflow
+from comfyui_genesistex.headless.workflows import conversion
 from comfyui_genesistex.nodes import NODE_CLASS_MAPPINGS, _choices
 from comfyui_genesistex.nodes._checks import NodeInputError
 from comfyui_genesistex.nodes.camera_nodes import PRESETS, GTexCameraSet
@@ -118,7 +118,7 @@ def test_export_keeps_its_prefix_check():
 
 
 def test_the_headless_checks_read_the_same_option():
-    assert workflow.LEGACY_VALUES_OPTION == _choices.LEGACY_OPTION
+    assert conversion.LEGACY_VALUES_OPTION == _choices.LEGACY_OPTION
 
 
 def _combo_values(prompt: dict):
@@ -159,13 +159,13 @@ def test_check_prompt_takes_labels_from_object_info():
     info = {t: {"input": json.loads(json.dumps(c.INPUT_TYPES())), "output": list(c.RETURN_TYPES),
                 "output_name": list(getattr(c, "RETURN_NAMES", None) or c.RETURN_TYPES)}
             for t, c in NODE_CLASS_MAPPINGS.items() if t != "GTexLoadMesh"}
-    specs = workflow.specs_from_object_info(info)
+    specs = conversion.specs_from_object_info(info)
     cams = {"preset": "paper sampling (4 views)", "elevations": "0", "azimuths": "0", "projection": "perspective",
             "fov": 40.0, "distance": 0.0, "ortho_scale": 1.1, "width": 64, "height": 64}
-    assert workflow.check_prompt({"1": {"class_type": "GTexCameraSet", "inputs": cams}}, specs) == []
-    assert workflow.check_prompt({"1": {"class_type": "GTexCameraSet", "inputs": {**cams, "preset": "paper_sampling"}}},
-                                 specs) == []
-    bad = workflow.check_prompt({"1": {"class_type": "GTexCameraSet", "inputs": {**cams, "preset": "ring"}}}, specs)
+    assert conversion.check_prompt({"1": {"class_type": "GTexCameraSet", "inputs": cams}}, specs) == []
+    paper = {"1": {"class_type": "GTexCameraSet", "inputs": {**cams, "preset": "paper_sampling"}}}
+    assert conversion.check_prompt(paper, specs) == []
+    bad = conversion.check_prompt({"1": {"class_type": "GTexCameraSet", "inputs": {**cams, "preset": "ring"}}}, specs)
     assert len(bad) == 1 and "'ring' is not one of its values" in bad[0]
     assert specs["GTexCameraSet"].input("preset").legacy_values == PRESETS.legacy
     assert not specs["GTexCameraSet"].input("projection").accepts("paper sampling (4 views)")

@@ -8,18 +8,19 @@ from pathlib import Path
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import host_options, overrides
+from comfyui_genesistex.headless.engine import options
 from comfyui_genesistex.headless.errors import HarnessError, WorkflowError
+from comfyui_genesistex.headless.workflows import overrides
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 
 
 class TestHostOptions:
     def test_default_leaves_every_choice_to_comfyui(self):
-        assert host_options.HostOptions().host_flags() == {"cpu": False}
+        assert options.HostOptions().host_flags() == {"cpu": False}
 
     def test_flags(self):
-        flags = host_options.HostOptions(unet_precision="bf16", vae_precision="fp16", vram="lowvram",
+        flags = options.HostOptions(unet_precision="bf16", vae_precision="fp16", vram="lowvram",
                                    cuda_device=1).host_flags()
         assert flags == {"cpu": False, "bf16_unet": True, "fp16_vae": True, "lowvram": True, "cuda_device": 1}
 
@@ -29,7 +30,7 @@ class TestHostOptions:
                                                ({"threads": -1}, "threads")])
     def test_bad_choices_are_named(self, kwargs, match):
         with pytest.raises(HarnessError, match=match):
-            host_options.HostOptions(**kwargs).host_flags()
+            options.HostOptions(**kwargs).host_flags()
 
 
 class TestCliFlags:
@@ -37,13 +38,13 @@ class TestCliFlags:
         return cli.host_options(cli.build_parser().parse_args(["run", "x", *argv]))
 
     def test_default_is_comfyuis_choice(self):
-        assert self.parse() == host_options.HostOptions()
+        assert self.parse() == options.HostOptions()
 
     def test_precision_and_device_flags(self):
         opts = self.parse("--bf16-unet", "--fp32-vae", "--novram", "--cuda-device", "2", "--threads", "3")
-        assert opts == host_options.HostOptions(unet_precision="bf16", vae_precision="fp32", vram="novram",
+        assert opts == options.HostOptions(unet_precision="bf16", vae_precision="fp32", vram="novram",
                                           cuda_device=2, threads=3)
-        assert self.parse("--cpu", "--cpu-vae") == host_options.HostOptions(cpu=True, vae_precision="cpu")
+        assert self.parse("--cpu", "--cpu-vae") == options.HostOptions(cpu=True, vae_precision="cpu")
 
     def test_two_unet_precisions_are_refused(self, capsys):
         with pytest.raises(SystemExit):
@@ -53,7 +54,7 @@ class TestCliFlags:
     def test_every_subcommand_that_runs_models_has_them(self):
         for cmd in (["run", "x"], ["batch", "x"], ["demo"], ["report", "items.csv", "--output", "o"]):
             args = cli.build_parser().parse_args([*cmd, "--cpu", "--bf16-vae"])
-            assert cli.host_options(args) == host_options.HostOptions(cpu=True, vae_precision="bf16")
+            assert cli.host_options(args) == options.HostOptions(cpu=True, vae_precision="bf16")
 
 
 class TestRunOverrides:

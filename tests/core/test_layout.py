@@ -4,7 +4,7 @@ March 2024 CI host has no template route; tests/browser/test_templates.py asks a
 import json
 from pathlib import Path
 
-from comfyui_genesistex.headless import shipped_workflows
+from comfyui_genesistex.headless.workflows import shipped
 
 REPO = Path(__file__).resolve().parents[2]
 # the folder names app/custom_node_manager.py of current ComfyUI serves templates from; the first one found wins
@@ -16,7 +16,7 @@ def test_workflows_is_the_only_template_folder():
 
 
 def test_templates_are_ui_workflows_with_thumbnails():
-    names = sorted(shipped_workflows.VARIANTS)
+    names = sorted(shipped.VARIANTS)
     assert sorted(p.stem for p in (REPO / "workflows").glob("*.json")) == names
     for name in names:
         ui = json.loads((REPO / "workflows" / f"{name}.json").read_text())
@@ -26,7 +26,7 @@ def test_templates_are_ui_workflows_with_thumbnails():
 
 
 def test_api_twins_live_in_a_subfolder():
-    for name in shipped_workflows.VARIANTS:
+    for name in shipped.VARIANTS:
         api = json.loads((REPO / "workflows" / "api" / f"{name}.api.json").read_text())
         assert api and all("class_type" in node for node in api.values())
 
@@ -49,14 +49,14 @@ _LOADER_DIRECTORIES = {"CheckpointLoaderSimple": "checkpoints", "ControlNetLoade
 
 def test_loaders_carry_download_hints_the_frontend_accepts():
     hinted = 0
-    for name in shipped_workflows.VARIANTS:
+    for name in shipped.VARIANTS:
         ui = json.loads((REPO / "workflows" / f"{name}.json").read_text(encoding="utf-8"))
         for node in ui["nodes"]:
             if node["type"] not in _LOADER_DIRECTORIES:
                 continue
             value = node["widgets_values"][0]
             models = node["properties"].get("models", [])
-            if value not in shipped_workflows.MODEL_SOURCES:
+            if value not in shipped.MODEL_SOURCES:
                 assert models == [], f"{name}: {value} has a hint but no known source"
                 continue
             assert [m["name"] for m in models] == [value], f"{name}: the hint must name the loader's file"

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scene_files
 import torch
 import trimesh
 from PIL import Image
@@ -14,6 +13,7 @@ from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import obj_objects
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.headless.testing import scene_files
 
 SQUARE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
 

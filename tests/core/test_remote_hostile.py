@@ -15,9 +15,13 @@ import pytest
 from fake_comfy import PROMPT, PROMPT_ID, fake_comfy, history
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import batch, remote, remote_events, remote_http
+from comfyui_genesistex.headless import remote
 from comfyui_genesistex.headless.errors import RunError
-from comfyui_genesistex.headless.overrides import Overrides
+from comfyui_genesistex.headless.remote import dispatcher
+from comfyui_genesistex.headless.remote import events as remote_events
+from comfyui_genesistex.headless.remote import http as remote_http
+from comfyui_genesistex.headless.runs import batch
+from comfyui_genesistex.headless.workflows import Overrides
 
 TOKEN = "s3cret-token-never-printed"
 
@@ -31,8 +35,8 @@ def fake():
 @pytest.fixture(autouse=True)
 def tiny_prompt(monkeypatch):
     """The fake runs a two-node workflow, not a shipped one (its /object_info lists only those two nodes)."""
-    monkeypatch.setattr(remote, "prompt_for_specs", lambda name, specs: json.loads(json.dumps(PROMPT)))
-    monkeypatch.setattr(remote, "POLL_SECONDS", 0.05)
+    monkeypatch.setattr(dispatcher, "prompt_for_specs", lambda name, specs: json.loads(json.dumps(PROMPT)))
+    monkeypatch.setattr(dispatcher, "POLL_SECONDS", 0.05)
 
 
 @pytest.fixture
@@ -300,7 +304,7 @@ class TestWebsocket:
             raise RuntimeError("a bug in the listener")
 
         monkeypatch.setattr(remote_events.ServerEvents, "_message", broken)
-        monkeypatch.setattr(remote, "WS_CHECK_SECONDS", 30.0)
+        monkeypatch.setattr(dispatcher, "WS_CHECK_SECONDS", 30.0)
         done = threading.Event()
         result = {}
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from comfyui_genesistex.headless import remote, remote_http, workflow
+from comfyui_genesistex.headless import remote
 from comfyui_genesistex.headless.errors import RunError
+from comfyui_genesistex.headless.remote import http as remote_http
+from comfyui_genesistex.headless.workflows import conversion
 
 INFO = {
     "CheckpointLoaderSimple": {"input": {"required": {"ckpt_name": [["a.safetensors", "b.safetensors"], {}]}},
@@ -49,7 +51,7 @@ class TestServerList:
 
 
 class TestPromptCheck:
-    specs = workflow.specs_from_object_info(INFO)
+    specs = conversion.specs_from_object_info(INFO)
 
     def test_specs_from_object_info(self):
         spec = self.specs["CheckpointLoaderSimple"]
@@ -60,13 +62,13 @@ class TestPromptCheck:
     def test_a_prompt_that_fits(self):
         prompt = {"1": {"class_type": "CheckpointLoaderSimple", "inputs": {"ckpt_name": "b.safetensors"}},
                   "2": {"class_type": "GTexExportGLB", "inputs": {"mesh": ["5", 0], "filename_prefix": "x"}}}
-        assert workflow.check_prompt(prompt, self.specs) == []
+        assert conversion.check_prompt(prompt, self.specs) == []
 
     def test_what_does_not_fit_is_named(self):
         prompt = {"1": {"class_type": "CheckpointLoaderSimple", "inputs": {"ckpt_name": "c.safetensors"}},
                   "2": {"class_type": "GTexExportGLB", "inputs": {"mesh": ["5", 0], "fill_gutters": True}},
                   "3": {"class_type": "GTexNew", "inputs": {}}}
-        problems = workflow.check_prompt(prompt, self.specs)
+        problems = conversion.check_prompt(prompt, self.specs)
         assert "node 1 (CheckpointLoaderSimple): ckpt_name 'c.safetensors' is not one of its values " \
                "(a.safetensors, b.safetensors)" in problems
         assert "node 2 (GTexExportGLB): has no input 'fill_gutters' (another version of the node)" in problems

@@ -14,7 +14,7 @@ from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core.evaluation import inception as ginc
 from comfyui_genesistex.gtex_core.evaluation import oracle as gev
 from comfyui_genesistex.gtex_core.evaluation import report as erep
-from comfyui_genesistex.headless import batch, report
+from comfyui_genesistex.headless.runs import batch, report
 
 SMALL = gev.PipelineConfig(view_size=128, texture_size=128, steps=4)
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scene_files
 import torch
 import trimesh
 from PIL import Image
@@ -19,6 +18,7 @@ from comfyui_genesistex.gtex_core import object_textures as gobject_textures
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import sampling as gsampling
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.headless.testing import scene_files
 
 
 def _world_tree(scene) -> dict:

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 import trimesh
 
-from comfyui_genesistex.headless import staging
+from comfyui_genesistex.headless.runs import staging
 
 
 def _tree(tmp_path: Path) -> tuple[Path, Path]:

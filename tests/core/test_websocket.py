@@ -8,8 +8,8 @@ import threading
 
 import pytest
 
-from comfyui_genesistex.headless import websocket as wsm
-from comfyui_genesistex.headless.progress import BatchBoard
+from comfyui_genesistex.headless.remote import websocket as wsm
+from comfyui_genesistex.headless.runs import BatchBoard
 
 
 class TestFrames:

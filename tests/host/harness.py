@@ -1,32 +1,36 @@
 """The host tests' harness: the package's headless engine, re-exported in one namespace, plus prompt builders.
 
-The engine itself is in ``comfyui_genesistex.headless``: ``host`` (``start_host``, ``Host``), ``execution``
-(``PromptResult``), ``errors``, ``locate`` (where ComfyUI is). Tests import this module only, so they do not
-depend on how those modules are cut.
+The engine itself is ``comfyui_genesistex.headless.engine`` (``start_host``, ``Host``, ``PromptResult``, where
+ComfyUI is); the errors are ``comfyui_genesistex.headless.errors``, ``PromptBuilder`` is
+``comfyui_genesistex.headless.workflows``'. Tests import this module only, so they do not depend on how those
+packages are cut.
 """
 
-from comfyui_genesistex.headless.api_prompt import PromptBuilder
-from comfyui_genesistex.headless.errors import (  # noqa: F401  (re-exported for the tests)
+from comfyui_genesistex.headless.engine import (  # noqa: F401  (re-exported for the tests)
+    CLIENT_ID,
+    DEFAULT_COMFYUI_PATH,
+    ENV_COMFYUI_PATH,
+    PLUGIN_DIR_NAME,
+    REPO_ROOT,
+    REQUIRED_CORE_NODES,
+    TINY_MODELS_DIR,
+    TINY_MODELS_DIR_NAME,
+    Host,
+    HostOptions,
+    PromptResult,
+    StubServer,
+    find_comfyui_path,
+    host_version,
+    start_host,
+)
+from comfyui_genesistex.headless.errors import (  # noqa: F401
     HarnessError,
     HostLoadError,
     HostNotFoundError,
     PromptExecutionError,
     PromptValidationError,
 )
-from comfyui_genesistex.headless.execution import CLIENT_ID, PromptResult  # noqa: F401
-from comfyui_genesistex.headless.host import REQUIRED_CORE_NODES, Host, start_host  # noqa: F401
-from comfyui_genesistex.headless.host_options import HostOptions  # noqa: F401
-from comfyui_genesistex.headless.locate import (  # noqa: F401
-    DEFAULT_COMFYUI_PATH,
-    ENV_COMFYUI_PATH,
-    PLUGIN_DIR_NAME,
-    REPO_ROOT,
-    TINY_MODELS_DIR,
-    TINY_MODELS_DIR_NAME,
-    find_comfyui_path,
-    host_version,
-)
-from comfyui_genesistex.headless.server_stub import StubServer  # noqa: F401
+from comfyui_genesistex.headless.workflows import PromptBuilder
 
 # ---------------------------------------------------------------------------- prompt builders of the tests
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
 from comfyui_genesistex.headless.errors import WorkflowError
+from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 
 @pytest.fixture()

@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import batch, overrides, runs, staging
-from comfyui_genesistex.headless.overrides import Overrides
+from comfyui_genesistex.headless import runs
+from comfyui_genesistex.headless.runs import batch, staging
+from comfyui_genesistex.headless.workflows import Overrides, files, overrides
 
 FAST = "genesistex_fast_preview"
 
@@ -73,7 +74,7 @@ class TestErrors:
         code, _, err = _main(capsys, "run", str(foreign), "--comfyui", comfy)
         assert code == 2 and "SomePackNode" in err and "not installed" in err
 
-        ui = json.loads((runs.WORKFLOWS_DIR / f"{FAST}.json").read_text())
+        ui = json.loads((files.WORKFLOWS_DIR / f"{FAST}.json").read_text())
         next(n for n in ui["nodes"] if n["type"] == "GTexTextureSpaceSampler")["widgets_values"] = [1, 2]
         stale = tmp_path / "stale.json"
         stale.write_text(json.dumps(ui))

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.headless.api_prompt import PromptBuilder
+from comfyui_genesistex.headless.workflows import PromptBuilder
 
 
 def _host_tells_linked_inputs(host) -> bool:

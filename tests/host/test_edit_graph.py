@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from .test_sampler_graph import sampler_prompt
 
@@ -95,7 +95,8 @@ def test_the_shipped_re_texture_workflow_keeps_the_rest_of_the_texture(plugin_ho
     outside the edit mask, and repainted inside."""
     import json
 
-    from comfyui_genesistex.headless import locate, overrides
+    from comfyui_genesistex.headless.engine import locate
+    from comfyui_genesistex.headless.workflows import overrides
 
     name = "genesistex_retexture_region"
     prompt = json.loads((locate.REPO_ROOT / "workflows" / "api" / f"{name}.api.json").read_text())

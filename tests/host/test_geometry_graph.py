@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.headless.api_prompt import PromptBuilder
+from comfyui_genesistex.headless.workflows import PromptBuilder
 
 from . import harness
 
@@ -135,8 +135,9 @@ class TestBadInputInTheEngine:
 def test_a_scene_exports_as_the_same_objects(plugin_host, inputs):
     """A multi-object GLB through Load Mesh -> UV Unwrap -> Export GLB: the node tree, names and world positions
     come back (units kept), one texture atlas; Load Mesh says the instances were made unique."""
-    import scene_files
     import trimesh
+
+    from comfyui_genesistex.headless.testing import scene_files
 
     scene_files.truck_glb(inputs / "truck.glb")
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
@@ -162,7 +163,7 @@ def test_a_textured_scene_keeps_its_texture_and_instances(plugin_host, inputs):
     """A multi-object GLB whose objects share one texture (as the Cesium truck): Load Mesh -> UV Unwrap (keep) ->
     Mesh Texture -> Export GLB with one texture per object. The file's UVs and texture are kept (the scene's
     texture can start an edit), the wheels stay one instanced mesh, and each object gets a texture of its own."""
-    import scene_files
+    from comfyui_genesistex.headless.testing import scene_files
 
     scene_files.truck_glb(inputs / "textured_truck.glb", textured=True)
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)
@@ -184,7 +185,7 @@ def test_a_textured_scene_keeps_its_texture_and_instances(plugin_host, inputs):
 def test_obj_objects_come_back_as_objects(plugin_host, inputs):
     """An OBJ with objects and a group: the GLB has one node per object/group (the group beneath its object),
     the OBJ beside it one ``o`` per object."""
-    import scene_files
+    from comfyui_genesistex.headless.testing import scene_files
 
     scene_files.objects_obj(inputs)
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)

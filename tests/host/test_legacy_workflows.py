@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
+from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
 
 LEGACY = Path(__file__).resolve().parents[1] / "data" / "legacy_workflows"
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
@@ -23,11 +23,11 @@ def _load(name, api=False, folder=LEGACY):
 
 @pytest.fixture(scope="module")
 def specs(plugin_host):
-    return workflow.node_specs(plugin_host.node_class_mappings)
+    return conversion.node_specs(plugin_host.node_class_mappings)
 
 
 def test_the_legacy_copies_are_the_shipped_set():
-    assert NAMES == sorted(shipped_workflows.VARIANTS)
+    assert NAMES == sorted(shipped.VARIANTS)
     assert sorted(p.name for p in (LEGACY / "api").glob("*.json")) == [f"{n}.api.json" for n in NAMES]
 
 
@@ -41,8 +41,8 @@ def _labels(prompt: dict, specs) -> list[tuple[str, str, str]]:
 @pytest.mark.parametrize("name", NAMES)
 def test_legacy_ui_workflow_passes_the_checks(name, specs):
     ui = _load(name)
-    assert workflow.check_ui_workflow(ui, specs, machine_lists=shipped_workflows.MACHINE_LISTS) == []
-    api = workflow.ui_to_api(ui, specs)
+    assert conversion.check_ui_workflow(ui, specs, machine_lists=shipped.MACHINE_LISTS) == []
+    api = conversion.ui_to_api(ui, specs)
     assert api == _load(name, api=True)  # the labels pass through, as the frontend sends them
     assert len(_labels(api, specs)) >= 4  # preset, mode, shape, textures at least
     assert _labels(_load(name, api=True, folder=WORKFLOWS), specs) == []  # today's twins: values only
@@ -51,9 +51,9 @@ def test_legacy_ui_workflow_passes_the_checks(name, specs):
 @pytest.mark.parametrize("name", NAMES)
 def test_legacy_api_prompt_passes_the_host_validator(plugin_host, name, inputs, specs):
     """The host's own list check would refuse the labels: the nodes' VALIDATE_INPUTS take them over."""
-    variant = shipped_workflows.VARIANTS[name]
+    variant = shipped.VARIANTS[name]
     prompt = overrides.swap_loaders(_load(name, api=True), variant.arch)
-    assert workflow.check_prompt(prompt, specs, shipped_workflows.MACHINE_LISTS) == []
+    assert conversion.check_prompt(prompt, specs, shipped.MACHINE_LISTS) == []
     outputs = plugin_host.validate_prompt(prompt)
     types = {prompt[o]["class_type"] for o in outputs}
     assert {"GTexExportGLB", "Preview3D", "SaveImage", "PreviewImage"} <= types
@@ -61,7 +61,7 @@ def test_legacy_api_prompt_passes_the_host_validator(plugin_host, name, inputs, 
 
 def test_an_unknown_value_is_still_refused_by_the_host(plugin_host, inputs):
     name = "genesistex_fast_preview"
-    prompt = overrides.swap_loaders(_load(name, api=True), shipped_workflows.VARIANTS[name].arch)
+    prompt = overrides.swap_loaders(_load(name, api=True), shipped.VARIANTS[name].arch)
     cams = next(n for n in prompt.values() if n["class_type"] == "GTexCameraSet")
     cams["inputs"]["preset"] = "paper sampling (5 views)"
     from comfyui_genesistex.headless.errors import PromptValidationError
@@ -73,7 +73,7 @@ def test_an_unknown_value_is_still_refused_by_the_host(plugin_host, inputs):
 def test_legacy_fast_preview_runs_headless_with_tiny_models(plugin_host, inputs):
     """The quickest legacy workflow runs, every label resolved by its node, to the texture of today's twin."""
     name = "genesistex_fast_preview"
-    variant = shipped_workflows.VARIANTS[name]
+    variant = shipped.VARIANTS[name]
     prompt = overrides.apply_overrides(overrides.swap_loaders(_load(name, api=True), variant.arch),
                                        overrides.Overrides(steps=RUN_STEPS))
     result = plugin_host.run_prompt(prompt)

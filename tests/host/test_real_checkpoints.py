@@ -1,6 +1,7 @@
 """The user's path with real model files: full-size SD1.5 checkpoint, depth ControlNet and LoRA in their on-disk
-formats (random weights, ``real_format_models.py``), loaded by core CheckpointLoaderSimple / ControlNetLoader /
-LoraLoader, running the shipped workflows through the command line in its own process, in fp32 and in bf16.
+formats (random weights, ``headless/testing/real_format_models.py``), loaded by core CheckpointLoaderSimple /
+ControlNetLoader / LoraLoader, running the shipped workflows through the command line in its own process, in fp32
+and in bf16.
 
 Sizes and step counts are reduced (128² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
 models, loaders, dtypes and code paths are those of a real run.
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from . import real_format_models as rfm
+from comfyui_genesistex.headless.testing import real_format_models as rfm
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = Path(os.environ.get("GTEX_REAL_MODELS_DIR", REPO / ".host" / "real_format_models"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from . import harness
 from .test_sampler_graph import sampler_prompt

@@ -10,8 +10,8 @@ import torch
 from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core.evaluation import inception as ginc
 from comfyui_genesistex.gtex_core.evaluation import report as erep
-from comfyui_genesistex.headless import batch, report
-from comfyui_genesistex.headless.overrides import Overrides
+from comfyui_genesistex.headless.runs import batch, report
+from comfyui_genesistex.headless.workflows import Overrides
 
 
 def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from comfyui_genesistex.headless.api_prompt import PromptBuilder
+from comfyui_genesistex.headless.workflows import PromptBuilder
 
 
 def sampler_prompt(host, seed=1, steps=3, cfg=5.0, arch="sd15", control=True, control_arch=None, size=128,

@@ -159,7 +159,7 @@ def test_flow_models_are_refused(plugin_host):
         _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
     # a GTexError: the CLI and the executor's report give its message in one line, no traceback
     from comfyui_genesistex.gtex_core.errors import GTexError
-    from comfyui_genesistex.headless import execution
+    from comfyui_genesistex.headless.engine import execution
 
     assert isinstance(err.value, GTexError) and isinstance(err.value, TypeError)
     assert execution.is_gtex_error(f"{type(err.value).__module__}.{type(err.value).__name__}")

@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 
-from comfyui_genesistex.headless.api_prompt import Output, PromptBuilder
+from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from . import harness
 

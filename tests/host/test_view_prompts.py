@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from comfyui_genesistex.headless.api_prompt import PromptBuilder
+from comfyui_genesistex.headless.workflows import PromptBuilder
 
 from . import harness
 

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.headless import overrides, shipped_workflows, workflow
+from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
-NAMES = sorted(shipped_workflows.VARIANTS)
+NAMES = sorted(shipped.VARIANTS)
 #: Runs whose graphs take minutes on a CPU even with tiny models (SDXL: 13 + 8 refinement views on a larger
 #: canvas): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
@@ -30,7 +30,7 @@ def _load(name, api=False):
 
 @pytest.fixture(scope="module")
 def specs(plugin_host):
-    return workflow.node_specs(plugin_host.node_class_mappings)
+    return conversion.node_specs(plugin_host.node_class_mappings)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_painting_nodes_get_view_aware_prompts(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_files_are_what_the_generator_writes(plugin_host, name):
-    """Regenerating from headless/shipped_workflows.py with this host's node definitions changes nothing (run
+    """Regenerating from headless/workflows/shipped.py with this host's node definitions changes nothing (run
     scripts/make_workflows.py after changing a node's inputs)."""
     import importlib.util
 
@@ -88,7 +88,7 @@ def test_files_are_what_the_generator_writes(plugin_host, name):
 @pytest.mark.parametrize("name", NAMES)
 def test_ui_workflow_matches_node_definitions(name, specs, allowed_types):
     ui = _load(name)
-    problems = workflow.check_ui_workflow(ui, specs, allowed_types, shipped_workflows.MACHINE_LISTS)
+    problems = conversion.check_ui_workflow(ui, specs, allowed_types, shipped.MACHINE_LISTS)
     assert problems == []
     assert any(n["type"] == "Preview3D" for n in ui["nodes"])
     assert any(n["type"] == "Note" for n in ui["nodes"])
@@ -104,13 +104,13 @@ def test_ui_workflow_matches_node_definitions(name, specs, allowed_types):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_api_twin_is_the_ui_workflow_converted(name, specs):
-    assert workflow.ui_to_api(_load(name), specs) == _load(name, api=True)
+    assert conversion.ui_to_api(_load(name), specs) == _load(name, api=True)
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_api_twin_validates_in_the_host(plugin_host, name, inputs):
     """The real validator accepts the API twin once the model loaders are the tiny ones."""
-    variant = shipped_workflows.VARIANTS[name]
+    variant = shipped.VARIANTS[name]
     outputs = plugin_host.validate_prompt(overrides.swap_loaders(_load(name, api=True), variant.arch))
     types = {_load(name, api=True)[o]["class_type"] for o in outputs}
     assert {"GTexExportGLB", "Preview3D", "SaveImage", "PreviewImage"} <= types
@@ -122,32 +122,32 @@ def test_checker_catches_broken_workflows(specs, allowed_types):
 
     bad = copy.deepcopy(ui)
     next(n for n in bad["nodes"] if n["id"] == sampler["id"])["widgets_values"].pop()
-    assert any("widget values" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+    assert any("widget values" in p for p in conversion.check_ui_workflow(bad, specs, allowed_types))
 
     bad = copy.deepcopy(ui)
     next(n for n in bad["nodes"] if n["type"] == "PreviewImage")["type"] = "SomeOtherPackNode"
     assert any("neither a core nor a GenesisTex node" in p
-               for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+               for p in conversion.check_ui_workflow(bad, specs, allowed_types))
 
     bad = copy.deepcopy(ui)  # a link whose type disagrees with the output it leaves
     link = next(lk for lk in bad["links"] if lk[5] == "GTEX_MESH")
     link[5] = "IMAGE"
-    assert any("typed 'IMAGE'" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+    assert any("typed 'IMAGE'" in p for p in conversion.check_ui_workflow(bad, specs, allowed_types))
 
     bad = copy.deepcopy(ui)  # a required socket left unconnected
     node = next(n for n in bad["nodes"] if n["id"] == sampler["id"])
     mesh_in = next(i for i in node["inputs"] if i["name"] == "mesh")
     bad["links"] = [lk for lk in bad["links"] if lk[0] != mesh_in["link"]]
     mesh_in["link"] = None
-    problems = workflow.check_ui_workflow(bad, specs, allowed_types)
+    problems = conversion.check_ui_workflow(bad, specs, allowed_types)
     assert any("required input 'mesh'" in p for p in problems)
-    with pytest.raises(workflow.WorkflowError, match="required inputs \\['mesh'\\]"):
-        workflow.ui_to_api(bad, specs)
+    with pytest.raises(conversion.WorkflowError, match="required inputs \\['mesh'\\]"):
+        conversion.ui_to_api(bad, specs)
 
     bad = copy.deepcopy(ui)  # a COMBO value the node does not offer
     cams = next(n for n in bad["nodes"] if n["type"] == "GTexCameraSet")
     cams["widgets_values"][0] = "paper sampling (5 views)"
-    assert any("is not one of" in p for p in workflow.check_ui_workflow(bad, specs, allowed_types))
+    assert any("is not one of" in p for p in conversion.check_ui_workflow(bad, specs, allowed_types))
 
 
 @pytest.mark.parametrize("name", RUNS)
@@ -158,7 +158,7 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     import trimesh
     from PIL import Image
 
-    variant = shipped_workflows.VARIANTS[name]
+    variant = shipped.VARIANTS[name]
     prompt = overrides.swap_loaders(_load(name, api=True), variant.arch)
     changed = {k for k in prompt if prompt[k] != _load(name, api=True)[k]}
     assert {prompt[k]["class_type"] for k in changed} == {"GTexTestTinyCheckpoint", "GTexTestTinyControlNet"}

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import shutil
 
-import comfy_servers
 import pytest
 
-from comfyui_genesistex.headless import locate
+from comfyui_genesistex.headless.engine import locate
+from comfyui_genesistex.headless.testing import comfy_servers
 
 
 @pytest.fixture(scope="package")

@@ -13,13 +13,16 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
-import comfy_servers
 import pytest
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.headless import batch, remote, remote_events
+from comfyui_genesistex.headless import remote
 from comfyui_genesistex.headless.errors import RunError
-from comfyui_genesistex.headless.overrides import Overrides
+from comfyui_genesistex.headless.remote import dispatcher
+from comfyui_genesistex.headless.remote import events as remote_events
+from comfyui_genesistex.headless.runs import batch
+from comfyui_genesistex.headless.testing import comfy_servers
+from comfyui_genesistex.headless.workflows import Overrides
 
 FAST = "genesistex_fast_preview"
 QUICK = ["--steps", "2", "--view-size", "128", "--texture-size", "256"]
@@ -55,7 +58,7 @@ def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, item
     assert {r["server"] for r in done.values()} == {a.url, b.url}  # both servers worked
     assert SECRET.split()[1] not in cap.out + cap.err
     # the meshes went up with their companions, inside the content-addressed folder
-    uploaded = {p.name for s in two_servers for p in (s.workdir / "input" / remote.REMOTE_MESHES).rglob("*")}
+    uploaded = {p.name for s in two_servers for p in (s.workdir / "input" / dispatcher.REMOTE_MESHES).rglob("*")}
     assert {"fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "ico4uv.obj", "ico4uv.mtl"} <= uploaded
     finished = {p: p.stat().st_mtime_ns for p in out_dir.rglob("*") if p.is_file()}
 
@@ -152,10 +155,10 @@ def test_progress_comes_over_the_websocket_per_server(two_servers, items_csv, tm
             before_end = [t for t in looks if t < run.ended_at[prompt_id]]
             # the first look comes WS_CHECK_SECONDS after queueing at the earliest, then one per interval
             span = run.ended_at[prompt_id] - min(looks + [run.ended_at[prompt_id]])
-            assert len(before_end) <= 1 + span / remote.WS_CHECK_SECONDS, (s.name, prompt_id, len(before_end))
+            assert len(before_end) <= 1 + span / dispatcher.WS_CHECK_SECONDS, (s.name, prompt_id, len(before_end))
             after_end = [t for t in looks if t >= run.ended_at[prompt_id]]
             gaps = [b - a for a, b in zip(after_end, after_end[1:])]
-            assert all(g >= 0.9 * remote.POLL_SECONDS for g in gaps), gaps  # then on the poll interval, no faster
+            assert all(g >= 0.9 * dispatcher.POLL_SECONDS for g in gaps), gaps  # then on the poll interval, no faster
         steps = [text for slots, _ in board.shown for name, text, fraction in slots
                  if name == s.name and fraction is not None]
         assert any("Texture-space sampler" in t or "GTexTextureSpaceSampler" in t for t in steps), steps[:5]

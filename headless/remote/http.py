@@ -24,7 +24,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import RunError
+from ..errors import RunError
 
 #: The largest JSON answer taken (a real server with many node packs answers /object_info with a few MB).
 MAX_JSON_BYTES = 64 * 1024 * 1024

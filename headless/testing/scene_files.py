@@ -1,6 +1,7 @@
-"""Scene files for tests: a CesiumMilkTruck-like GLB (a scaled, turned root, an empty node, four geometries, the
-wheels instanced on two nodes), optionally textured as the Cesium truck is (every geometry's UVs in its own quarter
-of one shared image), and a multi-object OBJ (objects, a group, one texture), built with trimesh and xatlas."""
+"""Scene files for tests and benchmarks: a CesiumMilkTruck-like GLB (a scaled, turned root, an empty node, four
+geometries, the wheels instanced on two nodes), optionally textured as the Cesium truck is (every geometry's UVs in
+its own quarter of one shared image), and a multi-object OBJ (objects, a group, one texture), built with trimesh and
+xatlas."""
 
 from __future__ import annotations
 

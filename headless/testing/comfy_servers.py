@@ -1,5 +1,6 @@
-"""Real ComfyUI servers for tests: the host's own main.py (--cpu, a free loopback port) with GenesisTex and the
-tiny-model nodes installed in a work folder of its own. Used by tests/browser and tests/remote."""
+"""Real ComfyUI servers on loopback: the installation's own main.py (--cpu, a free loopback port) with GenesisTex and
+the tiny-model nodes installed in a work folder of its own. Used by tests/browser, tests/remote and
+benchmarks/bench_remote.py."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from comfyui_genesistex.headless import locate
+from ..engine import locate
 
 
 def free_port() -> int:

@@ -17,7 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .errors import HarnessError, PromptExecutionError, PromptValidationError
+from ..errors import HarnessError, PromptExecutionError, PromptValidationError
 
 #: The client id put in ``extra_data`` so that the executor sends its events
 #: (``executing``, ``executed``, ``execution_error`` ...) to the stub server.

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import HarnessError
+from ..errors import HarnessError
 
 #: Precision choices and the host's ``comfy.cli_args.args`` flag each one sets.
 UNET_PRECISIONS = {"fp16": "fp16_unet", "bf16": "bf16_unet", "fp32": "fp32_unet", "fp8_e4m3fn": "fp8_e4m3fn_unet",

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .errors import WorkflowError
-from .workflow import NodeSpec, ui_to_api
+from ..errors import WorkflowError
+from .conversion import NodeSpec, ui_to_api
 
 NODE_WIDTH = 340
 COLUMN_GAP = 80

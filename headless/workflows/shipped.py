@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .builder import GraphBuilder
-from .workflow import NodeSpec
+from .conversion import NodeSpec
 
 #: The demo mesh name the workflows load (``input/3d/spot.obj``); `run --mesh` and the Load Mesh node change it.
 DEFAULT_MESH = "3d/spot.obj"

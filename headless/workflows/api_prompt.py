@@ -12,8 +12,8 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 
-from .errors import WorkflowError
-from .workflow import NodeSpec, node_specs
+from ..errors import WorkflowError
+from .conversion import NodeSpec, node_specs
 
 
 @dataclass(frozen=True)

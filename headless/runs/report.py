@@ -21,14 +21,14 @@ from pathlib import Path
 
 import torch
 
-from ..gtex_core import cameras as gcam
-from ..gtex_core import mesh as gmesh
-from ..gtex_core.evaluation import inception as ginc
-from ..gtex_core.evaluation import oracle
-from ..gtex_core.evaluation import report as erep
-from . import batch, runs
-from .errors import RunError
-from .overrides import Overrides, prompt_text
+from ...gtex_core import cameras as gcam
+from ...gtex_core import mesh as gmesh
+from ...gtex_core.evaluation import inception as ginc
+from ...gtex_core.evaluation import oracle
+from ...gtex_core.evaluation import report as erep
+from ..errors import RunError
+from ..workflows import Overrides, prompt_text
+from . import batch, single
 
 
 class ReportError(RunError, erep.ReportError):
@@ -124,7 +124,7 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
     for key, message in batch_report.failed:
         if on_item:
             on_item(key, f"FAILED: {message.splitlines()[0]}")
-    host = runs.start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
+    host = single.start_engine(comfy_path, output_dir, tiny_models, host_options=host_options)
     done = {k for k, _ in batch_report.done + batch_report.skipped}
     results = []
     for k, item in enumerate(items, start=1):
@@ -144,7 +144,7 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
         if mesh.texture is None or mesh.uvs is None:
             raise ReportError(f"{glb} has no UVs or no base-colour texture; it is not a GenesisTex export")
         size = int(mesh.texture.shape[0])
-        tex_prompt = runs.prepare(host, workflow_name, overrides, item.mesh, tiny_models)
+        tex_prompt = single.prepare(host, workflow_name, overrides, item.mesh, tiny_models)
         # The workflow does not save its coverage mask: what its sampling and inpainting cameras see is what it
         # painted (both stages paint exactly the texels their views see). The export recorded those cameras.
         coverage, stage_coverage = erep.painted_coverage(mesh, size, erep.export_painting_cameras(glb)
@@ -164,8 +164,8 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
             host.validate_prompt(ref)
         except Exception as exc:
             raise ReportError(f"the reference-image graph does not validate in this ComfyUI: {exc}") from None
-        result = runs.execute(host, ref, progress, label=f"item {k}/{len(items)} reference", fresh=False)
-        pngs = [Path(f) for f in runs.written_files(host, result) if f.endswith(".png")]
+        result = single.execute(host, ref, progress, label=f"item {k}/{len(items)} reference", fresh=False)
+        pngs = [Path(f) for f in single.written_files(host, result) if f.endswith(".png")]
         refs = torch.cat([erep.load_png(p) for p in pngs], dim=1) if pngs else None
         if refs is None:
             raise ReportError(f"{item.key}: the reference graph saved no images")

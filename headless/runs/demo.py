@@ -10,21 +10,20 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from ..gtex_core import DEMO_MESH
-from . import shipped_workflows as shipped
-from .errors import RunError
-from .host_options import HostOptions
-from .overrides import Overrides
-from .runs import execute, prepare, start_engine, written_files
+from ...gtex_core import DEMO_MESH
+from ..engine import HostOptions
+from ..errors import RunError
+from ..workflows import Overrides, shipped
+from .single import execute, prepare, start_engine, written_files
 
 
 def turntable(glb_path: Path, out_png: Path, views: int = 8, size: int = 256, elevation: float = 15.0) -> Path:
     """A PNG strip of the exported GLB rendered from ``views`` azimuths (our renderer, the GLB's own texture)."""
     import torch
 
-    from ..gtex_core import export as gexport
-    from ..gtex_core import mesh as gmesh
-    from ..gtex_core.evaluation.report import turntable_views
+    from ...gtex_core import export as gexport
+    from ...gtex_core import mesh as gmesh
+    from ...gtex_core.evaluation.report import turntable_views
 
     strip = torch.cat(list(turntable_views(gmesh.load_mesh(str(glb_path)), None, views, size, elevation)), dim=1)
     with open(out_png, "xb") as fh:  # never overwrite

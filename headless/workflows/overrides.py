@@ -2,9 +2,10 @@
 
 :func:`apply_overrides` puts the command line's prompt, seed, model files, sizes and LoRA into a workflow, and
 fails (WorkflowError) when the workflow has nowhere to put one; :func:`swap_loaders` (and ``swap_loaders_ui`` for
-the UI format) replace the checkpoint and ControlNet loaders by the tiny random-weight ones;
-:func:`model_files_needed` lists the files the core loaders will read. Reading and converting workflows is
-:mod:`.workflow`'s. Functions never modify their inputs; they return new dicts.
+the UI format) replace the checkpoint and ControlNet loaders by the tiny random-weight ones (of the architecture
+:func:`guess_arch` reads from the workflow); :func:`model_files_needed` lists the files the core loaders will read.
+Reading and converting workflows is :mod:`.conversion`'s. Functions never modify their inputs; they return new
+dicts.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 
-from .errors import WorkflowError
-from .workflow import SEED_NAMES
+from ..errors import WorkflowError
+from .conversion import SEED_NAMES
 
 
 def swap_loaders(prompt: dict, arch: str = "sd15", seed: int = 0) -> dict:
@@ -38,6 +39,13 @@ def swap_loaders_ui(ui: dict, arch: str = "sd15", seed: int = 0) -> dict:
             node["widgets_values"] = [seed, "fixed", arch]  # the frontend adds "control after generate" to seeds
             node.setdefault("properties", {})["Node name for S&R"] = node["type"]
     return out
+
+
+def guess_arch(prompt: dict) -> str:
+    """The tiny-model architecture for a workflow: SDXL when its checkpoint name says so; the "lite" tiny models
+    since workflows render full-size views."""
+    names = " ".join(str(n["inputs"].get("ckpt_name", "")) for n in prompt.values()).lower()
+    return "sdxl_lite" if "xl" in names else "sd15_lite"
 
 
 @dataclass

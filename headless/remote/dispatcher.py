@@ -5,7 +5,7 @@ Per item: the mesh (and the companions inside its folder, the staging rules) is 
 and step progress per server on the board; ``/history/<id>`` is read when the prompt ends, and polled when the
 socket cannot be opened), and what the output nodes wrote is fetched with ``/view`` into the item's folder, with the
 same ``<key>.partial/`` → ``<key>/`` publishing, done and error markers and resume rules as the in-process batch
-(:mod:`.batch`). Before anything is queued every server must answer, have every node type and input the workflow
+(:mod:`..runs.batch`). Before anything is queued every server must answer, have every node type and input the workflow
 uses (its ``/object_info``: a server with another GenesisTex version is named with the input that differs) and the
 model files the loaders name.
 
@@ -31,16 +31,22 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import remote_answers, remote_events, workflow
-from .batch import DONE_FILE, ERROR_FILE, PARTIAL_SUFFIX, BatchItem, BatchReport, _publish
-from .errors import RunError, RunInterrupted, WorkflowError
-from .overrides import Overrides, apply_overrides, swap_loaders
-from .remote_http import BadAnswer, ItemFailed, Server, ServerDown, check_header, printable
-from .runs import _guess_arch, prompt_for_specs
-from .staging import MESH_SUFFIXES, companions
+from ..errors import RunError, RunInterrupted, WorkflowError
+from ..runs import DONE_FILE, ERROR_FILE, MESH_SUFFIXES, PARTIAL_SUFFIX, BatchItem, BatchReport, companions, publish
+from ..workflows import (
+    Overrides,
+    apply_overrides,
+    check_prompt,
+    guess_arch,
+    prompt_for_specs,
+    specs_from_object_info,
+    swap_loaders,
+)
+from . import answers
+from .events import PromptProgress, ServerEvents
+from .http import ItemFailed, Server, ServerDown, check_header, printable
 
-__all__ = ["BadAnswer", "ItemFailed", "RemoteBatch", "Server", "ServerDown", "check_servers", "parse_servers",
-           "upload_mesh"]
+__all__ = ["NotComfyUI", "RemoteBatch", "check_servers", "node_specs", "parse_servers", "upload_mesh"]
 
 #: Where uploaded meshes go on a server, under its input folder (content-addressed, as the CLI's staging).
 REMOTE_MESHES = "3d/genesistex_remote"
@@ -64,7 +70,7 @@ def node_specs(server: Server) -> dict:
     something else than ComfyUI's node definitions, or more than this client takes."""
     try:
         info = server.get_object("/object_info", "GET /object_info", timeout=60)
-        return workflow.specs_from_object_info(info)
+        return specs_from_object_info(info)
     except (ServerDown, ItemFailed) as exc:
         raise NotComfyUI(f"{server.name}: not a ComfyUI server we can use ({printable(str(exc))[:300]})") from None
     except urllib.error.HTTPError as exc:
@@ -85,7 +91,7 @@ def check_servers(servers: list[Server], prompt: dict) -> dict[str, dict]:
         except NotComfyUI as exc:
             problems.append(str(exc))
             continue
-        found = workflow.check_prompt(prompt, specs[s.url], [("GTexLoadMesh", "mesh_file")])  # uploaded per item
+        found = check_prompt(prompt, specs[s.url], [("GTexLoadMesh", "mesh_file")])  # uploaded per item
         if any("GTex" in p for p in found if "is not installed" in p):
             found.insert(0, "GenesisTex nodes are missing: install ComfyUI-GenesisTex there and restart it")
         elif any("another version" in p for p in found):
@@ -156,7 +162,7 @@ class RemoteBatch:
         self._in_flight: dict[str, tuple[Server, str, Path]] = {}  # item key -> (server, prompt id, work dir)
         self._prompts: dict[str, tuple[str, dict, _Job]] = {}  # prompt id -> (slot, prompt, job)
         self._slots: dict[str, tuple[str, float | None]] = {}  # slot -> (what it does, step fraction): the board
-        self._events: dict[str, remote_events.ServerEvents] = {}  # server url -> its /ws listener
+        self._events: dict[str, ServerEvents] = {}  # server url -> its /ws listener
         self.follow_events, self.board = follow_events, board
         self._client_id = uuid.uuid4().hex
 
@@ -173,7 +179,7 @@ class RemoteBatch:
                                                                  seed=None, mesh=None, filename_prefix=None))
         except WorkflowError as exc:
             raise RunError(str(exc)) from None
-        return swap_loaders(prompt, _guess_arch(prompt)) if self.tiny_models else prompt
+        return swap_loaders(prompt, guess_arch(prompt)) if self.tiny_models else prompt
 
     def _item_prompt(self, base: dict, item: BatchItem, mesh_path: str) -> dict:
         per_item = Overrides(prompt=self.overrides.prompt, negative=self.overrides.negative, seed=self.overrides.seed)
@@ -200,7 +206,7 @@ class RemoteBatch:
                 if self._stop.is_set():
                     return None
             entry = server.history_entry(prompt_id)
-            if remote_answers.ended(entry):
+            if answers.ended(entry):
                 return entry
             if time.time() > deadline:
                 raise ItemTimedOut(f"{server.name}: item {item.key} did not finish in {self.item_timeout:.0f} s "
@@ -237,11 +243,11 @@ class RemoteBatch:
             entry = self._wait_for(server, prompt_id, item)
             if entry is None:
                 return  # stopped
-            if remote_answers.failed(entry):
-                raise ItemFailed(remote_answers.failure_text(entry))
+            if answers.failed(entry):
+                raise ItemFailed(answers.failure_text(entry))
             self._show(slot, f"item {job.index}/{len(self.items)} {item.key}: downloading")
             files = []
-            for out in remote_answers.outputs(entry, reserved=(DONE_FILE, ERROR_FILE)):
+            for out in answers.outputs(entry, reserved=(DONE_FILE, ERROR_FILE)):
                 target = work_dir / out.relative
                 target.parent.mkdir(parents=True, exist_ok=True)
                 server.download(out.filename, out.subfolder, target)
@@ -255,7 +261,7 @@ class RemoteBatch:
                 self._in_flight.pop(item.key, None)
                 if self._stop.is_set():
                     return
-                _publish(work_dir, item_dir)
+                publish(work_dir, item_dir)
                 self.report.done.append((item.key, glb))
                 self.served[item.key] = server.name
                 n_done = len(self.report.done)
@@ -370,7 +376,7 @@ class RemoteBatch:
 
     def _start_events(self) -> None:
         for s in self.servers:
-            events = remote_events.ServerEvents(s.url, s.headers, self._client_id,
+            events = ServerEvents(s.url, s.headers, self._client_id,
                                                 on_change=lambda pid, state: self._progress(pid, state),
                                                 timeout=min(s.timeout, 10.0))
             if events.start():
@@ -379,7 +385,7 @@ class RemoteBatch:
                 events.close()
                 self.log(f"[{s.name}] no websocket ({events.why_not}): following its prompts on /history")
 
-    def _progress(self, prompt_id: str, state: remote_events.PromptProgress) -> None:
+    def _progress(self, prompt_id: str, state: PromptProgress) -> None:
         with self._lock:
             found = self._prompts.get(prompt_id)
         if found is None or state.node is None:

@@ -4,7 +4,8 @@ Everything is checked before the engine works: the workflow file (format, node t
 the loaders name (with the list of what is available), and the mesh. Outputs go only under the chosen output
 folder; exports never overwrite; input meshes are copied, never moved or changed (:mod:`.staging`). The pieces
 (:func:`prepare`, :func:`execute`, :func:`written_files`) are shared by :mod:`.batch`, :mod:`.demo` and the report.
-This module does not parse command lines (``cli.py`` does) and does not start ComfyUI itself (:mod:`.host` does).
+This module does not parse command lines (``cli.py`` does), does not read workflow files itself
+(:mod:`..workflows.files` does) and does not start ComfyUI itself (:mod:`..engine.host` does).
 """
 
 from __future__ import annotations
@@ -17,68 +18,11 @@ import tempfile
 import threading
 from pathlib import Path
 
-from . import shipped_workflows as shipped
-from . import workflow
-from .errors import PromptValidationError, RunError, RunInterrupted, WorkflowError
-from .host import start_host
-from .host_options import HostOptions
-from .logs import errors_held_back
-from .overrides import Overrides, apply_overrides, model_files_needed, swap_loaders
+from ..engine import HostOptions, errors_held_back, start_host
+from ..errors import PromptValidationError, RunError, RunInterrupted, WorkflowError
+from ..workflows import Overrides, apply_overrides, guess_arch, load_prompt, model_files_needed, swap_loaders
 from .progress import ProgressPrinter
 from .staging import stage_mesh
-
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
-#: The UI workflows (what ComfyUI's template browser lists: ``workflows/*.json``); their API twins are in ``api/``
-#: below it, so the browser does not list them as templates.
-WORKFLOWS_DIR = PACKAGE_ROOT / "workflows"
-
-# ---------------------------------------------------------------------------- workflows
-
-
-def shipped_workflows() -> list[tuple[str, Path, str]]:
-    """(name, UI file, title) of every shipped workflow."""
-    return [(n, WORKFLOWS_DIR / f"{n}.json", v.title) for n, v in shipped.VARIANTS.items()]
-
-
-def resolve_workflow(name_or_path: str) -> Path:
-    """A workflow file path, or the UI file of a shipped workflow (``genesistex_paper_sd15``)."""
-    path = Path(name_or_path).expanduser()
-    if path.is_file():
-        return path
-    candidate = WORKFLOWS_DIR / f"{name_or_path}.json"
-    if "/" not in name_or_path and candidate.is_file():
-        return candidate
-    names = ", ".join(n for n, _, _ in shipped_workflows())
-    raise RunError(f"workflow not found: {name_or_path} (not a file; shipped workflows are: {names})")
-
-
-def load_prompt(name_or_path: str, host) -> dict:
-    """The API prompt of a workflow file in either format, checked against the host's node definitions."""
-    return prompt_for_specs(name_or_path, workflow.node_specs(host.node_class_mappings))
-
-
-def prompt_for_specs(name_or_path: str, specs: dict) -> dict:
-    """The API prompt of a workflow file in either format for these node definitions (a host's, or a server's
-    ``/object_info``)."""
-    path = resolve_workflow(name_or_path)
-    data = workflow.load_json(path)
-    if workflow.is_ui_format(data):
-        left_out: list[str] = []
-        try:
-            prompt = workflow.ui_to_api(data, specs, left_out)
-        except WorkflowError as exc:
-            raise RunError(f"{path}: {exc}") from None
-        for label in left_out:
-            sys.stderr.write(f"note: {label} is not in this ComfyUI; left out (it only previews the GLB)\n")
-        return prompt
-    if not data or not all(isinstance(v, dict) and "class_type" in v for v in data.values()):
-        raise RunError(f"{path}: neither a UI workflow (no 'nodes'/'links') nor an API prompt (entries need "
-                       "'class_type' and 'inputs'); save it from ComfyUI with Save or Export (API)")
-    unknown = sorted({v["class_type"] for v in data.values() if v["class_type"] not in specs})
-    if unknown:
-        raise RunError(f"{path}: node types {unknown} are not installed in this ComfyUI")
-    return data
-
 
 # ---------------------------------------------------------------------------- the engine
 
@@ -127,7 +71,7 @@ def check_model_files(host, prompt: dict) -> None:
 
 
 def overrides_from_args(args) -> Overrides:
-    """The :class:`~.overrides.Overrides` the ``run``/``batch``/``report`` command-line arguments ask for."""
+    """The :class:`~..workflows.overrides.Overrides` the ``run``/``batch``/``report`` command-line arguments ask for."""
     return Overrides(prompt=args.prompt, negative=args.negative, seed=args.seed,
                      checkpoint=args.checkpoint, controlnet=args.controlnet,
                      steps=getattr(args, "steps_all", None), view_size=getattr(args, "view_size_all", None),
@@ -146,7 +90,7 @@ def prepare(host, workflow_name: str, overrides: Overrides, mesh: str | Path | N
     except WorkflowError as exc:
         raise RunError(str(exc)) from None
     if tiny_models:
-        prompt = swap_loaders(prompt, arch or _guess_arch(prompt))
+        prompt = swap_loaders(prompt, arch or guess_arch(prompt))
     else:
         check_model_files(host, prompt)
     try:
@@ -154,13 +98,6 @@ def prepare(host, workflow_name: str, overrides: Overrides, mesh: str | Path | N
     except PromptValidationError as exc:
         raise RunError(f"the workflow does not validate in this ComfyUI:\n{exc}") from None
     return prompt
-
-
-def _guess_arch(prompt: dict) -> str:
-    """The tiny-model architecture for a workflow: SDXL when its checkpoint name says so; the "lite" tiny models
-    since workflows render full-size views."""
-    names = " ".join(str(n["inputs"].get("ckpt_name", "")) for n in prompt.values()).lower()
-    return "sdxl_lite" if "xl" in names else "sd15_lite"
 
 
 @contextlib.contextmanager

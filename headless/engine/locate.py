@@ -13,13 +13,13 @@ import json
 import os
 from pathlib import Path
 
-from .errors import HostNotFoundError
+from ..errors import HostNotFoundError
 
 ENV_COMFYUI_PATH = "GTEX_COMFYUI_PATH"
 #: The plugin package (the repository root).
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMFYUI_PATH = REPO_ROOT / ".host" / "comfyui"
-TINY_MODELS_DIR = Path(__file__).resolve().parent / "tiny_models"
+TINY_MODELS_DIR = Path(__file__).resolve().parents[1] / "tiny_models"
 
 #: Folder names under the temporary ``custom_nodes`` folder.
 PLUGIN_DIR_NAME = "ComfyUI-GenesisTex"

@@ -1,7 +1,7 @@
 """Reading a server's ``/history`` entry for ``batch --server``: whether the prompt ended, why it failed, and which
 files its output nodes wrote, with each file's place in the item's folder.
 
-The entry is untrusted: a field of another type is :class:`~.remote_http.BadAnswer`, and the names of the outputs
+The entry is untrusted: a field of another type is :class:`~.http.BadAnswer`, and the names of the outputs
 (``subfolder`` / ``filename``, chosen by the server) become paths only through :func:`output_target`, which keeps
 them inside the item's folder or refuses them.
 """
@@ -13,7 +13,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from .remote_http import BadAnswer, printable
+from .http import BadAnswer, printable
 
 #: More outputs than this in one entry is not a GenesisTex workflow's answer.
 MAX_OUTPUTS = 256

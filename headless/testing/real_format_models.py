@@ -11,11 +11,14 @@
 
 Weights are N(0, 1/fan_in) for matrices and kernels, 1 for norm scales and 0 for biases, so activations stay
 finite in fp16/bf16 (DESIGN.md §7). Shapes, dtypes, memory and time are those of the real files; only the look of
-a texture differs.
+a texture differs. :func:`build_full_sd15` builds the full-size SD1.5 UNet (and ControlNet) in memory instead, for
+the benchmarks that feed it straight into a graph.
 
-Run as a script (the fixture in ``test_real_checkpoints.py`` does, in its own process, once per cache folder)::
+Run as a script (the fixture in ``tests/host/test_real_checkpoints.py`` does, in its own process, once per cache
+folder)::
 
-    python tests/host/real_format_models.py --comfyui .host/comfyui --out .host/real_format_models
+    python -m comfyui_genesistex.headless.testing.real_format_models --comfyui .host/comfyui \
+        --out .host/real_format_models
 """
 
 from __future__ import annotations
@@ -153,6 +156,18 @@ def build(out: Path, arch: str = "sd15") -> None:
                                                            "lora_modules": len(lora) // 3}))
 
 
+def build_full_sd15(control_net: bool = True):
+    """A full-size SD1.5-architecture MODEL (and ControlNet, else None) with random weights, in memory, built by the
+    tiny-model code with :data:`SD15_UNET` (the host must be started with the tiny models loaded)."""
+    tiny = sys.modules[[k for k in sys.modules if k.endswith("GTexTestTinyModels.models")][0]]
+    saved = tiny.SD15_UNET, tiny.SD15_HEADS
+    tiny.SD15_UNET, tiny.SD15_HEADS = SD15_UNET, {"num_heads": 8, "num_head_channels": -1}
+    try:
+        return tiny.build_model(0, "sd15"), (tiny.build_controlnet(0, "sd15") if control_net else None)
+    finally:
+        tiny.SD15_UNET, tiny.SD15_HEADS = saved
+
+
 def _atomic(path: Path, write) -> None:
     """Write through a temporary file in the same folder: an interrupted build leaves no half file."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".part")
@@ -176,7 +191,7 @@ def main(argv=None) -> int:
     out = Path(a.out).resolve()
     if is_built(out, a.arch):
         return 0
-    from comfyui_genesistex.headless.host import HostOptions, start_host
+    from comfyui_genesistex.headless.engine import HostOptions, start_host
 
     start_host(Path(tempfile.mkdtemp(prefix="gtex_real_format_")), Path(a.comfyui), load_plugin=False,
                       load_tiny_models=False, options=HostOptions(cpu=True))

@@ -11,7 +11,8 @@ Two formats exist (both are plain JSON):
 
 Node definitions (:class:`NodeSpec`) are read from a host's ``NODE_CLASS_MAPPINGS`` (the same data the server's
 ``/object_info`` gives the frontend), so every check here is against the node code that will run. Changing a
-workflow (overrides, loader swaps) is :mod:`.overrides`'s. Functions never modify their inputs.
+workflow (overrides, loader swaps) is :mod:`.overrides`'s; finding and loading workflow files is
+:mod:`.files`'s. Functions never modify their inputs.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import WorkflowError
+from ..errors import WorkflowError
 
 #: Value types the frontend draws as widgets (plus every list = COMBO).
 WIDGET_TYPES = ("INT", "FLOAT", "STRING", "BOOLEAN", "COMBO")

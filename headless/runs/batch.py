@@ -6,7 +6,7 @@ rename) only when it is complete, with its done marker (``genesistex_done.json``
 a rerun. So a folder without ``.partial`` is always a finished item, and an item stopped halfway (Ctrl-C, a
 crash) leaves at most a ``.partial`` folder, removed when the item runs again: no orphan GLB beside the redone
 one. A failing item gets ``<item key>/genesistex_error.txt`` and the batch goes on; Ctrl-C stops the batch after
-removing the unfinished item's folder. A single run is :mod:`.runs`'s; this module only loops, records and skips.
+removing the unfinished item's folder. A single run is :mod:`.single`'s; this module only loops, records and skips.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import HarnessError, RunError, RunInterrupted, WorkflowError
-from .host_options import HostOptions
-from .overrides import Overrides, apply_overrides
-from .runs import check_model_files, execute, load_prompt, prepare, start_engine, written_files
+from ..engine import HostOptions
+from ..errors import HarnessError, RunError, RunInterrupted, WorkflowError
+from ..workflows import Overrides, apply_overrides, load_prompt
+from .single import check_model_files, execute, prepare, start_engine, written_files
 from .staging import MESH_SUFFIXES
 
 
@@ -127,7 +127,7 @@ ERROR_FILE = "genesistex_error.txt"
 PARTIAL_SUFFIX = ".partial"
 
 
-def _publish(work_dir: Path, item_dir: Path) -> None:
+def publish(work_dir: Path, item_dir: Path) -> None:
     """Make the finished ``work_dir`` the item's folder in one rename. An earlier failure's folder (its error file
     only) is replaced; a folder holding anything else (files of an older version's run) is kept under a dated
     name beside it, never merged into the new one or deleted."""
@@ -182,7 +182,7 @@ def run_batch(comfy_path: Path, workflow_name: str, items: list[BatchItem], over
             (work_dir / DONE_FILE).write_text(json.dumps(
                 {"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative, "seed": item.seed,
                  "glb": glb, "files": files, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
-            _publish(work_dir, item_dir)
+            publish(work_dir, item_dir)
             report.done.append((item.key, glb))
         except KeyboardInterrupt:
             shutil.rmtree(work_dir, ignore_errors=True)
