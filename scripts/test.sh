@@ -16,4 +16,4 @@ else
 fi
 bash scripts/lint.sh
 # --durations: CI has a time limit; its log names the slowest tests
-GTEX_REQUIRE_HOST=1 python -m pytest -q --durations=25 "$@"
+GTEX_REQUIRE_HOST=1 python -m pytest -q --durations=10 "$@"
