@@ -6,7 +6,7 @@ layout is rasterized once per (mesh, texture size) into a :class:`TexelGeometry`
 normal), and for each view the texels are projected, tested against the view's depth map and bilinearly sample the
 image. It leaves no holes and decouples the texture size from the view size.
 
-The module is about 400 lines on purpose: R, R^-1 and the cached texel/view geometry they share are one unit.
+The module is about 520 lines on purpose: R, R^-1 and the cached texel/view geometry they share are one unit.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import pytest
 from comfyui_genesistex import cli
 from comfyui_genesistex.headless import remote
 from comfyui_genesistex.headless.errors import RunError
-from comfyui_genesistex.headless.remote import dispatcher
+from comfyui_genesistex.headless.remote import dispatcher, servers
 from comfyui_genesistex.headless.remote import events as remote_events
 from comfyui_genesistex.headless.runs import batch
 from comfyui_genesistex.headless.testing import comfy_servers
@@ -58,7 +58,7 @@ def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, item
     assert {r["server"] for r in done.values()} == {a.url, b.url}  # both servers worked
     assert SECRET.split()[1] not in cap.out + cap.err
     # the meshes went up with their companions, inside the content-addressed folder
-    uploaded = {p.name for s in two_servers for p in (s.workdir / "input" / dispatcher.REMOTE_MESHES).rglob("*")}
+    uploaded = {p.name for s in two_servers for p in (s.workdir / "input" / servers.REMOTE_MESHES).rglob("*")}
     assert {"fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "ico4uv.obj", "ico4uv.mtl"} <= uploaded
     finished = {p: p.stat().st_mtime_ns for p in out_dir.rglob("*") if p.is_file()}
 
