@@ -122,21 +122,24 @@ def _check_outputs(files):
     return tex
 
 
-PRECISIONS = {  # name: (CLI flags, the UNet and VAE dtypes the host must report)
-    "fp32": ((), ("float32", "float32")),
+PRECISIONS = {  # name: (workflow, CLI flags, the UNet and VAE dtypes the host must report)
+    "fp32": ("genesistex_paper_sd15", (), ("float32", "float32")),
     # 1 step per stage: every stage, view and model call of the fp32 run, with bf16 weights (the CI budget)
-    "bf16-unet": (("--bf16-unet", "--steps", "1"), ("bfloat16", "float32")),
-    "bf16": (("--bf16-unet", "--bf16-vae"), ("bfloat16", "bfloat16")),
+    "bf16-unet": ("genesistex_paper_sd15", ("--bf16-unet", "--steps", "1"), ("bfloat16", "float32")),
+    # the full-size VAE in bf16 (encode and decode of the sampler, the export): the fast preview at 1 step; the
+    # refiners' bf16 VAE encodes run in test_paper_workflow_in_bf16_with_tiny_models (the whole paper run with a
+    # bf16 VAE took over 15 minutes even on a CPU with native bf16, Dec 2026)
+    "bf16": ("genesistex_fast_preview", ("--bf16-unet", "--bf16-vae", "--steps", "1"), ("bfloat16", "bfloat16")),
 }
 
 
 @pytest.mark.parametrize("precision", list(PRECISIONS))
 def test_paper_workflow_with_real_format_files(installation, tmp_path, precision):
-    flags, (unet, vae) = PRECISIONS[precision]
+    workflow, flags, (unet, vae) = PRECISIONS[precision]
     if vae == "bfloat16" and not native_bf16():
         pytest.skip("this CPU has no native bf16 (a bf16 VAE decode of the full-size files would take hours); "
                     "test_paper_workflow_in_bf16_with_tiny_models runs the bf16 VAE")
-    files, proc = _cli(installation, tmp_path / precision, "genesistex_paper_sd15", *flags)
+    files, proc = _cli(installation, tmp_path / precision, workflow, *flags)
     _check_outputs(files)
     assert f"device cpu, UNet {unet}, VAE {vae}" in proc.stderr  # the host's own dtype choice
 
