@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import re
 import tempfile
@@ -30,10 +31,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import LOGGER_NAME, gltf_document
 from . import object_textures as gobject_textures
 from .cameras import CameraSet, make_camera_set
 from .errors import GTexError
 from .mesh import GTexMesh
+
+log = logging.getLogger(LOGGER_NAME)
 
 SIDECAR_EXT = "genesistex.json"
 SIDECAR_FORMAT = "genesistex-export"
@@ -223,41 +227,70 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
     """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
     e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
     frontends look for a graph to restore. ``per_object``: a scene's objects each get a material and texture of
-    their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas."""
+    their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas.
+
+    A mesh read from a glTF whose UVs it still has (:func:`write_back_applies`) is written back into that file
+    (:func:`.gltf_document.write_back`: only the base colour replaced), unless ``per_object`` asks for a
+    material and texture per object, which needs UVs of their own: that file is rebuilt."""
     import trimesh
 
     uvs = mesh.require_uvs("export")
+    result = None
+    if write_back_applies(mesh) and not per_object:
+        try:
+            result = gltf_document.write_back(mesh.source_document, texture, metadata)
+        except gltf_document.GltfDocumentError as exc:
+            log.warning("%s: rebuilding the file from the mesh (skins, animations and extensions are not kept): "
+                        "%s", mesh.source, exc)
+    if result is not None:
+        log.info("%s: the painted texture written back into the file (material %s; nodes, skins, animations, "
+                 "morph targets and everything else as they were)%s", mesh.source, ", ".join(result.materials),
+                 "".join(f"; {n}" for n in result.notes))
+        return result.glb
     # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
     if mesh.scene is not None and mesh.scene.num_parts > 1:
         scene = _scene_of_parts(mesh, _object_geometry(mesh, uvs, texture, per_object))
     else:
         visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture))
+        # normalisation is a move and a uniform scale: the render-space normals are the user's directions
         scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
+                                              vertex_normals=mesh.export_normals.numpy().astype(np.float64),
                                               process=False))
     def add_extras(tree: dict) -> None:
         if metadata:
             tree.setdefault("asset", {})["extras"] = {str(k): str(v) for k, v in metadata.items()}
 
-    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=add_extras))
+    # NORMAL always: without it glTF clients must shade flat (Blender imports every face flat, three.js too)
+    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, include_normals=True,
+                                                               tree_postprocessor=add_extras))
+
+
+def write_back_applies(mesh: GTexMesh) -> bool:
+    """Whether the GLB export writes the texture back into the file the mesh was read from (its UVs unchanged):
+    the user's document with the painted base colour, instead of a file rebuilt from the mesh."""
+    source = mesh.source_document
+    return isinstance(source, gltf_document.GltfSource) and source.paints(mesh.uvs)
 
 
 def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, per_object: bool):
-    """part -> (world vertices (N, 3), faces (M, 3), uvs (N, 2), material) for every part that owns texels."""
+    """part -> (world vertices (N, 3), faces (M, 3), uvs (N, 2), material, world normals (N, 3)) for every part
+    that owns texels."""
     assert mesh.scene is not None
     if per_object:
         names = {n.part: n.geometry or n.name for n in mesh.scene.nodes if n.part >= 0}
-        return {part: (o.vertices, o.faces, o.uvs, _material(o.texture, names[part]))
+        return {part: (o.vertices, o.faces, o.uvs, _material(o.texture, names[part]), o.normals)
                 for part, o in gobject_textures.split_textures(mesh, texture).items()}
     material = _material(texture)
     world = mesh.original_vertices().numpy()
     faces_all = mesh.faces.numpy()
     uv_all = uvs.numpy().astype(np.float64)
+    normals_all = mesh.export_normals.numpy()
     out = {}
     for part in sorted(set(mesh.instance_of.values())):
         faces = faces_all[mesh.part_faces[part].numpy()]
         if len(faces):  # every face of a part can have been dropped as degenerate: its node stays, empty
             used, remapped = np.unique(faces, return_inverse=True)
-            out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material)
+            out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material, normals_all[used])
     return out
 
 
@@ -283,11 +316,12 @@ def _scene_of_parts(mesh: GTexMesh, geometry: dict):
         if node.part not in geometry:  # an empty node, or a part whose faces were all dropped as degenerate
             scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
             continue
-        points_world, faces, uv, material = geometry[node.part]
+        points_world, faces, uv, material, normals_world = geometry[node.part]
         world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
         points = np.c_[points_world, np.ones(len(points_world))] @ np.linalg.inv(world).T
         visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
-        shape = trimesh.Trimesh(points[:, :3], faces, visual=visual, process=False)
+        shape = trimesh.Trimesh(points[:, :3], faces, visual=visual, process=False,
+                                vertex_normals=_node_frame_normals(normals_world, world))
         name = node.geometry or node.name
         k = 1
         while name in used_names:  # an instance made unique: its own copy of the geometry
@@ -296,6 +330,14 @@ def _scene_of_parts(mesh: GTexMesh, geometry: dict):
         placed[node.part] = name
         scene.add_geometry(shape, node_name=node.name, geom_name=name, parent_node_name=parent, transform=local)
     return scene
+
+
+def _node_frame_normals(normals_world: np.ndarray, world: np.ndarray) -> np.ndarray:
+    """World normals in a node's own frame (its points are ``inv(world) @ p``): the inverse transpose of
+    ``inv(world)``'s linear part is ``world``'s transpose; unit length again (a scaled node)."""
+    local = np.asarray(normals_world, dtype=np.float64) @ world[:3, :3]
+    length = np.linalg.norm(local, axis=1, keepdims=True)
+    return np.where(length > 1e-12, local / np.maximum(length, 1e-12), np.array([0.0, 0.0, 1.0]))
 
 
 def read_glb_metadata(path: str) -> dict:
@@ -324,13 +366,14 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
              "usemtl genesistex"]
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
     lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.export_normals.numpy()]
     if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
         for node in mesh.scene.nodes:
             if node.part >= 0:
                 lines.append("o " + " ".join(node.name.split()))  # one line, whatever the name holds
-                lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f[mesh.part_faces[node.part].numpy()]]
+                lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in f[mesh.part_faces[node.part].numpy()]]
     else:
-        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in f]
+        lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in f]
     mtl = f"newmtl genesistex\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n"
     return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
 

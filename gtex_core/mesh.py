@@ -110,6 +110,12 @@ class GTexMesh:
         geometry_count: number of geometries the source held (UVs are kept only for one).
         notes: what loading and validation did (triangulated, dropped faces, why UVs were dropped, ...).
         scene: the source's scene tree when it held several objects (:class:`SceneLayout`), else None.
+        normals: (V, 3) float32 unit normals the file gave (render space: the normalisation only moves and scales
+            uniformly, so directions are the file's world directions), NaN rows for vertices it gave none, or
+            None when it gave none at all. Kept through re-indexing (unwraps, splits) with the vertices; the
+            export writes :attr:`export_normals`.
+        source_document: the glTF document the mesh was read from (:class:`~.gltf_document.GltfSource`), carried
+            so the export can write the painted texture back into the user's own file; None for other sources.
     """
 
     vertices: torch.Tensor
@@ -122,6 +128,8 @@ class GTexMesh:
     geometry_count: int = 1
     notes: tuple[str, ...] = ()
     scene: SceneLayout | None = None
+    normals: torch.Tensor | None = None
+    source_document: typing.Any = None
 
     @property
     def num_vertices(self) -> int:
@@ -148,6 +156,16 @@ class GTexMesh:
     def vertex_normals(self) -> torch.Tensor:
         """(V, 3) unit, area-weighted normals, welded by position so UV seams do not split them."""
         return _welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
+
+    @functools.cached_property
+    def export_normals(self) -> torch.Tensor:
+        """(V, 3) unit normals to export: the file's own where it gave them (hard edges kept), smooth normals of
+        the welded surface elsewhere (both copies of a vertex split at a UV seam get one normal)."""
+        smooth = self.vertex_normals
+        if self.normals is None:
+            return smooth
+        given = torch.isfinite(self.normals).all(dim=1, keepdim=True)
+        return torch.where(given, self.normals, smooth).contiguous()
 
     @functools.cached_property
     def part_faces(self) -> tuple[torch.Tensor, ...]:
@@ -221,6 +239,8 @@ class Repairs:
     degenerate: int = 0
     #: why the UVs given were ignored, "" when they were kept (or none were given)
     ignored_uvs: str = ""
+    #: why the normals given were ignored, "" when they were kept (or none were given)
+    ignored_normals: str = ""
 
 
 def repair_notes(repairs: Repairs) -> list[str]:
@@ -233,6 +253,8 @@ def repair_notes(repairs: Repairs) -> list[str]:
         out.append(f"dropped {repairs.degenerate} degenerate faces")
     if repairs.ignored_uvs:
         out.append(f"ignored UVs {repairs.ignored_uvs}")
+    if repairs.ignored_normals:
+        out.append(f"ignored the file's normals {repairs.ignored_normals}; the export computes smooth ones")
     return out
 
 
@@ -245,6 +267,7 @@ def mesh_from_arrays(
     geometry_count: int = 1,
     notes: tuple[str, ...] = (),
     scene: tuple[tuple[SceneNode, ...], np.ndarray] | None = None,
+    normals=None,
 ) -> GTexMesh:
     """Validate raw arrays and build a normalised :class:`GTexMesh`.
 
@@ -258,6 +281,8 @@ def mesh_from_arrays(
             of this validation (:func:`repair_notes`), which are logged here, each once.
         scene: the source's scene nodes and the (F,) part index of every face in ``faces`` (kept through
             triangulation and the removal of degenerate faces).
+        normals: optional (V, 3) normals the file gave, in the user's frame (rows of NaN where it gave none);
+            made unit length, zero-length rows count as not given.
 
     Raises:
         MeshError: no faces, non-finite vertices, indices out of range, too many faces, all faces degenerate.
@@ -288,6 +313,7 @@ def mesh_from_arrays(
         if face_part is not None:
             face_part = face_part[keep]
     uv_t = _checked_uvs(uvs, v.shape[0], repairs)
+    normals_t = _checked_normals(normals, v.shape[0], repairs)
     tex_t = None if texture is None else texture_to_tensor(texture)
     own = repair_notes(repairs)
     for note in own:
@@ -304,6 +330,7 @@ def mesh_from_arrays(
         geometry_count=geometry_count,
         notes=tuple(notes) + tuple(own),
         scene=None if scene is None else SceneLayout(tuple(scene[0]), torch.from_numpy(face_part)),
+        normals=normals_t,
     )
 
 
@@ -378,6 +405,24 @@ def _checked_uvs(uvs, n_vertices: int, repairs: Repairs) -> torch.Tensor | None:
         repairs.ignored_uvs = "with NaN/inf values"
         return None
     return torch.from_numpy(uv).float()
+
+
+def _checked_normals(normals, n_vertices: int, repairs: Repairs) -> torch.Tensor | None:
+    """(V, 3) float32 unit normals with NaN rows where none was given (or its length was 0), or None (none given,
+    or ignored: ``repairs.ignored_normals`` says why)."""
+    if normals is None:
+        return None
+    n = _numpy(normals).astype(np.float64)
+    if n.shape != (n_vertices, 3):
+        repairs.ignored_normals = f"of shape {tuple(n.shape)} (expected ({n_vertices}, 3))"
+        return None
+    with np.errstate(invalid="ignore", over="ignore"):
+        length = np.sqrt((n**2).sum(axis=1, keepdims=True))
+        ok = np.isfinite(length) & (length > 1e-12)
+        unit = np.where(ok, n / np.where(ok, length, 1.0), np.nan)
+    if not ok.any():
+        return None
+    return torch.from_numpy(unit).float()
 
 
 def texture_to_tensor(image) -> torch.Tensor:

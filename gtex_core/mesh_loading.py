@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import LOGGER_NAME, mesh_textures, obj_objects, scene_flatten
+from . import LOGGER_NAME, gltf_document, mesh_textures, obj_objects, scene_flatten
 from .mesh import GTexMesh, MeshError, check_extent, mesh_from_arrays
 from .mesh_files import contained_resolver
 from .mesh_textures import NO_UVS, TextureChange
@@ -156,7 +156,23 @@ def load_mesh(path: str) -> GTexMesh:
             f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
         )
-    return _assemble(meshes, mesh_part, nodes, name, facts)
+    mesh = _assemble(meshes, mesh_part, nodes, name, facts)
+    if ext in (".glb", ".gltf") and mesh.uvs is not None:
+        return _with_document(mesh, path)
+    return mesh
+
+
+def _with_document(mesh: GTexMesh, path: str) -> GTexMesh:
+    """``mesh`` with its glTF document kept, so the export writes the painted texture back into the user's own
+    file (skins, animations, names and every other part kept); a document that cannot be kept gives a note and
+    the export rebuilds the file from the mesh."""
+    try:
+        source = gltf_document.read_document(path, mesh.require_uvs("write-back"))
+    except (gltf_document.GltfDocumentError, OSError) as exc:
+        text = f"the export rebuilds the file from the mesh (skins, animations and extensions are not kept): {exc}"
+        log.warning("%s: %s", mesh.source, text)
+        return mesh.replace(notes=mesh.notes + (text,))
+    return mesh.replace(source_document=source)
 
 
 def check_file(path: str) -> tuple[str, str]:
@@ -279,6 +295,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
     if len(meshes) == 1:
         m = meshes[0]
         verts, faces = m.vertices, m.faces
+        normals = scene_flatten.file_normals(m)
         uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = mesh_textures.material_image(m.visual) if uvs is not None else None
     else:
@@ -286,6 +303,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         verts = np.concatenate([m.vertices for m in meshes])
         faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
+        normals = _joined_normals(meshes)
         n_parts = max(mesh_part) + 1
         shared = len({n.geometry for n in nodes if n.part >= 0}) if n_parts > 1 else 1
         facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not)
@@ -299,4 +317,14 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
     for level, text in notes:
         log.log(level, "%s: %s", name, text)
     return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=geometry_count,
-                            notes=tuple(text for _, text in notes), scene=scene)
+                            notes=tuple(text for _, text in notes), scene=scene, normals=normals)
+
+
+def _joined_normals(meshes: list) -> np.ndarray | None:
+    """The parts' file normals, one after another (NaN rows for the parts that gave none), or None when no part
+    gave any."""
+    given = [scene_flatten.file_normals(m) for m in meshes]
+    if all(n is None for n in given):
+        return None
+    return np.concatenate([np.full((len(m.vertices), 3), np.nan) if n is None else n
+                           for m, n in zip(meshes, given)])

@@ -33,6 +33,7 @@ class ObjectTexture:
         faces: (M, 3) int64 indices into ``vertices``, in the order of the part's faces in the mesh.
         uvs: (N, 2) float64 v-up texture coordinates into ``texture``.
         texture: (S, S, 3) float32 in [0, 1], row 0 is v = 1.
+        normals: (N, 3) float32 unit normals to export (the mesh's :attr:`~.mesh.GTexMesh.export_normals`).
     """
 
     part: int
@@ -40,6 +41,7 @@ class ObjectTexture:
     faces: np.ndarray
     uvs: np.ndarray
     texture: torch.Tensor
+    normals: np.ndarray
 
 
 def object_side(texels: int, atlas_texels: int, atlas_side: int) -> int:
@@ -83,7 +85,8 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
         faces = mesh.faces[face_ids]
         used, remap = torch.unique(faces.reshape(-1), return_inverse=True)
         own = mesh.replace(vertices=mesh.vertices[used].contiguous(), faces=remap.reshape(-1, 3).contiguous(),
-                           uvs=None, texture=None, scene=None, geometry_count=1, notes=())
+                           uvs=None, texture=None, scene=None, geometry_count=1, notes=(),
+                           normals=mesh.export_normals[used].contiguous(), source_document=None)
         side = object_side(int(texels_of[part]), atlas_texels, side_t)
         while True:  # a small side for an object of many charts can overflow one atlas: grow it
             try:
@@ -100,5 +103,6 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
         colour = torch.where(frags.mask[..., None], colour, torch.zeros_like(colour))
         tex = guv.fill_gutters(colour, frags.mask)
         out[part] = ObjectTexture(part, laid.original_vertices().numpy(), laid.faces.numpy(),
-                                  laid.require_uvs("its own texture").numpy().astype(np.float64), tex)
+                                  laid.require_uvs("its own texture").numpy().astype(np.float64), tex,
+                                  laid.export_normals.numpy())
     return out

@@ -81,11 +81,35 @@ class Placed:
         vertices: (V, 3) float64 positions in the file's world frame.
         faces: (F, 3) int64 indices, winding reversed where the node mirrors.
         visual: the geometry's trimesh visual (UVs, material).
+        normals: (V, 3) the file's normals in the world frame (unit length), or None when it gave none.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     visual: typing.Any
+    normals: np.ndarray | None = None
+
+
+def file_normals(geom) -> np.ndarray | None:
+    """(V, 3) the normals a geometry's file gave (a :class:`Placed` part's, or a trimesh mesh's that trimesh
+    read from the file: present in its cache before anything asked trimesh to compute them), else None."""
+    if isinstance(geom, Placed):
+        return geom.normals
+    cached = geom._cache.cache.get("vertex_normals")  # trimesh computes them on access: only a read value counts
+    if cached is None or np.shape(cached) != np.shape(geom.vertices):
+        return None
+    return np.asarray(cached, dtype=np.float64)
+
+
+def _transform_normals(normals: np.ndarray, world: np.ndarray) -> np.ndarray:
+    """Normals under the transform ``world``: the inverse transpose of its linear part, made unit again."""
+    linear = world[:3, :3]
+    try:
+        out = normals @ np.linalg.inv(linear)  # (inv(L)^T n)^T = n^T inv(L)
+    except np.linalg.LinAlgError:  # a flattening scale: no direction survives it, the export computes them
+        return np.full_like(normals, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def _place(geom, world: np.ndarray) -> Placed:
@@ -96,7 +120,10 @@ def _place(geom, world: np.ndarray) -> Placed:
     faces = np.asarray(geom.faces)
     if np.abs(world[:3, :3] - np.eye(3)).max() >= 1e-6 and flips_winding(world):
         faces = np.ascontiguousarray(np.fliplr(faces))
-    return Placed(transform_points(geom.vertices, world), faces, geom.visual)
+    normals = file_normals(geom)
+    if normals is not None:
+        normals = _transform_normals(normals, world)
+    return Placed(transform_points(geom.vertices, world), faces, geom.visual, normals)
 
 
 def scene_parts(scene, source: str = "scene") -> tuple[list[Placed], list[SceneNode]]:

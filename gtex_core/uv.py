@@ -144,6 +144,7 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         vertices=mesh.vertices[vmapping].contiguous(),
         faces=indices.contiguous(),
         uvs=uvs.clone(),
+        normals=None if mesh.normals is None else mesh.normals[vmapping].contiguous(),
         texture=None,  # a new layout makes the file's texture meaningless
         notes=mesh.notes + ("UVs from xatlas",),
     )

@@ -82,14 +82,18 @@ Promise.resolve(app.queuePrompt(0, 1)).then(() => setTimeout(() => done({
   .catch(e => done({error: String(e)}));
 """
 
-#: What a user does to try a workflow quickly: every "steps" widget set to 2 (the run proves the UI's graph queues
-#: and runs on the server; the prompt sent with the shipped values is compared to the API twin before this).
-_FEWER_STEPS = """
+#: What a user does to try a workflow quickly: every "steps" widget set to 1, every camera set to 128², every texture
+#: size to 256 (the run proves the UI's graph queues and runs on the server; the prompt sent with the shipped values
+#: is compared to the API twin before this; tests/host/test_workflows.py runs the shipped sizes).
+_QUICK_SETTINGS = """
 const app = window.__gtexApp;
 let changed = 0;
+const limits = {steps: 1, texture_size: 256};
 for (const node of app.graph._nodes) {
   for (const w of node.widgets || []) {
-    if (w.name === "steps" && typeof w.value === "number") { w.value = Math.min(w.value, 2); changed++; }
+    if (typeof w.value !== "number") continue;
+    if (w.name in limits) { w.value = Math.min(w.value, limits[w.name]); changed++; }
+    if (node.type === "GTexCameraSet" && (w.name === "width" || w.name === "height")) { w.value = 128; changed++; }
   }
 }
 app.graph.setDirtyCanvas(true, true);
@@ -197,8 +201,8 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
 
     if name in LOAD_ONLY:
         return
-    # queue it from the UI (with fewer steps) and wait until the server has run it
-    assert page.execute_script(_FEWER_STEPS) >= 1
+    # queue it from the UI (quick settings) and wait until the server has run it
+    assert page.execute_script(_QUICK_SETTINGS) >= 1
     before = set(comfy_server.get("/history"))
     queued = page.execute_async_script(_QUEUE)
     assert "error" not in queued, queued

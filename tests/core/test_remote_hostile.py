@@ -23,6 +23,9 @@ from comfyui_genesistex.headless.remote import http as remote_http
 from comfyui_genesistex.headless.runs import batch
 from comfyui_genesistex.headless.workflows import Overrides
 
+#: The fake server's "GLBs" are a few bytes of text: nothing here is an export to validate.
+pytestmark = pytest.mark.no_gltf_validation
+
 TOKEN = "s3cret-token-never-printed"
 
 

@@ -150,7 +150,8 @@ def test_instances_sharing_texels_stay_instanced(textured_truck):
     tree = scene_files.glb_json(data)
     nodes = {n["name"]: n for n in tree["nodes"]}
     assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
-    assert len(tree["meshes"]) == 4 and len(tree["images"]) == 1
+    # written back into the file: its own meshes (instancing included), the one image replaced
+    assert tree["meshes"] == scene_files.glb_json(textured_truck.read_bytes())["meshes"] and len(tree["images"]) == 1
     before = _world_tree(trimesh.load(str(textured_truck), force="scene"))
     after = _world_tree(trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene"))
     for node, (parent, world, bounds) in before.items():

@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_bench_gpu_smoke(plugin_host, tmp_path):
     out = tmp_path / "rows.json"
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_gpu.py"), "--cpu", "--tiny",
-                           "--comfyui", str(plugin_host.comfy_path), "--json", str(out)],
+                           "--comfyui", str(plugin_host.comfy_path), "--json", str(out), "--steps", "1"],
                           capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-4000:]
     rows = {(w, m): v for w, m, v in json.loads(out.read_text())["rows"]}

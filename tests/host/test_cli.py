@@ -20,6 +20,8 @@ from comfyui_genesistex.headless.runs import batch, staging
 from comfyui_genesistex.headless.workflows import Overrides, files, overrides
 
 FAST = "genesistex_fast_preview"
+#: Sizes for runs whose subject is the command line (files, exit codes, resumes), not the painting.
+SMALL = ("--view-size", "128", "--texture-size", "256", "--steps", "1")
 
 
 @pytest.fixture
@@ -135,7 +137,7 @@ def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host,
     out_dir = tmp_path / "out"
     code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models",
                            "--mesh", str(mesh_path("fuze.obj")), "--prompt", "a bottle of fuze tea",
-                           "--negative", "dark", "--seed", "7", "--output", str(out_dir))
+                           "--negative", "dark", "--seed", "7", "--output", str(out_dir), *SMALL)
     assert code == 0, err
     written = out.split()
     glbs = [w for w in written if w.endswith(".glb")]
@@ -159,7 +161,7 @@ def test_run_with_overrides_writes_only_under_output(capsys, comfy, plugin_host,
     # a second run never overwrites the first
     before = {p: p.stat().st_mtime_ns for p in out_dir.rglob("*") if p.is_file()}
     code, out2, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
-                            str(mesh_path("fuze.obj")), "--seed", "8", "--output", str(out_dir))
+                            str(mesh_path("fuze.obj")), "--seed", "8", "--output", str(out_dir), *SMALL)
     assert code == 0, err
     assert {p: p.stat().st_mtime_ns for p in before} == before
     assert [w for w in out2.split() if w.endswith(".glb")] != glbs
@@ -178,7 +180,7 @@ def test_batch_skips_finished_items_and_keeps_going_after_a_failure(capsys, comf
         w.writerow(["meshes/broken.obj", "never works", ""])
     out_dir = tmp_path / "batch"
     code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--csv", str(table),
-                           "--output", str(out_dir))
+                           "--output", str(out_dir), *SMALL)
     assert code == 1, err  # one item failed
     assert "1 done, 0 skipped, 1 failed" in out
     done = list(out_dir.glob(f"*/{batch.DONE_FILE}"))
@@ -190,7 +192,7 @@ def test_batch_skips_finished_items_and_keeps_going_after_a_failure(capsys, comf
     finished = {p: p.stat().st_mtime_ns for p in done[0].parent.rglob("*") if p.is_file()}
 
     code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--csv", str(table),
-                           "--output", str(out_dir))
+                           "--output", str(out_dir), *SMALL)
     assert code == 1 and "0 done, 1 skipped, 1 failed" in out
     assert {p: p.stat().st_mtime_ns for p in finished} == finished  # nothing finished was touched
 
@@ -247,13 +249,13 @@ def test_ctrl_c_in_a_run_keeps_nothing_of_it(capsys, comfy, plugin_host, inputs,
     _press_ctrl_c_after_export(monkeypatch, plugin_host)
     out_dir = tmp_path / "out"
     code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
-                           str(mesh_path("fuze.obj")), "--output", str(out_dir))
+                           str(mesh_path("fuze.obj")), "--output", str(out_dir), *SMALL)
     assert code == 130, err
     assert "stopped: interrupted in" in err and "removed what it had written" in err and ".glb" in err
     assert not [p for p in out_dir.rglob("*") if p.is_file()]
     monkeypatch.undo()
     code, out, err = _main(capsys, "run", FAST, "--comfyui", comfy, "--tiny-models", "--mesh",
-                           str(mesh_path("fuze.obj")), "--output", str(out_dir))
+                           str(mesh_path("fuze.obj")), "--output", str(out_dir), *SMALL)
     assert code == 0, err  # the interrupt flag did not outlive the stopped run
 
 
@@ -269,7 +271,7 @@ def test_ctrl_c_in_a_batch_leaves_no_orphan_when_it_resumes(capsys, comfy, plugi
     out_dir = tmp_path / "batch"
     _press_ctrl_c_after_export(monkeypatch, plugin_host, on_call=2)
     code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
-                           "--output", str(out_dir))
+                           "--output", str(out_dir), *SMALL)
     assert code == 130, err
     assert "item 2 of 2" in err and "its unfinished folder was removed" in err and "1 item(s) finished" in err
     folders = sorted(p.name for p in out_dir.iterdir())
@@ -279,7 +281,7 @@ def test_ctrl_c_in_a_batch_leaves_no_orphan_when_it_resumes(capsys, comfy, plugi
     monkeypatch.undo()
     stray = out_dir / (folders[0].replace("fuze", "ico4uv", 1) + batch.PARTIAL_SUFFIX)
     code, out, err = _main(capsys, "batch", FAST, "--comfyui", comfy, "--tiny-models", "--meshes", str(meshes),
-                           "--output", str(out_dir))
+                           "--output", str(out_dir), *SMALL)
     assert code == 0, err
     assert "1 done, 1 skipped, 0 failed" in out
     assert not list(out_dir.glob(f"*{batch.PARTIAL_SUFFIX}")) and not stray.exists()

@@ -3,14 +3,14 @@ formats (random weights, ``headless/testing/real_format_models.py``), loaded by 
 ControlNetLoader / LoraLoader, running the shipped workflows through the command line in its own process, in fp32
 and in bf16.
 
-Sizes and step counts are reduced (128² views, 2 steps) so a CPU runs the whole paper pipeline in minutes; the
-models, loaders, dtypes and code paths are those of a real run.
+Sizes and step counts are reduced (128² views, 1 step per stage) so a CPU runs the whole paper pipeline in minutes;
+the models, loaders, dtypes and code paths are those of a real run.
 
 bf16 on a CPU: the host computes a bf16 UNet in fp32 (``unet_manual_cast``), but a bf16 VAE runs in bf16, and a CPU
 without native bf16 (no AVX512-BF16/AMX: oneDNN is not used) runs bf16 convolutions 100-200x slower than fp32
 (Dec 2026, 2 cores: 32 s for one 128-channel 3x3 conv on 4 x 128² images, 0.17 s in fp32). The full-size paper run
-with a bf16 VAE then takes hours, so it runs only on CPUs with native bf16; everywhere the full-size files run with
-a bf16 UNet, and the tiny models run the whole paper workflow with a bf16 UNet and VAE.
+with a bf16 VAE then takes hours, so the full-size bf16 VAE runs only on CPUs with native bf16; everywhere the
+full-size files run with a bf16 UNet, and the tiny models run the whole paper workflow with a bf16 UNet and VAE.
 """
 
 from __future__ import annotations
@@ -123,22 +123,24 @@ def _check_outputs(files):
 
 
 PRECISIONS = {  # name: (workflow, CLI flags, the UNet and VAE dtypes the host must report)
-    "fp32": ("genesistex_paper_sd15", (), ("float32", "float32")),
-    # 1 step per stage: every stage, view and model call of the fp32 run, with bf16 weights (the CI budget)
-    "bf16-unet": ("genesistex_paper_sd15", ("--bf16-unet", "--steps", "1"), ("bfloat16", "float32")),
-    # the full-size VAE in bf16 (encode and decode of the sampler, the export): the fast preview at 1 step; the
-    # refiners' bf16 VAE encodes run in test_paper_workflow_in_bf16_with_tiny_models (the whole paper run with a
-    # bf16 VAE took over 15 minutes even on a CPU with native bf16, Dec 2026)
-    "bf16": ("genesistex_fast_preview", ("--bf16-unet", "--bf16-vae", "--steps", "1"), ("bfloat16", "bfloat16")),
+    # every stage, view and model call of the paper workflow at 1 step per stage (the figures of this test do not
+    # depend on the step count; the CI budget does)
+    "fp32": ("genesistex_paper_sd15", ("--steps", "1"), ("float32", "float32")),
+    # bf16 weights of the full-size files through the stock loaders: the fast preview at 1 step (sampling,
+    # decodes, bakes, export). The refiners' bf16 paths run in test_paper_workflow_in_bf16_with_tiny_models (the
+    # same code on smaller weights); a full-size paper run in bf16 took 4 min of CI for no other finding. The VAE
+    # runs in bf16 too where the CPU has native bf16 (elsewhere a bf16 VAE decode of the full-size files would
+    # take hours: see the module docstring).
+    "bf16": ("genesistex_fast_preview", ("--bf16-unet", "--steps", "1"), ("bfloat16", None)),
 }
 
 
 @pytest.mark.parametrize("precision", list(PRECISIONS))
 def test_paper_workflow_with_real_format_files(installation, tmp_path, precision):
     workflow, flags, (unet, vae) = PRECISIONS[precision]
-    if vae == "bfloat16" and not native_bf16():
-        pytest.skip("this CPU has no native bf16 (a bf16 VAE decode of the full-size files would take hours); "
-                    "test_paper_workflow_in_bf16_with_tiny_models runs the bf16 VAE")
+    if vae is None:  # the bf16 VAE where this CPU computes it natively
+        vae = "bfloat16" if native_bf16() else "float32"
+        flags = (*flags, "--bf16-vae") if vae == "bfloat16" else flags
     files, proc = _cli(installation, tmp_path / precision, workflow, *flags)
     _check_outputs(files)
     assert f"device cpu, UNet {unet}, VAE {vae}" in proc.stderr  # the host's own dtype choice

@@ -13,6 +13,9 @@ from comfyui_genesistex.gtex_core.evaluation import report as erep
 from comfyui_genesistex.headless.runs import batch, report
 from comfyui_genesistex.headless.workflows import Overrides
 
+#: The report's subject is measuring, not painting: small views and 1 step (the CI budget).
+QUICK = Overrides(view_size=128, texture_size=256, steps=1)
+
 
 def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp_path):
     table = tmp_path / "items.csv"
@@ -24,7 +27,7 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     torch.save(ginc.random_inception(0).state_dict(), weights)
     out = tmp_path / "rep"
     res = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
-                            workflow_name="genesistex_fast_preview", overrides=Overrides(),
+                            workflow_name="genesistex_fast_preview", overrides=QUICK,
                             tiny_models=True, inception_weights=str(weights))
     (r,) = res["results"]  # the broken mesh failed in the workflow: listed in the report, not measured
     md = res["markdown"].read_text()
@@ -49,5 +52,5 @@ def test_models_report_with_reference_images(plugin_host, inputs, mesh_path, tmp
     assert stage == "sampling" and len(cams) == 4 and gexport.read_sidecar(glb).texture_size[0] > 0
     # a rerun measures nothing again
     again = report.run_report(items, out, "models", comfy_path=plugin_host.comfy_path,
-                              workflow_name="genesistex_fast_preview", tiny_models=True)
+                              workflow_name="genesistex_fast_preview", overrides=QUICK, tiny_models=True)
     assert again["results"][0].seconds == r.seconds

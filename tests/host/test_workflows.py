@@ -7,6 +7,7 @@ import copy
 import json
 from pathlib import Path
 
+import gltf_clients
 import pytest
 
 from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
@@ -17,11 +18,17 @@ NAMES = sorted(shipped.VARIANTS)
 #: canvas): `-m "not slow"` leaves them out of a quick local loop; CI runs them.
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
 #: Workflows whose run uses smaller views than they ship with. Few-step: the paper graph with other settings. SDXL:
-#: at its 1024² views this one test ran 20+ min of CI; at 512² its graph and SDXL conditioning (pooled output, size
-#: inputs) are still what runs.
+#: at its 1024² views this one test ran 20+ min of CI; at 128² its graph and SDXL conditioning (pooled output, size
+#: inputs) are still what runs. Paper SD1.5: 256² (the CI budget; the fast preview runs at its shipped 512²).
 #: Steps of every sampling and refinement stage in the headless runs.
 RUN_STEPS = 2
-REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 512, "genesistex_retexture_region": 128}
+REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 128, "genesistex_retexture_region": 128,
+                 "genesistex_paper_sd15": 256}
+#: SDXL runs 1 step per stage: its 13 + 8 refinement views on the double-width canvas cost minutes of CI per step,
+#: and every node, view and model call (pooled output, size inputs) runs at any step count.
+STEPS = {"genesistex_paper_sdxl": 1}
+#: SDXL's 2048² texture: its bakes over 21 views were most of the test's time at any view size.
+REDUCED_TEXTURE = {"genesistex_paper_sdxl": 512}
 
 
 def _load(name, api=False):
@@ -167,7 +174,10 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
         prompt = overrides.apply_overrides(prompt, overrides.Overrides(view_size=view_size))
     # 2 steps per stage: every node, every view and every model call of a step still run (the CI budget; the
     # step loops themselves are tested with their own step counts in the sampler and refiner tests)
-    prompt = overrides.apply_overrides(prompt, overrides.Overrides(steps=RUN_STEPS))
+    prompt = overrides.apply_overrides(prompt, overrides.Overrides(steps=STEPS.get(name, RUN_STEPS)))
+    texture_size = REDUCED_TEXTURE.get(name, variant.texture_size)
+    if texture_size != variant.texture_size:
+        prompt = overrides.apply_overrides(prompt, overrides.Overrides(texture_size=texture_size))
 
     result = plugin_host.run_prompt(prompt)
     by_type = {}
@@ -175,21 +185,28 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
         by_type.setdefault(node["class_type"], []).append(nid)
     src = prompt[by_type["GTexExportGLB"][0]]["inputs"]["texture"]
     texture = result.output(src[0], src[1])
-    assert tuple(texture.shape) == (1, variant.texture_size, variant.texture_size, 3)
+    assert tuple(texture.shape) == (1, texture_size, texture_size, 3)
     assert bool(texture.isfinite().all())
 
     glb_rel = result.output(by_type["GTexExportGLB"][0])
     glb = plugin_host.output_dir / glb_rel
     assert glb.is_file() and glb_rel.startswith(f"GenesisTex/{name}")
     assert result.outputs[by_type["Preview3D"][0]]["result"][0] == glb_rel
+    gltf_clients.assert_valid(glb)
     mesh = trimesh.load(glb, force="mesh")
     assert mesh.visual.uv is not None and len(mesh.visual.uv) == len(mesh.vertices)
+    tree = json.loads(glb.read_bytes()[20:20 + int.from_bytes(glb.read_bytes()[12:16], "little")])
+    # NORMAL written: viewers shade it smooth, not faceted
+    assert all("NORMAL" in p["attributes"] for m in tree["meshes"] for p in m["primitives"])
+    if name == "genesistex_paper_sd15":  # spot, smooth and unwrapped: Blender imports every face smooth-shaded
+        [spot] = gltf_clients.blender_import(glb)["meshes"].values()
+        assert spot["smooth_share"] == 1.0 and list(spot["materials"].values())[0] is not None
     tex = np.asarray(mesh.visual.material.baseColorTexture)
-    assert tex.shape[:2] == (variant.texture_size, variant.texture_size)
+    assert tex.shape[:2] == (texture_size, texture_size)
 
     saved = result.outputs[by_type["SaveImage"][0]]["images"][0]
     png = plugin_host.output_dir / saved["subfolder"] / saved["filename"]
-    assert Image.open(png).size == (variant.texture_size, variant.texture_size)
+    assert Image.open(png).size == (texture_size, texture_size)
     # the render of the result (the re-texture workflow also renders the mesh's own texture first)
     render_id = next(k for k in by_type["GTexRenderViews"] if prompt[k]["inputs"].get("texture") == src)
     renders = result.output(render_id, 3)

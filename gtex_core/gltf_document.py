@@ -1,0 +1,419 @@
+"""The user's glTF document, read as it is and written back with only the painted base colour replaced.
+
+trimesh reads a glTF's geometry but not its skins, animations, morph targets, cameras, lights, extensions or
+extras (DESIGN.md §8), so an export rebuilt from the geometry gives back a static preview. When the painted texture
+lies in the file's own UVs, nothing but the base-colour image has to change: :func:`read_document` keeps the
+document (JSON and its one binary buffer) beside the mesh, and :func:`write_back` returns the same document with the
+painted image in place of the old one. Every accessor's bytes, every node, name, skin, animation, morph target,
+camera, light, the other material maps, extensions and extras come back unchanged.
+
+Why a reader and writer of our own over the GLB chunks rather than a glTF library: the round trip must keep what
+the library does not model (unknown extensions, extras, key order, absent defaults) byte for byte, and a
+document kept as plain JSON does; the format work is the GLB container (a 12-byte header and two chunks) and the
+joining of a ``.gltf``'s buffers, about a hundred lines.
+
+Write-back changes only: the painted materials' ``pbrMetallicRoughness.baseColorTexture`` (now ``texCoord`` 0, the
+set that was painted, without a texture transform, which the painting did not apply) and ``baseColorFactor``
+(neutral, alpha kept); the image that held the old base colour (or a new image and texture, when the old one is
+used elsewhere too); the ``bufferViews``' offsets and lengths around the new image data; ``asset.extras`` gains the
+export's provenance keys where the file has none of those names.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import copy
+import io
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+import torch
+
+from .errors import GTexError
+
+GLB_MAGIC = b"glTF"
+_JSON_CHUNK = 0x4E4F534A
+_BIN_CHUNK = 0x004E4942
+#: The largest document read for write-back (the file is read whole into memory, as trimesh does).
+MAX_DOCUMENT_BYTES = 2 * 2**30
+#: Extensions whose data write-back cannot carry over a re-laid buffer (they address buffers, not bufferViews).
+_BUFFER_EXTENSIONS = ("EXT_meshopt_compression",)
+_TRIANGLES = 4
+
+
+class GltfDocumentError(GTexError):
+    """A glTF document that cannot be carried to the export; the export then rebuilds the file from the mesh."""
+
+
+@dataclass(frozen=True, eq=False)
+class GltfSource:
+    """A glTF document as read, kept beside the mesh for write-back.
+
+    Attributes:
+        name: the file's name (for messages).
+        document: the JSON, as read, in one-buffer form (a ``.gltf``'s buffers joined, external images embedded);
+            never modified.
+        binary: the one buffer's bytes.
+        uvs: (V, 2) the mesh's UVs when it was loaded: write-back applies while the mesh still has these.
+    """
+
+    name: str
+    document: dict
+    binary: bytes
+    uvs: torch.Tensor
+
+    def paints(self, uvs: torch.Tensor | None) -> bool:
+        """Whether a texture laid out in ``uvs`` lies in the file's own UVs (write-back applies)."""
+        if uvs is None:
+            return False
+        return uvs is self.uvs or (uvs.shape == self.uvs.shape and bool(torch.equal(uvs, self.uvs)))
+
+
+def read_document(path: str, uvs: torch.Tensor) -> GltfSource:
+    """The GLB or ``.gltf`` at ``path`` in one-buffer form. A ``.gltf``'s buffers and images are read only from
+    ``data:`` URIs and files inside the file's own folder.
+
+    Raises:
+        GltfDocumentError: not a glTF 2.0 document, damaged chunks, references that cannot be read, or data
+            write-back cannot carry (:data:`_BUFFER_EXTENSIONS`).
+    """
+    p = Path(path)
+    size = p.stat().st_size
+    if size > MAX_DOCUMENT_BYTES:
+        raise GltfDocumentError(f"{p.name} is {size / 2**30:.1f} GiB, more than the "
+                                f"{MAX_DOCUMENT_BYTES / 2**30:.0f} GiB kept for write-back")
+    data = p.read_bytes()
+    if data[:4] == GLB_MAGIC:
+        doc, binary = parse_glb(data, p.name)
+        doc = _embed(doc, [binary] if binary is not None else [], p)
+    else:
+        try:
+            doc = json.loads(data)
+        except ValueError as exc:
+            raise GltfDocumentError(f"{p.name} is not glTF JSON ({exc})") from None
+        if not isinstance(doc, dict):
+            raise GltfDocumentError(f"{p.name}: the document is not a JSON object")
+        doc = _embed(doc, None, p)
+    binary = doc.pop("\0binary")
+    version = str(doc.get("asset", {}).get("version", "")) if isinstance(doc.get("asset"), dict) else ""
+    if not version.startswith("2."):
+        raise GltfDocumentError(f"{p.name}: glTF version {version or '(none)'}, write-back reads 2.x")
+    used = doc.get("extensionsUsed") or []
+    blocked = [e for e in _BUFFER_EXTENSIONS if e in used]
+    if blocked:
+        raise GltfDocumentError(f"{p.name} uses {blocked[0]}, whose data write-back cannot carry")
+    return GltfSource(p.name, doc, binary, uvs)
+
+
+def parse_glb(data: bytes, name: str = "GLB") -> tuple[dict, bytes | None]:
+    """(JSON document, BIN chunk or None) of GLB bytes.
+
+    Raises:
+        GltfDocumentError: a damaged header or chunk.
+    """
+    if len(data) < 20 or data[:4] != GLB_MAGIC:
+        raise GltfDocumentError(f"{name}: not a GLB file")
+    version, length = struct.unpack_from("<II", data, 4)
+    if version != 2 or length > len(data):
+        raise GltfDocumentError(f"{name}: GLB version {version}, length {length} of {len(data)} bytes")
+    chunks = []
+    offset = 12
+    while offset + 8 <= length:
+        size, kind = struct.unpack_from("<II", data, offset)
+        if offset + 8 + size > length:
+            raise GltfDocumentError(f"{name}: a GLB chunk runs past the end of the file")
+        chunks.append((kind, data[offset + 8:offset + 8 + size]))
+        offset += 8 + size
+    if not chunks or chunks[0][0] != _JSON_CHUNK:
+        raise GltfDocumentError(f"{name}: the first GLB chunk is not JSON")
+    try:
+        doc = json.loads(chunks[0][1])
+    except ValueError as exc:
+        raise GltfDocumentError(f"{name}: the GLB's JSON chunk does not parse ({exc})") from None
+    if not isinstance(doc, dict):
+        raise GltfDocumentError(f"{name}: the document is not a JSON object")
+    binary = next((chunk for kind, chunk in chunks[1:] if kind == _BIN_CHUNK), None)
+    return doc, binary
+
+
+def glb_from(document: dict, binary: bytes) -> bytes:
+    """GLB bytes of a JSON document and its one buffer (chunks padded to 4 bytes: JSON with spaces, BIN with 0)."""
+    text = json.dumps(document, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<II", len(text), _JSON_CHUNK) + text
+    if binary:
+        padded = binary + b"\0" * (-len(binary) % 4)
+        chunks += struct.pack("<II", len(padded), _BIN_CHUNK) + padded
+    return GLB_MAGIC + struct.pack("<II", 2, 12 + len(chunks)) + chunks
+
+
+def _read_uri(uri: str, folder: Path, name: str) -> bytes:
+    if uri.startswith("data:"):
+        head, _, payload = uri.partition(",")
+        try:
+            return base64.b64decode(payload, validate=True) if head.endswith(";base64") else unquote(payload).encode()
+        except (binascii.Error, ValueError):
+            raise GltfDocumentError(f"{name}: a data URI is not valid base64") from None
+    root = folder.resolve()
+    target = (folder / unquote(uri)).resolve()
+    if root not in target.parents or not target.is_file():
+        raise GltfDocumentError(f"{name}: {uri!r} is not a file inside the mesh's folder")
+    return target.read_bytes()
+
+
+def _embed(doc: dict, glb_buffers: list[bytes] | None, path: Path) -> dict:
+    """A copy of ``doc`` with all its buffers joined into one (buffer 0, the GLB's BIN chunk when read from a GLB)
+    and images given by URI embedded as bufferViews; the joined bytes under the key ``"\\0binary"``. A GLB with
+    one buffer and embedded images is returned as it is (plus that key)."""
+    doc = copy.deepcopy(doc)
+    buffers = doc.get("buffers") or []
+    if not isinstance(buffers, list):
+        raise GltfDocumentError(f"{path.name}: 'buffers' is not a list")
+    blobs: list[bytes] = []
+    for k, buf in enumerate(buffers):
+        if not isinstance(buf, dict):
+            raise GltfDocumentError(f"{path.name}: buffer {k} is not an object")
+        if "uri" in buf:
+            blobs.append(_read_uri(str(buf["uri"]), path.parent, path.name))
+        elif glb_buffers is not None and k == 0 and glb_buffers:
+            blobs.append(glb_buffers[0])
+        else:
+            raise GltfDocumentError(f"{path.name}: buffer {k} has no data")
+    starts, joined = [], bytearray()
+    for blob in blobs:
+        joined += b"\0" * (-len(joined) % 16)  # 16: keeps every bufferView's alignment for any component type
+        starts.append(len(joined))
+        joined += blob
+    views = doc.get("bufferViews") or []
+    if len(blobs) > 1 or any("uri" in b for b in buffers):
+        for view in views:
+            k = int(view.get("buffer", 0))
+            if not 0 <= k < len(starts):
+                raise GltfDocumentError(f"{path.name}: a bufferView names buffer {k} of {len(starts)}")
+            view["buffer"] = 0
+            view["byteOffset"] = starts[k] + int(view.get("byteOffset", 0))
+    for image in doc.get("images") or []:
+        if isinstance(image, dict) and "uri" in image:
+            data = _read_uri(str(image.pop("uri")), path.parent, path.name)
+            joined += b"\0" * (-len(joined) % 16)
+            views.append({"buffer": 0, "byteOffset": len(joined), "byteLength": len(data)})
+            joined += data
+            image["bufferView"] = len(views) - 1
+            image.setdefault("mimeType", _sniff_mime(data))
+    if views:
+        doc["bufferViews"] = views
+    if joined:
+        doc["buffers"] = [{"byteLength": len(joined)}]
+    elif "buffers" in doc:
+        del doc["buffers"]
+    doc["\0binary"] = bytes(joined)
+    return doc
+
+
+def _sniff_mime(data: bytes) -> str:
+    return "image/png" if data[:8] == b"\x89PNG\r\n\x1a\n" else "image/jpeg"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Write-back
+
+
+@dataclass(frozen=True)
+class WriteBack:
+    """GLB bytes of the user's document with the painted texture, and what changed (for the export's info)."""
+
+    glb: bytes
+    materials: tuple[str, ...]
+    replaced_image: bool
+    notes: tuple[str, ...]
+
+
+def painted_materials(doc: dict) -> list[int | None]:
+    """The materials of the triangle primitives (the ones the mesh was read from and painted), in file order;
+    None for primitives without a material."""
+    out: list[int | None] = []
+    for mesh in doc.get("meshes") or []:
+        for prim in mesh.get("primitives") or []:
+            if int(prim.get("mode", _TRIANGLES)) in (4, 5, 6) and "TEXCOORD_0" in (prim.get("attributes") or {}):
+                m = prim.get("material")
+                if m not in out:
+                    out.append(m)
+    return out
+
+
+def _references(doc: dict, kind: str, index: int) -> int:
+    """How often ``index`` of ``kind`` ("textures", "images", "bufferViews") is referenced anywhere in the
+    document (materials and extensions included): a texture info's ``index``, a texture's ``source``, any
+    ``bufferView`` key."""
+    key = {"textures": "index", "images": "source", "bufferViews": "bufferView"}[kind]
+    count = 0
+
+    def walk(node, parent_key=None) -> None:
+        nonlocal count
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == key and v == index and isinstance(v, int):
+                    if kind != "textures" or parent_key not in ("samplers", "accessors", "images"):
+                        count += 1
+                else:
+                    walk(v, k)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v, parent_key)
+
+    for section, value in doc.items():
+        if kind == "textures" and section in ("accessors", "images", "bufferViews", "samplers", "animations",
+                                              "skins", "nodes", "scenes"):
+            continue  # "index" means a texture only inside materials (and their extensions)
+        walk(value, section)
+    return count
+
+
+def _png(texture: torch.Tensor, alpha: np.ndarray | None) -> bytes:
+    from PIL import Image
+
+    rgb = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    img = Image.fromarray(rgb, "RGB")
+    if alpha is not None:
+        img.putalpha(Image.fromarray(alpha, "L").resize(img.size, Image.Resampling.BILINEAR))
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _old_alpha(doc: dict, binary: bytes, image: int | None) -> np.ndarray | None:
+    """The alpha channel of the file's base-colour image (for materials that use it: MASK or BLEND), or None."""
+    if image is None:
+        return None
+    from PIL import Image
+
+    view = (doc.get("images") or [])[image].get("bufferView")
+    if not isinstance(view, int):
+        return None
+    bv = doc["bufferViews"][view]
+    start = int(bv.get("byteOffset", 0))
+    try:
+        img = Image.open(io.BytesIO(binary[start:start + int(bv["byteLength"])]))
+        if "A" not in img.getbands():
+            return None
+        return np.asarray(img.getchannel("A"))
+    except (OSError, ValueError, Image.DecompressionBombError):
+        return None
+
+
+def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None = None) -> WriteBack:
+    """The user's document with ``texture`` (T, T, 3) in [0, 1], row 0 at v = 1, as the base colour of every
+    painted material, as GLB bytes (see the module docstring for what changes).
+
+    Raises:
+        GltfDocumentError: the document's materials, textures, images or bufferViews do not fit together (the
+            export then rebuilds the file from the mesh).
+    """
+    try:
+        return _write_back(source, texture, metadata)
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        raise GltfDocumentError(f"{source.name}: its materials, textures or buffers do not fit together "
+                                f"({type(exc).__name__}: {exc})") from None
+
+
+def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None) -> WriteBack:
+    doc = copy.deepcopy(source.document)
+    notes: list[str] = []
+    materials = doc.setdefault("materials", [])
+    painted = painted_materials(doc)
+    if None in painted:  # primitives without a material get one (glTF's default material shows no texture)
+        materials.append({"name": "GenesisTex"})
+        new_material = len(materials) - 1
+        for mesh in doc.get("meshes") or []:
+            for prim in mesh.get("primitives") or []:
+                if "material" not in prim and "TEXCOORD_0" in (prim.get("attributes") or {}):
+                    prim["material"] = new_material
+        painted = [new_material if m is None else m for m in painted]
+    old_textures = sorted({int(t["index"]) for m in painted
+                           if isinstance(t := (materials[m].get("pbrMetallicRoughness") or {})
+                                         .get("baseColorTexture"), dict) and isinstance(t.get("index"), int)})
+    textures = doc.get("textures") or []
+    old_image = None
+    if len(old_textures) == 1 and old_textures[0] < len(textures):
+        old_image = textures[old_textures[0]].get("source")
+    blended = any(materials[m].get("alphaMode") in ("MASK", "BLEND") for m in painted)
+    png = _png(texture, _old_alpha(doc, source.binary, old_image) if blended else None)
+    views = doc.setdefault("bufferViews", [])
+    in_place = (len(old_textures) == 1 and isinstance(old_image, int)
+                and not textures[old_textures[0]].get("extensions")
+                and _references(doc, "textures", old_textures[0]) == len(
+                    [m for m in painted if (materials[m].get("pbrMetallicRoughness") or {})
+                     .get("baseColorTexture", {}).get("index") == old_textures[0]])
+                and _references(doc, "images", old_image) == 1
+                and isinstance(doc["images"][old_image].get("bufferView"), int)
+                and _references(doc, "bufferViews", doc["images"][old_image]["bufferView"]) == 1)
+    if in_place:
+        assert isinstance(old_image, int)
+        texture_index = old_textures[0]
+        image = doc["images"][old_image]
+        image["mimeType"] = "image/png"
+        binary = _relaid(doc, source.binary, {int(image["bufferView"]): png})
+    else:
+        grown = bytearray(source.binary)
+        grown += b"\0" * (-len(grown) % 16)
+        views.append({"buffer": 0, "byteOffset": len(grown), "byteLength": len(png)})
+        grown += png
+        images = doc.setdefault("images", [])
+        images.append({"name": "GenesisTex base colour", "bufferView": len(views) - 1, "mimeType": "image/png"})
+        new_texture = {"source": len(images) - 1}
+        if len(old_textures) == 1 and old_textures[0] < len(textures) and "sampler" in textures[old_textures[0]]:
+            new_texture["sampler"] = textures[old_textures[0]]["sampler"]
+        textures.append(new_texture)
+        doc["textures"] = textures
+        texture_index = len(textures) - 1
+        binary = bytes(grown)
+        if old_textures:
+            notes.append("the file's base-colour image is used elsewhere too: kept, the painted one added")
+    for m in painted:
+        pbr = materials[m].setdefault("pbrMetallicRoughness", {})
+        old = pbr.get("baseColorTexture") if isinstance(pbr.get("baseColorTexture"), dict) else {}
+        info = {"index": texture_index, "texCoord": 0}
+        if "extras" in old:
+            info["extras"] = old["extras"]
+        pbr["baseColorTexture"] = info
+        if "baseColorFactor" in pbr:
+            factor = pbr["baseColorFactor"]
+            alpha = float(factor[3]) if isinstance(factor, list) and len(factor) == 4 else 1.0
+            pbr["baseColorFactor"] = [1.0, 1.0, 1.0, alpha]
+        if "KHR_materials_pbrSpecularGlossiness" in (materials[m].get("extensions") or {}):
+            notes.append(f"material {materials[m].get('name', m)!r} also has a specular-glossiness diffuse "
+                         "texture, which viewers supporting that extension show instead")
+    doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": len(binary)}]
+    doc["buffers"][0].pop("uri", None)
+    if metadata:
+        asset = doc.setdefault("asset", {"version": "2.0"})
+        extras = asset.setdefault("extras", {})
+        if isinstance(extras, dict):
+            for k, v in metadata.items():
+                extras.setdefault(str(k), str(v))
+    names = tuple(str(materials[m].get("name", f"material {m}")) for m in painted)
+    return WriteBack(glb_from(doc, binary), names, in_place, tuple(dict.fromkeys(notes)))
+
+
+def _relaid(doc: dict, binary: bytes, replace: dict[int, bytes]) -> bytes:
+    """The buffer laid out anew, bufferView by bufferView in their order, with the bytes of the views in
+    ``replace`` swapped (their ``byteLength`` updated); every other view's bytes are copied unchanged at an
+    offset congruent to its old one modulo 16, so every accessor keeps its alignment. ``doc``'s views are
+    updated in place."""
+    out = bytearray()
+    for k, view in enumerate(doc.get("bufferViews") or []):
+        old_offset = int(view.get("byteOffset", 0))
+        data = replace.get(k)
+        if data is None:
+            data = binary[old_offset:old_offset + int(view["byteLength"])]
+        out += b"\0" * ((old_offset - len(out)) % 16)
+        if out or old_offset:
+            view["byteOffset"] = len(out)
+        view["byteLength"] = len(data)
+        out += data
+    return bytes(out)

@@ -1,0 +1,48 @@
+"""Import a glTF file with Blender's own importer (bpy) and print, as the last line, one JSON object of what it
+found: objects by type, armatures and their bones, actions, shape keys, the share of smooth-shaded faces, and the
+image that feeds each material's Principled BSDF Base Color. Run with the bpy environment's Python."""
+
+import json
+import sys
+
+import bpy
+
+
+def base_color_image(material):
+    if material is None or not material.use_nodes:
+        return None
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED":
+            links = node.inputs["Base Color"].links
+            stack = [link.from_node for link in links]
+            while stack:  # the importer may put a mix or a colour node between the image and the shader
+                src = stack.pop()
+                if src.type == "TEX_IMAGE" and src.image is not None:
+                    return [src.image.name, list(src.image.size)]
+                stack += [link.from_node for inp in src.inputs for link in inp.links]
+    return None
+
+
+def main(path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=path)
+    out = {"objects": {}, "armatures": {}, "actions": sorted(a.name for a in bpy.data.actions), "meshes": {}}
+    for obj in bpy.data.objects:
+        out["objects"][obj.name] = obj.type
+        if obj.type == "ARMATURE":
+            out["armatures"][obj.name] = sorted(b.name for b in obj.data.bones)
+        if obj.type == "MESH":
+            mesh = obj.data
+            polys = len(mesh.polygons)
+            smooth = sum(1 for p in mesh.polygons if p.use_smooth)
+            keys = [k.name for k in mesh.shape_keys.key_blocks] if mesh.shape_keys else []
+            out["meshes"][obj.name] = {
+                "vertices": len(mesh.vertices), "faces": polys, "smooth_share": smooth / max(polys, 1),
+                "shape_keys": keys, "vertex_groups": sorted(g.name for g in obj.vertex_groups),
+                "armature_modifier": any(m.type == "ARMATURE" for m in obj.modifiers),
+                "materials": {m.name: base_color_image(m) for m in mesh.materials if m is not None},
+            }
+    print(json.dumps(out))
+
+
+main(sys.argv[-1])
