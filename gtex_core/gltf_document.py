@@ -16,7 +16,8 @@ Write-back changes only: the painted materials' ``pbrMetallicRoughness.baseColor
 set that was painted, without a texture transform, which the painting did not apply) and ``baseColorFactor``
 (neutral, alpha kept); the image that held the old base colour (or a new image and texture, when the old one is
 used elsewhere too); the ``bufferViews``' offsets and lengths around the new image data; ``asset.extras`` gains the
-export's provenance keys where the file has none of those names.
+export's provenance keys where the file has none of those names; a triangle primitive without normals gets smooth
+ones (a new accessor), since glTF clients shade such a primitive flat.
 """
 
 from __future__ import annotations
@@ -388,6 +389,9 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
         if "KHR_materials_pbrSpecularGlossiness" in (materials[m].get("extensions") or {}):
             notes.append(f"material {materials[m].get('name', m)!r} also has a specular-glossiness diffuse "
                          "texture, which viewers supporting that extension show instead")
+    binary, smoothed = _add_missing_normals(doc, binary)
+    if smoothed:
+        notes.append(f"{smoothed} primitive(s) had no normals: smooth ones added (viewers would shade them flat)")
     doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": len(binary)}]
     doc["buffers"][0].pop("uri", None)
     if metadata:
@@ -398,6 +402,70 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
                 extras.setdefault(str(k), str(v))
     names = tuple(str(materials[m].get("name", f"material {m}")) for m in painted)
     return WriteBack(glb_from(doc, binary), names, in_place, tuple(dict.fromkeys(notes)))
+
+
+_FLOAT, _VEC3 = 5126, "VEC3"
+_INDEX_TYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
+
+
+def _accessor_array(doc: dict, binary: bytes, index: int, dtype, width: int) -> np.ndarray | None:
+    """(count, width) of a plain accessor (no sparse part, tightly packed or strided), or None for anything else."""
+    acc = doc["accessors"][index]
+    if "sparse" in acc or not isinstance(acc.get("bufferView"), int):
+        return None
+    view = doc["bufferViews"][acc["bufferView"]]
+    item = np.dtype(dtype).itemsize * width
+    stride = int(view.get("byteStride", item))
+    start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
+    count = int(acc["count"])
+    raw = np.frombuffer(binary, dtype=np.uint8, count=max(stride * (count - 1) + item, 0), offset=start)
+    rows = np.lib.stride_tricks.as_strided(raw, shape=(count, item), strides=(stride, 1))
+    return np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+
+
+def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
+    """Smooth NORMALs (area-weighted, welded by position) appended for the triangle primitives that have none and
+    float positions: without them glTF clients must shade flat. Returns the grown buffer and how many got them."""
+    grown = bytearray(binary)
+    added = 0
+    for mesh in doc.get("meshes") or []:
+        for prim in mesh.get("primitives") or []:
+            attrs = prim.get("attributes") or {}
+            if "NORMAL" in attrs or int(prim.get("mode", _TRIANGLES)) != _TRIANGLES or "POSITION" not in attrs:
+                continue
+            acc = doc["accessors"][attrs["POSITION"]]
+            if acc.get("componentType") != _FLOAT or acc.get("type") != _VEC3:
+                continue  # quantized positions (KHR_mesh_quantization): left as they are
+            points = _accessor_array(doc, binary, attrs["POSITION"], np.float32, 3)
+            if points is None:
+                continue
+            if "indices" in prim:
+                kind = doc["accessors"][prim["indices"]].get("componentType")
+                faces = _accessor_array(doc, binary, prim["indices"], _INDEX_TYPES.get(kind, np.uint32), 1)
+                if faces is None or kind not in _INDEX_TYPES:
+                    continue
+            else:
+                faces = np.arange(len(points))
+            faces = faces.reshape(-1, 3).astype(np.int64)
+            _, weld = np.unique(points, axis=0, return_inverse=True)
+            weld = weld.reshape(-1)
+            p = points.astype(np.float64)
+            face_n = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
+            acc_n = np.zeros((int(weld.max()) + 1, 3))
+            for k in range(3):
+                np.add.at(acc_n, weld[faces[:, k]], face_n)
+            n = acc_n[weld]
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            n = np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0]).astype(np.float32)
+            grown += b"\0" * (-len(grown) % 16)
+            doc["bufferViews"].append({"buffer": 0, "byteOffset": len(grown), "byteLength": n.nbytes,
+                                       "target": 34962})
+            grown += n.tobytes()
+            doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": _FLOAT,
+                                     "count": len(n), "type": _VEC3})
+            attrs["NORMAL"] = len(doc["accessors"]) - 1
+            added += 1
+    return bytes(grown), added
 
 
 def _relaid(doc: dict, binary: bytes, replace: dict[int, bytes]) -> bytes:

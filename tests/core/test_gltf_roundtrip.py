@@ -282,3 +282,22 @@ def test_a_document_that_does_not_fit_together_is_rebuilt(skinned, tmp_path, cap
         data = gexport.glb_bytes(mesh.replace(source_document=broken), torch.rand(8, 8, 3))
     assert "rebuilding the file from the mesh" in caplog.text
     assert "skins" not in gdoc.parse_glb(data)[0]
+
+
+def test_a_written_back_file_without_normals_gets_smooth_ones(tmp_path):
+    """The truck scene file has no NORMAL: its primitives get smooth ones, everything else stays."""
+    path = tmp_path / "truck.glb"
+    scene_files.truck_glb(path, textured=True)
+    before, before_bin = gdoc.parse_glb(path.read_bytes())
+    mesh = gmesh.load_mesh(str(path))
+    assert gexport.write_back_applies(mesh)
+    out = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path / "out"), "truck")
+    data = open(out.paths[0], "rb").read()
+    after, after_bin = gdoc.parse_glb(data)
+    assert after["nodes"] == before["nodes"]
+    for k in range(len(before["accessors"])):
+        assert _accessor_bytes(after, after_bin, k) == _accessor_bytes(before, before_bin, k)
+    for pos, nrm in _exported_normals(data):
+        assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
+        outward = ((pos - pos.mean(axis=0)) * nrm).sum(axis=1) > 0
+        assert outward.mean() > 0.8

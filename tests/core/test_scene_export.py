@@ -150,8 +150,13 @@ def test_instances_sharing_texels_stay_instanced(textured_truck):
     tree = scene_files.glb_json(data)
     nodes = {n["name"]: n for n in tree["nodes"]}
     assert nodes["WheelsBack"]["mesh"] == nodes["WheelsFront"]["mesh"]
-    # written back into the file: its own meshes (instancing included), the one image replaced
-    assert tree["meshes"] == scene_files.glb_json(textured_truck.read_bytes())["meshes"] and len(tree["images"]) == 1
+    # written back into the file: its own meshes (instancing included; smooth normals added, the file had none),
+    # the one image replaced
+    source = scene_files.glb_json(textured_truck.read_bytes())["meshes"]
+    assert [m.get("name") for m in tree["meshes"]] == [m.get("name") for m in source] and len(tree["images"]) == 1
+    for mine, theirs in zip(tree["meshes"], source):
+        for p, q in zip(mine["primitives"], theirs["primitives"]):
+            assert {k: v for k, v in p["attributes"].items() if k != "NORMAL"} == q["attributes"]
     before = _world_tree(trimesh.load(str(textured_truck), force="scene"))
     after = _world_tree(trimesh.load(trimesh.util.wrap_as_stream(data), file_type="glb", force="scene"))
     for node, (parent, world, bounds) in before.items():
