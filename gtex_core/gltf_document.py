@@ -10,7 +10,8 @@ camera, light, the other material maps, extensions and extras come back unchange
 Why a reader and writer of our own over the GLB chunks rather than a glTF library: the round trip must keep what
 the library does not model (unknown extensions, extras, key order, absent defaults) byte for byte, and a
 document kept as plain JSON does; the format work is the GLB container (a 12-byte header and two chunks) and the
-joining of a ``.gltf``'s buffers, about a hundred lines.
+joining of a ``.gltf``'s buffers, about a hundred lines. (The module is about 470 lines on purpose: reading the
+document and writing it back share its one-buffer form and the bufferView layout, one unit.)
 
 Write-back changes only: the painted materials' ``pbrMetallicRoughness.baseColorTexture`` (now ``texCoord`` 0, the
 set that was painted, without a texture transform, which the painting did not apply) and ``baseColorFactor``
@@ -36,6 +37,7 @@ import numpy as np
 import torch
 
 from .errors import GTexError
+from .mesh import welded_vertex_normals
 
 GLB_MAGIC = b"glTF"
 _JSON_CHUNK = 0x4E4F534A
@@ -447,16 +449,7 @@ def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
             else:
                 faces = np.arange(len(points))
             faces = faces.reshape(-1, 3).astype(np.int64)
-            _, weld = np.unique(points, axis=0, return_inverse=True)
-            weld = weld.reshape(-1)
-            p = points.astype(np.float64)
-            face_n = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
-            acc_n = np.zeros((int(weld.max()) + 1, 3))
-            for k in range(3):
-                np.add.at(acc_n, weld[faces[:, k]], face_n)
-            n = acc_n[weld]
-            length = np.linalg.norm(n, axis=1, keepdims=True)
-            n = np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0]).astype(np.float32)
+            n = welded_vertex_normals(torch.from_numpy(points.copy()), torch.from_numpy(faces)).numpy()
             grown += b"\0" * (-len(grown) % 16)
             doc["bufferViews"].append({"buffer": 0, "byteOffset": len(grown), "byteLength": n.nbytes,
                                        "target": 34962})

@@ -6,8 +6,9 @@ convention) and the file's own base-colour texture, plus the transform back to t
 the source's scene tree (:class:`SceneLayout`) when it held several objects.
 
 This module is the public face of the mesh modules (listed in the package docstring; ComfyUI's core MESH is
-converted on the node side, ``nodes/_core_mesh.py``). It is about 430 lines because the data model and the one
-function that builds a valid, normalised instance of it (:func:`mesh_from_arrays`) are one unit.
+converted on the node side, ``nodes/_core_mesh.py``). It is about 480 lines because the data model and the one
+function that builds a valid, normalised instance of it (:func:`mesh_from_arrays`, with its checks of positions,
+faces, UVs and normals) are one unit.
 
 No import cycle: the loaders import this module, never the other way round. :func:`load_mesh` and
 :data:`SUPPORTED_EXTENSIONS` are still importable from here (``gmesh.load_mesh``, ``from .mesh import
@@ -35,7 +36,7 @@ if typing.TYPE_CHECKING:  # at run time __getattr__ below resolves them (mesh_lo
 
 __all__ = [
     "GTexMesh", "SceneLayout", "SceneNode", "MeshError", "MissingUVsError", "Repairs", "mesh_from_arrays",
-    "repair_notes", "texture_to_tensor", "check_extent", "MAX_FACES", "MAX_COORDINATE",
+    "repair_notes", "texture_to_tensor", "check_extent", "welded_vertex_normals", "MAX_FACES", "MAX_COORDINATE",
     "load_mesh", "SUPPORTED_EXTENSIONS",
 ]
 
@@ -155,7 +156,7 @@ class GTexMesh:
     @functools.cached_property
     def vertex_normals(self) -> torch.Tensor:
         """(V, 3) unit, area-weighted normals, welded by position so UV seams do not split them."""
-        return _welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
+        return welded_vertex_normals(self.vertices, self.faces, self.welded_vertex_ids)
 
     @functools.cached_property
     def export_normals(self) -> torch.Tensor:
@@ -217,7 +218,13 @@ class GTexMesh:
         return f"{self.source}: {self.num_vertices} vertices, {self.num_faces} faces, {uv}{tex}"
 
 
-def _welded_vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, weld: torch.Tensor) -> torch.Tensor:
+def welded_vertex_normals(vertices: torch.Tensor, faces: torch.Tensor,
+                          weld: torch.Tensor | None = None) -> torch.Tensor:
+    """(V, 3) float32 unit, area-weighted normals of (V, 3) ``vertices`` and (F, 3) ``faces``, accumulated over the
+    vertices of one position (``weld``: (V,) position ids; computed when None), so a UV seam does not split them;
+    (0, 0, 1) where no face gives a direction."""
+    if weld is None:
+        weld = torch.unique(vertices, dim=0, return_inverse=True)[1].reshape(-1)
     v0, v1, v2 = (vertices[faces[:, k]].double() for k in range(3))
     face_n = torch.cross(v1 - v0, v2 - v0, dim=1)  # length = 2 * area: area weighting for free
     acc = torch.zeros((int(weld.max()) + 1, 3), dtype=torch.float64)
