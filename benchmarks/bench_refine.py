@@ -39,7 +39,7 @@ def our_costs():
         cov |= render.texel_view(texels, v).visible
     inp = cameras.make_camera_set(cameras.PAPER_INPAINTING, 512, 512)
     t = time.perf_counter()
-    _, _, its = refine.inpaint_epoch(m, inp, tex, cov, sampling[0], lambda r: r.image, 8)
+    its = refine.inpaint_epoch(m, inp, tex, cov, sampling[0], lambda r: r.image, 8).iterations
     inpaint = (time.perf_counter() - t) / max(len(its), 1)
     i2i = cameras.make_camera_set(cameras.PAPER_IMG2IMG, 512, 512)
     t = time.perf_counter()

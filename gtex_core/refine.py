@@ -91,6 +91,26 @@ class InpaintIteration:
     painted_texels: int
 
 
+@dataclass(frozen=True)
+class SkippedView:
+    """A view the inpainting epoch did not paint: its blank area was below ``min_blank`` of its foreground."""
+
+    view: int
+    blank_pixels: int
+    blank_share: float  # of the view's foreground
+
+
+@dataclass
+class InpaintOutcome:
+    """What an inpainting epoch did: the texture, the grown coverage, its iterations and the views it skipped."""
+
+    texture: torch.Tensor  # (T, T, 3)
+    coverage: torch.Tensor  # (T, T) bool
+    iterations: list[InpaintIteration]  # in painting order
+    skipped: list[SkippedView]
+    texels_left: int = 0  # blank texels only skipped views see: the surface fill colours them
+
+
 def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Tensor,
                        excluded: torch.Tensor, min_pixels: int = 16) -> torch.Tensor:
     """Shift a freshly painted patch's colour to its painted surroundings.
@@ -141,8 +161,8 @@ def _canvas(left: torch.Tensor, right: torch.Tensor, width: int, height: int) ->
 def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
                   reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
                   on_iteration=None, device=None, match_colours: bool = True,
-                  blend: bool = True, layout: str = "paper",
-                  ) -> tuple[torch.Tensor, torch.Tensor, list[InpaintIteration]]:
+                  blend: bool = True, layout: str = "paper", min_blank: float = 0.0,
+                  ) -> InpaintOutcome:
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
@@ -156,13 +176,18 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     the geometry and the texture live during the epoch (the model's device; :func:`render.geometry_device` falls
     back to the CPU); the model sees images there, and the results come back on the texture's device. ``layout``
     (:data:`CANVAS_LAYOUTS`): the canvas the model paints, each half :func:`canvas_half_size`; the model's output
-    is scaled back to the view size before it is written.
+    is scaled back to the view size before it is written. ``min_blank`` (a share of the view's foreground, in
+    [0, 1)): a view whose blank area is smaller is not painted (a full diffusion for a few texels); what it would
+    have painted is left to the surface fill that ends the stage (:func:`stages.finish`), and the outcome counts
+    those texels. Blank areas only shrink as the epoch goes on, so a view below the threshold stays below it.
 
-    Returns the texture, the grown coverage and the iterations.
+    Returns the texture, the grown coverage, the iterations and the skipped views (:class:`InpaintOutcome`).
     """
     size = check_texture(texture, coverage)
     if len(cameras) == 0:
         raise RefineError("the inpainting camera set is empty")
+    if not 0.0 <= min_blank < 1.0:  # also refuses NaN
+        raise RefineError(f"min_blank must be a share of the view in [0, 1), got {min_blank}")
     cw, ch = canvas_half_size(cameras.width, cameras.height, layout)
     home = texture.device
     dev = grender.geometry_device(device)
@@ -174,9 +199,18 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     ref_view = grender.view_geometry(mesh, reference, w, h, dev)
     ref_hint = grender.depth_hint(ref_view)
     remaining = list(range(len(cameras)))
+    foreground = [max(1, int(v.mask.sum())) for v in views]
     iterations: list[InpaintIteration] = []
+    skipped: list[SkippedView] = []
     while remaining:
         blanks = {i: blank_pixels(views[i], coverage, seen[i].visible) for i in remaining}
+        for i in list(remaining):
+            share = int(blanks[i].sum()) / foreground[i]
+            if 0 < share < min_blank:
+                skipped.append(SkippedView(i, int(blanks[i].sum()), share))
+                remaining.remove(i)
+        if not remaining:
+            break
         best = max(remaining, key=lambda i: (int(blanks[i].sum()), -i))
         n_blank = int(blanks[best].sum())
         if n_blank == 0:
@@ -211,7 +245,11 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         remaining.remove(best)
         if on_iteration is not None:
             on_iteration(it)
-    return texture.to(home), coverage.to(home), iterations
+    left = torch.zeros_like(coverage)
+    for skip in skipped:
+        left |= seen[skip.view].visible
+    left &= ~coverage
+    return InpaintOutcome(texture.to(home), coverage.to(home), iterations, skipped, int(left.sum()))
 
 
 def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

@@ -62,22 +62,15 @@ def bake_sampled_views(mesh: GTexMesh, cameras: CameraSet, decoded: torch.Tensor
     return finish(mesh, texture, coverage, edit, fill)
 
 
-@dataclass
-class InpaintResult:
-    texture: torch.Tensor  # (T, T, 3)
-    coverage: torch.Tensor  # (T, T) bool
-    iterations: list  # refine.InpaintIteration, in painting order
-
-
 def inpaint(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor, reference: Camera,
-            paint_fn, edit: Edit | None = None, fill: bool = True, **epoch_options) -> InpaintResult:
+            paint_fn, edit: Edit | None = None, fill: bool = True, **epoch_options) -> grefine.InpaintOutcome:
     """Reference-based inpainting (:func:`refine.inpaint_epoch`, ``epoch_options`` its settings) of the texels
-    ``coverage`` leaves blank; kept texels of an ``edit`` are never blank. Then :func:`finish`."""
+    ``coverage`` leaves blank; kept texels of an ``edit`` are never blank. Then :func:`finish` (the texels of
+    views skipped for a small blank area take the surface fill)."""
     painted = coverage.bool() if edit is None else coverage.bool() | edit.kept
-    out, cov, iterations = grefine.inpaint_epoch(mesh, cameras, texture, painted, reference, paint_fn,
-                                                 **epoch_options)
-    out, cov = finish(mesh, out, cov, edit, fill)
-    return InpaintResult(out, cov, iterations)
+    outcome = grefine.inpaint_epoch(mesh, cameras, texture, painted, reference, paint_fn, **epoch_options)
+    outcome.texture, outcome.coverage = finish(mesh, outcome.texture, outcome.coverage, edit, fill)
+    return outcome
 
 
 def img2img(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, paint_fn, edit: Edit | None = None,

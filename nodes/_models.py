@@ -263,6 +263,24 @@ def load_device(model):
     return getattr(model, "load_device", None) or mm.get_torch_device()
 
 
+def counting_work(model, work):
+    """A clone of ``model`` that adds every call of its diffusion model to ``work`` (:class:`ModelWork`): the
+    latent's batch x height x width, as the host hands it over (cond and uncond batched together, or not). Chains
+    onto a model function wrapper already set (e.g. style consistency's)."""
+    counted = model.clone()
+    previous = counted.model_options.get("model_function_wrapper")
+
+    def wrapper(apply_model, args):
+        x = args["input"]
+        work.add(int(x.shape[0]), int(x.shape[-2]), int(x.shape[-1]))
+        if previous is not None:
+            return previous(apply_model, args)
+        return apply_model(args["input"], args["timestep"], **args["c"])
+
+    counted.set_model_unet_function_wrapper(wrapper)
+    return counted
+
+
 def is_inpaint_model(model) -> bool:
     """True for inpainting checkpoints (9-channel UNet input: latent + mask + masked-image latent)."""
     dm = getattr(getattr(model, "model", None), "diffusion_model", None)

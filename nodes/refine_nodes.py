@@ -8,6 +8,7 @@ from ..gtex_core import cameras as gcam
 from ..gtex_core import color as gcolor
 from ..gtex_core import edit as gedit
 from ..gtex_core import memory_estimate as gmem
+from ..gtex_core import model_work as gwork
 from ..gtex_core import refine as grefine
 from ..gtex_core import stages as gstages
 from . import _conditioning, _host, _inputs, _models
@@ -54,13 +55,16 @@ def _edit_mask(edit_mask, size: int):
 
 
 def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net, control_strength, control_uncond,
-                 eta, node, total, masked):
+                 eta, node, total, masked, work=None):
     """The host's side of a refinement epoch: ``paint(request) -> image`` diffuses one :class:`PaintRequest` with
     the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
     ``masked``), checks for interruption and advances the node's progress bar. Seeds follow the call order (an
-    inpainting epoch paints views by blank area, not by index)."""
+    inpainting epoch paints views by blank area, not by index). ``work`` (:class:`ModelWork`) counts the model
+    calls the host makes."""
     bar = _host.progress_bar(total)
     count = {"n": 0}
+    if work is not None:
+        model = _models.counting_work(model, work)
 
     def paint(request: grefine.PaintRequest) -> torch.Tensor:
         _host.check_interrupted()
@@ -130,6 +134,21 @@ def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> N
                  grender.geometry_device(_models.load_device(model)))
 
 
+#: Reference Inpaint's min_blank (%): measured with benchmarks/bench_model_work.py (no oracle measure worse)
+DEFAULT_MIN_BLANK = 1.0
+
+
+def inpaint_info(outcome: grefine.InpaintOutcome, n_views: int, min_blank: float, work: gwork.ModelWork) -> str:
+    """The inpainting node's info: what it painted, what it skipped and what the model did."""
+    lines = [f"inpainted {len(outcome.iterations)} of {n_views} views"]
+    if outcome.skipped:
+        lines.append(f"skipped {len(outcome.skipped)} views with a blank area under {min_blank:g} % of the view "
+                     f"(views {', '.join(str(s.view) for s in outcome.skipped)}); {outcome.texels_left} texels "
+                     "left to the surface fill")
+    lines.append(work.describe())
+    return "\n".join(lines)
+
+
 class GTexRefInpaint:
     @classmethod
     def INPUT_TYPES(cls):
@@ -152,9 +171,16 @@ class GTexRefInpaint:
                                               "tooltip": "Shift each new patch's colour to the painted ring "
                                                          "around it (the model's and the VAE's colour drift) "
                                                          "before it is written."}),
-                "canvas": CANVASES.input("paper", "What the model paints."),
+                "canvas": CANVASES.input("compact", "What the model paints."),
             },
             "optional": {
+                # optional, so API prompts saved before it still validate (they get the default)
+                "min_blank": ("FLOAT", {"default": DEFAULT_MIN_BLANK, "min": 0.0, "max": 99.0, "step": 0.1,
+                                        "tooltip": "Skip views whose blank area is smaller than this share (%) of "
+                                                   "the view's foreground: a whole diffusion for a few texels. "
+                                                   "What they would paint takes the colour of the painted surface "
+                                                   "around it (the info output counts the texels). 0 paints every "
+                                                   "view with a blank pixel (the paper)."}),
                 **_CONTROL,
                 "reference_cameras": ("GTEX_CAMERAS", {"tooltip": "Camera set the reference view is taken from "
                                                                   "(connect the sampling cameras)."}),
@@ -162,10 +188,11 @@ class GTexRefInpaint:
             },
         }
 
-    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "STRING")
-    RETURN_NAMES = ("texture", "coverage", "inpainted_views", "mode")
+    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "STRING", "STRING")
+    RETURN_NAMES = ("texture", "coverage", "inpainted_views", "mode", "info")
     OUTPUT_TOOLTIPS = ("Texture with the blank areas filled.", "Grown coverage.",
-                       "Per iteration: reference | inpainted view.", "Which inpainting path was used.")
+                       "Per iteration: reference | inpainted view.", "Which inpainting path was used.",
+                       "Views painted and skipped, texels left to the surface fill, and the model's work.")
     FUNCTION = "inpaint"
     CATEGORY = "GenesisTex/refine"
     DESCRIPTION = "Reference-based inpainting epoch: fills what the sampling views never saw (paper Sec. 3.4.1)."
@@ -176,9 +203,14 @@ class GTexRefInpaint:
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, canvas="paper", control_net=None, reference_cameras=None,
+                match_colours=True, canvas="compact", min_blank=DEFAULT_MIN_BLANK, control_net=None,
+                reference_cameras=None,
                 edit_mask=None):
-        finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta)
+        finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta,
+                       min_blank=min_blank)
+        if not 0.0 <= min_blank < 100.0:
+            raise grefine.RefineError(f"GTexRefInpaint: min_blank is a percentage of the view in [0, 100), got "
+                                      f"{min_blank}")
         canvas = CANVASES.resolve(canvas, "GTexRefInpaint", "canvas")
         _check_model_inputs(model, control_net, "GTexRefInpaint")
         _check_schedule(model, "GTexRefInpaint", steps, denoise, eta)
@@ -202,17 +234,19 @@ class GTexRefInpaint:
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
                 if _models.is_inpaint_model(model) else
                 f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
+        work = gwork.ModelWork()
         paint = host_painter(model, vae, prompts, seed=seed, steps=steps, cfg=cfg, denoise=denoise,
                              control_net=control_net, control_strength=control_strength,
                              control_uncond=control_uncond, eta=eta, node="GTexRefInpaint", total=len(cameras),
-                             masked=True)
+                             masked=True, work=work)
         result = gstages.inpaint(mesh, cameras, tex, coverage[0].bool(), ref, paint, edit=edit,
                                  blur_radius=int(blur_radius), device=_models.load_device(model),
-                                 match_colours=bool(match_colours), layout=canvas)
+                                 match_colours=bool(match_colours), layout=canvas, min_blank=float(min_blank) / 100)
         cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
         its = result.iterations
         views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
-        return (result.texture[None].clamp(0, 1), result.coverage[None].float(), views.clamp(0, 1), mode)
+        return (result.texture[None].clamp(0, 1), result.coverage[None].float(), views.clamp(0, 1), mode,
+                inpaint_info(result, len(cameras), float(min_blank), work))
 
 
 class GTexImg2ImgRefine:
@@ -236,9 +270,9 @@ class GTexImg2ImgRefine:
             "optional": {**_CONTROL, "edit_mask": _EDIT_MASK},
         }
 
-    RETURN_TYPES = ("IMAGE", "IMAGE")
-    RETURN_NAMES = ("texture", "refined_views")
-    OUTPUT_TOOLTIPS = ("Refined texture.", "The refined view images, in camera order.")
+    RETURN_TYPES = ("IMAGE", "IMAGE", "STRING")
+    RETURN_NAMES = ("texture", "refined_views", "info")
+    OUTPUT_TOOLTIPS = ("Refined texture.", "The refined view images, in camera order.", "The model's work.")
     FUNCTION = "refine"
     CATEGORY = "GenesisTex/refine"
     DESCRIPTION = "Img2img epoch with histogram matching and similarity-weighted update (paper Sec. 3.4.2)."
@@ -261,14 +295,16 @@ class GTexImg2ImgRefine:
         prompts = _prompts_per_view(positive, negative, cameras, "GTexImg2ImgRefine")
         _check_epoch_memory("GTexImg2ImgRefine", model, cameras, tex.shape[0],
                             lambda n, view_size, texture_size: gmem.img2img_bytes(view_size, texture_size), "img2img")
+        work = gwork.ModelWork()
         paint = host_painter(model, vae, prompts, seed=seed, steps=steps, cfg=cfg, denoise=strength,
                              control_net=control_net, control_strength=control_strength,
                              control_uncond=control_uncond, eta=eta, node="GTexImg2ImgRefine", total=len(cameras),
-                             masked=False)
+                             masked=False, work=work)
         out, views = gstages.img2img(mesh, cameras, tex, paint, edit=edit,
                                      histogram_matching=bool(histogram_matching), space=match_space,
                                      device=_models.load_device(model))
-        return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1))
+        info = f"refined {len(views)} views\n{work.describe()}"
+        return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1), info)
 
 
 class GTexHistogramMatch:

@@ -6,6 +6,7 @@ import torch
 
 from ..gtex_core import edit as gedit
 from ..gtex_core import memory_estimate as gmem
+from ..gtex_core import model_work as gwork
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from ..gtex_core import stages as gstages
@@ -95,11 +96,12 @@ class GTexTextureSpaceSampler:
             },
         }
 
-    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "IMAGE")
-    RETURN_NAMES = ("texture", "coverage", "views", "depth_hints")
+    RETURN_TYPES = ("IMAGE", "MASK", "IMAGE", "IMAGE", "STRING")
+    RETURN_NAMES = ("texture", "coverage", "views", "depth_hints", "info")
     OUTPUT_TOOLTIPS = ("Sampled texture (1, T, T, 3) in the mesh's UVs; texels no view saw have the colour of the "
                        "painted surface near them.", "Texels seen by any view.",
-                       "The N decoded views.", "The depth hints given to the ControlNet, in view order.")
+                       "The N decoded views.", "The depth hints given to the ControlNet, in view order.",
+                       "The model's work (calls, latent pixels).")
     FUNCTION = "sample"
     CATEGORY = "GenesisTex/sampling"
     DESCRIPTION = "GenesisTex texture-space sampling (paper Alg. 1) with dynamic alignment."
@@ -184,8 +186,9 @@ class GTexTextureSpaceSampler:
             pixels = gedit.known_views(full_views, original)
             latents = vae.encode(pixels)[:, :4].float().cpu()
             known = gs.KnownContent(latents, gedit.view_keep_weights(full_views, emask))
-        samples = self._run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w,
-                            known)
+        work = gwork.ModelWork()
+        samples = self._run(_models.counting_work(model, work), positive, negative, cfg, sigmas, views, noise,
+                            c_weights, eta, seed, n, h, w, known)
 
         decoded = _models.decode_views(vae, samples)
         if decoded.shape[:3] != (n, cameras.height, cameras.width):
@@ -198,7 +201,8 @@ class GTexTextureSpaceSampler:
         texture, coverage = gstages.bake_sampled_views(
             mesh, cameras, decoded[..., :3].float(), int(texture_size), float(merge_temperature), views=full_views,
             edit=None if edit is None else gstages.Edit(edit[0], edit[1]))
-        return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints)
+        info = f"sampled {n} views of {cameras.width}x{cameras.height}, {int(steps)} steps\n{work.describe()}"
+        return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints, info)
 
     @staticmethod
     def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w, known=None):

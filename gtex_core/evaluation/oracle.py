@@ -31,6 +31,7 @@ from .. import align as galign
 from .. import cameras as gcam
 from .. import consistency as gcons
 from .. import edit as gedit
+from .. import model_work as gwork
 from .. import refine as grefine
 from .. import render as grender
 from .. import sampling as gs
@@ -91,6 +92,11 @@ class PipelineConfig:
     inpaint_blend: bool = True  # painted texels under the blurred mask's falloff blend into a new patch
     inpaint_match_colours: bool = True  # a new patch's colour is shifted to its painted ring first
     inpaint_layout: str = "paper"  # the inpainting canvas (refine.CANVAS_LAYOUTS)
+    inpaint_min_blank: float = 0.0  # views with a smaller blank share of their foreground are not inpainted
+    # what the model work is counted with (model_work): the nodes' settings (the oracles need no steps or CFG)
+    cfg: float = 7.5
+    inpaint_steps: int = 20
+    img2img_steps: int = 20
 
     def validate(self) -> None:
         for name in ("view_size", "texture_size"):
@@ -110,6 +116,7 @@ class StageRecord:
     texture: torch.Tensor  # (T, T, 3)
     coverage: torch.Tensor  # (T, T) bool
     seconds: float
+    work: gwork.ModelWork = field(default_factory=gwork.ModelWork)  # what a model would be asked for
 
 
 @dataclass
@@ -289,7 +296,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
                                                    config.merge_temperature, views=full_views,
                                                    falloff=config.merge_falloff, edit=kept,
                                                    fill=config.fill_unpainted)
-    stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0))
+    stages.append(StageRecord("sampling", texture, coverage, time.perf_counter() - t0,
+                              gwork.diffusion_work(n, size, size, config.steps, config.cfg, batch=n)))
 
     # --- reference-based inpainting -------------------------------------------------------------------------
     if config.inpainting:
@@ -299,9 +307,14 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         icams, igt = oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
         inpainted = gstages.inpaint(mesh, icams, texture, coverage, cams[0], oracle_inpainter(igt), edit=kept,
                                     fill=config.fill_unpainted, match_colours=config.inpaint_match_colours,
-                                    blend=config.inpaint_blend, layout=config.inpaint_layout)
+                                    blend=config.inpaint_blend, layout=config.inpaint_layout,
+                                    min_blank=config.inpaint_min_blank)
         texture, coverage = inpainted.texture, inpainted.coverage
-        stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0))
+        work = gwork.ModelWork()
+        for it in inpainted.iterations:
+            work += gwork.diffusion_work(1, it.model_input.shape[0], it.model_input.shape[1], config.inpaint_steps,
+                                         config.cfg)
+        stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0, work))
 
     # --- img2img + histogram matching -----------------------------------------------------------------------
     if config.img2img:
@@ -311,7 +324,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         rcams, rgt = oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
         texture, _ = gstages.img2img(mesh, rcams, texture,
                                      oracle_img2img(rgt, config.img2img_strength, config.img2img_drift), edit=kept)
-        stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0))
+        stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0,
+                                  gwork.diffusion_work(len(rcams), size, size, config.img2img_steps, config.cfg)))
     return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 
 

@@ -60,6 +60,29 @@ class Variant:
     mesh: str = DEFAULT_MESH
 
 
+@dataclass(frozen=True)
+class Refinement:
+    """The refiners' settings in the shipped workflows (measured in ``benchmarks/bench_model_work.py``).
+
+    ``min_blank_percent``: Reference Inpaint skips views whose blank area is smaller (a share of the view's
+    foreground); ``img2img_steps``: the paper's 20-step DDIM schedule at strength 0.35 visits 7 timesteps
+    (349, 299, ..., 49), which is what 7 steps inside the strength give on the nodes' trailing schedule;
+    ``canvas``: the inpainting canvas at the view's own area (half the paper's, nearer SD's native size)."""
+
+    min_blank_percent: float = 1.0
+    img2img_steps: int = 7
+    canvas: str = "compact"
+
+    def oracle_settings(self) -> dict:
+        """The same settings as :class:`gtex_core.evaluation.oracle.PipelineConfig` fields."""
+        return {"inpaint_min_blank": self.min_blank_percent / 100.0, "img2img_steps": self.img2img_steps,
+                "inpaint_layout": self.canvas}
+
+
+#: What the shipped workflows' refiners use.
+REFINEMENT = Refinement()
+
+
 _SD15_NOTE = """GenesisTex: the paper's full pipeline (SD1.5)
 
 Models (pick yours in the two loaders; when a file is missing, ComfyUI offers to download the named one):
@@ -215,7 +238,8 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
 
     if variant.refine:
         inpaint = g.add("GTexRefInpaint", 3, title="Reference inpainting",
-                        widgets={"seed": 1, **guidance, **refine_steps},
+                        widgets={"seed": 1, **guidance, **refine_steps, "canvas": REFINEMENT.canvas,
+                                 "min_blank": REFINEMENT.min_blank_percent},
                         inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                 "mesh": mesh, "texture": texture, "coverage": sampler.out("coverage"),
                                 "cameras": inpaint_cams.out("cameras"), "control_net": cnet.out(0),
@@ -225,7 +249,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
         g.group("2 Reference-based inpainting", [inpaint, inpaint_prev], _COLORS["inpaint"])
         g.align_columns([3], GROUP_GAP)
         refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement",
-                       widgets={"seed": 2, **guidance, **refine_steps},
+                       widgets={"seed": 2, **guidance, "steps": REFINEMENT.img2img_steps, **refine_steps},
                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
                                "control_net": cnet.out(0), **_mask_only(edit_inputs)})

@@ -6,6 +6,7 @@ from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import mesh as gmesh
 from comfyui_genesistex.gtex_core import refine as grefine
 from comfyui_genesistex.gtex_core import render as grender
+from comfyui_genesistex.gtex_core import stages as gstages
 from comfyui_genesistex.gtex_core import uv as guv
 
 
@@ -42,8 +43,9 @@ class TestInpaintEpoch:
             out[:, 128:] = target  # paints the right half a known colour; the reference half is kept
             return out
 
-        out, new_cov, its = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], oracle, blur_radius=4,
-                                                  match_colours=False)
+        outcome = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], oracle, blur_radius=4,
+                                        match_colours=False)
+        out, new_cov, its = outcome.texture, outcome.coverage, outcome.iterations
         # painted texels: those under some iteration's blurred mask blend towards the new paint, the rest never
         # change (bit for bit)
         texels = grender.texel_geometry(fuze, size)
@@ -81,9 +83,48 @@ class TestInpaintEpoch:
         cams = gcam.make_camera_set([(0, 0), (0, 90), (0, 180)], 96, 96, projection="orthographic")
         cov = coverage_from(m, cams.subset([0]), 128)
         tex = torch.where(cov[..., None], torch.ones(128, 128, 3), torch.zeros(128, 128, 3))
-        _, _, its = grefine.inpaint_epoch(m, cams, tex, cov, cams[0], lambda r: r.image, blur_radius=0)
+        its = grefine.inpaint_epoch(m, cams, tex, cov, cams[0], lambda r: r.image, blur_radius=0).iterations
         assert [it.view for it in its] == [2, 1]  # back (largest blank), side; the front has none: early stop
         assert its[0].blank_pixels > its[1].blank_pixels
+
+    def test_min_blank_skips_views_that_paint_little_and_counts_what_the_fill_gets(self, fuze):
+        size = 128
+        front = gcam.make_camera_set([(0, 0)], 128, 128)
+        cov = coverage_from(fuze, front, size)
+        start = torch.where(cov[..., None], torch.full((size, size, 3), 0.5), torch.zeros(size, size, 3))
+        cams = gcam.make_camera_set([(0, 180), (0, 90), (0, 20)], 128, 128)
+        everything = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], lambda r: r.image, blur_radius=2)
+        its = everything.iterations
+        assert everything.skipped == [] and everything.texels_left == 0
+        assert len(its) >= 2
+        # a threshold between the two largest blank shares at the start: only the largest is painted
+        shares = {}
+        for i, cam in enumerate(cams):
+            view = grender.view_geometry(fuze, cam, 128, 128)
+            seen = grender.instance_texel_view(fuze, size, view).visible
+            shares[i] = int(grefine.blank_pixels(view, cov, seen).sum()) / int(view.mask.sum())
+        top, second = sorted(shares, key=shares.get, reverse=True)[:2]
+        threshold = (shares[top] + shares[second]) / 2
+        calls = []
+
+        def paint(request):
+            calls.append(request.index)
+            out = request.image.clone()
+            out[:, out.shape[1] // 2:] = torch.tensor([0.9, 0.1, 0.3])
+            return out
+
+        fewer = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], paint, blur_radius=2, min_blank=threshold)
+        assert calls == [top]  # only the view with the large blank area costs a diffusion
+        assert {s.view for s in fewer.skipped} == {i for i in shares if 0 < shares[i] < threshold}
+        assert all(0 < s.blank_share < threshold for s in fewer.skipped)
+        # what the skipped views would have painted is still blank, and counted
+        assert fewer.texels_left == int((everything.coverage & ~fewer.coverage).sum()) > 0
+        # the stage's fill colours it: no chart texel is left black
+        done = gstages.inpaint(fuze, cams, start, cov, front[0], paint, blur_radius=2, min_blank=threshold)
+        chart = grender.texel_geometry(fuze, size).mask
+        assert not bool(((done.texture.amax(-1) == 0) & chart).any())
+        with pytest.raises(grefine.RefineError, match="min_blank must be a share of the view in"):
+            grefine.inpaint_epoch(fuze, cams, start, cov, front[0], paint, min_blank=1.5)
 
     def test_compact_canvas_has_the_views_area_and_paints_back_at_full_size(self, fuze):
         size = 128
@@ -107,12 +148,12 @@ class TestInpaintEpoch:
         assert shapes[0] == ((128, 256, 3), (128, 256), (128, 256))
         assert shapes[-1] == ((88, 176, 3), (88, 176), (88, 176))  # 128 / sqrt(2) = 90.5 -> 88 (latent grid)
         assert 0.9 < 88 * 176 / (128 * 128) < 1.0
-        for out, new_cov, _ in outs.values():
+        for out, new_cov in ((o.texture, o.coverage) for o in outs.values()):
             fresh = new_cov & ~cov
             assert int(fresh.sum()) > 0
             assert torch.allclose(out[fresh], target.expand(int(fresh.sum()), 3), atol=1e-4)
         # both layouts paint the same texels
-        assert torch.equal(outs["paper"][1], outs["compact"][1])
+        assert torch.equal(outs["paper"].coverage, outs["compact"].coverage)
 
     def test_canvas_sizes(self):
         assert grefine.canvas_half_size(512, 512, "paper") == (512, 512)

@@ -36,17 +36,24 @@ def refine_prompt(host, strength=0.35, texture_src=("gtex", 0), coverage_src=("g
 def test_refinement_graph(plugin_host, inputs):
     r = plugin_host.run_prompt(refine_prompt(plugin_host))
     sampled, sampled_cov = r.output("gtex", 0), r.output("gtex", 1)
-    tex, cov, views, mode = (r.output("inpaint", k) for k in range(4))
+    tex, cov, views, mode, info = (r.output("inpaint", k) for k in range(5))
     assert tex.shape == sampled.shape and cov.shape == sampled_cov.shape
     assert float(cov.sum()) > float(sampled_cov.sum())  # the sides got painted
     painted = sampled_cov[0] > 0.5
     # painted texels change only where they blend into a new patch (the blurred mask's falloff): most never do
     kept = (tex[0][painted] == sampled[0][painted]).all(-1)
     assert 0.5 < float(kept.float().mean()) < 1.0
-    assert views.shape[1:] == (128, 256, 3)  # reference | inpainted view
+    assert views.shape[1:] == (88, 176, 3)  # reference | inpainted view, the compact canvas (the default)
     assert "noise-mask inpainting" in mode
-    refined, rviews = r.output("img2img", 0), r.output("img2img", 1)
+    # the model work counts the host's own UNet calls: 2 steps per painted view, cond and uncond in one batch
+    painted_views = views.shape[0]
+    assert f"inpainted {painted_views} of 3 views" in info
+    assert f"{2 * painted_views} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
+    refined, rviews, rinfo = (r.output("img2img", k) for k in range(3))
     assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)
+    assert f"4 model calls, {4 * 2 * 16 * 16:,} latent pixels" in rinfo
+    # the sampler: both views in every call; this host runs cond and uncond apart there (their ControlNets differ)
+    assert f"{2 * 2 * 2 * 16 * 16:,} latent pixels" in r.output("gtex", 4)
     assert torch.isfinite(refined).all() and not torch.equal(refined, tex)
     assert r.output("export", 0).startswith("GenesisTex/refined_")
     assert (plugin_host.output_dir / r.output("export", 0)).is_file()

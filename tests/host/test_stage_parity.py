@@ -10,7 +10,8 @@ import sys
 import pytest
 import torch
 
-CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2}
+# the inpainting settings are the node's defaults (the shipped workflows')
+CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2, "inpaint_layout": "compact", "inpaint_min_blank": 0.01}
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +51,7 @@ def test_inpainting_node_paints_the_oracle_stage_bit_for_bit(setup, monkeypatch)
     icams, igt = oracle.oracle_targets(s["mesh"], s["gcam"].PAPER_INPAINTING, size, s["gt"], "inpainting")
     calls: list[str] = []
     _painter_swapped(monkeypatch, s["module"], oracle.oracle_inpainter(igt), calls)
-    texture, coverage, views, _ = s["inpaint_cls"]().inpaint(
+    texture, coverage, views, _, info = s["inpaint_cls"]().inpaint(
         s["model"], s["cond"], s["cond"], s["vae"], s["mesh"], sampled.texture[None], sampled.coverage[None].float(),
         icams, seed=0, steps=2, cfg=7.0, control_strength=1.0, control_uncond=True, denoise=1.0, blur_radius=8,
         reference_index=0, reference_cameras=s["result"].sampling_cameras)
@@ -69,7 +70,7 @@ def test_img2img_node_paints_the_oracle_stage_bit_for_bit(setup, monkeypatch):
     calls: list[str] = []
     _painter_swapped(monkeypatch, s["module"],
                      oracle.oracle_img2img(rgt, config.img2img_strength, config.img2img_drift), calls)
-    texture, views = s["img2img_cls"]().refine(
+    texture, views, _ = s["img2img_cls"]().refine(
         s["model"], s["cond"], s["cond"], s["vae"], s["mesh"], inpainted.texture.clamp(0, 1)[None], rcams,
         strength=0.35, seed=0, steps=2, cfg=7.0, control_strength=1.0, control_uncond=True,
         histogram_matching=True, match_space="rgb")
