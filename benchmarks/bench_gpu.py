@@ -4,6 +4,8 @@
                                                    # the shipped paper workflow at paper settings
     python benchmarks/bench_gpu.py --sdxl          # ... and the SDXL paper workflow at 1024² on a 16 GB budget
     python benchmarks/bench_gpu.py --cpu --tiny    # smoke run: tiny models, 128² views, 2 steps (CI)
+    python benchmarks/bench_gpu.py --compare-refinement   # the paper's refinement settings against the shipped
+                                                          # ones: seconds and model work per stage
 
 What it measures, per workflow:
 - seconds per stage (model loading, sampling, inpainting, img2img, export), from the executor's node events;
@@ -151,6 +153,68 @@ def sampler_only(prompt, steps, style=True, control_uncond=True):
     return p
 
 
+#: (class, output index) of the info outputs that report the model's work
+WORK_OUTPUTS = {"GTexTextureSpaceSampler": ("1 sampling", 4), "GTexRefInpaint": ("2 inpainting", 4),
+                "GTexImg2ImgRefine": ("3 img2img", 2)}
+
+
+def paper_refinement(prompt):
+    """The prompt with the refinement settings of the paper and of the workflows before the model-work round:
+    every view with a blank pixel inpainted on the paper canvas, img2img with the inpainting's step count."""
+    import copy
+
+    p = copy.deepcopy(prompt)
+    inpaint = [n for n in p.values() if n["class_type"] == "GTexRefInpaint"]
+    for n in inpaint:
+        n["inputs"].update(canvas="paper", min_blank=0.0)
+    for n in p.values():
+        if n["class_type"] == "GTexImg2ImgRefine" and inpaint:
+            n["inputs"]["steps"] = inpaint[0]["inputs"]["steps"]
+    return p
+
+
+def model_work(result, prompt) -> dict:
+    """{stage: latent pixels} from the nodes' info outputs (the host's own UNet calls)."""
+    import re
+
+    work = {}
+    for key, node in prompt.items():
+        if node["class_type"] in WORK_OUTPUTS:
+            stage, index = WORK_OUTPUTS[node["class_type"]]
+            found = re.search(r"([\d,]+) latent pixels", str(result.output(key, index)))
+            work[stage] = int(found.group(1).replace(",", "")) if found else 0
+    return work
+
+
+def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None):
+    """The whole workflow with the paper's refinement settings and with the shipped ones, side by side: seconds
+    per stage and the model's work per stage (in 512²-view evaluations)."""
+    from comfyui_genesistex.gtex_core.model_work import VIEW_LATENT_PIXELS
+    from comfyui_genesistex.headless.workflows import shipped
+
+    variant = shipped.VARIANTS[name]
+    view = view_size or (128 if tiny else variant.view_size)
+    prompt = workflow_prompt(host, name, tiny, files, view_size=view if view != variant.view_size else None,
+                             steps=steps or (2 if tiny else None))
+    host.run_prompt(sampler_only(prompt, 1))  # warm-up
+    measured = {}
+    for label, p in (("paper settings", paper_refinement(prompt)), ("shipped settings", prompt)):
+        result, stages = timed_run(host, p)
+        measured[label] = (stages, model_work(result, p))
+    for stage in ("1 sampling", "2 inpainting", "3 img2img", "whole workflow"):
+        (s_old, w_old), (s_new, w_new) = measured["paper settings"], measured["shipped settings"]
+        if stage == "whole workflow":
+            old, new = sum(w_old.values()), sum(w_new.values())
+        else:
+            old, new = w_old.get(stage, 0), w_new.get(stage, 0)
+        rows.append((name, f"{stage}: seconds, paper / shipped settings",
+                     f"{s_old.get(stage, 0):.1f} / {s_new.get(stage, 0):.1f} s "
+                     f"({s_old.get(stage, 0) / max(s_new.get(stage, 0), 1e-9):.2f}x)"))
+        rows.append((name, f"{stage}: model work, paper / shipped settings",
+                     f"{old / VIEW_LATENT_PIXELS:.1f} / {new / VIEW_LATENT_PIXELS:.1f} view-evaluations "
+                     f"({100 * new / max(old, 1):.0f} %)"))
+
+
 def bench_workflow(host, name, tiny, files, rows, view_size=None, steps=None):
     from comfyui_genesistex.headless.workflows import shipped
 
@@ -205,6 +269,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the rows to this JSON file")
     ap.add_argument("--view-size", type=int, help="override the workflows' view size (e.g. 128 for a CPU run)")
     ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
+    ap.add_argument("--compare-refinement", action="store_true",
+                    help="only the whole workflow with the paper's refinement settings against the shipped ones")
     args = ap.parse_args(argv)
 
     from comfyui_genesistex.headless.engine import HostOptions, start_host
@@ -228,7 +294,8 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         print(f"{name} ...", flush=True)
-        bench_workflow(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
+        bench = compare_refinement if args.compare_refinement else bench_workflow
+        bench(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() and not args.cpu else "none"
     print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "

@@ -94,8 +94,13 @@ class NodeSpec:
     def input(self, name: str) -> InputSpec | None:
         return next((i for i in self.inputs if i.name == name), None)
 
-    def widget_value_count(self) -> int:
-        return sum(2 if w.has_control_widget else 1 for w in self.widgets)
+    def widget_value_count(self, trailing_optional: bool = True) -> int:
+        """How many ``widgets_values`` a saved node has; without ``trailing_optional``, the fewest a workflow
+        saved before the optional widgets at the end were added has (the frontend gives those their defaults)."""
+        widgets = list(self.widgets)
+        while not trailing_optional and widgets and not widgets[-1].required:
+            widgets.pop()
+        return sum(2 if w.has_control_widget else 1 for w in widgets)
 
 
 def _input_specs(types: dict) -> tuple[InputSpec, ...]:
@@ -213,7 +218,9 @@ def _widget_values(node: dict, spec: NodeSpec) -> dict[str, Any]:
     if isinstance(raw, dict):
         return {w.name: raw[w.name] for w in spec.widgets if w.name in raw}
     values, k = {}, 0
-    for w in spec.widgets:
+    for i, w in enumerate(spec.widgets):
+        if k >= len(raw) and not any(later.required for later in spec.widgets[i:]):
+            break  # optional widgets added after the workflow was saved: their defaults (the frontend's way)
         if k >= len(raw):
             raise WorkflowError(
                 f"{_node_label(node)}: widgets_values has {len(raw)} values, the node defines "
@@ -337,7 +344,7 @@ def check_ui_workflow(ui: dict, specs: dict[str, NodeSpec], allowed_types: Itera
             problems.append(f"{label}: unknown node type {ctype!r}")
             continue
         raw = node.get("widgets_values") or []
-        if len(raw) != spec.widget_value_count():
+        if not spec.widget_value_count(trailing_optional=False) <= len(raw) <= spec.widget_value_count():
             problems.append(f"{label}: {len(raw)} widget values, the definition has {spec.widget_value_count()}")
         else:
             try:
@@ -346,6 +353,8 @@ def check_ui_workflow(ui: dict, specs: dict[str, NodeSpec], allowed_types: Itera
                 problems.append(str(exc))
                 values = {}
             for w in spec.widgets:
+                if w.name not in values and not w.required:
+                    continue  # added after the workflow was saved: its default
                 v = values.get(w.name)
                 if w.type == "COMBO" and w.choices is not None and (ctype, w.name) not in machine \
                         and not w.accepts(v):

@@ -134,6 +134,34 @@ def _combo_values(prompt: dict):
                 yield nid, cls, name, value
 
 
+#: inputs the shipped workflows changed on purpose since the legacy files (the refinement-cost round)
+REFINEMENT_INPUTS = {"GTexRefInpaint": ("canvas", "min_blank"), "GTexImg2ImgRefine": ("steps",)}
+
+
+def _without_refinement_settings(prompt: dict) -> dict:
+    """The prompt without :data:`REFINEMENT_INPUTS`, after checking today's values are the shipped settings."""
+    out = json.loads(json.dumps(prompt))
+    for node in out.values():
+        for inp in REFINEMENT_INPUTS.get(node["class_type"], ()):
+            node["inputs"].pop(inp, None)
+    return out
+
+
+def test_the_shipped_workflows_use_the_measured_refinement_settings():
+    from comfyui_genesistex.headless.workflows import shipped
+    from comfyui_genesistex.nodes import refine_nodes
+
+    assert refine_nodes.DEFAULT_MIN_BLANK == shipped.REFINEMENT.min_blank_percent
+    for path in sorted((WORKFLOWS / "api").glob("*.api.json")):
+        prompt = json.loads(path.read_text())
+        for node in prompt.values():
+            if node["class_type"] == "GTexRefInpaint":
+                assert node["inputs"]["canvas"] == shipped.REFINEMENT.canvas, path.name
+                assert node["inputs"]["min_blank"] == shipped.REFINEMENT.min_blank_percent, path.name
+            if node["class_type"] == "GTexImg2ImgRefine" and "fewstep" not in path.name:
+                assert node["inputs"]["steps"] == shipped.REFINEMENT.img2img_steps, path.name
+
+
 @pytest.mark.parametrize("name", sorted(p.name for p in (LEGACY / "api").glob("*.api.json")))
 def test_every_value_of_the_legacy_workflows_is_taken(name):
     """The workflows shipped before the rename hold only values the nodes still take; mapped to the new values
@@ -149,7 +177,7 @@ def test_every_value_of_the_legacy_workflows_is_taken(name):
         labels += value in legacy
         upgraded[nid]["inputs"][inp] = legacy.get(value, value)
     assert labels >= 4  # preset, mode, shape, textures at least: the labels are what is under test
-    assert upgraded == new
+    assert _without_refinement_settings(upgraded) == _without_refinement_settings(new)
     for nid, cls, inp, value in _combo_values(new):
         assert value in _entry(cls, inp)[0], (nid, cls.__name__, inp, value)  # today's twins: values only
 
