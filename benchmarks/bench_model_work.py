@@ -37,7 +37,8 @@ def run(mesh_name: str, config) -> dict:
     chart = coverage.texel_face_ids(m, config.texture_size) >= 0
     black = (result.texture.amax(-1) <= 0.0) & chart
     work = {s.name: s.work.view_evaluations for s in result.stages}
-    return {"mesh": mesh_name, "work": work, "total": sum(work.values()), "psnr": measures.render_psnr,
+    calls = {s.name: s.work.calls for s in result.stages}
+    return {"mesh": mesh_name, "work": work, "calls": calls, "total": sum(work.values()), "psnr": measures.render_psnr,
             "seam": measures.seam_ratio, "black": float(black.sum()) / max(1, int(chart.sum())) * 100,
             "seconds": seconds}
 
@@ -51,24 +52,30 @@ def main(argv=None) -> int:
     ap.add_argument("--texture-size", type=int, default=512)
     ap.add_argument("--meshes", default=",".join(DEFAULT_MESHES))
     ap.add_argument("--thresholds", help="also sweep the inpainting min_blank over these shares (e.g. 0,0.01)")
+    ap.add_argument("--overlaps", help="also sweep the refiners' batching overlap (e.g. 0,0.05; 'none': off)")
     args = ap.parse_args(argv)
     base = oracle.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size)
     settings = {"paper": base, "shipped": dataclasses.replace(base, **shipped.REFINEMENT.oracle_settings())}
     if args.thresholds:
         for t in args.thresholds.split(","):
             settings[f"min_blank {float(t):g}"] = dataclasses.replace(settings["shipped"], inpaint_min_blank=float(t))
+    if args.overlaps:
+        for t in args.overlaps.split(","):
+            value = None if t == "none" else float(t)
+            settings[f"overlap {t}"] = dataclasses.replace(settings["shipped"], batch_overlap=value)
     rows = [(label, run(name, cfg)) for name in args.meshes.split(",") for label, cfg in settings.items()]
     print(f"Model work in 512²-view evaluations (oracle pipeline, {args.view_size}² views, "
           f"{args.texture_size}² texture; the work is counted at the node settings)\n")
-    print("| mesh | settings | sampling | inpainting | img2img | total | vs paper | render PSNR dB | seam ratio "
-          "| black texels % | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| mesh | settings | sampling | inpainting | img2img | total | vs paper | model calls (inpainting, img2img) "
+          "| render PSNR dB | seam ratio | black texels % | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     paper = {r["mesh"]: r for label, r in rows if label == "paper"}
     for label, r in rows:
         p = paper[r["mesh"]]
         w = r["work"]
         print(f"| {r['mesh']} | {label} | {w.get('sampling', 0):.0f} | {w.get('inpainting', 0):.0f} | "
               f"{w.get('img2img', 0):.0f} | {r['total']:.0f} | {r['total'] / p['total'] * 100:.0f} % | "
+              f"{r['calls'].get('inpainting', 0)}, {r['calls'].get('img2img', 0)} | "
               f"{r['psnr']:.2f} ({r['psnr'] - p['psnr']:+.2f}) | {r['seam']:.3f} | {r['black']:.2f} | "
               f"{r['seconds']:.1f} |")
     return 0

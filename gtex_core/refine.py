@@ -13,6 +13,7 @@ import torch
 
 from . import color as gcolor
 from . import render as grender
+from . import view_batches as gbatch
 from .cameras import Camera, CameraSet
 from .errors import GTexError
 from .mesh import GTexMesh
@@ -89,6 +90,8 @@ class InpaintIteration:
     hint: torch.Tensor  # (H, 2W)
     result: torch.Tensor  # (H, 2W, 3) the model's output
     painted_texels: int
+    batch: int = 1  # views painted in the same model call
+    batch_start: bool = True  # the first view of its batch
 
 
 @dataclass(frozen=True)
@@ -158,11 +161,34 @@ def _canvas(left: torch.Tensor, right: torch.Tensor, width: int, height: int) ->
     return torch.cat([resize_image(left, width, height), resize_image(right, width, height)], dim=1)
 
 
+def paint_views(paint_fn, requests: list[PaintRequest]) -> list[torch.Tensor]:
+    """The model's results for ``requests``, in order: one batched call when ``paint_fn`` has ``paint_batch``
+    (the host's painter sizes the batches to its memory), else one call per request."""
+    batch = getattr(paint_fn, "paint_batch", None)
+    if batch is not None and len(requests) > 1:
+        results = list(batch(requests))
+        if len(results) != len(requests):
+            raise RefineError(f"the model painted {len(results)} views for a batch of {len(requests)}")
+        return results
+    return [paint_fn(r) for r in requests]
+
+
+@dataclass
+class _InpaintView:
+    """One view of an inpainting batch, prepared from the texture at the batch's start."""
+
+    index: int
+    blank: torch.Tensor  # (H, W) bool
+    image: torch.Tensor  # (H, W, 3) the rendering
+    mask: torch.Tensor  # (H, W) the blurred blank mask
+    request: PaintRequest
+
+
 def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, coverage: torch.Tensor,
                   reference: Camera, inpaint_fn, blur_radius: int = 8, background: float = 1.0,
                   on_iteration=None, device=None, match_colours: bool = True,
                   blend: bool = True, layout: str = "paper", min_blank: float = 0.0,
-                  ) -> InpaintOutcome:
+                  overlap: float | None = None) -> InpaintOutcome:
     """Reference-based inpainting over ``cameras`` (paper: the 13-view inpainting set).
 
     Each iteration takes the remaining view with the largest blank area, renders the current texture, blurs the
@@ -180,6 +206,11 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     [0, 1)): a view whose blank area is smaller is not painted (a full diffusion for a few texels); what it would
     have painted is left to the surface fill that ends the stage (:func:`stages.finish`), and the outcome counts
     those texels. Blank areas only shrink as the epoch goes on, so a view below the threshold stays below it.
+    The reference is rendered once, from the texture the epoch starts with. ``overlap``: None paints one view
+    per model call; a share in [0, 1] paints the largest view together with the later ones that do not interact
+    with it (:func:`view_batches.independent_group`; 0: none of them touch what another reads or writes, so the
+    batch is the same as painting them in turn), through ``inpaint_fn.paint_batch`` when it has one
+    (:func:`paint_views`).
 
     Returns the texture, the grown coverage, the iterations and the skipped views (:class:`InpaintOutcome`).
     """
@@ -198,58 +229,95 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     seen = [grender.instance_texel_view(mesh, size, v, dev) for v in views]
     ref_view = grender.view_geometry(mesh, reference, w, h, dev)
     ref_hint = grender.depth_hint(ref_view)
+    # the reference is the sampled texture's look (a sampling view, painted before the epoch): rendered once, so
+    # no view's patch reaches it and views painted together see the same condition as views painted in turn
+    ref_image = grender.render_texture(ref_view, texture, background)
+    footprints: dict[int, torch.Tensor] = {}  # only computed when batching
     remaining = list(range(len(cameras)))
     foreground = [max(1, int(v.mask.sum())) for v in views]
     iterations: list[InpaintIteration] = []
     skipped: list[SkippedView] = []
-    while remaining:
-        blanks = {i: blank_pixels(views[i], coverage, seen[i].visible) for i in remaining}
-        for i in list(remaining):
-            share = int(blanks[i].sum()) / foreground[i]
-            if 0 < share < min_blank:
-                skipped.append(SkippedView(i, int(blanks[i].sum()), share))
-                remaining.remove(i)
-        if not remaining:
-            break
-        best = max(remaining, key=lambda i: (int(blanks[i].sum()), -i))
-        n_blank = int(blanks[best].sum())
-        if n_blank == 0:
-            break
-        view = views[best]
-        image = grender.render_texture(view, texture, background)
-        ref_image = grender.render_texture(ref_view, texture, background)
-        mask = blur_mask(blanks[best], blur_radius)
+
+    def prepare(i: int, blank: torch.Tensor) -> _InpaintView:
+        image = grender.render_texture(views[i], texture, background)
+        mask = blur_mask(blank, blur_radius)
         model_input = _canvas(ref_image, image, cw, ch)
         full_mask = _canvas(torch.zeros_like(mask)[..., None], mask[..., None].float(), cw, ch)[..., 0]
-        hint = _canvas(ref_hint[..., None], grender.depth_hint(view)[..., None], cw, ch)[..., 0]
-        result = inpaint_fn(PaintRequest(best, cameras[best], model_input, full_mask, hint, reference))
-        if result.shape != model_input.shape:
-            raise RefineError(f"the inpainting model returned {tuple(result.shape)}, "
-                              f"expected {tuple(model_input.shape)}")
-        result = result.to(dev)
-        tv = seen[best]
-        new = tv.visible & ~coverage
-        painted_view = resize_image(result[:, cw:].float(), w, h)
-        if match_colours:
-            painted_view = match_patch_colour(painted_view, image, mask, blanks[best] | ~view.mask)
-        baked = grender.inverse_render(painted_view, tv)
-        # blank texels take the new paint; painted ones within the blurred mask's falloff blend into it (the
-        # paper's smooth transition); painted texels outside it never change
-        soft = grender.inverse_render(mask[..., None].float(), tv)[..., 0].clamp(0, 1)
-        weight = torch.where(new, torch.ones_like(soft), soft * tv.visible if blend else torch.zeros_like(soft))
-        texture = texture * (1 - weight[..., None]) + baked.to(texture.dtype) * weight[..., None]
-        coverage |= new
-        it = InpaintIteration(best, n_blank, model_input.to(home), full_mask.to(home), hint.to(home),
-                              result.to(home), int(new.sum()))
-        iterations.append(it)
-        remaining.remove(best)
-        if on_iteration is not None:
-            on_iteration(it)
+        hint = _canvas(ref_hint[..., None], grender.depth_hint(views[i])[..., None], cw, ch)[..., 0]
+        return _InpaintView(i, blank, image, mask, PaintRequest(i, cameras[i], model_input, full_mask, hint,
+                                                                reference))
+
+    def access(i: int, blank: torch.Tensor) -> gbatch.TexelAccess:
+        """What painting view i reads (its rendering) and may write (its blank texels and, blending, the
+        painted ones under the blurred mask)."""
+        if i not in footprints:
+            footprints[i] = gbatch.texel_footprint(views[i], size)
+        tv = seen[i]
+        writes = tv.visible & ~coverage
+        if blend:
+            soft = grender.inverse_render(blur_mask(blank, blur_radius)[..., None].float(), tv)[..., 0]
+            writes |= tv.visible & (soft > 0)
+        return gbatch.TexelAccess(footprints[i], writes)
+
+    while remaining:
+        blanks = {i: blank_pixels(views[i], coverage, seen[i].visible) for i in remaining}
+        counts = {i: int(blanks[i].sum()) for i in remaining}
+        for i in list(remaining):
+            share = counts[i] / foreground[i]
+            if 0 < share < min_blank:
+                skipped.append(SkippedView(i, counts[i], share))
+                remaining.remove(i)
+        order = [i for i in sorted(remaining, key=lambda i: (-counts[i], i)) if counts[i] > 0]
+        if not order:
+            break
+        if overlap is None:
+            group = order[:1]
+        else:
+            group = gbatch.independent_group(order, _Lazy(lambda i: access(i, blanks[i])), overlap)
+        batch = [prepare(i, blanks[i]) for i in group]
+        results = paint_views(inpaint_fn, [b.request for b in batch])
+        for b, result in zip(batch, results):
+            model_input = b.request.image
+            if result.shape != model_input.shape:
+                raise RefineError(f"the inpainting model returned {tuple(result.shape)}, "
+                                  f"expected {tuple(model_input.shape)}")
+            result = result.to(dev)
+            tv = seen[b.index]
+            new = tv.visible & ~coverage
+            painted_view = resize_image(result[:, cw:].float(), w, h)
+            if match_colours:
+                painted_view = match_patch_colour(painted_view, b.image, b.mask, b.blank | ~views[b.index].mask)
+            baked = grender.inverse_render(painted_view, tv)
+            # blank texels take the new paint; painted ones within the blurred mask's falloff blend into it (the
+            # paper's smooth transition); painted texels outside it never change
+            soft = grender.inverse_render(b.mask[..., None].float(), tv)[..., 0].clamp(0, 1)
+            weight = torch.where(new, torch.ones_like(soft), soft * tv.visible if blend else torch.zeros_like(soft))
+            texture = texture * (1 - weight[..., None]) + baked.to(texture.dtype) * weight[..., None]
+            coverage |= new
+            it = InpaintIteration(b.index, counts[b.index], model_input.to(home), b.request.mask.to(home),
+                                  b.request.hint.to(home), result.to(home), int(new.sum()), len(batch),
+                                  b is batch[0])
+            iterations.append(it)
+            remaining.remove(b.index)
+            if on_iteration is not None:
+                on_iteration(it)
     left = torch.zeros_like(coverage)
     for skip in skipped:
         left |= seen[skip.view].visible
     left &= ~coverage
     return InpaintOutcome(texture.to(home), coverage.to(home), iterations, skipped, int(left.sum()))
+
+
+class _Lazy(dict):
+    """A mapping that computes a missing value from its key (so a batch only measures the views it looks at)."""
+
+    def __init__(self, compute):
+        super().__init__()
+        self._compute = compute
+
+    def __missing__(self, key):
+        value = self[key] = self._compute(key)
+        return value
 
 
 def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -260,14 +328,15 @@ def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.
 
 def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img2img_fn,
                   histogram_matching: bool = True, space: str = "rgb", background: float = 1.0,
-                  on_iteration=None, device=None) -> tuple[torch.Tensor, list[torch.Tensor]]:
+                  on_iteration=None, device=None, overlap: float | None = None,
+                  ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
 
     ``img2img_fn(PaintRequest) -> (H, W, 3)`` re-generates a rendering of the current texture (the request's mask
     is the view's foreground); its foreground is histogram-matched to the rendering (the VAE's colour drift) and
-    written back weighted
-    by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. Returns the texture and the refined
-    views (on the texture's device).
+    written back weighted by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. ``overlap`` as
+    there: consecutive views that do not interact (what one writes, weight > 0, the next ones neither read nor
+    write) are painted in one batch. Returns the texture and the refined views (on the texture's device).
     """
     size = check_texture(texture)
     if len(cameras) == 0:
@@ -275,20 +344,36 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     home = texture.device
     dev = grender.geometry_device(device)
     texture = texture.to(dev, copy=True)
+    views = [grender.view_geometry(mesh, cam, cameras.width, cameras.height, dev) for cam in cameras]
+    seen: dict[int, grender.TexelView] = {}
+
+    def texels(i: int) -> grender.TexelView:
+        if i not in seen:
+            seen[i] = grender.instance_texel_view(mesh, size, views[i], dev)
+        return seen[i]
+
+    def access(i: int) -> gbatch.TexelAccess:
+        return gbatch.TexelAccess(gbatch.texel_footprint(views[i], size), texels(i).similarity > 0)
+
     outputs = []
-    for i, cam in enumerate(cameras):
-        view = grender.view_geometry(mesh, cam, cameras.width, cameras.height, dev)
-        image = grender.render_texture(view, texture, background)
-        out = img2img_fn(PaintRequest(i, cam, image, view.mask, grender.depth_hint(view)))
-        if out.shape != image.shape:
-            raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
-        out = out.to(dev)
-        if histogram_matching:
-            m = view.mask[None].float()
-            out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]
-        tv = grender.instance_texel_view(mesh, size, view, dev)
-        texture = similarity_update(texture, grender.inverse_render(out.float(), tv), tv.similarity)
-        outputs.append(out.to(home))
-        if on_iteration is not None:
-            on_iteration(i, outputs[-1])
+    todo = list(range(len(cameras)))
+    while todo:
+        group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap)
+        images = {i: grender.render_texture(views[i], texture, background) for i in group}
+        requests = [PaintRequest(i, cameras[i], images[i], views[i].mask, grender.depth_hint(views[i]))
+                    for i in group]
+        for i, out in zip(group, paint_views(img2img_fn, requests)):
+            image = images[i]
+            if out.shape != image.shape:
+                raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
+            out = out.to(dev)
+            if histogram_matching:
+                m = views[i].mask[None].float()
+                out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]
+            tv = texels(i)
+            texture = similarity_update(texture, grender.inverse_render(out.float(), tv), tv.similarity)
+            outputs.append(out.to(home))
+            if on_iteration is not None:
+                on_iteration(i, outputs[-1])
+        todo = todo[len(group):]
     return texture.to(home), outputs

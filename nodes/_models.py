@@ -287,15 +287,25 @@ def is_inpaint_model(model) -> bool:
     return int(getattr(dm, "in_channels", 4)) == 9
 
 
-def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, denoise, hint=None, control_net=None,
-                  control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True, mask=None,
-                  eta=1.0, node="GenesisTex refinement"):
-    """One image through the user's model the way core nodes do it: VAE-encode, re-noise to the fraction
-    ``denoise`` of the paper's linear time schedule (:meth:`NoiseSchedule.linear_time`), sample ``steps`` DDIM
-    steps with ``eta`` (the paper's sigma_i is eta 1: the host's euler_ancestral; eta 0: its deterministic euler),
-    depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting mask
-    (latent blending, or the host's inpaint conditioning for 9-channel checkpoints), decode.
-    image (H, W, 3), hint/mask (H, W) -> (H, W, 3)."""
+def diffuse_image(model, positive, negative, vae, image, *, seed, hint=None, mask=None, **settings):
+    """One image through the user's model (:func:`diffuse_images` with a batch of one): image (H, W, 3), hint/mask
+    (H, W) -> (H, W, 3)."""
+    return diffuse_images(model, positive, negative, vae, image[None], seeds=[seed],
+                          hints=None if hint is None else hint[None], masks=None if mask is None else mask[None],
+                          **settings)[0]
+
+
+def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg, denoise, hints=None,
+                   control_net=None, control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True,
+                   masks=None, eta=1.0, node="GenesisTex refinement"):
+    """Images through the user's model the way core nodes do it, as one batch: VAE-encode, re-noise to the
+    fraction ``denoise`` of the paper's linear time schedule (:meth:`NoiseSchedule.linear_time`), sample ``steps``
+    DDIM steps with ``eta`` (the paper's sigma_i is eta 1: the host's euler_ancestral; eta 0: its deterministic
+    euler), depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting
+    masks (latent blending, or the host's inpaint conditioning for 9-channel checkpoints), decode. Each image has
+    its own seed and its own noise (the starting noise and every ancestral step's), so an image comes out the
+    same in a batch as alone. images (B, H, W, 3), hints/masks (B, H, W), ``seeds`` B ints -> (B, H, W, 3)."""
+    import comfy.k_diffusion.sampling as kds
     import comfy.sample
     import comfy.samplers
     import latent_preview
@@ -303,31 +313,79 @@ def diffuse_image(model, positive, negative, vae, image, *, seed, steps, cfg, de
 
     if not 0.0 <= eta <= 1.0:  # also refuses NaN
         raise ModelCompatibilityError(f"{node}: eta must lie in [0, 1], got {eta}")
+    if len(seeds) != images.shape[0]:
+        raise ModelCompatibilityError(f"{node}: {len(seeds)} seeds for {images.shape[0]} images")
     sigmas = noise_schedule(model, node).linear_time(int(steps), float(denoise)).float()
-    pixels = image[None, ..., :3].float()
+    pixels = images[..., :3].float()
     latent = vae.encode(pixels)
     noise_mask = None
-    if mask is not None:
-        noise_mask = mask.float()[None, None]
+    if masks is not None:
+        noise_mask = masks.float()[:, None]
         if is_inpaint_model(model):
-            hard = (mask > 0.5).float()[None, ..., None]
+            hard = (masks > 0.5).float()[..., None]
             concat = vae.encode(pixels * (1 - hard) + 0.5 * hard)
             extra = {"concat_latent_image": concat, "concat_mask": noise_mask}
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]
-    if control_net is not None and hint is not None:
-        h = hint.float()[None, None].expand(1, 3, -1, -1)
+    if control_net is not None and hints is not None:
+        h = hints.float()[:, None].expand(-1, 3, -1, -1)
         positive, negative = control_inputs((positive, negative), control_net, h, control_strength, control_start,
                                             control_end, control_uncond)
-    noise = comfy.sample.prepare_noise(latent, int(seed))
+    noise = torch.cat([comfy.sample.prepare_noise(latent[i:i + 1], int(s)) for i, s in enumerate(seeds)])
+
+    def sampler_function(model_k, x, sigmas_dev, extra_args=None, callback=None, disable=None):
+        if eta == 0:
+            return kds.sample_euler(model_k, x, sigmas_dev, extra_args=extra_args, callback=callback,
+                                    disable=disable)
+        return kds.sample_euler_ancestral(model_k, x, sigmas_dev, extra_args=extra_args, callback=callback,
+                                          disable=disable, eta=float(eta), s_noise=1.0,
+                                          noise_sampler=per_image_noise(x, seeds))
+
     callback = latent_preview.prepare_callback(model, int(steps))
-    sampler = (comfy.samplers.ksampler("euler_ancestral", {"eta": float(eta), "s_noise": 1.0}) if eta > 0
-               else comfy.samplers.ksampler("euler"))
-    samples = comfy.sample.sample_custom(model, noise, float(cfg), sampler, sigmas, positive, negative, latent,
-                                         noise_mask=noise_mask, callback=callback, disable_pbar=True,
-                                         seed=int(seed))
-    out = decode_views(vae, samples)[0]
-    if out.shape[:2] != image.shape[:2]:
-        raise ModelCompatibilityError(f"the VAE decoded a {image.shape[1]}x{image.shape[0]} image to "
-                                      f"{out.shape[1]}x{out.shape[0]}; use the VAE that matches the model")
-    return out.to(image.device, torch.float32)
+    samples = comfy.sample.sample_custom(model, noise, float(cfg), comfy.samplers.KSAMPLER(sampler_function),
+                                         sigmas, positive, negative, latent, noise_mask=noise_mask,
+                                         callback=callback, disable_pbar=True, seed=int(seeds[0]))
+    out = decode_views(vae, samples)
+    if out.shape[1:3] != images.shape[1:3]:
+        raise ModelCompatibilityError(f"the VAE decoded a {images.shape[2]}x{images.shape[1]} image to "
+                                      f"{out.shape[2]}x{out.shape[1]}; use the VAE that matches the model")
+    return out.to(images.device, torch.float32)
+
+
+def per_image_noise(x, seeds):
+    """A k-diffusion noise sampler drawing each image's noise from its own generator (seeded ``seed``), so the
+    ancestral steps of an image do not depend on the batch it is in."""
+    import torch
+
+    generators = [torch.Generator(device=x.device).manual_seed(int(s)) for s in seeds]
+
+    def sample(sigma, sigma_next):
+        return torch.cat([torch.randn((1, *x.shape[1:]), dtype=x.dtype, layout=x.layout, device=x.device,
+                                      generator=g) for g in generators])
+
+    return sample
+
+
+def fitting_batch(model, vae, count: int, image_shape, cfg: float) -> int:
+    """How many of ``count`` images of ``image_shape`` (H, W) one model call can take on the model's device:
+    the host's own estimates (the model's working memory for the batch, cond and uncond; decoding it) against
+    the device's free memory, less the weights while they are not loaded. Never below 1."""
+    import comfy.model_management as mm
+
+    from ..gtex_core.model_work import guidance_batch
+
+    if count <= 1:
+        return 1
+    height, width = int(image_shape[0]) // 8, int(image_shape[1]) // 8
+    free = mm.get_free_memory(load_device(model))
+    loaded = any(getattr(getattr(lm, "model", None), "model", None) is model.model
+                 for lm in getattr(mm, "current_loaded_models", []))
+    if not loaded:
+        free -= model.model_size()
+    channels = int(getattr(getattr(model.model, "latent_format", None), "latent_channels", 4))
+    for batch in range(int(count), 1, -1):
+        need = model.model.memory_required([guidance_batch(cfg) * batch, channels, height, width])
+        need += decode_memory(vae, (batch, channels, height, width))
+        if need <= free:
+            return batch
+    return 1

@@ -58,27 +58,54 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
                  eta, node, total, masked, work=None):
     """The host's side of a refinement epoch: ``paint(request) -> image`` diffuses one :class:`PaintRequest` with
     the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
-    ``masked``), checks for interruption and advances the node's progress bar. Seeds follow the call order (an
-    inpainting epoch paints views by blank area, not by index). ``work`` (:class:`ModelWork`) counts the model
-    calls the host makes."""
+    ``masked``), checks for interruption and advances the node's progress bar; ``paint.paint_batch(requests)``
+    diffuses several in as few model calls as the device's memory allows (views with the same prompt together).
+    Seeds follow the call order (an inpainting epoch paints views by blank area, not by index), so a view gets
+    the same seed and noise painted alone or in a batch. ``work`` (:class:`ModelWork`) counts the model calls the
+    host makes."""
     bar = _host.progress_bar(total)
     count = {"n": 0}
     if work is not None:
         model = _models.counting_work(model, work)
+    settings = dict(steps=steps, cfg=cfg, denoise=denoise, control_net=control_net,
+                    control_strength=control_strength, control_uncond=bool(control_uncond), eta=eta, node=node)
+
+    def run(requests: list) -> list:
+        _host.check_interrupted()
+        pos, neg = prompts(requests[0].index)  # the prompt of the views being painted (the same for all)
+        seeds = [view_seed(seed, count["n"] + k) for k in range(len(requests))]
+        out = _models.diffuse_images(model, pos, neg, vae, torch.stack([r.image for r in requests]), seeds=seeds,
+                                     hints=torch.stack([r.hint for r in requests]),
+                                     masks=torch.stack([r.mask for r in requests]) if masked else None, **settings)
+        count["n"] += len(requests)
+        bar.update_absolute(count["n"], total)
+        return list(out)
 
     def paint(request: grefine.PaintRequest) -> torch.Tensor:
-        _host.check_interrupted()
-        pos, neg = prompts(request.index)  # the prompt of the view being painted
-        out = _models.diffuse_image(model, pos, neg, vae, request.image, seed=view_seed(seed, count["n"]),
-                                    steps=steps, cfg=cfg, denoise=denoise, hint=request.hint,
-                                    control_net=control_net, control_strength=control_strength,
-                                    control_uncond=bool(control_uncond), mask=request.mask if masked else None,
-                                    eta=eta, node=node)
-        count["n"] += 1
-        bar.update_absolute(count["n"], total)
-        return out
+        return run([request])[0]
 
+    def paint_batch(requests: list) -> list:
+        results, start = [], 0
+        fits = _models.fitting_batch(model, vae, len(requests), requests[0].image.shape[:2], cfg)
+        while start < len(requests):
+            pos, neg = prompts(requests[start].index)
+            stop = start + 1
+            while stop < len(requests) and stop - start < fits and \
+                    _same_prompts(prompts(requests[stop].index), (pos, neg)):
+                stop += 1
+            results += run(requests[start:stop])
+            start = stop
+        return results
+
+    paint.paint_batch = paint_batch
     return paint
+
+
+def _same_prompts(a, b) -> bool:
+    """Whether two views' (positive, negative) are the same conditioning objects (one prompt for all views), so
+    they can share a model call."""
+    return all(len(x) == len(y) and all(cx is cy and ox is oy for (cx, ox), (cy, oy) in zip(x, y))
+               for x, y in zip(a, b))
 
 
 def _edit(edit_mask, texture: torch.Tensor) -> gstages.Edit | None:
@@ -136,11 +163,29 @@ def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> N
 
 #: Reference Inpaint's min_blank (%): measured with benchmarks/bench_model_work.py (no oracle measure worse)
 DEFAULT_MIN_BLANK = 1.0
+# optional, so API prompts saved before them still validate (they get the defaults)
+_BATCHING = {
+    "batch_views": ("BOOLEAN", {"default": True,
+                                "tooltip": "Paint views that do not interact (what one writes, the other neither "
+                                           "reads nor writes) in one model call, as many as the device's free "
+                                           "memory allows; the texture is the same as painting them in turn."}),
+    "batch_overlap": ("FLOAT", {"default": 0.0, "min": 0.0, "max": 1.0, "step": 0.01,
+                                "tooltip": "Let a view join a batch when the texels it shares with the batch are "
+                                           "at most this share of what it writes (0: nothing shared, the exact "
+                                           "result; more: bigger batches, approximately)."}),
+}
+
+
+def _overlap(batch_views: bool, batch_overlap: float, node: str) -> float | None:
+    if not 0.0 <= batch_overlap <= 1.0:  # also refuses NaN
+        raise grefine.RefineError(f"{node}: batch_overlap is a share in [0, 1], got {batch_overlap}")
+    return float(batch_overlap) if batch_views else None
 
 
 def inpaint_info(outcome: grefine.InpaintOutcome, n_views: int, min_blank: float, work: gwork.ModelWork) -> str:
     """The inpainting node's info: what it painted, what it skipped and what the model did."""
-    lines = [f"inpainted {len(outcome.iterations)} of {n_views} views"]
+    batches = sum(1 for k, it in enumerate(outcome.iterations) if k == 0 or it.batch_start)
+    lines = [f"inpainted {len(outcome.iterations)} of {n_views} views in {batches} batches"]
     if outcome.skipped:
         lines.append(f"skipped {len(outcome.skipped)} views with a blank area under {min_blank:g} % of the view "
                      f"(views {', '.join(str(s.view) for s in outcome.skipped)}); {outcome.texels_left} texels "
@@ -181,6 +226,7 @@ class GTexRefInpaint:
                                                    "What they would paint takes the colour of the painted surface "
                                                    "around it (the info output counts the texels). 0 paints every "
                                                    "view with a blank pixel (the paper)."}),
+                **_BATCHING,
                 **_CONTROL,
                 "reference_cameras": ("GTEX_CAMERAS", {"tooltip": "Camera set the reference view is taken from "
                                                                   "(connect the sampling cameras)."}),
@@ -203,11 +249,11 @@ class GTexRefInpaint:
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, canvas="compact", min_blank=DEFAULT_MIN_BLANK, control_net=None,
-                reference_cameras=None,
-                edit_mask=None):
+                match_colours=True, canvas="compact", min_blank=DEFAULT_MIN_BLANK, batch_views=True,
+                batch_overlap=0.0, control_net=None, reference_cameras=None, edit_mask=None):
         finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta,
-                       min_blank=min_blank)
+                       min_blank=min_blank, batch_overlap=batch_overlap)
+        overlap = _overlap(batch_views, batch_overlap, "GTexRefInpaint")
         if not 0.0 <= min_blank < 100.0:
             raise grefine.RefineError(f"GTexRefInpaint: min_blank is a percentage of the view in [0, 100), got "
                                       f"{min_blank}")
@@ -241,7 +287,8 @@ class GTexRefInpaint:
                              masked=True, work=work)
         result = gstages.inpaint(mesh, cameras, tex, coverage[0].bool(), ref, paint, edit=edit,
                                  blur_radius=int(blur_radius), device=_models.load_device(model),
-                                 match_colours=bool(match_colours), layout=canvas, min_blank=float(min_blank) / 100)
+                                 match_colours=bool(match_colours), layout=canvas, min_blank=float(min_blank) / 100,
+                                 overlap=overlap)
         cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
         its = result.iterations
         views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
@@ -267,7 +314,7 @@ class GTexImg2ImgRefine:
                 "match_space": (list(gcolor.SPACES), {"tooltip": "Colour space of the histogram matching."}),
                 **_ETA,
             },
-            "optional": {**_CONTROL, "edit_mask": _EDIT_MASK},
+            "optional": {**_CONTROL, "edit_mask": _EDIT_MASK, **_BATCHING},
         }
 
     RETURN_TYPES = ("IMAGE", "IMAGE", "STRING")
@@ -279,8 +326,10 @@ class GTexImg2ImgRefine:
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
                control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None,
-               edit_mask=None):
-        finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta)
+               edit_mask=None, batch_views=True, batch_overlap=0.0):
+        finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta,
+                       batch_overlap=batch_overlap)
+        overlap = _overlap(batch_views, batch_overlap, "GTexImg2ImgRefine")
         _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
         _check_schedule(model, "GTexImg2ImgRefine", steps, strength, eta)
         vae = bounded_attention_vae(vae)
@@ -302,7 +351,7 @@ class GTexImg2ImgRefine:
                              masked=False, work=work)
         out, views = gstages.img2img(mesh, cameras, tex, paint, edit=edit,
                                      histogram_matching=bool(histogram_matching), space=match_space,
-                                     device=_models.load_device(model))
+                                     device=_models.load_device(model), overlap=overlap)
         info = f"refined {len(views)} views\n{work.describe()}"
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1), info)
 

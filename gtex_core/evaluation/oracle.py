@@ -93,6 +93,7 @@ class PipelineConfig:
     inpaint_match_colours: bool = True  # a new patch's colour is shifted to its painted ring first
     inpaint_layout: str = "paper"  # the inpainting canvas (refine.CANVAS_LAYOUTS)
     inpaint_min_blank: float = 0.0  # views with a smaller blank share of their foreground are not inpainted
+    batch_overlap: float | None = None  # refiners: None one view per model call, else refine's batching overlap
     # what the model work is counted with (model_work): the nodes' settings (the oracles need no steps or CFG)
     cfg: float = 7.5
     inpaint_steps: int = 20
@@ -237,6 +238,27 @@ def oracle_img2img(targets: torch.Tensor, strength: float, drift: tuple[float, f
     return paint
 
 
+class CountedPainter:
+    """An oracle model behind the host painter's entry points (one request, or a batch): counts the model work
+    the calls would cost with ``steps`` steps at ``cfg`` (:func:`model_work.diffusion_work`, a batch per call)."""
+
+    def __init__(self, paint, steps: int, cfg: float):
+        self.paint, self.steps, self.cfg = paint, int(steps), float(cfg)
+        self.work = gwork.ModelWork()
+
+    def _count(self, requests) -> None:
+        h, w = requests[0].image.shape[:2]
+        self.work += gwork.diffusion_work(len(requests), h, w, self.steps, self.cfg, batch=len(requests))
+
+    def __call__(self, request: grefine.PaintRequest) -> torch.Tensor:
+        self._count([request])
+        return self.paint(request)
+
+    def paint_batch(self, requests) -> list[torch.Tensor]:
+        self._count(requests)
+        return [self.paint(r) for r in requests]
+
+
 @dataclass
 class EditInputs:
     """A local re-texturing run: the existing texture (T, T, 3) and the (T, T) edit mask (1 = repaint).
@@ -305,16 +327,13 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             on_stage("inpainting")
         t0 = time.perf_counter()
         icams, igt = oracle_targets(mesh, gcam.PAPER_INPAINTING, size, gt, "inpainting")
-        inpainted = gstages.inpaint(mesh, icams, texture, coverage, cams[0], oracle_inpainter(igt), edit=kept,
+        painter = CountedPainter(oracle_inpainter(igt), config.inpaint_steps, config.cfg)
+        inpainted = gstages.inpaint(mesh, icams, texture, coverage, cams[0], painter, edit=kept,
                                     fill=config.fill_unpainted, match_colours=config.inpaint_match_colours,
                                     blend=config.inpaint_blend, layout=config.inpaint_layout,
-                                    min_blank=config.inpaint_min_blank)
+                                    min_blank=config.inpaint_min_blank, overlap=config.batch_overlap)
         texture, coverage = inpainted.texture, inpainted.coverage
-        work = gwork.ModelWork()
-        for it in inpainted.iterations:
-            work += gwork.diffusion_work(1, it.model_input.shape[0], it.model_input.shape[1], config.inpaint_steps,
-                                         config.cfg)
-        stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0, work))
+        stages.append(StageRecord("inpainting", texture, coverage, time.perf_counter() - t0, painter.work))
 
     # --- img2img + histogram matching -----------------------------------------------------------------------
     if config.img2img:
@@ -322,10 +341,10 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
             on_stage("img2img")
         t0 = time.perf_counter()
         rcams, rgt = oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
-        texture, _ = gstages.img2img(mesh, rcams, texture,
-                                     oracle_img2img(rgt, config.img2img_strength, config.img2img_drift), edit=kept)
-        stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0,
-                                  gwork.diffusion_work(len(rcams), size, size, config.img2img_steps, config.cfg)))
+        painter = CountedPainter(oracle_img2img(rgt, config.img2img_strength, config.img2img_drift),
+                                 config.img2img_steps, config.cfg)
+        texture, _ = gstages.img2img(mesh, rcams, texture, painter, edit=kept, overlap=config.batch_overlap)
+        stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0, painter.work))
     return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 
 

@@ -72,11 +72,12 @@ class Refinement:
     min_blank_percent: float = 1.0
     img2img_steps: int = 7
     canvas: str = "compact"
+    batch_overlap: float = 0.0  # the refiners batch views that do not interact at all (the exact result)
 
     def oracle_settings(self) -> dict:
         """The same settings as :class:`gtex_core.evaluation.oracle.PipelineConfig` fields."""
         return {"inpaint_min_blank": self.min_blank_percent / 100.0, "img2img_steps": self.img2img_steps,
-                "inpaint_layout": self.canvas}
+                "inpaint_layout": self.canvas, "batch_overlap": self.batch_overlap}
 
 
 #: What the shipped workflows' refiners use.
@@ -239,7 +240,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     if variant.refine:
         inpaint = g.add("GTexRefInpaint", 3, title="Reference inpainting",
                         widgets={"seed": 1, **guidance, **refine_steps, "canvas": REFINEMENT.canvas,
-                                 "min_blank": REFINEMENT.min_blank_percent},
+                                 "min_blank": REFINEMENT.min_blank_percent, "batch_overlap": REFINEMENT.batch_overlap},
                         inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                 "mesh": mesh, "texture": texture, "coverage": sampler.out("coverage"),
                                 "cameras": inpaint_cams.out("cameras"), "control_net": cnet.out(0),
@@ -249,7 +250,8 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
         g.group("2 Reference-based inpainting", [inpaint, inpaint_prev], _COLORS["inpaint"])
         g.align_columns([3], GROUP_GAP)
         refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement",
-                       widgets={"seed": 2, **guidance, "steps": REFINEMENT.img2img_steps, **refine_steps},
+                       widgets={"seed": 2, **guidance, "steps": REFINEMENT.img2img_steps, **refine_steps,
+                                "batch_overlap": REFINEMENT.batch_overlap},
                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
                                "control_net": cnet.out(0), **_mask_only(edit_inputs)})

@@ -135,7 +135,8 @@ def _combo_values(prompt: dict):
 
 
 #: inputs the shipped workflows changed on purpose since the legacy files (the refinement-cost round)
-REFINEMENT_INPUTS = {"GTexRefInpaint": ("canvas", "min_blank"), "GTexImg2ImgRefine": ("steps",)}
+REFINEMENT_INPUTS = {"GTexRefInpaint": ("canvas", "min_blank", "batch_views", "batch_overlap"),
+                     "GTexImg2ImgRefine": ("steps", "batch_views", "batch_overlap")}
 
 
 def _without_refinement_settings(prompt: dict) -> dict:
@@ -158,6 +159,9 @@ def test_the_shipped_workflows_use_the_measured_refinement_settings():
             if node["class_type"] == "GTexRefInpaint":
                 assert node["inputs"]["canvas"] == shipped.REFINEMENT.canvas, path.name
                 assert node["inputs"]["min_blank"] == shipped.REFINEMENT.min_blank_percent, path.name
+            if node["class_type"] in ("GTexRefInpaint", "GTexImg2ImgRefine"):
+                assert node["inputs"]["batch_views"] is True, path.name
+                assert node["inputs"]["batch_overlap"] == shipped.REFINEMENT.batch_overlap, path.name
             if node["class_type"] == "GTexImg2ImgRefine" and "fewstep" not in path.name:
                 assert node["inputs"]["steps"] == shipped.REFINEMENT.img2img_steps, path.name
 

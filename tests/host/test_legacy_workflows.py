@@ -86,3 +86,19 @@ def test_legacy_fast_preview_runs_headless_with_tiny_models(plugin_host, inputs)
     assert tuple(texture.shape) == (1, variant.texture_size, variant.texture_size, 3)
     assert bool(texture.isfinite().all())
     assert (plugin_host.output_dir / result.output(export)).is_file()
+
+
+def test_an_optional_widget_added_later_takes_its_default_a_missing_required_one_is_refused(specs):
+    """Reference Inpaint's min_blank and batching came after these files were saved: the frontend gives them
+    their defaults, and so does the headless conversion (the API prompt leaves them out); a workflow short of a
+    required widget is still refused with the counts."""
+    ui = _load("genesistex_paper_sd15", folder=WORKFLOWS)
+    node = next(n for n in ui["nodes"] if n["type"] == "GTexRefInpaint")
+    assert node["widgets_values"][-3:] == [shipped.REFINEMENT.min_blank_percent, True, shipped.REFINEMENT.batch_overlap]
+    node["widgets_values"] = node["widgets_values"][:-3]
+    assert conversion.check_ui_workflow(ui, specs, machine_lists=shipped.MACHINE_LISTS) == []
+    inputs = conversion.ui_to_api(ui, specs)[str(node["id"])]["inputs"]
+    assert "min_blank" not in inputs and "batch_views" not in inputs and inputs["canvas"] == shipped.REFINEMENT.canvas
+    node["widgets_values"] = node["widgets_values"][:-1]  # canvas, a required widget, missing too
+    problems = conversion.check_ui_workflow(ui, specs, machine_lists=shipped.MACHINE_LISTS)
+    assert any("GTexRefInpaint" in p and "widget values, the definition has" in p for p in problems), problems

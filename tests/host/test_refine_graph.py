@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 
@@ -46,12 +48,14 @@ def test_refinement_graph(plugin_host, inputs):
     assert views.shape[1:] == (88, 176, 3)  # reference | inpainted view, the compact canvas (the default)
     assert "noise-mask inpainting" in mode
     # the model work counts the host's own UNet calls: 2 steps per painted view, cond and uncond in one batch
+    # views that do not interact share a model call (batch_views, on by default): fewer calls, the same work
     painted_views = views.shape[0]
-    assert f"inpainted {painted_views} of 3 views" in info
-    assert f"{2 * painted_views} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
+    batches = int(re.search(rf"inpainted {painted_views} of 3 views in (\d+) batches", info).group(1))
+    assert 1 <= batches < painted_views
+    assert f"{2 * batches} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
     refined, rviews, rinfo = (r.output("img2img", k) for k in range(3))
     assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)
-    assert f"4 model calls, {4 * 2 * 16 * 16:,} latent pixels" in rinfo
+    assert f"{4 * 2 * 16 * 16:,} latent pixels" in rinfo
     # the sampler: both views in every call; this host runs cond and uncond apart there (their ControlNets differ)
     assert f"{2 * 2 * 2 * 16 * 16:,} latent pixels" in r.output("gtex", 4)
     assert torch.isfinite(refined).all() and not torch.equal(refined, tex)
@@ -142,3 +146,43 @@ def test_img2img_strength_is_the_fraction_of_the_schedule(plugin_host, inputs):
         assert first == pytest.approx(float(grid[349]), rel=1e-3)
         assert second == pytest.approx(float(grid[174]), rel=1e-3)
     assert r.output("img2img", 0).shape == r.output("inpaint", 0).shape
+
+
+class TestBatchedDiffusion:
+    """The host side of batching: a view comes out of a batch as it comes out alone, and batches fit memory."""
+
+    @pytest.fixture(scope="class")
+    def tiny(self, plugin_host):
+        import nodes as host_nodes
+
+        model, clip, vae = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]().load(0, "sd15")
+        (cond,) = host_nodes.CLIPTextEncode().encode(clip, "a duck")
+        return model, cond, vae, harness.plugin_module(plugin_host, "nodes._models")
+
+    def test_a_batch_equals_its_images_alone(self, tiny, monkeypatch):
+        model, cond, vae, models = tiny
+        # the host's VAE encode samples its posterior from the global RNG (negligible for real VAEs, large for the
+        # random tiny one): its mean here, so what is compared is the sampling's own noise, per image
+        monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
+        g = torch.Generator().manual_seed(0)
+        images, masks = torch.rand(2, 64, 128, 3, generator=g), (torch.rand(2, 64, 128, generator=g) > 0.5).float()
+        settings = dict(steps=2, cfg=5.0, denoise=1.0, eta=1.0)  # ancestral steps: fresh noise every step
+        together = models.diffuse_images(model, cond, cond, vae, images, seeds=[7, 8], masks=masks, **settings)
+        for i, seed in enumerate((7, 8)):
+            alone = models.diffuse_image(model, cond, cond, vae, images[i], seed=seed, mask=masks[i], **settings)
+            assert torch.allclose(together[i], alone, atol=1e-4)
+        assert not torch.allclose(together[0], together[1], atol=1e-3)
+        with pytest.raises(models.ModelCompatibilityError, match="1 seeds for 2 images"):
+            models.diffuse_images(model, cond, cond, vae, images, seeds=[7], **settings)
+
+    def test_batches_are_sized_from_the_free_memory(self, tiny, monkeypatch):
+        import comfy.model_management as mm
+
+        model, _, vae, models = tiny
+        def need(batch):  # the host's estimates for a batch of 128 x 256 canvases with CFG
+            return model.model.memory_required([2 * batch, 4, 16, 32]) + models.decode_memory(vae, (batch, 4, 16, 32))
+
+        monkeypatch.setattr(mm, "current_loaded_models", [])  # weights not loaded yet: they need room too
+        for free, expected in ((need(6) * 1.01, 6), (need(3) * 1.01, 3), (need(2) * 0.99, 1), (0, 1)):
+            monkeypatch.setattr(mm, "get_free_memory", lambda *a, free=free, **k: model.model_size() + free)
+            assert models.fitting_batch(model, vae, 6, (128, 256), 7.5) == expected, free

@@ -11,7 +11,8 @@ import pytest
 import torch
 
 # the inpainting settings are the node's defaults (the shipped workflows')
-CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2, "inpaint_layout": "compact", "inpaint_min_blank": 0.01}
+CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2, "inpaint_layout": "compact", "inpaint_min_blank": 0.01,
+          "batch_overlap": 0.0}
 
 
 @pytest.fixture(scope="module")
