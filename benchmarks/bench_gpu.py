@@ -188,7 +188,8 @@ def model_work(result, prompt) -> dict:
 
 def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None):
     """The whole workflow with the paper's refinement settings and with the shipped ones, side by side: seconds
-    per stage and the model's work per stage (in 512²-view evaluations)."""
+    per stage and the model's work per stage (in 512²-view evaluations). With ``steps`` (every stage's steps),
+    the shipped img2img takes the paper's share of them (7 of 20: at 2 steps, 1)."""
     from comfyui_genesistex.gtex_core.model_work import VIEW_LATENT_PIXELS
     from comfyui_genesistex.headless.workflows import shipped
 
@@ -197,8 +198,14 @@ def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None
     prompt = workflow_prompt(host, name, tiny, files, view_size=view if view != variant.view_size else None,
                              steps=steps or (2 if tiny else None))
     host.run_prompt(sampler_only(prompt, 1))  # warm-up
+    old = paper_refinement(prompt)
+    if steps:  # the shipped img2img runs the paper's share of the schedule (7 of 20 steps): the same share of these
+        share = shipped.REFINEMENT.img2img_steps / 20
+        for n in prompt.values():
+            if n["class_type"] == "GTexImg2ImgRefine":
+                n["inputs"]["steps"] = max(1, round(steps * share))
     measured = {}
-    for label, p in (("paper settings", paper_refinement(prompt)), ("shipped settings", prompt)):
+    for label, p in (("paper settings", old), ("shipped settings", prompt)):
         result, stages = timed_run(host, p)
         measured[label] = (stages, model_work(result, p))
     for stage in ("1 sampling", "2 inpainting", "3 img2img", "whole workflow"):

@@ -161,6 +161,13 @@ def _canvas(left: torch.Tensor, right: torch.Tensor, width: int, height: int) ->
     return torch.cat([resize_image(left, width, height), resize_image(right, width, height)], dim=1)
 
 
+def batch_limit(paint_fn, image_shape, count: int) -> int | None:
+    """How many views of ``image_shape`` (H, W') ``paint_fn`` can take in one call (its ``batch_limit``, the
+    host's memory), or None for no limit (a painter without one)."""
+    limit = getattr(paint_fn, "batch_limit", None)
+    return None if limit is None else max(1, int(limit(tuple(image_shape), int(count))))
+
+
 def paint_views(paint_fn, requests: list[PaintRequest]) -> list[torch.Tensor]:
     """The model's results for ``requests``, in order: one batched call when ``paint_fn`` has ``paint_batch``
     (the host's painter sizes the batches to its memory), else one call per request."""
@@ -210,7 +217,8 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     per model call; a share in [0, 1] paints the largest view together with the later ones that do not interact
     with it (:func:`view_batches.independent_group`; 0: none of them touch what another reads or writes, so the
     batch is the same as painting them in turn), through ``inpaint_fn.paint_batch`` when it has one
-    (:func:`paint_views`).
+    (:func:`paint_views`), at most ``inpaint_fn.batch_limit`` views at a time (:func:`batch_limit`; 1 paints
+    the views in the sequential order).
 
     Returns the texture, the grown coverage, the iterations and the skipped views (:class:`InpaintOutcome`).
     """
@@ -273,7 +281,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         if overlap is None:
             group = order[:1]
         else:
-            group = gbatch.independent_group(order, _Lazy(lambda i: access(i, blanks[i])), overlap)
+            limit = batch_limit(inpaint_fn, (ch, 2 * cw), len(order))
+            group = gbatch.independent_group(order, _Lazy(lambda i, blanks=blanks: access(i, blanks[i])), overlap,
+                                             limit)
         batch = [prepare(i, blanks[i]) for i in group]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):
@@ -358,7 +368,8 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     outputs = []
     todo = list(range(len(cameras)))
     while todo:
-        group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap)
+        limit = batch_limit(img2img_fn, (cameras.height, cameras.width), len(todo))
+        group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap, limit)
         images = {i: grender.render_texture(views[i], texture, background) for i in group}
         requests = [PaintRequest(i, cameras[i], images[i], views[i].mask, grender.depth_hint(views[i]))
                     for i in group]

@@ -46,6 +46,8 @@ def texel_footprint(view: grender.ViewGeometry, size: int) -> torch.Tensor:
     """(T, T) bool: the texels the rendering of ``view`` may read: both neighbours, on each axis, of every
     foreground pixel's lookup in :func:`render.sample_texture` (bilinear, ``align_corners`` False, border
     padding), a superset of the texels with a non-zero weight."""
+    if view.uv is None:
+        raise ViewBatchError("the mesh has no UVs, which rendering a texture needs; unwrap it first (uv.unwrap).")
     grid = ggrid.uv_to_grid(view.uv[view.mask]).float()  # (K, 2) x, y in [-1, 1]
     pixel = ((grid + 1.0) * size - 1.0) / 2.0  # align_corners=False
     low = pixel.clamp(0, size - 1).floor().long()  # border padding clamps the coordinate first

@@ -369,15 +369,17 @@ def per_image_noise(x, seeds):
 def fitting_batch(model, vae, count: int, image_shape, cfg: float) -> int:
     """How many of ``count`` images of ``image_shape`` (H, W) one model call can take on the model's device:
     the host's own estimates (the model's working memory for the batch, cond and uncond; decoding it) against
-    the device's free memory, less the weights while they are not loaded. Never below 1."""
+    the device's free memory, less the weights while they are not loaded. Never below 1; 1 on the CPU (measured
+    with benchmarks/bench_gpu.py --cpu: batched views took 1.3x the time of the same views one by one)."""
     import comfy.model_management as mm
 
     from ..gtex_core.model_work import guidance_batch
 
-    if count <= 1:
+    device = load_device(model)
+    if count <= 1 or str(device) == "cpu":  # a CPU is busy with one view already: batches ran slower there
         return 1
     height, width = int(image_shape[0]) // 8, int(image_shape[1]) // 8
-    free = mm.get_free_memory(load_device(model))
+    free = mm.get_free_memory(device)
     loaded = any(getattr(getattr(lm, "model", None), "model", None) is model.model
                  for lm in getattr(mm, "current_loaded_models", []))
     if not loaded:

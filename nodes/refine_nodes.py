@@ -98,6 +98,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
         return results
 
     paint.paint_batch = paint_batch
+    paint.batch_limit = lambda image_shape, count: _models.fitting_batch(model, vae, count, image_shape, cfg)
     return paint
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import re
-
 import pytest
 import torch
 
@@ -48,11 +46,11 @@ def test_refinement_graph(plugin_host, inputs):
     assert views.shape[1:] == (88, 176, 3)  # reference | inpainted view, the compact canvas (the default)
     assert "noise-mask inpainting" in mode
     # the model work counts the host's own UNet calls: 2 steps per painted view, cond and uncond in one batch
-    # views that do not interact share a model call (batch_views, on by default): fewer calls, the same work
+    # on the CPU every view has a model call of its own (batches ran slower there; on a GPU views that do not
+    # interact share one: TestBatchedDiffusion)
     painted_views = views.shape[0]
-    batches = int(re.search(rf"inpainted {painted_views} of 3 views in (\d+) batches", info).group(1))
-    assert 1 <= batches < painted_views
-    assert f"{2 * batches} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
+    assert f"inpainted {painted_views} of 3 views in {painted_views} batches" in info
+    assert f"{2 * painted_views} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
     refined, rviews, rinfo = (r.output("img2img", k) for k in range(3))
     assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)
     assert f"{4 * 2 * 16 * 16:,} latent pixels" in rinfo
@@ -182,7 +180,33 @@ class TestBatchedDiffusion:
         def need(batch):  # the host's estimates for a batch of 128 x 256 canvases with CFG
             return model.model.memory_required([2 * batch, 4, 16, 32]) + models.decode_memory(vae, (batch, 4, 16, 32))
 
+        assert models.fitting_batch(model, vae, 6, (128, 256), 7.5) == 1  # the CPU: one view at a time
+        monkeypatch.setattr(models, "load_device", lambda m: torch.device("cuda", 0))  # a GPU's free memory
         monkeypatch.setattr(mm, "current_loaded_models", [])  # weights not loaded yet: they need room too
         for free, expected in ((need(6) * 1.01, 6), (need(3) * 1.01, 3), (need(2) * 0.99, 1), (0, 1)):
             monkeypatch.setattr(mm, "get_free_memory", lambda *a, free=free, **k: model.model_size() + free)
             assert models.fitting_batch(model, vae, 6, (128, 256), 7.5) == expected, free
+
+    def test_the_host_painter_paints_a_batch_in_one_call_per_step(self, tiny, monkeypatch, plugin_host):
+        model, cond, vae, models = tiny
+        refine_nodes = harness.plugin_module(plugin_host, "nodes.refine_nodes")
+        grefine = harness.plugin_module(plugin_host, "gtex_core.refine")
+        gwork = harness.plugin_module(plugin_host, "gtex_core.model_work")
+        monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
+        monkeypatch.setattr(models, "fitting_batch", lambda *a, **k: 2)  # what a GPU with room answers
+        work = gwork.ModelWork()
+        paint = refine_nodes.host_painter(model, vae, lambda i: (cond, cond), seed=5, steps=2, cfg=5.0, denoise=1.0,
+                                          control_net=None, control_strength=1.0, control_uncond=True, eta=1.0,
+                                          node="test", total=3, masked=True, work=work)
+        g = torch.Generator().manual_seed(1)
+        requests = [grefine.PaintRequest(i, None, torch.rand(64, 128, 3, generator=g),
+                                         (torch.rand(64, 128, generator=g) > 0.5).float(), torch.rand(64, 128))
+                    for i in range(3)]
+        assert paint.batch_limit((64, 128), 3) == 2
+        out = paint.paint_batch(requests)
+        assert len(out) == 3 and out[0].shape == (64, 128, 3)
+        assert work.calls == 2 * 2 and work.latent_pixels == 2 * 3 * 2 * 8 * 16  # batches of 2 and 1, 2 steps
+        # seeds follow the order: the third view (seed 5 + 2) is what it is painted alone
+        alone = models.diffuse_image(model, cond, cond, vae, requests[2].image, seed=7, mask=requests[2].mask,
+                                     hint=requests[2].hint, steps=2, cfg=5.0, denoise=1.0, eta=1.0)
+        assert torch.allclose(out[2], alone, atol=1e-4)
