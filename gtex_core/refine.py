@@ -246,16 +246,15 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     iterations: list[InpaintIteration] = []
     skipped: list[SkippedView] = []
 
-    def prepare(i: int, blank: torch.Tensor) -> _InpaintView:
+    def prepare(i: int, blank: torch.Tensor, mask: torch.Tensor) -> _InpaintView:
         image = grender.render_texture(views[i], texture, background)
-        mask = blur_mask(blank, blur_radius)
         model_input = _canvas(ref_image, image, cw, ch)
         full_mask = _canvas(torch.zeros_like(mask)[..., None], mask[..., None].float(), cw, ch)[..., 0]
         hint = _canvas(ref_hint[..., None], grender.depth_hint(views[i])[..., None], cw, ch)[..., 0]
         return _InpaintView(i, blank, image, mask, PaintRequest(i, cameras[i], model_input, full_mask, hint,
                                                                 reference))
 
-    def access(i: int, blank: torch.Tensor) -> gbatch.TexelAccess:
+    def access(i: int, mask: torch.Tensor) -> gbatch.TexelAccess:
         """What painting view i reads (its rendering) and may write (its blank texels and, blending, the
         painted ones under the blurred mask)."""
         if i not in footprints:
@@ -263,7 +262,7 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         tv = seen[i]
         writes = tv.visible & ~coverage
         if blend:
-            soft = grender.inverse_render(blur_mask(blank, blur_radius)[..., None].float(), tv)[..., 0]
+            soft = grender.inverse_render(mask[..., None].float(), tv)[..., 0]
             writes |= tv.visible & (soft > 0)
         return gbatch.TexelAccess(footprints[i], writes)
 
@@ -278,13 +277,14 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         order = [i for i in sorted(remaining, key=lambda i: (-counts[i], i)) if counts[i] > 0]
         if not order:
             break
+        masks = _Lazy(lambda i, blanks=blanks: blur_mask(blanks[i], blur_radius))  # per view, computed once
         if overlap is None:
             group = order[:1]
         else:
             limit = batch_limit(inpaint_fn, (ch, 2 * cw), len(order))
-            group = gbatch.independent_group(order, _Lazy(lambda i, blanks=blanks: access(i, blanks[i])), overlap,
+            group = gbatch.independent_group(order, _Lazy(lambda i, masks=masks: access(i, masks[i])), overlap,
                                              limit)
-        batch = [prepare(i, blanks[i]) for i in group]
+        batch = [prepare(i, blanks[i], masks[i]) for i in group]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):
             model_input = b.request.image

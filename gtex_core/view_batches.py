@@ -65,41 +65,33 @@ def independent_group(order: list[int], access, overlap: float = 0.0, limit: int
     (:meth:`TexelAccess.conflicts_after`), are at most ``overlap`` times the texels it writes. The views that do
     not fit wait for a later batch. With ``overlap`` 0 the views of a batch do not interact at all, so painting
     them together is painting them one after another, in any order."""
-    _check(overlap, limit)
-    group: list[int] = []
-    for view in order:
-        if limit is not None and len(group) >= limit:
-            break
-        mine = access[view]
-        allowed = overlap * int(mine.writes.sum())
-        if not group or sum(mine.conflicts_after(access[g]) + access[g].conflicts_after(mine)
-                            for g in group) <= allowed:
-            group.append(view)
-    return group
+    return _grow(order, access, overlap, limit, both_ways=True, prefix=False)
 
 
-def _check(overlap: float, limit: int | None) -> None:
+def independent_prefix(order: list[int], access, overlap: float = 0.0, limit: int | None = None) -> list[int]:
+    """The longest prefix of ``order`` (at most ``limit`` views) whose views are independent: the conflicts of
+    each with the ones before it (:meth:`TexelAccess.conflicts_after`) at most ``overlap`` times the texels it
+    writes (0: none, exactly the sequential result). For epochs with a fixed order (img2img: the cameras')."""
+    return _grow(order, access, overlap, limit, both_ways=False, prefix=True)
+
+
+def _grow(order: list[int], access, overlap: float, limit: int | None, both_ways: bool, prefix: bool) -> list[int]:
+    """Add the views of ``order`` to a batch while they fit (see the two callers); ``prefix`` stops at the first
+    that does not, else it is left for a later batch. ``access`` may be a mapping that computes lazily: only the
+    views looked at are asked for. Never empty when ``order`` is not."""
     if not 0.0 <= overlap <= 1.0:  # also refuses NaN
         raise ViewBatchError(f"overlap must be a share in [0, 1], got {overlap}")
     if limit is not None and limit < 1:
         raise ViewBatchError(f"a batch holds at least one view, got limit {limit}")
-
-
-def independent_prefix(order: list[int], access: dict[int, TexelAccess], overlap: float = 0.0,
-                       limit: int | None = None) -> list[int]:
-    """The longest prefix of ``order`` (at most ``limit`` views) whose views are independent: the conflicts of
-    each with the ones before it (:meth:`TexelAccess.conflicts_after`) at most ``overlap`` times the texels it
-    writes (0: none, exactly the sequential result). ``access`` may be a mapping that computes lazily; only the
-    views it looks at are asked for. Never empty when ``order`` is not. For epochs with a fixed order (img2img:
-    the cameras')."""
-    _check(overlap, limit)
     group: list[int] = []
     for view in order:
         if limit is not None and len(group) >= limit:
             break
         mine = access[view]
-        allowed = overlap * int(mine.writes.sum())
-        if group and sum(mine.conflicts_after(access[g]) for g in group) > allowed:
+        conflicts = sum(mine.conflicts_after(access[g]) + (access[g].conflicts_after(mine) if both_ways else 0)
+                        for g in group)
+        if not group or conflicts <= overlap * int(mine.writes.sum()):
+            group.append(view)
+        elif prefix:
             break
-        group.append(view)
     return group

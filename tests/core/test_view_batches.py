@@ -29,8 +29,9 @@ class TestTexelFootprint:
         read = probe.grad[..., 0] != 0
         footprint = gbatch.texel_footprint(view, size)
         assert bool(read.any()) and not bool((read & ~footprint).any())
-        # a superset by the neighbours only: not the whole texture
-        assert int(footprint.sum()) < 2 * int(read.sum()) + 4 * int(view.mask.sum()) ** 0.5 * 4
+        # a superset by the neighbours only: every texel of it touches a texel the renderer reads
+        near = torch.nn.functional.max_pool2d(read.float()[None, None], 3, stride=1, padding=1)[0, 0] > 0
+        assert not bool((footprint & ~near).any())
         assert int(footprint.sum()) < size * size
 
 
