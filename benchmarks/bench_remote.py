@@ -53,8 +53,7 @@ def main() -> None:
     report = runs.run_batch(comfy, "genesistex_fast_preview", warm, ov, work / "in_process", tiny_models=True)
     rows.append(("in process, engine running", len(report.done), time.perf_counter() - t0))
 
-    with comfy_servers.comfy_server(work / "server_a", comfy) as a, comfy_servers.comfy_server(work / "server_b",
-                                                                                              comfy) as b:
+    with comfy_servers.comfy_servers([work / "server_a", work / "server_b"], comfy) as (a, b):
         for s in (a, b):  # each server loads its models and nodes once, untimed (a running server's state)
             remote.RemoteBatch([remote.Server(s.url)], "genesistex_fast_preview", items[:1], ov, work / "warm",
                                tiny_models=True, log=lambda text: None).run()

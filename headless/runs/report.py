@@ -38,8 +38,13 @@ class ReportError(RunError, erep.ReportError):
 # ---------------------------------------------------------------------------- real models
 
 
+#: Steps of the reference images where the overrides give none (the paper's SD sampling at its defaults).
+REFERENCE_STEPS = 20
+
+
 def reference_prompt(texture_prompt: dict, mesh_file: str, text: str, negative: str, seed: int,
-                     prefix: str, size: int = erep.EVAL_SIZE, steps: int = 20, cfg: float = 7.5) -> dict:
+                     prefix: str, size: int = erep.EVAL_SIZE, steps: int = REFERENCE_STEPS,
+                     cfg: float = 7.5) -> dict:
     """The paper's reference images as an API prompt: the texture workflow's own checkpoint and ControlNet
     loaders, depth maps of the five canonical views, the prompt, the foreground composited on white."""
     loaders = {}
@@ -155,8 +160,9 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
         text = item.prompt if item.prompt is not None else prompt_text(tex_prompt, "positive")
         negative = item.negative if item.negative is not None else overrides.negative or ""
         seed = item.seed if item.seed is not None else (overrides.seed or 0)
+        # the reference images take the step count asked of the texture workflow (--steps: every sampler)
         ref = reference_prompt(tex_prompt, _node_input(tex_prompt, "GTexLoadMesh", "mesh_file"), text,
-                               negative, seed, f"reference/{item.key}")
+                               negative, seed, f"reference/{item.key}", steps=overrides.steps or REFERENCE_STEPS)
         # (the output folder stays the report's: the executor keeps core SaveImage objects, with the folder
         # they were made with, from item to item; the prefix puts the images in reference/)
         host.set_output_directory(output_dir)

@@ -47,10 +47,8 @@ class ServerStartError(RuntimeError):
     pass
 
 
-@contextlib.contextmanager
-def comfy_server(work: Path, comfy: Path, plugin: bool = True, startup_s: float = 240):
-    """A server on ``comfy`` (a ComfyUI folder) with its input/output/temp/user folders under ``work``; ``plugin``
-    False starts it without GenesisTex (the tiny-model nodes only). Stopped on exit."""
+def _start(work: Path, comfy: Path, plugin: bool) -> Server:
+    """Start a server process on ``comfy`` with its folders under ``work``; it is not answering yet."""
     for d in ("input/3d", "output", "temp", "custom_nodes", "user"):
         (work / d).mkdir(parents=True, exist_ok=True)
     if plugin:
@@ -68,20 +66,43 @@ def comfy_server(work: Path, comfy: Path, plugin: bool = True, startup_s: float 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(log, "wb") as fh:
         proc = subprocess.Popen(cmd, cwd=comfy, stdout=fh, stderr=subprocess.STDOUT, env=env)
-    server = Server(f"http://127.0.0.1:{port}", proc, work, log, comfy)
+    return Server(f"http://127.0.0.1:{port}", proc, work, log, comfy)
+
+
+def _wait_ready(server: Server, deadline: float, startup_s: float) -> None:
+    while True:
+        if server.proc.poll() is not None:
+            raise ServerStartError(f"ComfyUI server exited with {server.proc.returncode}:\n{server.log_tail()}")
+        try:
+            if server.get("/object_info/CheckpointLoaderSimple", timeout=5):
+                return
+        except OSError:
+            pass
+        if time.time() > deadline:
+            raise ServerStartError(f"ComfyUI server did not come up in {startup_s:.0f} s:\n{server.log_tail()}")
+        time.sleep(1)
+
+
+@contextlib.contextmanager
+def comfy_servers(works: list[Path], comfy: Path, plugin: bool = True, startup_s: float = 240):
+    """One server per folder of ``works`` (see :func:`comfy_server`), started together (their start-up is mostly
+    imports and disk); all answer when this yields them. Stopped on exit."""
+    started: list[Server] = []
     try:
+        for work in works:
+            started.append(_start(work, comfy, plugin))
         deadline = time.time() + startup_s
-        while True:
-            if proc.poll() is not None:
-                raise ServerStartError(f"ComfyUI server exited with {proc.returncode}:\n{server.log_tail()}")
-            try:
-                if server.get("/object_info/CheckpointLoaderSimple", timeout=5):
-                    break
-            except OSError:
-                pass
-            if time.time() > deadline:
-                raise ServerStartError(f"ComfyUI server did not come up in {startup_s:.0f} s:\n{server.log_tail()}")
-            time.sleep(1)
-        yield server
+        for server in started:
+            _wait_ready(server, deadline, startup_s)
+        yield started
     finally:
-        server.stop()
+        for server in started:
+            server.stop()
+
+
+@contextlib.contextmanager
+def comfy_server(work: Path, comfy: Path, plugin: bool = True, startup_s: float = 240):
+    """A server on ``comfy`` (a ComfyUI folder) with its input/output/temp/user folders under ``work``; ``plugin``
+    False starts it without GenesisTex (the tiny-model nodes only). Stopped on exit."""
+    with comfy_servers([work], comfy, plugin, startup_s) as (server,):
+        yield server

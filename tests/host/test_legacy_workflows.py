@@ -74,8 +74,9 @@ def test_legacy_fast_preview_runs_headless_with_tiny_models(plugin_host, inputs)
     """The quickest legacy workflow runs, every label resolved by its node, to the texture of today's twin."""
     name = "genesistex_fast_preview"
     variant = shipped.VARIANTS[name]
+    # small views (the CI budget): the labels and the texture size under test do not depend on them
     prompt = overrides.apply_overrides(overrides.swap_loaders(_load(name, api=True), variant.arch),
-                                       overrides.Overrides(steps=RUN_STEPS))
+                                       overrides.Overrides(steps=RUN_STEPS, view_size=128))
     result = plugin_host.run_prompt(prompt)
     export = next(k for k, n in prompt.items() if n["class_type"] == "GTexExportGLB")
     src = prompt[export]["inputs"]["texture"]

@@ -124,8 +124,9 @@ def _check_outputs(files):
 
 PRECISIONS = {  # name: (workflow, CLI flags, the UNet and VAE dtypes the host must report)
     # every stage, view and model call of the paper workflow at 1 step per stage (the figures of this test do not
-    # depend on the step count; the CI budget does)
-    "fp32": ("genesistex_paper_sd15", ("--steps", "1"), ("float32", "float32")),
+    # depend on the step count; the CI budget does), with the LoRA file on the checkpoint (core LoraLoader, put in
+    # by --lora): one process loads the full-size files once for both
+    "fp32": ("genesistex_paper_sd15", ("--steps", "1", "--lora", rfm.LORA), ("float32", "float32")),
     # bf16 weights of the full-size files through the stock loaders: the fast preview at 1 step (sampling,
     # decodes, bakes, export). The refiners' bf16 paths run in test_paper_workflow_in_bf16_with_tiny_models (the
     # same code on smaller weights); a full-size paper run in bf16 took 4 min of CI for no other finding. The VAE
@@ -133,6 +134,8 @@ PRECISIONS = {  # name: (workflow, CLI flags, the UNet and VAE dtypes the host m
     # take hours: see the module docstring).
     "bf16": ("genesistex_fast_preview", ("--bf16-unet", "--steps", "1"), ("bfloat16", None)),
 }
+#: What core LoraLoader logs for a LoRA key that matched no weight of the model (comfy/lora.py, comfy/sd.py).
+LORA_KEY_UNUSED = ("lora key not loaded", "NOT LOADED")
 
 
 @pytest.mark.parametrize("precision", list(PRECISIONS))
@@ -144,6 +147,8 @@ def test_paper_workflow_with_real_format_files(installation, tmp_path, precision
     files, proc = _cli(installation, tmp_path / precision, workflow, *flags)
     _check_outputs(files)
     assert f"device cpu, UNet {unet}, VAE {vae}" in proc.stderr  # the host's own dtype choice
+    if "--lora" in flags:  # every key of the kohya-format file found its weight in the full-size UNet
+        assert not [line for line in proc.stderr.splitlines() if any(k in line for k in LORA_KEY_UNUSED)]
 
 
 def test_paper_workflow_in_bf16_with_tiny_models(installation, tmp_path):
@@ -155,9 +160,38 @@ def test_paper_workflow_in_bf16_with_tiny_models(installation, tmp_path):
     assert "device cpu, UNet bfloat16, VAE bfloat16" in proc.stderr
 
 
-def test_lora_file_changes_the_result(installation, tmp_path):
-    plain, _ = _cli(installation, tmp_path / "plain", "genesistex_fast_preview", "--steps", "1")
-    lora, _ = _cli(installation, tmp_path / "lora", "genesistex_fast_preview", "--steps", "1", "--lora", rfm.LORA)
-    a, b = _texture(plain), _texture(lora)
-    assert a.shape == b.shape
-    assert float(np.abs(a - b).mean()) > 0.01
+def test_lora_file_changes_the_result(installation):
+    """The real-format LoRA (kohya keys, rank 8 on every attention projection) patches the full-size UNet's
+    weights through core's own key map: every file key finds its weight and the patched weights differ. (The fp32
+    paper run above carries the file through the CLI's --lora and every stage; the patched weights reaching our
+    sampler's model calls, composed with Style Consistency's patches, is tested on the tiny models in
+    test_style_consistency.py.)"""
+    import comfy.lora
+    import comfy.model_patcher
+    import comfy.supported_models
+    import comfy.utils
+    import torch
+    from safetensors import safe_open
+
+    config = comfy.supported_models.SD15(dict(rfm.SD15_UNET))
+    config.unet_config.update({k: rfm.SD15_UNET[k] for k in ("num_heads", "num_head_channels")})
+    model = config.get_model({}, "", device="meta")  # the full-size layout, no memory
+    patcher = comfy.model_patcher.ModelPatcher(model, load_device=torch.device("cpu"),
+                                               offload_device=torch.device("cpu"))
+    lora = comfy.utils.load_torch_file(str(installation / "models" / "loras" / rfm.LORA))
+    modules = {k.rsplit(".lora_down.weight", 1)[0] for k in lora if k.endswith(".lora_down.weight")}
+    key_map = comfy.lora.model_lora_keys_unet(model, {})
+    assert modules <= set(key_map)  # every module of the file names a weight of the full-size UNet
+    loaded = comfy.lora.load_lora(lora, key_map)
+    patched = set(patcher.add_patches(loaded, 1.0))
+    # the file names each weight twice (core's LDM-style and diffusers-style names): 16 attention blocks x 8
+    assert patched == {key_map[m] for m in modules} and len(patched) == 128
+
+    key = sorted(patched)[0]
+    with safe_open(str(installation / "models" / "checkpoints" / rfm.CHECKPOINT), "pt") as f:
+        weight = f.get_tensor(f"model.{key}").float()
+    calculate = getattr(comfy.lora, "calculate_weight", None)  # v0.3.64; a ModelPatcher method in March 2024
+    args = (patcher.patches[key], weight.clone(), key)
+    new = calculate(*args) if calculate else patcher.calculate_weight(*args)
+    assert new.shape == weight.shape and bool(new.isfinite().all())
+    assert float((new - weight).norm() / weight.norm()) > 0.05  # a visible change at strength 1

@@ -19,11 +19,11 @@ NAMES = sorted(shipped.VARIANTS)
 RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in NAMES]
 #: Workflows whose run uses smaller views than they ship with. Few-step: the paper graph with other settings. SDXL:
 #: at its 1024² views this one test ran 20+ min of CI; at 128² its graph and SDXL conditioning (pooled output, size
-#: inputs) are still what runs. Paper SD1.5: 256² (the CI budget; the fast preview runs at its shipped 512²).
+#: inputs) are still what runs. Paper SD1.5: 128² (the CI budget; the fast preview runs at its shipped 512²).
 #: Steps of every sampling and refinement stage in the headless runs.
 RUN_STEPS = 2
 REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 128, "genesistex_retexture_region": 128,
-                 "genesistex_paper_sd15": 256}
+                 "genesistex_paper_sd15": 128}
 #: SDXL runs 1 step per stage: its 13 + 8 refinement views on the double-width canvas cost minutes of CI per step,
 #: and every node, view and model call (pooled output, size inputs) runs at any step count.
 STEPS = {"genesistex_paper_sdxl": 1}

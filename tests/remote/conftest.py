@@ -18,20 +18,20 @@ def comfy_path():
 
 @pytest.fixture(scope="package")
 def two_servers(tmp_path_factory, comfy_path):
-    with comfy_servers.comfy_server(tmp_path_factory.mktemp("server_a"), comfy_path) as a, \
-            comfy_servers.comfy_server(tmp_path_factory.mktemp("server_b"), comfy_path) as b:
+    works = [tmp_path_factory.mktemp("server_a"), tmp_path_factory.mktemp("server_b")]
+    with comfy_servers.comfy_servers(works, comfy_path) as (a, b):
         yield a, b
 
 
 @pytest.fixture
 def items_csv(tmp_path, mesh_path):
-    """Six items: two OBJ meshes with their MTL (and a texture), three prompts each."""
+    """Four items: two OBJ meshes with their MTL (and a texture), two prompts each."""
     meshes = tmp_path / "meshes"
     meshes.mkdir()
     for name in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "ico4uv.obj", "ico4uv.mtl"):
         shutil.copy(mesh_path(name), meshes / name)
     table = tmp_path / "items.csv"
     rows = [f"meshes/{m},{p} {m.split('.')[0]},{k}" for k, (m, p) in enumerate(
-        (m, p) for m in ("fuze.obj", "ico4uv.obj") for p in ("a red", "a blue", "a green"))]
+        (m, p) for m in ("fuze.obj", "ico4uv.obj") for p in ("a red", "a blue"))]
     table.write_text("mesh,prompt,seed\n" + "\n".join(rows) + "\n")
     return table

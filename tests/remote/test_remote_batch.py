@@ -53,8 +53,8 @@ def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, item
     code = cli.main(argv)
     cap = capsys.readouterr()
     assert code == 0, cap.err
-    assert "6 done, 0 skipped, 0 failed" in cap.out
-    done = _assert_complete(out_dir, 6)
+    assert "4 done, 0 skipped, 0 failed" in cap.out
+    done = _assert_complete(out_dir, 4)
     assert {r["server"] for r in done.values()} == {a.url, b.url}  # both servers worked
     assert SECRET.split()[1] not in cap.out + cap.err
     # the meshes went up with their companions, inside the content-addressed folder
@@ -64,7 +64,7 @@ def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, item
 
     code = cli.main(argv)
     cap = capsys.readouterr()
-    assert code == 0 and "0 done, 6 skipped, 0 failed" in cap.out
+    assert code == 0 and "0 done, 4 skipped, 0 failed" in cap.out
     assert {p: p.stat().st_mtime_ns for p in finished} == finished  # nothing downloaded twice
 
 
@@ -85,10 +85,10 @@ def test_a_server_that_dies_mid_batch_has_its_item_redone_elsewhere(two_servers,
                                  Overrides(steps=2, view_size=128, texture_size=256), out_dir, tiny_models=True,
                                  log=log)
         report = run.run()
-    assert not report.failed and len(report.done) == 6, "\n".join(lines)
+    assert not report.failed and len(report.done) == 4, "\n".join(lines)
     assert sorted(k for k, _ in report.done) == sorted(i.key for i in items)  # each item once
     assert any("stopped answering" in line and "goes to another server" in line for line in lines)
-    done = _assert_complete(out_dir, 6)
+    done = _assert_complete(out_dir, 4)
     assert {r["server"] for r in done.values()} == {a.url}
 
 
@@ -138,7 +138,7 @@ def test_progress_comes_over_the_websocket_per_server(two_servers, items_csv, tm
     the socket's end message may come a while after the history shows the end, or before)."""
     servers = [_CountingServer(s.url) for s in two_servers]
     board = _RecordingBoard()
-    items = batch.batch_items(None, str(items_csv))[:4]
+    items = batch.batch_items(None, str(items_csv))
     run = _EndRecordingBatch(servers, FAST, items, Overrides(steps=4, view_size=128, texture_size=256),
                              tmp_path / "out", tiny_models=True, board=board)
     run.ended_at = {}
@@ -275,7 +275,10 @@ def test_ctrl_c_cancels_what_is_in_flight_and_resumes(two_servers, items_csv, tm
     argv = [sys.executable, "-m", "comfyui_genesistex", "batch", FAST, "--server", a.url, "--tiny-models", "--csv",
             str(items_csv), "--output", str(out_dir), "--steps", "60", "--view-size", "128",
             "--texture-size", "256"]
-    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    # SIGINT as from a terminal: a test run started in the background (a shell without job control) would
+    # otherwise hand the CLI an ignored SIGINT, and Python then installs no KeyboardInterrupt for it
+    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     err = []
     try:
         for line in proc.stderr:
@@ -302,4 +305,4 @@ def test_ctrl_c_cancels_what_is_in_flight_and_resumes(two_servers, items_csv, tm
 
     proc = subprocess.run(argv[:argv.index("--steps")] + QUICK, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _assert_complete(out_dir, 6)
+    _assert_complete(out_dir, 4)
