@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import LOGGER_NAME, gltf_document
+from . import LOGGER_NAME, gltf_document, gltf_reindex
 from . import object_textures as gobject_textures
 from .cameras import CameraSet, make_camera_set
 from .errors import GTexError
@@ -229,16 +229,17 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
     frontends look for a graph to restore. ``per_object``: a scene's objects each get a material and texture of
     their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas.
 
-    A mesh read from a glTF whose UVs it still has (:func:`write_back_applies`) is written back into that file
-    (:func:`.gltf_document.write_back`: only the base colour replaced), unless ``per_object`` asks for a
-    material and texture per object, which needs UVs of their own: that file is rebuilt."""
+    A mesh read from a glTF (:func:`write_back_applies`) is written back into that file
+    (:func:`.gltf_document.write_back`: only the base colour replaced, and after an unwrap the painted
+    primitives re-indexed to the new layout), unless ``per_object`` asks for a material and texture per object,
+    which needs UVs of their own: that file is rebuilt."""
     import trimesh
 
     uvs = mesh.require_uvs("export")
     result = None
     if write_back_applies(mesh) and not per_object:
         try:
-            result = gltf_document.write_back(mesh.source_document, texture, metadata)
+            result = gltf_document.write_back(mesh.source_document, texture, metadata, _new_layout(mesh))
         except gltf_document.GltfDocumentError as exc:
             log.warning("%s: rebuilding the file from the mesh (skins, animations and extensions are not kept): "
                         "%s", mesh.source, exc)
@@ -266,10 +267,25 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
 
 
 def write_back_applies(mesh: GTexMesh) -> bool:
-    """Whether the GLB export writes the texture back into the file the mesh was read from (its UVs unchanged):
-    the user's document with the painted base colour, instead of a file rebuilt from the mesh."""
+    """Whether the GLB export writes the texture back into the glTF the mesh was read from (the user's document
+    with the painted base colour, instead of a file rebuilt from the mesh): with its UVs unchanged, or with a new
+    UV layout whose vertices know their rows in the file (:func:`_new_layout`)."""
     source = mesh.source_document
-    return isinstance(source, gltf_document.GltfSource) and source.paints(mesh.uvs)
+    if not isinstance(source, gltf_document.GltfSource) or mesh.uvs is None:
+        return False
+    return source.paints(mesh.uvs) or mesh.vertex_origins is not None
+
+
+def _new_layout(mesh: GTexMesh) -> gltf_reindex.NewLayout | None:
+    """What the document needs to take the mesh's UVs when they are not the file's own (an unwrap), else None."""
+    source = mesh.source_document
+    if source.paints(mesh.uvs) or mesh.vertex_origins is None or mesh.uvs is None:
+        return None
+    if mesh.scene is None:
+        return gltf_reindex.NewLayout(mesh.vertex_origins.numpy(), mesh.faces.numpy(), mesh.uvs.numpy())
+    names = {n.part: n.name for n in mesh.scene.nodes if n.part >= 0}
+    return gltf_reindex.NewLayout(mesh.vertex_origins.numpy(), mesh.faces.numpy(), mesh.uvs.numpy(),
+                                  mesh.scene.face_part.numpy(), tuple(names.get(k, "") for k in range(len(names))))
 
 
 def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, per_object: bool):

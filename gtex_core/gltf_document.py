@@ -5,7 +5,8 @@ extras (DESIGN.md §8), so an export rebuilt from the geometry gives back a stat
 lies in the file's own UVs, nothing but the base-colour image has to change: :func:`read_document` keeps the
 document (JSON and its one binary buffer) beside the mesh, and :func:`write_back` returns the same document with the
 painted image in place of the old one. Every accessor's bytes, every node, name, skin, animation, morph target,
-camera, light, the other material maps, extensions and extras come back unchanged.
+camera, light, the other material maps, extensions and extras come back unchanged. After an unwrap, the painted
+primitives are first re-indexed to the new layout (:mod:`.gltf_reindex`), and the same write-back follows.
 
 Why a reader and writer of our own over the GLB chunks rather than a glTF library: the round trip must keep what
 the library does not model (unknown extensions, extras, key order, absent defaults) byte for byte, and a
@@ -36,6 +37,7 @@ from urllib.parse import unquote
 import numpy as np
 import torch
 
+from . import gltf_reindex
 from .errors import GTexError
 from .mesh import welded_vertex_normals
 
@@ -62,22 +64,23 @@ class GltfSource:
         document: the JSON, as read, in one-buffer form (a ``.gltf``'s buffers joined, external images embedded);
             never modified.
         binary: the one buffer's bytes.
-        uvs: (V, 2) the mesh's UVs when it was loaded: write-back applies while the mesh still has these.
+        uvs: (V, 2) the mesh's UVs when it was loaded (write-back as it is applies while the mesh still has
+            these), or None for a file without UVs.
     """
 
     name: str
     document: dict
     binary: bytes
-    uvs: torch.Tensor
+    uvs: torch.Tensor | None
 
     def paints(self, uvs: torch.Tensor | None) -> bool:
-        """Whether a texture laid out in ``uvs`` lies in the file's own UVs (write-back applies)."""
-        if uvs is None:
+        """Whether a texture laid out in ``uvs`` lies in the file's own UVs (write-back as it is applies)."""
+        if uvs is None or self.uvs is None:
             return False
         return uvs is self.uvs or (uvs.shape == self.uvs.shape and bool(torch.equal(uvs, self.uvs)))
 
 
-def read_document(path: str, uvs: torch.Tensor) -> GltfSource:
+def read_document(path: str, uvs: torch.Tensor | None = None) -> GltfSource:
     """The GLB or ``.gltf`` at ``path`` in one-buffer form. A ``.gltf``'s buffers and images are read only from
     ``data:`` URIs and files inside the file's own folder.
 
@@ -309,24 +312,33 @@ def _old_alpha(doc: dict, binary: bytes, image: int | None) -> np.ndarray | None
         return None
 
 
-def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None = None) -> WriteBack:
+def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None = None,
+               layout: gltf_reindex.NewLayout | None = None) -> WriteBack:
     """The user's document with ``texture`` (T, T, 3) in [0, 1], row 0 at v = 1, as the base colour of every
-    painted material, as GLB bytes (see the module docstring for what changes).
+    painted material, as GLB bytes (see the module docstring for what changes). ``layout``: the texture lies in
+    a new UV layout (an unwrap), whose vertices the painted primitives are re-indexed to first
+    (:func:`.gltf_reindex.reindex`).
 
     Raises:
         GltfDocumentError: the document's materials, textures, images or bufferViews do not fit together (the
             export then rebuilds the file from the mesh).
     """
     try:
-        return _write_back(source, texture, metadata)
+        return _write_back(source, texture, metadata, layout)
+    except gltf_reindex.ReindexError as exc:
+        raise GltfDocumentError(f"{source.name}: the new UV layout cannot be written into it ({exc})") from None
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         raise GltfDocumentError(f"{source.name}: its materials, textures or buffers do not fit together "
                                 f"({type(exc).__name__}: {exc})") from None
 
 
-def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None) -> WriteBack:
+def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None,
+                layout: gltf_reindex.NewLayout | None) -> WriteBack:
     doc = copy.deepcopy(source.document)
     notes: list[str] = []
+    binary = source.binary
+    if layout is not None:
+        binary, notes = gltf_reindex.reindex(doc, binary, layout)
     materials = doc.setdefault("materials", [])
     painted = painted_materials(doc)
     if None in painted:  # primitives without a material get one (glTF's default material shows no texture)
@@ -345,7 +357,7 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
     if len(old_textures) == 1 and old_textures[0] < len(textures):
         old_image = textures[old_textures[0]].get("source")
     blended = any(materials[m].get("alphaMode") in ("MASK", "BLEND") for m in painted)
-    png = _png(texture, _old_alpha(doc, source.binary, old_image) if blended else None)
+    png = _png(texture, _old_alpha(doc, binary, old_image) if blended else None)
     views = doc.setdefault("bufferViews", [])
     in_place = (len(old_textures) == 1 and isinstance(old_image, int)
                 and not textures[old_textures[0]].get("extensions")
@@ -360,9 +372,9 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
         texture_index = old_textures[0]
         image = doc["images"][old_image]
         image["mimeType"] = "image/png"
-        binary = _relaid(doc, source.binary, {int(image["bufferView"]): png})
+        binary = _relaid(doc, binary, {int(image["bufferView"]): png})
     else:
-        grown = bytearray(source.binary)
+        grown = bytearray(binary)
         grown += b"\0" * (-len(grown) % 16)
         views.append({"buffer": 0, "byteOffset": len(grown), "byteLength": len(png)})
         grown += png
@@ -411,18 +423,13 @@ _INDEX_TYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
 
 
 def _accessor_array(doc: dict, binary: bytes, index: int, dtype, width: int) -> np.ndarray | None:
-    """(count, width) of a plain accessor (no sparse part, tightly packed or strided), or None for anything else."""
-    acc = doc["accessors"][index]
-    if "sparse" in acc or not isinstance(acc.get("bufferView"), int):
+    """(count, width) of a plain accessor stored as ``dtype`` (no sparse part, tightly packed or strided), or None
+    for anything else."""
+    try:
+        rows = gltf_reindex.accessor_rows(doc, binary, index)
+    except gltf_reindex.ReindexError:
         return None
-    view = doc["bufferViews"][acc["bufferView"]]
-    item = np.dtype(dtype).itemsize * width
-    stride = int(view.get("byteStride", item))
-    start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-    count = int(acc["count"])
-    raw = np.frombuffer(binary, dtype=np.uint8, count=max(stride * (count - 1) + item, 0), offset=start)
-    rows = np.lib.stride_tricks.as_strided(raw, shape=(count, item), strides=(stride, 1))
-    return np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+    return rows if rows.dtype == np.dtype(dtype) and rows.shape[1] == width else None
 
 
 def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:

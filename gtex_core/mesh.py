@@ -117,6 +117,9 @@ class GTexMesh:
             export writes :attr:`export_normals`.
         source_document: the glTF document the mesh was read from (:class:`~.gltf_document.GltfSource`), carried
             so the export can write the painted texture back into the user's own file; None for other sources.
+        vertex_origins: (V, 2) int64, where each vertex came from in ``source_document`` (its primitive's number
+            in document order, its row there; :func:`.gltf_reindex.tag_origins`), or None. Kept through
+            re-indexing with the vertices, so the export can write a new UV layout into the file.
     """
 
     vertices: torch.Tensor
@@ -131,6 +134,7 @@ class GTexMesh:
     scene: SceneLayout | None = None
     normals: torch.Tensor | None = None
     source_document: typing.Any = None
+    vertex_origins: torch.Tensor | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -275,6 +279,7 @@ def mesh_from_arrays(
     notes: tuple[str, ...] = (),
     scene: tuple[tuple[SceneNode, ...], np.ndarray] | None = None,
     normals=None,
+    origins=None,
 ) -> GTexMesh:
     """Validate raw arrays and build a normalised :class:`GTexMesh`.
 
@@ -338,6 +343,7 @@ def mesh_from_arrays(
         notes=tuple(notes) + tuple(own),
         scene=None if scene is None else SceneLayout(tuple(scene[0]), torch.from_numpy(face_part)),
         normals=normals_t,
+        vertex_origins=_checked_origins(origins, v.shape[0]),
     )
 
 
@@ -430,6 +436,16 @@ def _checked_normals(normals, n_vertices: int, repairs: Repairs) -> torch.Tensor
     if not ok.any():
         return None
     return torch.from_numpy(unit).float()
+
+
+def _checked_origins(origins, n_vertices: int) -> torch.Tensor | None:
+    """(V, 2) int64 vertex origins, or None when none were given or they do not fit the vertices."""
+    if origins is None:
+        return None
+    o = _numpy(origins)
+    if o.shape != (n_vertices, 2) or o.dtype.kind not in "iu":
+        return None
+    return torch.from_numpy(o.astype(np.int64))
 
 
 def texture_to_tensor(image) -> torch.Tensor:

@@ -11,6 +11,7 @@ runs; :func:`load_notes` words those facts as the mesh's notes, each logged once
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import typing
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import LOGGER_NAME, gltf_document, mesh_textures, obj_objects, scene_flatten
+from . import LOGGER_NAME, gltf_document, gltf_reindex, mesh_textures, obj_objects, scene_flatten
 from .mesh import GTexMesh, MeshError, check_extent, mesh_from_arrays
 from .mesh_files import contained_resolver
 from .mesh_textures import NO_UVS, TextureChange
@@ -66,6 +67,8 @@ class LoadFacts:
     unread_images: int = 0
     #: faces dropped for their NaN/infinite vertices
     nan_faces: int = 0
+    #: why the glTF document is not kept for write-back, "" when it is (or the file is no glTF)
+    document_note: str = ""
     #: how several parts became one mesh (None for a file of one part)
     merge: Merge | None = None
 
@@ -97,6 +100,8 @@ def load_notes(facts: LoadFacts) -> list[tuple[int, str]]:
              "large to decode): the mesh has no texture of its own")
     if facts.nan_faces:
         warn(f"dropped {facts.nan_faces} faces on NaN/infinite vertices")
+    if facts.document_note:
+        warn(facts.document_note)
     m = facts.merge
     if m is None:
         return out
@@ -140,6 +145,7 @@ def load_mesh(path: str) -> GTexMesh:
         obj_parts = obj_objects.match_geometries(scene.geometry, obj_text, states=obj_states)
         facts.split_unmatched = obj_parts is None
     facts.textures = mesh_textures.bound_textures(scene.geometry.values())  # before anything decodes them
+    document = _gltf_document(path, scene, facts) if ext in (".glb", ".gltf") else None
     facts.unread_images = mesh_textures.unread_images(path, ext, scene.geometry.values())
     _drop_nan_faces(scene, name, facts)
     if obj_parts is not None:
@@ -157,22 +163,24 @@ def load_mesh(path: str) -> GTexMesh:
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
         )
     mesh = _assemble(meshes, mesh_part, nodes, name, facts)
-    if ext in (".glb", ".gltf") and mesh.uvs is not None:
-        return _with_document(mesh, path)
+    if document is not None:
+        # kept so the export writes the painted texture back into the user's own file (skins, animations, names
+        # and every other part kept): as it is while the mesh has the file's UVs, re-indexed after an unwrap
+        mesh = mesh.replace(source_document=dataclasses.replace(document, uvs=mesh.uvs))
     return mesh
 
 
-def _with_document(mesh: GTexMesh, path: str) -> GTexMesh:
-    """``mesh`` with its glTF document kept, so the export writes the painted texture back into the user's own
-    file (skins, animations, names and every other part kept); a document that cannot be kept gives a note and
-    the export rebuilds the file from the mesh."""
+def _gltf_document(path: str, scene, facts: LoadFacts) -> gltf_document.GltfSource | None:
+    """The file's glTF document, its geometries tagged with their vertices' origins in it (before trimesh's
+    processing renumbers them); None with a note when it cannot be kept (the export then rebuilds the file)."""
     try:
-        source = gltf_document.read_document(path, mesh.require_uvs("write-back"))
+        source = gltf_document.read_document(path)
     except (gltf_document.GltfDocumentError, OSError) as exc:
-        text = f"the export rebuilds the file from the mesh (skins, animations and extensions are not kept): {exc}"
-        log.warning("%s: %s", mesh.source, text)
-        return mesh.replace(notes=mesh.notes + (text,))
-    return mesh.replace(source_document=source)
+        facts.document_note = ("the export rebuilds the file from the mesh (skins, animations and extensions are "
+                               f"not kept): {exc}")
+        return None
+    gltf_reindex.tag_origins(scene.geometry.values(), source.document, source.binary)
+    return source
 
 
 def check_file(path: str) -> tuple[str, str]:
@@ -296,6 +304,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         m = meshes[0]
         verts, faces = m.vertices, m.faces
         normals = scene_flatten.file_normals(m)
+        origins = scene_flatten.vertex_origins(m)
         uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
         image = mesh_textures.material_image(m.visual) if uvs is not None else None
     else:
@@ -304,6 +313,9 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         verts = np.concatenate([m.vertices for m in meshes])
         faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
         normals = _joined_normals(meshes)
+        given = [scene_flatten.vertex_origins(m) for m in meshes]
+        tagged = [o for o in given if o is not None]
+        origins = np.concatenate(tagged) if len(tagged) == len(given) else None
         n_parts = max(mesh_part) + 1
         shared = len({n.geometry for n in nodes if n.part >= 0}) if n_parts > 1 else 1
         facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not)
@@ -317,7 +329,8 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
     for level, text in notes:
         log.log(level, "%s: %s", name, text)
     return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=geometry_count,
-                            notes=tuple(text for _, text in notes), scene=scene, normals=normals)
+                            notes=tuple(text for _, text in notes), scene=scene, normals=normals,
+                            origins=origins)
 
 
 def _joined_normals(meshes: list) -> np.ndarray | None:

@@ -86,7 +86,8 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
         used, remap = torch.unique(faces.reshape(-1), return_inverse=True)
         own = mesh.replace(vertices=mesh.vertices[used].contiguous(), faces=remap.reshape(-1, 3).contiguous(),
                            uvs=None, texture=None, scene=None, geometry_count=1, notes=(),
-                           normals=mesh.export_normals[used].contiguous(), source_document=None)
+                           normals=mesh.export_normals[used].contiguous(), source_document=None,
+                           vertex_origins=None)
         side = object_side(int(texels_of[part]), atlas_texels, side_t)
         while True:  # a small side for an object of many charts can overflow one atlas: grow it
             try:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import mesh as gmesh
+from .gltf_reindex import ORIGIN_ATTRIBUTE
 from .mesh import MeshError, SceneNode
 
 #: Most nodes a scene (a glTF's node tree) may have: far beyond real assets; a file of more is refused with a message
@@ -82,12 +83,15 @@ class Placed:
         faces: (F, 3) int64 indices, winding reversed where the node mirrors.
         visual: the geometry's trimesh visual (UVs, material).
         normals: (V, 3) the file's normals in the world frame (unit length), or None when it gave none.
+        origins: (V, 2) int64 where each vertex came from in the glTF document
+            (:func:`.gltf_reindex.tag_origins`), or None.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     visual: typing.Any
     normals: np.ndarray | None = None
+    origins: np.ndarray | None = None
 
 
 def file_normals(geom) -> np.ndarray | None:
@@ -99,6 +103,17 @@ def file_normals(geom) -> np.ndarray | None:
     if cached is None or np.shape(cached) != np.shape(geom.vertices):
         return None
     return np.asarray(cached, dtype=np.float64)
+
+
+def vertex_origins(geom) -> np.ndarray | None:
+    """(V, 2) the origins a geometry was tagged with at load (a :class:`Placed` part's or a trimesh mesh's vertex
+    attribute, carried through trimesh's processing), else None."""
+    if isinstance(geom, Placed):
+        return geom.origins
+    tag = geom.vertex_attributes.get(ORIGIN_ATTRIBUTE) if hasattr(geom, "vertex_attributes") else None
+    if tag is None or np.shape(tag) != (len(geom.vertices), 2):
+        return None
+    return np.asarray(tag, dtype=np.int64)
 
 
 def _transform_normals(normals: np.ndarray, world: np.ndarray) -> np.ndarray:
@@ -123,7 +138,7 @@ def _place(geom, world: np.ndarray) -> Placed:
     normals = file_normals(geom)
     if normals is not None:
         normals = _transform_normals(normals, world)
-    return Placed(transform_points(geom.vertices, world), faces, geom.visual, normals)
+    return Placed(transform_points(geom.vertices, world), faces, geom.visual, normals, vertex_origins(geom))
 
 
 def scene_parts(scene, source: str = "scene") -> tuple[list[Placed], list[SceneNode]]:

@@ -145,6 +145,7 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         faces=indices.contiguous(),
         uvs=uvs.clone(),
         normals=None if mesh.normals is None else mesh.normals[vmapping].contiguous(),
+        vertex_origins=None if mesh.vertex_origins is None else mesh.vertex_origins[vmapping].contiguous(),
         texture=None,  # a new layout makes the file's texture meaningless
         notes=mesh.notes + ("UVs from xatlas",),
     )

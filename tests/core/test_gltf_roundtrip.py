@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import base64
+import copy
 import io
 import json
 
@@ -48,6 +49,18 @@ def _exported_normals(glb: bytes) -> list[tuple[np.ndarray, np.ndarray]]:
             nrm = np.frombuffer(_accessor_bytes(doc, binary, attrs["NORMAL"]), np.float32).reshape(-1, 3)
             out.append((pos, nrm))
     return out
+
+
+def _assert_blender_finds_the_rig(seen: dict, image_size: int) -> None:
+    """Blender's import of the test character: its armature, action, shape key and vertex groups, smooth shading,
+    and the painted image (``image_size`` square) feeding Base Color."""
+    assert seen["armatures"] == {"Armature": ["Bone_Root", "Bone_Tip"]}
+    assert seen["actions"] == [skinned_asset.ANIMATION]
+    [body] = [m for m in seen["meshes"].values() if m["armature_modifier"]]
+    assert body["shape_keys"] == ["Basis", skinned_asset.MORPH_TARGET]
+    assert body["vertex_groups"] == ["Bone_Root", "Bone_Tip"]
+    assert body["smooth_share"] > 0.8  # the side is smooth; the caps are flat in the file too
+    assert body["materials"][skinned_asset.MATERIAL][1] == [image_size, image_size]
 
 
 @pytest.fixture
@@ -168,13 +181,7 @@ class TestWriteBack:
         result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path), "char")
         gltf_clients.assert_valid(result.paths[0])
         seen = gltf_clients.blender_import(result.paths[0])
-        assert seen["armatures"] == {"Armature": ["Bone_Root", "Bone_Tip"]}
-        assert seen["actions"] == [skinned_asset.ANIMATION]
-        [body] = [m for m in seen["meshes"].values() if m["armature_modifier"]]
-        assert body["shape_keys"] == ["Basis", skinned_asset.MORPH_TARGET]
-        assert body["vertex_groups"] == ["Bone_Root", "Bone_Tip"]
-        assert body["smooth_share"] > 0.8  # the side is smooth; the caps are flat in the file too
-        assert body["materials"][skinned_asset.MATERIAL][1] == [32, 32]  # the painted image feeds Base Color
+        _assert_blender_finds_the_rig(seen, 32)
         assert {"Camera", "Lamp"} <= set(seen["objects"])
 
     def test_a_shared_image_is_kept_and_a_new_one_added(self, skinned, tmp_path):
@@ -257,18 +264,107 @@ class TestWriteBack:
         (inner / "z.gltf").write_text(json.dumps(doc))
         assert gdoc.read_document(str(inner / "z.gltf"), torch.zeros(1, 2)).binary[:len(binary)] == binary
 
-    def test_unwrapped_mesh_is_rebuilt_not_written_back(self, skinned):
-        mesh = gmesh.load_mesh(str(skinned))
-        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
-        assert not gexport.write_back_applies(laid)
-        doc, _ = gdoc.parse_glb(gexport.glb_bytes(laid, torch.rand(16, 16, 3)))
-        assert "skins" not in doc  # the rebuilt file (rig carried after an unwrap: not yet)
-
     def test_damaged_documents_are_refused_by_name(self, tmp_path):
         bad = tmp_path / "bad.glb"
         bad.write_bytes(b"glTF" + (2).to_bytes(4, "little") + (40).to_bytes(4, "little") + b"\0" * 8)
         with pytest.raises(gdoc.GltfDocumentError, match="bad.glb"):
             gdoc.read_document(str(bad), torch.zeros(1, 2))
+
+
+def _attribute(doc: dict, binary: bytes, index: int) -> np.ndarray:
+    acc = doc["accessors"][index]
+    dtype = {5126: np.float32, 5125: np.uint32, 5123: np.uint16, 5121: np.uint8}[acc["componentType"]]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    stride = view.get("byteStride", np.dtype(dtype).itemsize * width)
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    rows = [np.frombuffer(binary, dtype, width, start + k * stride) for k in range(acc["count"])]
+    return np.stack(rows)
+
+
+def _vertex_table(doc: dict, binary: bytes, prim: dict) -> dict[bytes, tuple]:
+    """Each (position, normal) of a primitive -> its skin weights, joints and morph delta (bytes: exact)."""
+    attrs = prim["attributes"]
+    cols = [_attribute(doc, binary, attrs[k]) for k in ("POSITION", "NORMAL", "JOINTS_0", "WEIGHTS_0")]
+    delta = _attribute(doc, binary, prim["targets"][0]["POSITION"])
+    return {cols[0][i].tobytes() + cols[1][i].tobytes(): (cols[2][i].tobytes(), cols[3][i].tobytes(),
+                                                         delta[i].tobytes()) for i in range(len(cols[0]))}
+
+
+class TestReindexedWriteBack:
+    """After an unwrap the painted primitive is re-indexed to the new layout; the rig, the animation, the morph
+    target and the names stay, and every vertex keeps its weights, joints, normal and morph delta."""
+
+    def test_the_rig_stays_and_every_vertex_keeps_its_weights(self, skinned, tmp_path):
+        mesh = gmesh.load_mesh(str(skinned))
+        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
+        assert laid.num_vertices != mesh.num_vertices and gexport.write_back_applies(laid)
+        out = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path / "out"), "char")
+        before, before_bin = gdoc.parse_glb(skinned.read_bytes())
+        after, after_bin = gdoc.parse_glb(open(out.paths[0], "rb").read())
+        for key in ("nodes", "skins", "animations", "cameras", "extensions", "scenes", "extras"):
+            assert after[key] == before[key], key
+        for k, acc in enumerate(before["accessors"]):  # the rig's and the animation's data as it was
+            assert _accessor_bytes(after, after_bin, k) == _accessor_bytes(before, before_bin, k), acc
+        [old], [new] = before["meshes"][0]["primitives"], after["meshes"][0]["primitives"]
+        assert after["meshes"][0]["name"] == before["meshes"][0]["name"]
+        assert after["meshes"][0].get("extras") == before["meshes"][0].get("extras")
+        assert set(new["attributes"]) == set(old["attributes"]) | {"TEXCOORD_1"}
+        uv = _attribute(after, after_bin, new["attributes"]["TEXCOORD_0"])
+        assert len(uv) == laid.num_vertices
+        assert np.allclose(uv, np.column_stack([laid.uvs[:, 0], 1 - laid.uvs[:, 1]]), atol=1e-6)
+        assert len(new["targets"]) == len(old["targets"]) == 1
+        table = _vertex_table(before, before_bin, old)
+        got = _vertex_table(after, after_bin, new)
+        assert got and all(table[key] == value for key, value in got.items())  # weights follow their vertices
+        # the file's own UVs moved to set 1, still the file's: a UV the file gives at that position and normal
+        def keyed_uvs(doc, binary, prim, uv_set):
+            pos, nrm, uv = (_attribute(doc, binary, prim["attributes"][k]) for k in ("POSITION", "NORMAL", uv_set))
+            return [(pos[i].tobytes() + nrm[i].tobytes(), uv[i].tobytes()) for i in range(len(pos))]
+
+        given = set(keyed_uvs(before, before_bin, old, "TEXCOORD_0"))
+        assert all(pair in given for pair in keyed_uvs(after, after_bin, new, "TEXCOORD_1"))
+
+    def test_validator_and_blender_find_the_rig_after_an_unwrap(self, skinned, tmp_path):
+        laid = guv.xatlas_unwrap(gmesh.load_mesh(str(skinned)), guv.UnwrapOptions(texture_size=128))
+        result = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path), "char")
+        gltf_clients.assert_valid(result.paths[0])
+        _assert_blender_finds_the_rig(gltf_clients.blender_import(result.paths[0]), 32)
+
+    def test_a_file_without_uvs_is_written_back_after_its_unwrap(self, tmp_path):
+        """The truck scene without UVs: every part is unwrapped, the nodes and names come back as they were."""
+        path = tmp_path / "truck.glb"
+        scene_files.truck_glb(path, textured=False)
+        mesh = gmesh.load_mesh(str(path))
+        assert mesh.uvs is None and mesh.vertex_origins is not None
+        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
+        out = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path / "out"), "truck")
+        before, _ = gdoc.parse_glb(path.read_bytes())
+        after, _ = gdoc.parse_glb(open(out.paths[0], "rb").read())
+        # the wheels, one mesh placed by two nodes, were made unique at load (each painted in its own texels):
+        # one node keeps the file's mesh, the other gets a copy of the same name; nothing else of the tree changes
+        wheels = {"WheelsFront", "WheelsBack"}
+        assert [{k: v for k, v in n.items() if k != "mesh" or n["name"] not in wheels} for n in after["nodes"]] == \
+               [{k: v for k, v in n.items() if k != "mesh" or n["name"] not in wheels} for n in before["nodes"]]
+        nodes = {n["name"]: n for n in after["nodes"]}
+        front, back = nodes["WheelsFront"]["mesh"], nodes["WheelsBack"]["mesh"]
+        assert front != back and after["meshes"][front]["name"] == after["meshes"][back]["name"]
+        assert after["meshes"][:len(before["meshes"])][0]["name"] == before["meshes"][0]["name"]
+        placed = {n["mesh"] for n in after["nodes"] if "mesh" in n}
+        assert len(placed) == 5
+        prims = [p for k in placed for p in after["meshes"][k]["primitives"]]
+        assert all("TEXCOORD_0" in p["attributes"] and "NORMAL" in p["attributes"] for p in prims)
+
+    def test_a_material_shared_with_a_primitive_not_painted_is_rebuilt(self, skinned, tmp_path, caplog):
+        mesh = gmesh.load_mesh(str(skinned))
+        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
+        doc = copy.deepcopy(laid.source_document.document)
+        doc["meshes"].append({"primitives": [dict(doc["meshes"][0]["primitives"][0])]})  # the same, not in the mesh
+        other = laid.replace(source_document=gdoc.GltfSource(mesh.source, doc, laid.source_document.binary, None))
+        with caplog.at_level("WARNING"):
+            data = gexport.glb_bytes(other, torch.rand(8, 8, 3))
+        assert "cannot be written into it" in caplog.text and "shared with a primitive" in caplog.text
+        assert "skins" not in gdoc.parse_glb(data)[0]
 
 
 def test_a_document_that_does_not_fit_together_is_rebuilt(skinned, tmp_path, caplog):

@@ -27,24 +27,50 @@ def character(plugin_host):
     path.unlink()
 
 
-def test_retexture_workflow_gives_back_the_rigged_file(plugin_host, character):
-    name = "genesistex_retexture_region"
+def _run_on_character(plugin_host, character, name: str, uv_mode: str | None = None) -> Path:
+    """The shipped workflow ``name`` (tiny models, small views, 1 step) on the character; its GLB's path."""
     api = json.loads((WORKFLOWS / "api" / f"{name}.api.json").read_text())
     prompt = overrides.swap_loaders(api, shipped.VARIANTS[name].arch)
     prompt = overrides.apply_overrides(prompt, overrides.Overrides(
         mesh=f"3d/{character.name}", view_size=128, steps=1, texture_size=256))
+    if uv_mode is not None:
+        [unwrap] = [v for v in prompt.values() if v["class_type"] == "GTexUVUnwrap"]
+        unwrap["inputs"]["mode"] = uv_mode
     result = plugin_host.run_prompt(prompt)
     export_id = next(k for k, v in prompt.items() if v["class_type"] == "GTexExportGLB")
-    glb = plugin_host.output_dir / result.output(export_id)
-    before, before_bin = gdoc.parse_glb(character.read_bytes())
-    after, _ = gdoc.parse_glb(glb.read_bytes())
-    for key in ("nodes", "skins", "animations", "meshes", "accessors", "cameras", "extensions", "scenes", "extras"):
-        assert after[key] == before[key], key
-    assert after["materials"][0]["name"] == skinned_asset.MATERIAL
+    return plugin_host.output_dir / result.output(export_id)
+
+
+def _assert_valid_and_rigged_in_blender(glb: Path) -> None:
+    """0 errors and 0 warnings from the validator; Blender finds the armature, the action, the shape key, smooth
+    shading and the painted 256² texture on Base Color."""
     gltf_clients.assert_valid(glb)
     seen = gltf_clients.blender_import(glb)
     assert seen["armatures"] == {"Armature": ["Bone_Root", "Bone_Tip"]}
     assert seen["actions"] == [skinned_asset.ANIMATION]
     [body] = [m for m in seen["meshes"].values() if m["armature_modifier"]]
     assert body["shape_keys"] == ["Basis", skinned_asset.MORPH_TARGET] and body["smooth_share"] > 0.8
-    assert body["materials"][skinned_asset.MATERIAL][1] == [256, 256]  # the painted texture on Base Color
+    assert body["materials"][skinned_asset.MATERIAL][1] == [256, 256]
+
+
+def test_retexture_workflow_gives_back_the_rigged_file(plugin_host, character):
+    glb = _run_on_character(plugin_host, character, "genesistex_retexture_region")
+    before, _ = gdoc.parse_glb(character.read_bytes())
+    after, _ = gdoc.parse_glb(glb.read_bytes())
+    for key in ("nodes", "skins", "animations", "meshes", "accessors", "cameras", "extensions", "scenes", "extras"):
+        assert after[key] == before[key], key
+    assert after["materials"][0]["name"] == skinned_asset.MATERIAL
+    _assert_valid_and_rigged_in_blender(glb)
+
+
+def test_an_unwrap_in_the_graph_keeps_the_rig(plugin_host, character):
+    """The fast preview with UV Unwrap set to xatlas: the character is painted in a new layout and still comes back
+    rigged (its body re-indexed to the unwrap; nodes, skin, animation and morph target as they were)."""
+    glb = _run_on_character(plugin_host, character, "genesistex_fast_preview", uv_mode="xatlas")
+    before, _ = gdoc.parse_glb(character.read_bytes())
+    after, _ = gdoc.parse_glb(glb.read_bytes())
+    for key in ("nodes", "skins", "animations", "cameras", "extensions", "scenes", "extras"):
+        assert after[key] == before[key], key
+    [prim] = after["meshes"][0]["primitives"]
+    assert {"JOINTS_0", "WEIGHTS_0", "NORMAL", "TEXCOORD_1"} <= set(prim["attributes"]) and len(prim["targets"]) == 1
+    _assert_valid_and_rigged_in_blender(glb)
