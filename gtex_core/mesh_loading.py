@@ -69,6 +69,9 @@ class LoadFacts:
     nan_faces: int = 0
     #: why the glTF document is not kept for write-back, "" when it is (or the file is no glTF)
     document_note: str = ""
+    #: the glTF document is kept for write-back; how many of its primitives have tangents
+    document_kept: bool = False
+    tangents: int = 0
     #: how several parts became one mesh (None for a file of one part)
     merge: Merge | None = None
 
@@ -102,6 +105,12 @@ def load_notes(facts: LoadFacts) -> list[tuple[int, str]]:
         warn(f"dropped {facts.nan_faces} faces on NaN/infinite vertices")
     if facts.document_note:
         warn(facts.document_note)
+    if facts.document_kept:
+        out.append((logging.INFO, "the export writes the painted texture back into this file (nodes, skins, "
+                    "animations, morph targets and names kept; after an unwrap the painted primitives are "
+                    "re-indexed to the new UVs)"
+                    + (f"; an unwrap drops the tangents of {facts.tangents} primitive(s) (they follow the file's "
+                       "UVs; viewers compute new ones)" if facts.tangents else "")))
     m = facts.merge
     if m is None:
         return out
@@ -180,6 +189,8 @@ def _gltf_document(path: str, scene, facts: LoadFacts) -> gltf_document.GltfSour
                                f"not kept): {exc}")
         return None
     gltf_reindex.tag_origins(scene.geometry.values(), source.document, source.binary)
+    facts.document_kept = True
+    facts.tangents = sum("TANGENT" in (p.get("attributes") or {}) for p in gltf_reindex.primitives(source.document))
     return source
 
 

@@ -53,17 +53,21 @@ if [ $# -gt 0 ]; then  # a chosen part of the suite: one pytest
   python -m pytest -q --durations=10 "$@"
   exit
 fi
-# The whole suite as two pytest processes side by side on a 2-core machine: tests/core (no ComfyUI; one torch
-# thread) beside the rest, whose in-process engine runs one torch thread too (tests/host/conftest.py) and whose
-# command-line runs use both cores in turn. Nothing is shared between the two: tests/core uses neither the
-# ComfyUI installation nor its folders.
-OMP_NUM_THREADS=1 python -m pytest -q --durations=10 -p no:cacheprovider tests/core > .host/pytest-core.log 2>&1 &
-core=$!
-rest=0
-python -m pytest -q --durations=10 --ignore=tests/core || rest=$?
-core_rc=0
-wait "$core" || core_rc=$?
-echo "[test.sh] tests/core (run beside the rest; its output):"
-cat .host/pytest-core.log
-step "tests finished (tests/core: exit ${core_rc}, the rest: exit ${rest})"
-[ "$rest" = 0 ] && [ "$core_rc" = 0 ]
+# The whole suite as two pytest processes side by side on a 2-core machine, each with one torch thread, its
+# subprocesses and servers too (two threads of one process on a core the other keeps busy made every op several
+# times slower): tests/host (the in-process engine and the command-line runs; and any folder not named below)
+# beside tests/core (no ComfyUI) and the tests that start ComfyUI servers of their own (tests/remote,
+# tests/browser): the two take about as long.
+# Nothing is shared between the two: only tests/host uses the installation's own folders.
+export OMP_NUM_THREADS=1
+python -m pytest -q --durations=10 -p no:cacheprovider tests/core tests/remote tests/browser \
+  > .host/pytest-beside.log 2>&1 &
+beside=$!
+host_rc=0
+python -m pytest -q --durations=10 --ignore=tests/core --ignore=tests/remote --ignore=tests/browser || host_rc=$?
+beside_rc=0
+wait "$beside" || beside_rc=$?
+echo "[test.sh] tests/core, tests/remote and tests/browser (run beside tests/host; their output):"
+cat .host/pytest-beside.log
+step "tests finished (tests/host: exit ${host_rc}; tests/core, remote, browser: exit ${beside_rc})"
+[ "$host_rc" = 0 ] && [ "$beside_rc" = 0 ]

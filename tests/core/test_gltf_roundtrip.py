@@ -355,6 +355,29 @@ class TestReindexedWriteBack:
         prims = [p for k in placed for p in after["meshes"][k]["primitives"]]
         assert all("TEXCOORD_0" in p["attributes"] and "NORMAL" in p["attributes"] for p in prims)
 
+    def test_tangents_are_dropped_and_named(self, skinned, tmp_path, caplog):
+        doc, binary = gdoc.parse_glb(skinned.read_bytes())
+        prim = doc["meshes"][0]["primitives"][0]
+        n = doc["accessors"][prim["attributes"]["POSITION"]]["count"]
+        tangents = np.tile(np.array([[1, 0, 0, 1]], np.float32), (n, 1))
+        grown = binary + b"\0" * (-len(binary) % 16)
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(grown), "byteLength": tangents.nbytes})
+        doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126, "count": n,
+                                 "type": "VEC4"})
+        prim["attributes"]["TANGENT"] = len(doc["accessors"]) - 1
+        grown += tangents.tobytes()
+        doc["buffers"][0]["byteLength"] = len(grown)
+        path = tmp_path / "tangents.glb"
+        path.write_bytes(gdoc.glb_from(doc, grown))
+        mesh = gmesh.load_mesh(str(path))
+        assert any("drops the tangents of 1 primitive" in note for note in mesh.notes)  # Load Mesh's info
+        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
+        with caplog.at_level("INFO"):
+            out = gexport.export_mesh(laid, torch.rand(16, 16, 3), str(tmp_path / "out"), "t")
+        assert "TANGENT dropped from 1 primitive" in caplog.text
+        after, _ = gdoc.parse_glb(open(out.paths[0], "rb").read())
+        assert "TANGENT" not in after["meshes"][0]["primitives"][0]["attributes"]
+
     def test_a_material_shared_with_a_primitive_not_painted_is_rebuilt(self, skinned, tmp_path, caplog):
         mesh = gmesh.load_mesh(str(skinned))
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))

@@ -333,7 +333,8 @@ class TestFileTextureLimits:
 
     def test_a_texture_within_the_limit_is_kept(self, tmp_path):
         mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "ok.glb", _png(300, 200))))
-        assert tuple(mesh.texture.shape) == (200, 300, 3) and not mesh.notes
+        assert tuple(mesh.texture.shape) == (200, 300, 3)
+        assert not [n for n in mesh.notes if "texture" in n and "writes the painted texture back" not in n]
 
     def test_a_small_glb_with_a_huge_png_does_not_decode_it_at_full_size(self, tmp_path):
         """The attack: a few hundred KB of GLB holding a 12000² PNG peaked at 4.4 GB (float32 at full size)."""
