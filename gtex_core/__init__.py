@@ -11,6 +11,7 @@ each:
 - :mod:`.scene_flatten` a glTF node tree or an OBJ's objects and groups as world-space parts and scene nodes
 - :mod:`.obj_objects`, :mod:`.mesh_files` an OBJ's objects and groups; the files a mesh names
 - :mod:`.uv`       keep-existing-UV rules, xatlas unwrap with cache, chart mask, gutter fill
+- :mod:`.uv_partial` partial UVs: the file's layout kept, the parts without UVs charted into its free space
 - :mod:`.cameras`  orbit cameras and the paper's camera sets (`Camera`, `CameraSet`, `resized`)
 - :mod:`.grid`     UV -> pixel -> grid_sample conversions and window filters (one convention)
 - :mod:`.raster`   exact pure-torch rasterizer

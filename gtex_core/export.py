@@ -252,7 +252,8 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
     if mesh.scene is not None and mesh.scene.num_parts > 1:
         scene = _scene_of_parts(mesh, _object_geometry(mesh, uvs, texture, per_object))
     else:
-        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture))
+        only = mesh.materials.names[0] if mesh.materials is not None and len(mesh.materials.names) == 1 else None
+        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture, only))
         # normalisation is a move and a uniform scale: the render-space normals are the user's directions
         scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
                                               vertex_normals=mesh.export_normals.numpy().astype(np.float64),
@@ -372,26 +373,50 @@ def read_glb_metadata(path: str) -> dict:
 
 def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
     """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem) as
-    :func:`mtl_safe_name` writes it: store the MTL and the PNG as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``."""
+    :func:`mtl_safe_name` writes it: store the MTL and the PNG as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``.
+
+    The file's objects come back under their names (``o``) and its materials under theirs (``usemtl``, one
+    ``newmtl`` each in the MTL, every one with ``map_Kd`` the painted texture: they share its one layout)."""
     base = mtl_safe_name(base)
     uv = mesh.require_uvs("export").numpy()
     v = mesh.original_vertices().numpy()
     f = mesh.faces.numpy() + 1
+    names, face_material = _obj_material_names(mesh)
     # mtllib first: trimesh takes the first "mtllib" anywhere in the text (a source named so in the comment too)
-    lines = [f"mtllib {base}.mtl", f"# GenesisTex export of {' '.join(str(mesh.source).split())}",
-             "usemtl genesistex"]
+    lines = [f"mtllib {base}.mtl", f"# GenesisTex export of {' '.join(str(mesh.source).split())}"]
     lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
     lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
     lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.export_normals.numpy()]
+
+    def faces(rows: np.ndarray) -> None:
+        current = None
+        for k in rows:
+            if face_material[k] != current:
+                current = face_material[k]
+                lines.append(f"usemtl {names[current]}")
+            a, b, c = f[k]
+            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
+
     if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
         for node in mesh.scene.nodes:
             if node.part >= 0:
                 lines.append("o " + " ".join(node.name.split()))  # one line, whatever the name holds
-                lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in f[mesh.part_faces[node.part].numpy()]]
+                faces(mesh.part_faces[node.part].numpy())
     else:
-        lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in f]
-    mtl = f"newmtl genesistex\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n"
+        faces(np.arange(len(f)))
+    mtl = "".join(f"newmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n" for name in names)
     return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
+
+
+def _obj_material_names(mesh: GTexMesh) -> tuple[list[str], np.ndarray]:
+    """The OBJ material names (one token each, as :func:`mtl_safe_name` makes them; names equal after that are
+    one material) and the (F,) index of each face's; one material "genesistex" for a mesh without names."""
+    if mesh.materials is None:
+        return ["genesistex"], np.zeros(mesh.num_faces, dtype=np.int64)
+    safe = [mtl_safe_name(n) or "material" for n in mesh.materials.names]
+    order = list(dict.fromkeys(safe))
+    remap = np.array([order.index(n) for n in safe], dtype=np.int64)
+    return order, remap[mesh.materials.face_material.numpy()]
 
 
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,

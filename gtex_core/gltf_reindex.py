@@ -13,7 +13,9 @@ painted primitive new accessors gathered through those origins:
   numbers, so they still lie as the file laid them;
 - TANGENT is dropped (tangents follow the UVs they were made for; viewers compute new ones), with a note;
 - the index list is the unwrap's faces of the primitive; a mesh several nodes place (made unique at load, each
-  instance painted in its own texels) gets a re-indexed copy per later instance.
+  instance painted in its own texels) gets a re-indexed copy per later instance;
+- a primitive whose vertices kept the file's own UVs (a partial layout: only the parts without UVs were charted,
+  :func:`~.uv.complete_partial_uvs`) is left as it is.
 
 Nodes, skins (joints, inverse bind matrices), animations, cameras, lights, names, extras and the other
 primitives are not touched: they address nodes and accessors, whose numbers stay. The file's old accessors of the
@@ -235,6 +237,26 @@ def _reindex_primitive(prim: dict, number: int, mine: np.ndarray, buf: _Buffer, 
     return dropped
 
 
+def _keeps_its_uvs(doc: dict, binary: bytes, prim: dict, layout: NewLayout, mine: np.ndarray) -> bool:
+    """Whether every mesh vertex of the faces ``mine`` (all from ``prim``) has the UV the file gives its row in
+    TEXCOORD_0: the primitive kept its own layout, and its data needs no change."""
+    attrs = prim.get("attributes") or {}
+    if "TEXCOORD_0" not in attrs:
+        return False
+    used = np.unique(layout.faces[mine])
+    try:
+        file_uv = accessor_rows(doc, binary, attrs["TEXCOORD_0"])
+    except ReindexError:
+        return False
+    rows = layout.origins[used, 1]
+    if file_uv.dtype != np.float32 or rows.max(initial=-1) >= len(file_uv) or rows.min(initial=0) < 0:
+        return False  # quantized UVs: re-indexed (their float values are not compared)
+    given = file_uv[rows].astype(np.float64)
+    mesh_uv = layout.uvs[used].astype(np.float64)
+    return bool(np.allclose(given[:, 0], mesh_uv[:, 0], atol=1e-5)
+                and np.allclose(given[:, 1], 1.0 - mesh_uv[:, 1], atol=1e-5))
+
+
 def _instance_node(doc: dict, mesh_index: int, name: str) -> int | None:
     """The node that places ``mesh_index`` under ``name`` (the scene part's node), or None when no single one
     does (unnamed or equally named nodes)."""
@@ -268,9 +290,13 @@ def reindex(doc: dict, binary: bytes, layout: NewLayout) -> tuple[bytes, list[st
     painted: set[int] = set()
     dropped_tangents = 0
     extra: dict[int, list[tuple[int, int]]] = {}  # part -> (primitive number, file mesh) of later instances
+    kept: set[int] = set()
     for number in np.unique(face_prim).tolist():
         if not 0 <= number < len(prims):
             raise ReindexError(f"a vertex names primitive {number}; the document has {len(prims)}")
+        if _keeps_its_uvs(doc, binary, prims[number], layout, face_prim == number):
+            kept.add(number)
+            continue
         parts = np.unique(face_part[face_prim == number]).tolist()
         mine = (face_prim == number) & (face_part == parts[0])
         # the copies are taken before the first instance is re-indexed: each is re-indexed to its own faces
@@ -295,15 +321,23 @@ def reindex(doc: dict, binary: bytes, layout: NewLayout) -> tuple[bytes, list[st
         doc["meshes"].append(twin)
         doc["nodes"][node]["mesh"] = len(doc["meshes"]) - 1
     materials = doc.get("materials") or []
-    shifted: set[int] = {int(m) for n in painted if (m := prims[n].get("material")) is not None}
+    # the maps of a re-indexed primitive's material read the file's UV sets one number up (a primitive that had
+    # none reads none); a primitive not re-indexed cannot share such a material
+    shifted: set[int] = {int(m) for n in painted if (m := prims[n].get("material")) is not None
+                         and any(a.startswith("TEXCOORD_") for a in originals[n].get("attributes") or {})}
     for number, prim in enumerate(prims):
         if number not in painted and prim.get("material") in shifted and "TEXCOORD_0" in (prim.get("attributes")
                                                                                            or {}):
-            raise ReindexError(f"material {prim['material']} is shared with a primitive the mesh does not hold")
+            raise ReindexError(f"material {prim['material']} is shared with a primitive "
+                               + ("that keeps its own UVs" if number in kept else "the mesh does not hold"))
     for m in shifted:
         _shift_texcoords(materials[m])
-    notes = [f"re-indexed {len(painted)} primitive(s) to the new UV layout: attributes, morph targets, skins and "
-             "animations kept; the file's own UV sets moved to TEXCOORD_1 and up"]
+    notes = []
+    if painted:
+        notes.append(f"re-indexed {len(painted)} primitive(s) to the new UV layout: attributes, morph targets, "
+                     "skins and animations kept; the file's own UV sets moved to TEXCOORD_1 and up")
+    if kept:
+        notes.append(f"{len(kept)} primitive(s) kept their own UVs, unchanged")
     if extra:
         notes.append(f"{len(extra) - shared} instance(s) of a shared mesh got a copy of it in their own texels"
                      + (f"; {shared} whose node has no name of its own show the first instance's" if shared else ""))

@@ -35,7 +35,8 @@ if typing.TYPE_CHECKING:  # at run time __getattr__ below resolves them (mesh_lo
     from .mesh_loading import SUPPORTED_EXTENSIONS, load_mesh
 
 __all__ = [
-    "GTexMesh", "SceneLayout", "SceneNode", "MeshError", "MissingUVsError", "Repairs", "mesh_from_arrays",
+    "GTexMesh", "MaterialNames", "PartialUVs", "SceneLayout", "SceneNode", "MeshError", "MissingUVsError", "Repairs",
+    "mesh_from_arrays",
     "repair_notes", "texture_to_tensor", "check_extent", "welded_vertex_normals", "MAX_FACES", "MAX_COORDINATE",
     "load_mesh", "SUPPORTED_EXTENSIONS",
 ]
@@ -97,6 +98,36 @@ class SceneLayout:
 
 
 @dataclass(frozen=True, eq=False)
+class MaterialNames:
+    """The file's material of every face, so an export that rebuilds the file names its materials as the file did.
+
+    Attributes:
+        names: the materials' names in the order the file first uses them.
+        face_material: (F,) int64 index into ``names`` of each face.
+    """
+
+    names: tuple[str, ...]
+    face_material: torch.Tensor
+
+
+@dataclass(frozen=True, eq=False)
+class PartialUVs:
+    """The file's UVs when only some of its parts have them (``GTexMesh.uvs`` is None then: the mesh has no
+    layout yet), kept so the UV step can keep that layout and chart only the other parts
+    (:func:`.uv.complete_partial_uvs`).
+
+    Attributes:
+        uvs: (V, 2) float32 v-up UVs, NaN rows for the vertices of the parts without UVs.
+        texture: (H, W, 3) float32 in [0, 1], row 0 is v = 1, the base colour the parts with UVs share, or None.
+        missing: the names of the parts without UVs (for the notes; "" where a part has no name).
+    """
+
+    uvs: torch.Tensor
+    texture: torch.Tensor | None = None
+    missing: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
 class GTexMesh:
     """A validated triangle mesh in normalised render space.
 
@@ -120,6 +151,8 @@ class GTexMesh:
         vertex_origins: (V, 2) int64, where each vertex came from in ``source_document`` (its primitive's number
             in document order, its row there; :func:`.gltf_reindex.tag_origins`), or None. Kept through
             re-indexing with the vertices, so the export can write a new UV layout into the file.
+        partial_uvs: the file's UVs when only some parts have them (:class:`PartialUVs`), else None.
+        materials: the file's material names per face (:class:`MaterialNames`), or None (one material, unnamed).
     """
 
     vertices: torch.Tensor
@@ -135,6 +168,8 @@ class GTexMesh:
     normals: torch.Tensor | None = None
     source_document: typing.Any = None
     vertex_origins: torch.Tensor | None = None
+    partial_uvs: PartialUVs | None = None
+    materials: MaterialNames | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -280,6 +315,8 @@ def mesh_from_arrays(
     scene: tuple[tuple[SceneNode, ...], np.ndarray] | None = None,
     normals=None,
     origins=None,
+    partial_uvs: tuple[typing.Any, typing.Any, tuple[str, ...]] | None = None,
+    materials: tuple[typing.Sequence[str], np.ndarray] | None = None,
 ) -> GTexMesh:
     """Validate raw arrays and build a normalised :class:`GTexMesh`.
 
@@ -295,6 +332,11 @@ def mesh_from_arrays(
             triangulation and the removal of degenerate faces).
         normals: optional (V, 3) normals the file gave, in the user's frame (rows of NaN where it gave none);
             made unit length, zero-length rows count as not given.
+        origins: optional (V, 2) integer vertex origins in the source glTF (:attr:`GTexMesh.vertex_origins`).
+        partial_uvs: optional (uvs (V, 2) with NaN rows, texture or None, names of the parts without UVs) when
+            only some parts have UVs and ``uvs`` is None (:class:`PartialUVs`); dropped when it does not fit.
+        materials: optional (material names, (F,) index of each face's name) (:class:`MaterialNames`), kept
+            through triangulation and the removal of degenerate faces like the scene's part indices.
 
     Raises:
         MeshError: no faces, non-finite vertices, indices out of range, too many faces, all faces degenerate.
@@ -303,11 +345,19 @@ def mesh_from_arrays(
     face_part = None if scene is None else np.asarray(scene[1], dtype=np.int64)
     if face_part is not None and face_part.shape != (f.shape[0],):
         raise MeshError(f"{source}: {face_part.shape} part indices for {f.shape[0]} faces")
+    material_names = () if materials is None else tuple(str(n) for n in materials[0])
+    face_material = None if materials is None else np.asarray(materials[1], dtype=np.int64)
+    if face_material is not None and (face_material.shape != (f.shape[0],) or (
+            len(face_material) and not 0 <= face_material.min() <= face_material.max() < len(material_names))):
+        raise MeshError(f"{source}: {face_material.shape} material indices for {f.shape[0]} faces and "
+                        f"{len(material_names)} names")
     repairs = Repairs()
     if f.shape[1] > 3:
         n_poly, k = f.shape
         if face_part is not None:
             face_part = np.repeat(face_part, k - 2)  # fan triangulation keeps each polygon's triangles together
+        if face_material is not None:
+            face_material = np.repeat(face_material, k - 2)
         f = _fan_triangulate(f)
         repairs.triangulated = (n_poly, k, f.shape[0])
     if f.shape[0] > MAX_FACES:
@@ -324,6 +374,8 @@ def mesh_from_arrays(
         f = f[keep]
         if face_part is not None:
             face_part = face_part[keep]
+        if face_material is not None:
+            face_material = face_material[keep]
     uv_t = _checked_uvs(uvs, v.shape[0], repairs)
     normals_t = _checked_normals(normals, v.shape[0], repairs)
     tex_t = None if texture is None else texture_to_tensor(texture)
@@ -344,6 +396,9 @@ def mesh_from_arrays(
         scene=None if scene is None else SceneLayout(tuple(scene[0]), torch.from_numpy(face_part)),
         normals=normals_t,
         vertex_origins=_checked_origins(origins, v.shape[0]),
+        partial_uvs=None if uv_t is not None else _checked_partial_uvs(partial_uvs, v.shape[0]),
+        materials=None if face_material is None else MaterialNames(
+            material_names, torch.from_numpy(np.ascontiguousarray(face_material))),
     )
 
 
@@ -446,6 +501,23 @@ def _checked_origins(origins, n_vertices: int) -> torch.Tensor | None:
     if o.shape != (n_vertices, 2) or o.dtype.kind not in "iu":
         return None
     return torch.from_numpy(o.astype(np.int64))
+
+
+def _checked_partial_uvs(partial, n_vertices: int) -> PartialUVs | None:
+    """:class:`PartialUVs` of (uvs, texture, missing names), or None when none were given, they do not fit the
+    vertices, or no vertex (or every vertex) has UVs."""
+    if partial is None:
+        return None
+    uvs, texture, missing = partial
+    uv = _numpy(uvs).astype(np.float64)
+    if uv.shape != (n_vertices, 2):
+        return None
+    given = np.isfinite(uv).all(axis=1)
+    if given.all() or not given.any():
+        return None
+    uv[~given] = np.nan
+    return PartialUVs(torch.from_numpy(uv).float(), None if texture is None else texture_to_tensor(texture),
+                      tuple(str(name) for name in missing))
 
 
 def texture_to_tensor(image) -> torch.Tensor:

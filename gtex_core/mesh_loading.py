@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,8 @@ class Merge:
         uvs_kept: whether the file's own UVs are kept (the parts share one UV space).
         texture_kept: whether its one base-colour texture is kept with them.
         why_not: why the UVs are not kept ("" when they are; :data:`NO_UVS` when the file has none).
+        without_uvs: the names of the parts without UVs when the others' UVs are kept for the UV step
+            (:class:`~.mesh.PartialUVs`), else ().
     """
 
     parts: int
@@ -49,6 +52,7 @@ class Merge:
     uvs_kept: bool
     texture_kept: bool
     why_not: str
+    without_uvs: tuple[str, ...] = ()
 
 
 @dataclass
@@ -114,6 +118,16 @@ def load_notes(facts: LoadFacts) -> list[tuple[int, str]]:
     m = facts.merge
     if m is None:
         return out
+    if m.without_uvs:
+        named = [n for n in m.without_uvs if n]
+        out.append((logging.INFO, f"{len(m.without_uvs)} part(s) of the file have no UVs"
+                    + (f" ({', '.join(map(repr, named[:5]))}{', ...' if len(named) > 5 else ''})" if named else "")
+                    + ": UV Unwrap ('keep_if_valid') keeps the other parts' own UVs and gives these charts in the "
+                    "layout's free space ('xatlas' lays out everything anew)"))
+        if m.parts > 1:
+            out.append((logging.INFO, f"merged {m.parts} objects ({m.geometries} geometries) of the scene; the "
+                        "export gives back the same objects, names and transforms"))
+        return out
     if m.parts == 1:
         if not m.uvs_kept and m.why_not != NO_UVS:
             out.append((logging.INFO, f"its UVs are not kept ({m.why_not}); unwrap to get one atlas"))
@@ -171,7 +185,7 @@ def load_mesh(path: str) -> GTexMesh:
             f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
         )
-    mesh = _assemble(meshes, mesh_part, nodes, name, facts)
+    mesh = _assemble(meshes, mesh_part, nodes, name, facts, _declared_materials(obj_text, document))
     if document is not None:
         # kept so the export writes the painted texture back into the user's own file (skins, animations, names
         # and every other part kept): as it is while the mesh has the file's UVs, re-indexed after an unwrap
@@ -306,11 +320,24 @@ def _drop_nan_faces(scene, name: str, facts: LoadFacts) -> None:
                         "(e.g. delete invalid vertices) and export it again.")
 
 
-def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts: LoadFacts) -> GTexMesh:
+def _declared_materials(obj_text: str | None, document: gltf_document.GltfSource | None) -> set[str]:
+    """The material names the file itself gives (an OBJ's ``usemtl``, a glTF's materials): trimesh names the
+    materials it invents for a file that names none ("material_0"), and those are not the user's."""
+    if obj_text is not None:
+        return {m.group(1).strip() for m in re.finditer(r"^[ \t]*usemtl[ \t]+(\S[^\r\n]*)", obj_text, re.M)}
+    if document is not None:
+        return {str(m["name"]) for m in document.document.get("materials") or [] if isinstance(m, dict)
+                and isinstance(m.get("name"), str)}
+    return set()
+
+
+def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts: LoadFacts,
+              declared: set[str]) -> GTexMesh:
     """One mesh of the flattened parts: the file's UVs and texture kept where the parts share one UV space, the
     scene kept when they are several objects; the notes logged once."""
     scene = None
     geometry_count = 1
+    partial: tuple[typing.Any, typing.Any, tuple[str, ...]] | None = None
     if len(meshes) == 1:
         m = meshes[0]
         verts, faces = m.vertices, m.faces
@@ -329,9 +356,15 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         origins = np.concatenate(tagged) if len(tagged) == len(given) else None
         n_parts = max(mesh_part) + 1
         shared = len({n.geometry for n in nodes if n.part >= 0}) if n_parts > 1 else 1
-        facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not)
+        found = mesh_textures.partial_uv_space(meshes) if uvs is None else None
+        without: tuple[str, ...] = ()
+        if found is not None:  # only some parts have UVs: kept for the UV step, which charts the others
+            names = {n.part: n.name for n in nodes if n.part >= 0}
+            without = tuple(names.get(mesh_part[k], "") for k in found[2])
+            partial = (found[0], found[1], without)
+        facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not, without)
         if n_parts == 1:  # one object in several materials (an OBJ): no scene to keep
-            geometry_count = 1 if uvs is not None else len(meshes)
+            geometry_count = 1 if uvs is not None or partial is not None else len(meshes)
         else:
             geometry_count = n_parts
             face_part = np.concatenate([np.full(len(m.faces), k, dtype=np.int64) for k, m in zip(mesh_part, meshes)])
@@ -341,7 +374,21 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         log.log(level, "%s: %s", name, text)
     return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=geometry_count,
                             notes=tuple(text for _, text in notes), scene=scene, normals=normals,
-                            origins=origins)
+                            origins=origins, partial_uvs=partial,
+                            materials=_material_names(meshes, declared))
+
+
+def _material_names(meshes: list, declared: set[str]) -> tuple[list[str], np.ndarray] | None:
+    """(the material names, in first use, and the (F,) index of each face's) of the joined parts, or None when
+    no part's material has a name the file gives (``declared``; an export then names its one material itself)."""
+    names = [str(getattr(getattr(m.visual, "material", None), "name", None) or "") for m in meshes]
+    names = [n if n in declared else "" for n in names]
+    if not any(names):
+        return None
+    order = list(dict.fromkeys(n or "material" for n in names))
+    index = np.concatenate([np.full(len(m.faces), order.index(n or "material"), dtype=np.int64)
+                            for m, n in zip(meshes, names)])
+    return order, index
 
 
 def _joined_normals(meshes: list) -> np.ndarray | None:

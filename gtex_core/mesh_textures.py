@@ -3,7 +3,8 @@
 trimesh decodes a material's image lazily; :func:`bound_textures` downscales a large one before anything decodes it
 at full size and leaves out one that cannot be decoded, and :func:`unread_images` tells when a glTF declared images
 of which none could be read (trimesh drops those without a word). :func:`shared_uv_space` decides whether several
-parts keep the file's UVs: only when they share one UV space.
+parts keep the file's UVs: only when they share one UV space; :func:`partial_uv_space` keeps them when only some
+parts have UVs (the UV step then charts the others into the layout's free space).
 """
 
 from __future__ import annotations
@@ -151,3 +152,23 @@ def shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
     if any(not _same_image(first, img) for img in images[1:]):
         return None, None, "the objects use different textures, each with its own UV space"
     return np.concatenate(uvs), first, ""
+
+
+def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int]] | None:
+    """When only some of ``meshes`` have UVs and those share one UV space (one image or none): the
+    (sum V_p, 2) UVs with NaN rows for the parts without, their image, and the indices of the parts without UVs.
+    None when no part or every part has UVs, or the parts with UVs use different images."""
+    uvs, images, missing = [], [], []
+    for k, m in enumerate(meshes):
+        uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
+        if uv is None or len(uv) != len(m.vertices):
+            missing.append(k)
+            uvs.append(np.full((len(m.vertices), 2), np.nan))
+        else:
+            uvs.append(np.asarray(uv, dtype=np.float64))
+            images.append(material_image(m.visual))
+    if not images or not missing:
+        return None
+    if any(not _same_image(images[0], img) for img in images[1:]):
+        return None
+    return np.concatenate(uvs), images[0], missing

@@ -87,7 +87,7 @@ def split_textures(mesh: GTexMesh, texture: torch.Tensor, padding: int = 4) -> d
         own = mesh.replace(vertices=mesh.vertices[used].contiguous(), faces=remap.reshape(-1, 3).contiguous(),
                            uvs=None, texture=None, scene=None, geometry_count=1, notes=(),
                            normals=mesh.export_normals[used].contiguous(), source_document=None,
-                           vertex_origins=None)
+                           vertex_origins=None, partial_uvs=None, materials=None)
         side = object_side(int(texels_of[part]), atlas_texels, side_t)
         while True:  # a small side for an object of many charts can overflow one atlas: grow it
             try:

@@ -4,6 +4,9 @@ Existing UVs are valid for baking when they are one UV space (one geometry, or a
 texture), every UV lies in [0, 1] (no REPEAT tiling) and no two charts overlap (each texel centre is covered by at
 most one face; instances of one geometry that share its texels count once). xatlas is single-threaded and slow on big
 meshes (~1 s for 12k faces, ~2 min for 300k), so unwraps are cached by a hash of the geometry and options.
+
+A file whose UVs are partial (textured parts with their own UVs beside material-only parts without) keeps its
+layout (:mod:`.uv_partial`).
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ class UVCheck:
 def check_existing_uvs(mesh: GTexMesh, resolution: int = 1024) -> UVCheck:
     """Decide whether ``mesh.uvs`` are valid for baking (see module docstring)."""
     if mesh.uvs is None:
+        if mesh.partial_uvs is not None:
+            return UVCheck(False, f"{len(mesh.partial_uvs.missing)} of its parts have no UVs")
         return UVCheck(False, "the mesh has no UVs")
     if mesh.geometry_count != 1 and mesh.scene is None:
         return UVCheck(False, f"the file holds {mesh.geometry_count} geometries, each with its own UV space")
@@ -148,17 +153,33 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         vertex_origins=None if mesh.vertex_origins is None else mesh.vertex_origins[vmapping].contiguous(),
         texture=None,  # a new layout makes the file's texture meaningless
         notes=mesh.notes + ("UVs from xatlas",),
+        partial_uvs=None,
     )
 
 
 def ensure_uvs(mesh: GTexMesh, mode: str = "keep", options: UnwrapOptions = UnwrapOptions()) -> tuple[GTexMesh, str]:
-    """Apply the UV policy. ``mode`` "keep" keeps valid existing UVs, "xatlas" always unwraps.
+    """Apply the UV policy. ``mode`` "keep" keeps valid existing UVs (a partial layout completed,
+    :func:`.uv_partial.complete_partial_uvs`), "xatlas" always unwraps, "textured" keeps them and paints only the
+    parts that have UVs (:func:`.uv_partial.textured_parts_only`).
 
     Returns the mesh and a one-line report saying what was done and why.
+
+    Raises:
+        UVError: an unknown mode; for "textured", a mesh with no UVs, or UVs not valid for baking.
     """
-    if mode not in ("keep", "xatlas"):
-        raise UVError(f"UV mode must be 'keep' or 'xatlas', got '{mode}'")
+    if mode not in ("keep", "xatlas", "textured"):
+        raise UVError(f"UV mode must be 'keep', 'xatlas' or 'textured', got '{mode}'")
+    from . import uv_partial  # it builds on this module's checks and options
+
+    if mode == "textured":
+        return uv_partial.textured_parts_only(mesh)
     if mode == "keep":
+        if mesh.uvs is None and mesh.partial_uvs is not None:
+            try:
+                return uv_partial.complete_partial_uvs(mesh, options)
+            except uv_partial.PartialLayoutError as exc:
+                log.warning("%s: not keeping its partial UVs: %s; unwrapping with xatlas", mesh.source, exc)
+                return xatlas_unwrap(mesh, options), f"unwrapped with xatlas because {exc}"
         check = check_existing_uvs(mesh)
         if check.valid:
             return mesh, f"kept the mesh's own UVs ({mesh.source})"

@@ -16,14 +16,17 @@ from ._choices import Choices
 from ._core_mesh import comfy_mesh_fields, mesh_from_comfy
 
 #: mode value -> the core's rule (gtex_core.uv.ensure_uvs)
-_UV_RULES = {"keep_if_valid": "keep", "xatlas": "xatlas"}
+_UV_RULES = {"keep_if_valid": "keep", "xatlas": "xatlas", "textured_only": "textured"}
 UV_MODES = Choices(
     values=tuple(_UV_RULES),
     legacy={"keep existing if valid": "keep_if_valid", "always xatlas": "xatlas"},
     help={"keep_if_valid": "keep the file's UVs when they can be baked into (one UV space: one geometry, or "
                            "objects sharing one texture; all in [0,1], no overlapping charts), otherwise unwrap "
-                           "with xatlas",
-          "xatlas": "always unwrap with xatlas"},
+                           "with xatlas; where only some parts have UVs, those keep theirs and the others get "
+                           "charts in the layout's free space",
+          "xatlas": "always unwrap with xatlas",
+          "textured_only": "keep the file's UVs and paint only the parts that have them; parts without UVs "
+                           "(glass, trim: material-only) are left as the glTF has them"},
 )
 
 

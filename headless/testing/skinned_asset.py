@@ -3,7 +3,9 @@
 A capped cylinder (the "Body" mesh, its own xatlas UVs, normals, a base-colour image) bound to a two-joint rig
 (``Bone_Root`` -> ``Bone_Tip`` under an ``Armature`` node), a morph target ("Bulge"), an animation ("Bend") that
 turns the tip joint and drives the morph weight, a camera, a KHR_lights_punctual light, a material ``Skin`` with a
-base colour factor and a metallic-roughness setting, and extras on the root, the mesh and the material. Written
+base colour factor and a metallic-roughness setting, and extras on the root, the mesh and the material. With
+``visor=True`` it also has a part without UVs, as production assets do: a "Visor" (a sphere with normals, no UVs)
+in a factor-only, see-through material "Glass". Written
 with :func:`~comfyui_genesistex.gtex_core.gltf_document.glb_from`; the Khronos validator finds 0 errors and
 0 warnings in it (tests/tools/validate_gltf.js).
 """
@@ -21,6 +23,9 @@ NODE_NAMES = ("Body", "Armature", "Bone_Root", "Bone_Tip", "Camera", "Lamp")
 MATERIAL = "Skin"
 ANIMATION = "Bend"
 MORPH_TARGET = "Bulge"
+#: The part without UVs of ``skinned_glb(visor=True)``: its node's name and its factor-only material's.
+VISOR = "Visor"
+GLASS = "Glass"
 
 
 def _body():
@@ -79,8 +84,17 @@ class _Buffer:
         return len(self.accessors) - 1
 
 
-def skinned_glb() -> bytes:
-    """The asset as GLB bytes (the same bytes on every call)."""
+def _visor():
+    """(vertices, faces, normals) of a small sphere in front of the body's top: no UVs."""
+    import trimesh
+
+    shape = trimesh.creation.icosphere(subdivisions=2, radius=0.18)
+    vertices = np.asarray(shape.vertices, dtype=np.float32)
+    return vertices, np.asarray(shape.faces, dtype=np.uint32), np.asarray(shape.vertex_normals, dtype=np.float32)
+
+
+def skinned_glb(visor: bool = False) -> bytes:
+    """The asset as GLB bytes (the same bytes on every call); ``visor``: with the part without UVs."""
     vertices, faces, uvs, normals = _body()
     height = (vertices[:, 1] + 1.0) / 2.0
     tip = np.clip((height - 0.3) / 0.4, 0.0, 1.0).astype(np.float32)
@@ -113,6 +127,11 @@ def skinned_glb() -> bytes:
     rot_out = buf.accessor(rotations, "VEC4")
     morph_out = buf.accessor(np.array([0.0, 1.0, 0.0], dtype=np.float32), "SCALAR")
     image_view = buf.view(_albedo())
+    if visor:
+        v_points, v_faces, v_normals = _visor()
+        visor_prim = {"attributes": {"POSITION": buf.accessor(v_points, "VEC3", array, bounds=True),
+                                     "NORMAL": buf.accessor(v_normals, "VEC3", array)},
+                      "indices": buf.accessor(v_faces.reshape(-1), "SCALAR", element), "material": 1}
 
     doc = {
         "asset": {"version": "2.0", "generator": "GenesisTex test asset", "extras": {"author": "tests"}},
@@ -150,4 +169,11 @@ def skinned_glb() -> bytes:
         "buffers": [{"byteLength": len(buf.data) + (-len(buf.data) % 4)}],
         "extras": {"project": "round trip"},
     }
+    if visor:
+        doc["nodes"].append({"name": VISOR, "mesh": 1, "translation": [0.0, 0.75, 0.3]})
+        doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
+        doc["meshes"].append({"name": "VisorMesh", "primitives": [visor_prim]})
+        doc["materials"].append({"name": GLASS, "alphaMode": "BLEND",
+                                 "pbrMetallicRoughness": {"baseColorFactor": [0.2, 0.4, 0.9, 0.5],
+                                                          "metallicFactor": 0.0, "roughnessFactor": 0.1}})
     return glb_from(doc, bytes(buf.data) + b"\0" * (-len(buf.data) % 4))

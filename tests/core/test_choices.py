@@ -32,7 +32,8 @@ COMBOS = [
         "paper img2img (8 views)": "paper_img2img", "custom (lists below)": "custom"}),
     (GTexStyleConsistency, "attention_scope", SCOPES, {
         "all views (paper)": "all_views", "reference + neighbours": "reference_neighbours"}),
-    (GTexUVUnwrap, "mode", UV_MODES, {"keep existing if valid": "keep_if_valid", "always xatlas": "xatlas"}),
+    (GTexUVUnwrap, "mode", UV_MODES, {"keep existing if valid": "keep_if_valid", "always xatlas": "xatlas",
+                                      "textured_only": "textured_only"}),
     (GTexRefInpaint, "canvas", CANVASES, {"paper (reference | view)": "paper", "compact (the view's area)": "compact"}),
     (GTexDynamicAlignSchedule, "shape", SHAPES, {
         "paper (weak, strong mid-term, weak)": "paper", "constant": "constant", "per-step list": "per_step"}),

@@ -116,6 +116,42 @@ class TestOneObject:
         assert mesh.scene is None and mesh.uvs is None
         assert any("different textures" in note for note in mesh.notes)
 
+    def test_the_obj_export_keeps_the_material_names(self, tmp_path):
+        mesh = self._two_materials(tmp_path, same_image=True)
+
+        def corners(m) -> dict[str, set]:  # material -> the corners of its triangle, in the file's units
+            v = m.original_vertices()
+            return {m.materials.names[int(k)]: {tuple(round(float(x), 6) for x in v[i]) for i in face.tolist()}
+                    for face, k in zip(m.faces, m.materials.face_material)}
+
+        assert corners(mesh) == {"red": {(0, 0, 0), (1, 0, 0), (1, 1, 0)}, "blue": {(0, 0, 0), (1, 1, 0), (0, 1, 0)}}
+        payloads = gexport.obj_payloads(mesh, mesh.texture, "again")
+        obj = payloads["obj"].decode().splitlines()
+        assert [line.split()[0] for line in obj if line.startswith(("usemtl", "f "))] == ["usemtl", "f"] * 2
+        mtl = payloads["mtl"].decode().splitlines()
+        assert sorted(line for line in mtl if line.startswith("newmtl")) == ["newmtl blue", "newmtl red"]
+        assert [line for line in mtl if line.startswith("map_Kd")] == ["map_Kd again.png"] * 2  # the painted one
+        out = tmp_path / "out"
+        out.mkdir()
+        for ext, data in payloads.items():
+            (out / f"again.{ext}").write_bytes(data)
+        again = gmesh.load_mesh(str(out / "again.obj"))
+        assert corners(again) == corners(mesh) and again.texture is not None
+
+    def test_invented_material_names_are_not_the_files(self, mesh_path):
+        # spot.obj names no material (trimesh calls its own "material_0"): the export names its one material
+        mesh = gmesh.load_mesh(str(mesh_path("spot.obj")))
+        assert mesh.materials is None
+        assert "usemtl genesistex" in gexport.obj_payloads(mesh, torch.rand(8, 8, 3), "s")["obj"].decode()
+
+    def test_material_names_survive_an_unwrap_per_face(self, crates):
+        mesh = gmesh.load_mesh(str(crates))
+        laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
+        assert laid.materials.names == ("wood",) and len(laid.materials.face_material) == laid.num_faces
+        obj = gexport.obj_payloads(laid, torch.rand(8, 8, 3), "c")["obj"].decode().splitlines()
+        assert [line for line in obj if line.startswith(("o ", "usemtl"))] == [
+            "o Crate", "usemtl wood", "o Barrel", "usemtl wood", "o Lid", "usemtl wood"]
+
     def test_groups_alone_are_objects_at_the_root(self, tmp_path):
         (tmp_path / "g.obj").write_text(SQUARE + "g top\nf 1 2 3\ng bottom\nf 1 3 4\n")
         mesh = gmesh.load_mesh(str(tmp_path / "g.obj"))

@@ -27,6 +27,16 @@ def character(plugin_host):
     path.unlink()
 
 
+@pytest.fixture(scope="module")
+def visored(plugin_host):
+    """The character with a part without UVs (a see-through "Visor" in a factor-only material)."""
+    path = plugin_host.input_dir / "3d" / "gtex_test_visored.glb"
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(skinned_asset.skinned_glb(visor=True))
+    yield path
+    path.unlink()
+
+
 def _run_on_character(plugin_host, character, name: str, uv_mode: str | None = None) -> Path:
     """The shipped workflow ``name`` (tiny models, small views, 1 step) on the character; its GLB's path."""
     api = json.loads((WORKFLOWS / "api" / f"{name}.api.json").read_text())
@@ -41,9 +51,9 @@ def _run_on_character(plugin_host, character, name: str, uv_mode: str | None = N
     return plugin_host.output_dir / result.output(export_id)
 
 
-def _assert_valid_and_rigged_in_blender(glb: Path) -> None:
+def _assert_valid_and_rigged_in_blender(glb: Path) -> dict:
     """0 errors and 0 warnings from the validator; Blender finds the armature, the action, the shape key, smooth
-    shading and the painted 256² texture on Base Color."""
+    shading and the painted 256² texture on Base Color. Returns what Blender found."""
     gltf_clients.assert_valid(glb)
     seen = gltf_clients.blender_import(glb)
     assert seen["armatures"] == {"Armature": ["Bone_Root", "Bone_Tip"]}
@@ -51,6 +61,7 @@ def _assert_valid_and_rigged_in_blender(glb: Path) -> None:
     [body] = [m for m in seen["meshes"].values() if m["armature_modifier"]]
     assert body["shape_keys"] == ["Basis", skinned_asset.MORPH_TARGET] and body["smooth_share"] > 0.8
     assert body["materials"][skinned_asset.MATERIAL][1] == [256, 256]
+    return seen
 
 
 def test_retexture_workflow_gives_back_the_rigged_file(plugin_host, character):
@@ -74,3 +85,22 @@ def test_an_unwrap_in_the_graph_keeps_the_rig(plugin_host, character):
     [prim] = after["meshes"][0]["primitives"]
     assert {"JOINTS_0", "WEIGHTS_0", "NORMAL", "TEXCOORD_1"} <= set(prim["attributes"]) and len(prim["targets"]) == 1
     _assert_valid_and_rigged_in_blender(glb)
+
+
+def test_a_file_with_partial_uvs_keeps_its_layout(plugin_host, visored):
+    """The re-texture workflow on a file whose visor has no UVs: UV Unwrap (keep_if_valid) keeps the body's own UVs
+    and charts the visor into the layout's free space; the body comes back byte for byte, the visor re-indexed
+    with UVs, its glass material showing the painted texture with its alpha."""
+    glb = _run_on_character(plugin_host, visored, "genesistex_retexture_region")
+    before, _ = gdoc.parse_glb(visored.read_bytes())
+    after, _ = gdoc.parse_glb(glb.read_bytes())
+    for key in ("nodes", "skins", "animations", "cameras", "extensions", "scenes", "extras"):
+        assert after[key] == before[key], key
+    assert after["meshes"][0] == before["meshes"][0]  # the body: its own UVs and accessors
+    [visor] = after["meshes"][1]["primitives"]
+    assert set(visor["attributes"]) == {"POSITION", "NORMAL", "TEXCOORD_0"}
+    glass = after["materials"][1]
+    assert glass["name"] == skinned_asset.GLASS and glass["pbrMetallicRoughness"]["baseColorFactor"][3] == 0.5
+    assert "baseColorTexture" in glass["pbrMetallicRoughness"]
+    seen = _assert_valid_and_rigged_in_blender(glb)
+    assert seen["meshes"][skinned_asset.VISOR]["materials"][skinned_asset.GLASS][1] == [256, 256]
