@@ -2,7 +2,7 @@
 
 Files are written under an output folder only, with a ComfyUI-style counter (``prefix_00001_.glb``); an existing
 file is never overwritten (the final name is claimed atomically with a hard link) and a crash mid-write leaves no
-partial file under the final name. (About 500 lines on purpose: GLB, OBJ and the sidecar share the counter, the
+partial file under the final name. (About 550 lines on purpose: GLB, OBJ and the sidecar share the counter, the
 name checks and the atomic never-overwrite claim, one unit; the write-back itself is :mod:`.gltf_document`.)
 
 Beside the GLB an export can write a small JSON sidecar, ``prefix_00001_.genesistex.json`` (same counter, same

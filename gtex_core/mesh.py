@@ -6,9 +6,9 @@ convention) and the file's own base-colour texture, plus the transform back to t
 the source's scene tree (:class:`SceneLayout`) when it held several objects.
 
 This module is the public face of the mesh modules (listed in the package docstring; ComfyUI's core MESH is
-converted on the node side, ``nodes/_core_mesh.py``). It is about 480 lines because the data model and the one
-function that builds a valid, normalised instance of it (:func:`mesh_from_arrays`, with its checks of positions,
-faces, UVs and normals) are one unit.
+converted on the node side, ``nodes/_core_mesh.py``). It is about 570 lines because the data model (with the small
+dataclasses of its parts) and the one function that builds a valid, normalised instance of it
+(:func:`mesh_from_arrays`, with its checks of positions, faces, UVs and normals) are one unit.
 
 No import cycle: the loaders import this module, never the other way round. :func:`load_mesh` and
 :data:`SUPPORTED_EXTENSIONS` are still importable from here (``gmesh.load_mesh``, ``from .mesh import
@@ -120,11 +120,15 @@ class PartialUVs:
         uvs: (V, 2) float32 v-up UVs, NaN rows for the vertices of the parts without UVs.
         texture: (H, W, 3) float32 in [0, 1], row 0 is v = 1, the base colour the parts with UVs share, or None.
         missing: the names of the parts without UVs (for the notes; "" where a part has no name).
+        colours: (V, 3) float32 in [0, 1], the colour the parts without UVs show (their material's base colour),
+            NaN rows for the others, or None; the UV step paints it into their new charts of ``texture``, so a
+            workflow that keeps the file's texture keeps their look.
     """
 
     uvs: torch.Tensor
     texture: torch.Tensor | None = None
     missing: tuple[str, ...] = ()
+    colours: torch.Tensor | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -315,7 +319,7 @@ def mesh_from_arrays(
     scene: tuple[tuple[SceneNode, ...], np.ndarray] | None = None,
     normals=None,
     origins=None,
-    partial_uvs: tuple[typing.Any, typing.Any, tuple[str, ...]] | None = None,
+    partial_uvs: tuple[typing.Any, typing.Any, tuple[str, ...], typing.Any] | None = None,
     materials: tuple[typing.Sequence[str], np.ndarray] | None = None,
 ) -> GTexMesh:
     """Validate raw arrays and build a normalised :class:`GTexMesh`.
@@ -333,8 +337,9 @@ def mesh_from_arrays(
         normals: optional (V, 3) normals the file gave, in the user's frame (rows of NaN where it gave none);
             made unit length, zero-length rows count as not given.
         origins: optional (V, 2) integer vertex origins in the source glTF (:attr:`GTexMesh.vertex_origins`).
-        partial_uvs: optional (uvs (V, 2) with NaN rows, texture or None, names of the parts without UVs) when
-            only some parts have UVs and ``uvs`` is None (:class:`PartialUVs`); dropped when it does not fit.
+        partial_uvs: optional (uvs (V, 2) with NaN rows, texture or None, names of the parts without UVs, their
+            (V, 3) colours or None) when only some parts have UVs and ``uvs`` is None (:class:`PartialUVs`);
+            dropped when it does not fit.
         materials: optional (material names, (F,) index of each face's name) (:class:`MaterialNames`), kept
             through triangulation and the removal of degenerate faces like the scene's part indices.
 
@@ -504,11 +509,11 @@ def _checked_origins(origins, n_vertices: int) -> torch.Tensor | None:
 
 
 def _checked_partial_uvs(partial, n_vertices: int) -> PartialUVs | None:
-    """:class:`PartialUVs` of (uvs, texture, missing names), or None when none were given, they do not fit the
-    vertices, or no vertex (or every vertex) has UVs."""
+    """:class:`PartialUVs` of (uvs, texture, missing names, colours), or None when none were given, they do not fit
+    the vertices, or no vertex (or every vertex) has UVs."""
     if partial is None:
         return None
-    uvs, texture, missing = partial
+    uvs, texture, missing, colours = partial
     uv = _numpy(uvs).astype(np.float64)
     if uv.shape != (n_vertices, 2):
         return None
@@ -516,8 +521,11 @@ def _checked_partial_uvs(partial, n_vertices: int) -> PartialUVs | None:
     if given.all() or not given.any():
         return None
     uv[~given] = np.nan
+    rgb = None if colours is None else _numpy(colours).astype(np.float64)
+    if rgb is not None and rgb.shape != (n_vertices, 3):
+        rgb = None
     return PartialUVs(torch.from_numpy(uv).float(), None if texture is None else texture_to_tensor(texture),
-                      tuple(str(name) for name in missing))
+                      tuple(str(name) for name in missing), None if rgb is None else torch.from_numpy(rgb).float())
 
 
 def texture_to_tensor(image) -> torch.Tensor:

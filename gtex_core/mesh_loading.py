@@ -337,7 +337,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
     scene kept when they are several objects; the notes logged once."""
     scene = None
     geometry_count = 1
-    partial: tuple[typing.Any, typing.Any, tuple[str, ...]] | None = None
+    partial: tuple[typing.Any, typing.Any, tuple[str, ...], typing.Any] | None = None
     if len(meshes) == 1:
         m = meshes[0]
         verts, faces = m.vertices, m.faces
@@ -361,7 +361,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         if found is not None:  # only some parts have UVs: kept for the UV step, which charts the others
             names = {n.part: n.name for n in nodes if n.part >= 0}
             without = tuple(names.get(mesh_part[k], "") for k in found[2])
-            partial = (found[0], found[1], without)
+            partial = (found[0], found[1], without, found[3])
         facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not, without)
         if n_parts == 1:  # one object in several materials (an OBJ): no scene to keep
             geometry_count = 1 if uvs is not None or partial is not None else len(meshes)

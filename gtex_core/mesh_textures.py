@@ -154,21 +154,38 @@ def shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
     return np.concatenate(uvs), first, ""
 
 
-def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int]] | None:
+def part_colour(visual) -> np.ndarray:
+    """(3,) the base colour in [0, 1] a part without UVs shows: its material's base colour factor (glTF) or
+    diffuse colour (OBJ), its vertex colours' main colour; white (glTF's default factor) when it gives none."""
+    mat = getattr(visual, "material", None)
+    for value in (getattr(mat, "baseColorFactor", None), getattr(mat, "diffuse", None),
+                  getattr(visual, "main_color", None) if getattr(visual, "kind", None) in ("vertex", "face")
+                  else None):
+        if value is not None and np.size(value) >= 3:
+            rgb = np.asarray(value, dtype=np.float64).reshape(-1)[:3]
+            return np.clip(rgb / 255.0 if rgb.max() > 1.0 or np.asarray(value).dtype == np.uint8 else rgb, 0, 1)
+    return np.ones(3)
+
+
+def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray] | None:
     """When only some of ``meshes`` have UVs and those share one UV space (one image or none): the
-    (sum V_p, 2) UVs with NaN rows for the parts without, their image, and the indices of the parts without UVs.
-    None when no part or every part has UVs, or the parts with UVs use different images."""
-    uvs, images, missing = [], [], []
+    (sum V_p, 2) UVs with NaN rows for the parts without, their image, the indices of the parts without UVs, and
+    the (sum V_p, 3) colour those parts show (:func:`part_colour`; NaN rows for the parts with UVs). None when no
+    part or every part has UVs, or the parts with UVs use different images."""
+    uvs, images, missing, colours = [], [], [], []
     for k, m in enumerate(meshes):
         uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
-        if uv is None or len(uv) != len(m.vertices):
+        n = len(m.vertices)
+        if uv is None or len(uv) != n:
             missing.append(k)
-            uvs.append(np.full((len(m.vertices), 2), np.nan))
+            uvs.append(np.full((n, 2), np.nan))
+            colours.append(np.tile(part_colour(m.visual), (n, 1)))
         else:
             uvs.append(np.asarray(uv, dtype=np.float64))
             images.append(material_image(m.visual))
+            colours.append(np.full((n, 3), np.nan))
     if not images or not missing:
         return None
     if any(not _same_image(images[0], img) for img in images[1:]):
         return None
-    return np.concatenate(uvs), images[0], missing
+    return np.concatenate(uvs), images[0], missing, np.concatenate(colours)

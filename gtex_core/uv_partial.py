@@ -20,8 +20,9 @@ import torch.nn.functional as F
 from . import LOGGER_NAME
 from .grid import uv_to_pixels
 from .mesh import GTexMesh, MaterialNames, SceneLayout
-from .raster import coverage_count
-from .uv import MAX_XATLAS_FACES, UnwrapOptions, UVError, check_existing_uvs
+from .raster import coverage_count, interpolate
+from .render import rasterize_uv
+from .uv import MAX_XATLAS_FACES, UnwrapOptions, UVError, check_existing_uvs, fill_gutters
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -104,11 +105,17 @@ def complete_partial_uvs(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions(
     rows = torch.cat([keep, used[torch.from_numpy(vmapping.astype("int64"))]])
     uvs = torch.cat([partial.uvs[keep], torch.from_numpy(placed).float()])
     share = (side / grid) ** 2
+    texture = partial.texture
     done = mesh.replace(
-        vertices=mesh.vertices[rows].contiguous(), faces=faces, uvs=uvs.contiguous(), texture=partial.texture,
+        vertices=mesh.vertices[rows].contiguous(), faces=faces, uvs=uvs.contiguous(), texture=None,
         normals=None if mesh.normals is None else mesh.normals[rows].contiguous(),
         vertex_origins=None if mesh.vertex_origins is None else mesh.vertex_origins[rows].contiguous(),
         partial_uvs=None, notes=mesh.notes + ("the file's UVs kept; xatlas charts for the parts without",))
+    if texture is not None and partial.colours is not None:
+        # the file's image holds nothing meant for the new charts: they show their part's own colour, so a workflow
+        # that keeps the file's texture outside an edit keeps their look
+        texture = _charts_in_their_colour(done, texture, charted, partial.colours[rows], (row, col, side, grid))
+    done = done.replace(texture=texture)
     density = _texel_density(done, charted) / max(_texel_density(done, face_kept.nonzero().squeeze(1)), 1e-30)
     names = ", ".join(repr(n) for n in partial.missing if n) or f"{len(partial.missing)} part(s)"
     report = (f"kept the file's own UVs and charted the parts without UVs ({names}) into its free space "
@@ -157,6 +164,22 @@ def textured_parts_only(mesh: GTexMesh) -> tuple[GTexMesh, str]:
     names = ", ".join(repr(n) for n in partial.missing if n) or f"{len(partial.missing)} part(s)"
     return done, (f"kept the file's own UVs; painting only the parts that have them: {names} left as the file has "
                   "them")
+
+
+def _charts_in_their_colour(mesh: GTexMesh, texture: torch.Tensor, charted: torch.Tensor, colours: torch.Tensor,
+                            square: tuple[int, int, int, int]) -> torch.Tensor:
+    """(H, W, 3) ``texture`` with the texels of the faces ``charted`` in their vertices' ``colours`` (V, 3) and
+    the rest of the free ``square`` (row, column, side on a grid of ``grid`` cells) filled from them (the charts'
+    gutters: bilinear lookups and mip levels at their edges read the same colour)."""
+    h, w = texture.shape[:2]
+    frags = rasterize_uv(mesh, w, h, owners=charted)
+    inside = frags.face_id >= 0
+    painted = torch.where(inside[..., None], interpolate(colours.nan_to_num(1.0), mesh.faces, frags), texture)
+    row, col, side, grid = square
+    r0, r1 = row * h // grid, -(-(row + side) * h // grid)
+    c0, c1 = col * w // grid, -(-(col + side) * w // grid)
+    painted[r0:r1, c0:c1] = fill_gutters(painted[r0:r1, c0:c1].contiguous(), inside[r0:r1, c0:c1].contiguous())
+    return painted.contiguous()
 
 
 def _grown(occupied: np.ndarray, cells: int) -> np.ndarray:

@@ -68,7 +68,7 @@ class TestCompletePartialUVs:
         laid, report = guv.ensure_uvs(loaded, "keep", OPTIONS)
         assert "kept the file's own UVs" in report and "'Visor'" in report
         assert guv.check_existing_uvs(laid).valid  # one layout, no chart overlaps another
-        assert laid.texture is loaded.partial_uvs.texture and laid.partial_uvs is None
+        assert laid.partial_uvs is None
         assert laid.num_faces == loaded.num_faces and torch.equal(laid.scene.face_part, loaded.scene.face_part)
         body, visor = (laid.part_faces[n.part] for n in sorted(laid.scene.nodes, key=lambda n: n.name)
                        if n.part >= 0)
@@ -82,6 +82,24 @@ class TestCompletePartialUVs:
         charted = torch.unique(laid.faces[visor])
         assert bool((laid.uvs[charted] >= 0).all() and (laid.uvs[charted] <= 1).all())
         assert laid.vertex_origins is not None and laid.normals is not None
+
+    def test_the_charts_show_their_parts_colour_in_the_files_texture(self, loaded):
+        from comfyui_genesistex.gtex_core import render as grender
+
+        laid, _ = guv.ensure_uvs(loaded, "keep", OPTIONS)
+        file_texture = loaded.partial_uvs.texture
+        assert laid.texture.shape == file_texture.shape
+        h, w = file_texture.shape[:2]
+        [visor] = [n.part for n in laid.scene.nodes if n.name == skinned_asset.VISOR]
+        owner = grender.rasterize_uv(laid, w, h).face_id
+        on_visor = torch.isin(owner, laid.part_faces[visor])
+        on_body = (owner >= 0) & ~on_visor
+        assert int(on_visor.sum()) > 0
+        glass = torch.tensor([51, 102, 230]) / 255.0  # the glass material's base colour factor
+        assert torch.allclose(laid.texture[on_visor], glass.expand(int(on_visor.sum()), 3), atol=1e-6)
+        assert torch.equal(laid.texture[on_body], file_texture[on_body])  # the body's texels as the file has them
+        changed = (laid.texture != file_texture).any(dim=-1)
+        assert not bool((changed & on_body).any())
 
     def test_export_writes_only_the_charted_part_anew(self, visored, loaded, tmp_path):
         laid, _ = guv.ensure_uvs(loaded, "keep", OPTIONS)
@@ -140,6 +158,39 @@ class TestCompletePartialUVs:
         out = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path), "char")
         after, _ = gdoc.parse_glb(open(out.paths[0], "rb").read())
         assert "TEXCOORD_1" in after["meshes"][0]["primitives"][0]["attributes"]  # the body re-indexed too
+
+
+def test_an_obj_with_a_part_without_uvs_keeps_the_others(tmp_path):
+    """An OBJ whose crate has UVs and whose pane (its own object and material, a diffuse colour) has none: the
+    crate keeps its UVs, the pane is charted in the free space and shows its colour; the OBJ export names both
+    objects and both materials and reads back with one valid layout."""
+    from PIL import Image
+
+    from comfyui_genesistex.headless.testing import scene_files
+
+    Image.fromarray(scene_files.quarter_image(), "RGB").save(tmp_path / "crate.png")
+    (tmp_path / "m.mtl").write_text("newmtl wood\nmap_Kd crate.png\nnewmtl pane\nKd 0.2 0.4 0.9\n")
+    lines = ["mtllib m.mtl", "v 0 0 0", "v 1 0 0", "v 1 1 0", "v 0 1 0", "v 0 0 1", "v 1 0 1", "v 1 1 1",
+             "vt 0 0", "vt 0.4 0", "vt 0.4 0.4", "vt 0 0.4", "o Crate", "usemtl wood", "f 1/1 2/2 3/3",
+             "f 1/1 3/3 4/4", "o Pane", "usemtl pane", "f 5 6 7"]
+    (tmp_path / "crate.obj").write_text("\n".join(lines) + "\n")
+    mesh = gmesh.load_mesh(str(tmp_path / "crate.obj"))
+    assert mesh.uvs is None and mesh.partial_uvs.missing == ("Pane",)
+    laid, report = guv.ensure_uvs(mesh, "keep", OPTIONS)
+    assert "kept the file's own UVs" in report and guv.check_existing_uvs(laid).valid
+    [crate] = [n.part for n in laid.scene.nodes if n.name == "Crate"]
+    crate_uvs = laid.uvs[torch.unique(laid.faces[laid.part_faces[crate]])]
+    assert {tuple(round(x, 6) for x in uv) for uv in crate_uvs.tolist()} == {(0, 0), (0.4, 0), (0.4, 0.4), (0, 0.4)}
+    payloads = gexport.obj_payloads(laid, laid.texture, "again")
+    obj = payloads["obj"].decode().splitlines()
+    assert [line for line in obj if line.startswith(("o ", "usemtl"))] == ["o Crate", "usemtl wood", "o Pane",
+                                                                            "usemtl pane"]
+    for ext, data in payloads.items():
+        (tmp_path / f"again.{ext}").write_bytes(data)
+    again = gmesh.load_mesh(str(tmp_path / "again.obj"))
+    assert again.uvs is not None and guv.check_existing_uvs(again).valid
+    with pytest.raises(guv.UVError, match="needs a glTF/GLB file"):
+        guv.ensure_uvs(mesh, "textured", OPTIONS)
 
 
 class TestTexturedPartsOnly:
