@@ -13,7 +13,18 @@ first step (paper: z_tex = 0, z_bg ~ N(0, I), eps_hat_{T+1} ~ N(0, I), sigma_{T+
 the latent textures are ``R^-1(x0)`` and dynamic alignment blends them (Eq. 7-8). The latent textures are
 noise-free estimates (the paper's note: R and R^-1 interpolate, which would distort noise).
 
-tests/core/test_sampling.py checks this against a literal VP-form implementation of Algorithm 1.
+Flow-matching models (the host's CONST sampling: FLUX, SD3, Qwen-Image) add noise as x = (1 - sigma) x0 + sigma
+eps, sigma in [0, 1]. Both forms are x = a x0 + b eps (eps models: a = 1, b = sigma; flow: a = 1 - sigma,
+b = sigma), each a scaling of the VP state z = x / sqrt(a^2 + b^2) with alpha = a^2 / (a^2 + b^2), so Algorithm 1
+is the same DDIM step in either (:func:`noise_scales`):
+
+    x_i = a_i (M R(z_tex) + (1 - M) x0_prev) + sqrt(b_i^2 - s^2) eps_prev + s eps,   eps_prev = (x - a x0) / b
+
+with s the DDIM noise in x's scale (``ddim_sigma`` times sqrt(a_i^2 + b_i^2)); the first step is
+``x = M (a fg0 + b eps_init) + (1 - M) z_bg sqrt(a^2 + b^2)``, pure noise at a flow model's sigma = 1.
+
+tests/core/test_sampling.py checks this against a literal VP-form implementation of Algorithm 1, and the flow form
+against the eps form on the same VP path.
 """
 
 from __future__ import annotations
@@ -171,6 +182,11 @@ def alpha_of(sigma: torch.Tensor | float) -> float:
     return 1.0 / (1.0 + s * s)
 
 
+def noise_scales(sigma: float, flow: bool = False) -> tuple[float, float]:
+    """(a, b) of x = a x0 + b eps at ``sigma``: (1, sigma) for eps models, (1 - sigma, sigma) for flow matching."""
+    return (1.0 - sigma, sigma) if flow else (1.0, sigma)
+
+
 def ddim_sigma(alpha_prev: float, alpha_cur: float, eta: float) -> float:
     """DDIM noise of the step alpha_prev (noisier) -> alpha_cur: eta sqrt((1-a_cur)/(1-a_prev)) sqrt(1-a_prev/a_cur)."""
     if alpha_prev >= 1.0:
@@ -199,14 +215,16 @@ class NoiseSchedule:
     Attributes:
         name: what the schedule came from (for messages), e.g. ``"ModelSamplingDiscrete + EPS"``.
         grid: (L,) ascending sigmas of the discrete timesteps the model was trained on (1000 for SD, 50 for
-            LCM), or ``None`` for a continuous-time model.
+            LCM; a flow model's shifted sigmas up to 1), or ``None`` for a continuous-time model.
         sigma_min, sigma_max: the model's sigma range.
+        flow: the model adds noise as x = (1 - sigma) x0 + sigma eps (flow matching; :func:`noise_scales`).
     """
 
     name: str
     grid: torch.Tensor | None
     sigma_min: float
     sigma_max: float
+    flow: bool = False
 
     def __post_init__(self):
         if not (math.isfinite(self.sigma_min) and math.isfinite(self.sigma_max) and 0 < self.sigma_min
@@ -217,6 +235,9 @@ class NoiseSchedule:
             g = self.grid.double().reshape(-1)
             if g.numel() < 2 or not bool(torch.isfinite(g).all()) or not bool((g[1:] > g[:-1]).all()):
                 raise SamplingError(f"{self.name}: the discrete sigma grid is not finite and increasing")
+        if self.flow and self.sigma_max > 1.0 + 1e-6:
+            raise SamplingError(f"{self.name}: a flow-matching sigma lies in [0, 1], this schedule reaches "
+                                f"{self.sigma_max}")
 
     @property
     def num_timesteps(self) -> int | None:
@@ -279,6 +300,7 @@ def texture_space_sampling(
     callback=None,
     check_interrupt=None,
     known: KnownContent | None = None,
+    flow: bool = False,
 ) -> torch.Tensor:
     """Run Algorithm 1's denoising stage; return the final x0 of every view (N, C, h, w).
 
@@ -295,6 +317,8 @@ def texture_space_sampling(
             where it is kept, the way inpainting ties known pixels (x = known + noise of the step there), so the
             model paints the editable part in the context of the kept one; the caller blends the kept texels
             back at the end (``edit.keep_outside``).
+        flow: the denoiser is a flow-matching model's (x = (1 - sigma) x0 + sigma eps, sigmas in (0, 1]; see
+            the module docstring); False for eps models in k-diffusion form.
     """
     k_steps = int(sigmas.shape[0]) - 1
     if k_steps < 1:
@@ -305,6 +329,8 @@ def texture_space_sampling(
         raise SamplingError(f"noise is for {noise.background.shape[0]} views, the cameras have {views.num_views}")
     if bool((sigmas[:-1] <= 0).any()):
         raise SamplingError("sigmas must be positive except the last")
+    if flow and bool((sigmas > 1.0 + 1e-6).any()):
+        raise SamplingError(f"flow-matching sigmas lie in [0, 1]; got up to {float(sigmas.max()):.4g}")
     if known is not None and (known.latents.shape != noise.background.shape
                               or known.keep.shape != views.mask.shape):
         raise SamplingError(f"known content {tuple(known.latents.shape)} / keep {tuple(known.keep.shape)} does not "
@@ -317,20 +343,21 @@ def texture_space_sampling(
         if check_interrupt is not None:
             check_interrupt()
         sigma = float(sigmas[k])
-        alpha = alpha_of(sigma)
+        a, b = noise_scales(sigma, flow)
+        norm = math.sqrt(a * a + b * b)  # x = norm * z, the VP state
+        alpha = a * a / (norm * norm)
         if k == 0:
             fg0 = known.tie(torch.zeros_like(noise.eps_init)) if known is not None else 0.0
-            x = m * (fg0 + sigma * noise.eps_init) + (1 - m) * noise.background * math.sqrt(1.0 + sigma * sigma)
+            x = m * (a * fg0 + b * noise.eps_init) + (1 - m) * noise.background * norm
         else:
-            s = ddim_sigma(alpha_prev, alpha, eta)
-            c_eps = math.sqrt(max(1.0 - alpha - s * s, 0.0) / alpha)
-            d_eps = s / math.sqrt(alpha)
+            s = ddim_sigma(alpha_prev, alpha, eta) * norm
+            c_eps = math.sqrt(max(b * b - s * s, 0.0))
             fg = views.render(textures, x0_prev)
             if known is not None:
                 fg = known.tie(fg)
-            x = m * fg + (1 - m) * x0_prev + c_eps * eps_prev + d_eps * noise.steps[k]
+            x = a * (m * fg + (1 - m) * x0_prev) + c_eps * eps_prev + s * noise.steps[k]
         x0 = denoiser(x, sigma)
-        eps_prev = (x - x0) / sigma
+        eps_prev = (x - a * x0) / b
         x0_prev = x0
         textures = views.align(views.inverse(x0), float(align_weights[k]))
         alpha_prev = alpha

@@ -34,6 +34,40 @@ def model_kind(model) -> str:
     return type(config).__name__ if config is not None else type(base).__name__
 
 
+def is_flow_model(model) -> bool:
+    """True for a flow-matching image model (the host's CONST sampling: FLUX, SD3, AuraFlow, Qwen-Image...)."""
+    import comfy.model_sampling as cms
+
+    const = getattr(cms, "CONST", None)
+    try:
+        return const is not None and isinstance(model_sampling_of(model), const)
+    except AttributeError:  # not a ModelPatcher (nothing the host could sample)
+        return False
+
+
+def latent_channels(model) -> int:
+    """The channels of the model's latent (4 for SD1.x/SD2.x/SDXL, 16 for FLUX, SD3 and Qwen-Image)."""
+    return int(getattr(getattr(getattr(model, "model", None), "latent_format", None), "latent_channels", 4))
+
+
+def diffusion_model_of(model, node: str):
+    """The diffusion model of a ComfyUI MODEL that texture-space sampling and the refiners can run: a Stable
+    Diffusion UNet (4-channel latents) or a flow-matching image model (FLUX, SD3, Qwen-Image: CONST sampling on
+    a 2D latent). Refuses the rest (video, audio, 3D models), naming the model type."""
+    from comfy.ldm.modules.diffusionmodules.openaimodel import UNetModel
+
+    base = getattr(model, "model", None)
+    dm = getattr(base, "diffusion_model", None)
+    if isinstance(dm, UNetModel):
+        return unet_of(model, node)
+    dimensions = int(getattr(getattr(base, "latent_format", None), "latent_dimensions", 2))
+    if dm is not None and is_flow_model(model) and dimensions == 2:
+        return dm
+    raise ModelCompatibilityError(
+        f"{node} needs an image diffusion model: a Stable Diffusion UNet (SD1.x, SD2.x, SDXL) or a flow-matching "
+        f"image model (FLUX, SD3, Qwen-Image); the MODEL input is {model_kind(model)} ({type(dm).__name__}).")
+
+
 def unet_of(model, node: str):
     """The diffusion model of a ComfyUI MODEL; refuses non-UNet models (DiT, flow transformers...)."""
     from comfy.ldm.modules.diffusionmodules.openaimodel import UNetModel
@@ -60,6 +94,18 @@ def check_control_net(model, control_net, node: str) -> None:
     cmodel = getattr(control_net, "control_model", None)
     if cmodel is None:  # T2I adapters, ControlLoRA before loading: nothing to compare
         return
+    import comfy.cldm.cldm
+
+    if not isinstance(cmodel, comfy.cldm.cldm.ControlNet):  # a FLUX/SD3 ControlNet: the host checks its inputs
+        if not is_flow_model(model):
+            raise ModelCompatibilityError(
+                f"{node}: the CONTROL_NET ({type(cmodel).__name__}) is made for a transformer model; the MODEL is "
+                f"{model_kind(model)}, a UNet. Load a ControlNet for {model_kind(model)}.")
+        return
+    if is_flow_model(model):
+        raise ModelCompatibilityError(
+            f"{node}: the CONTROL_NET is a Stable Diffusion UNet ControlNet; the MODEL is {model_kind(model)}, a "
+            "flow-matching transformer. Load a ControlNet made for it (e.g. a FLUX or SD3.5 depth ControlNet).")
     m_ctx, m_adm = _text_context_and_adm(unet_of(model, node))
     c_ctx, c_adm = _text_context_and_adm(cmodel)
     if (c_ctx is not None and m_ctx is not None and c_ctx != m_ctx) or ((c_adm is None) != (m_adm is None)) or (
@@ -228,21 +274,28 @@ def noise_schedule(model, node: str):
 
     Supported: noise added as x = x0 + sigma eps (the host's EPS family: eps, v-prediction, EDM, x0, LCM, zero
     terminal SNR) on a discrete grid (ModelSamplingDiscrete and its subclasses) or in continuous time
-    (ModelSamplingContinuousEDM / ContinuousV). Flow-matching and other noise forms are refused, naming the type.
+    (ModelSamplingContinuousEDM / ContinuousV), and flow matching, x = (1 - sigma) x0 + sigma eps (CONST with
+    ModelSamplingDiscreteFlow or ModelSamplingFlux: their shifted sigma grids, shift patches included). Other
+    noise forms are refused, naming the type.
     """
     import comfy.model_sampling as cms
 
     from ..gtex_core import sampling as gs
 
     ms = model_sampling_of(model)
+    kind = _sampling_type_name(ms)
+    flows = tuple(c for c in (getattr(cms, "ModelSamplingDiscreteFlow", None), getattr(cms, "ModelSamplingFlux", None))
+                  if c is not None)
+    if is_flow_model(model) and isinstance(ms, flows):
+        grid = ms.sigmas.detach().float().cpu()
+        return gs.NoiseSchedule(kind, grid, float(grid[0]), float(grid[-1]), flow=True)
     refused = tuple(c for c in (getattr(cms, "CONST", None), getattr(cms, "COSMOS_RFLOW", None),
                                 getattr(cms, "StableCascadeSampling", None)) if c is not None)
-    kind = _sampling_type_name(ms)
     if isinstance(ms, refused) or not isinstance(ms, cms.EPS):
         raise ModelCompatibilityError(
-            f"{node} samples models whose noise is added as x0 + sigma * noise (eps, v-prediction, EDM, LCM); "
-            f"the MODEL {model_kind(model)} samples with {kind}, a flow-matching or other noise form. Remove the "
-            "ModelSampling node in front of it or use an SD1.x/SD2.x/SDXL model."
+            f"{node} samples models whose noise is added as x0 + sigma * noise (eps, v-prediction, EDM, LCM) or "
+            f"flow-matching models on a discrete or FLUX sigma grid; the MODEL {model_kind(model)} samples with "
+            f"{kind}. Remove the ModelSampling node in front of it or use an SD1.x/SD2.x/SDXL, FLUX or SD3 model."
         )
     continuous = tuple(c for c in (getattr(cms, "ModelSamplingContinuousEDM", None),) if c is not None)
     if isinstance(ms, continuous):

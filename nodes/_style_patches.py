@@ -108,6 +108,11 @@ def make_attn1_patch(scope: str, scope_views: int):
 
 def patch_model(model, attention: bool = True, group_norm: bool = True, scope: str = "all", scope_views: int = 4):
     """A clone of MODEL with cross-view attention and/or group norm."""
+    if _models.is_flow_model(model):
+        raise _models.ModelCompatibilityError(
+            f"{NODE} patches the self-attention and group norms of Stable Diffusion UNets; the MODEL is "
+            f"{_models.model_kind(model)}, a flow-matching transformer, whose cross-view attention GenesisTex does not "
+            "have yet. Leave Style Consistency out of the graph for this model (the sampler runs without it).")
     unet = _models.unet_of(model, NODE)
     m = model.clone()
     if attention:

@@ -121,7 +121,7 @@ def view_seed(seed: int, view: int) -> int:
 
 
 def _check_model_inputs(model, control_net, node):
-    _models.unet_of(model, node)
+    _models.diffusion_model_of(model, node)
     if control_net is not None:
         _models.check_control_net(model, control_net, node)
 

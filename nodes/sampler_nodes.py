@@ -119,7 +119,8 @@ class GTexTextureSpaceSampler:
                 raise gs.SamplingError(f"{NODE}: {name} must be positive, got {value}")
         if steps < 1:
             raise gs.SamplingError(f"{NODE}: steps must be >= 1, got {steps}")
-        _models.unet_of(model, NODE)
+        _models.diffusion_model_of(model, NODE)
+        channels = _models.latent_channels(model)
         vae = bounded_attention_vae(vae)
         if control_net is not None:
             _models.check_control_net(model, control_net, NODE)
@@ -136,9 +137,10 @@ class GTexTextureSpaceSampler:
         positive = _conditioning.for_views(positive, cameras, NODE, "positive")
         negative = _conditioning.for_views(negative, cameras, NODE, "negative")
         c_weights = schedule.weights(int(steps))
-        schedule_sigmas = _models.noise_schedule(model, NODE).linear_time(int(steps))
+        noise_schedule = _models.noise_schedule(model, NODE)
+        schedule_sigmas = noise_schedule.linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)
-        _models.check_decode_fits(vae, (len(cameras), 4, cameras.height // 8, cameras.width // 8), NODE)
+        _models.check_decode_fits(vae, (len(cameras), channels, cameras.height // 8, cameras.width // 8), NODE)
         side = max(cameras.width, cameras.height)
 
         def need(view_size=side, latent_texture_size=int(latent_texture_size), texture_size=int(texture_size)):
@@ -179,16 +181,16 @@ class GTexTextureSpaceSampler:
                                                         control_start, control_end, bool(control_uncond))
 
         sigmas = schedule_sigmas.float()
-        noise = gs.SamplerNoise.generate((n, 4, h, w), int(steps), int(seed))
+        noise = gs.SamplerNoise.generate((n, channels, h, w), int(steps), int(seed))
         known = None
         if edit is not None:  # the kept texture as every view shows it, encoded: sampling is tied to it there
             original, emask = edit
             pixels = gedit.known_views(full_views, original)
-            latents = vae.encode(pixels)[:, :4].float().cpu()
+            latents = vae.encode(pixels)[:, :channels].float().cpu()
             known = gs.KnownContent(latents, gedit.view_keep_weights(full_views, emask))
         work = gwork.ModelWork()
         samples = self._run(_models.counting_work(model, work), positive, negative, cfg, sigmas, views, noise,
-                            c_weights, eta, seed, n, h, w, known)
+                            c_weights, eta, seed, n, h, w, known, flow=noise_schedule.flow)
 
         decoded = _models.decode_views(vae, samples)
         if decoded.shape[:3] != (n, cameras.height, cameras.width):
@@ -205,7 +207,8 @@ class GTexTextureSpaceSampler:
         return (texture[None].clamp(0, 1), coverage[None].float(), decoded, hints, info)
 
     @staticmethod
-    def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w, known=None):
+    def _run(model, positive, negative, cfg, sigmas, views, noise, c_weights, eta, seed, n, h, w, known=None,
+             flow=False):
         import comfy.sample
         import comfy.samplers
         import latent_preview
@@ -228,10 +231,10 @@ class GTexTextureSpaceSampler:
                     callback({"x": xx, "i": k, "sigma": sigma, "sigma_hat": sigma, "denoised": x0})
 
             return gs.texture_space_sampling(denoise, sigmas_dev, lv, nz, c_weights, float(eta), step_callback,
-                                             _host.check_interrupted, known=kn)
+                                             _host.check_interrupted, known=kn, flow=flow)
 
         sampler = comfy.samplers.KSAMPLER(sampler_function)
-        latent = torch.zeros((n, 4, h, w))
+        latent = torch.zeros((n, noise.background.shape[1], h, w))
         callback = latent_preview.prepare_callback(model, int(sigmas.shape[0]) - 1)
         return comfy.sample.sample_custom(model, torch.zeros_like(latent), float(cfg), sampler, sigmas, positive,
                                           negative, latent, callback=callback, disable_pbar=True, seed=int(seed))

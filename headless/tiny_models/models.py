@@ -218,16 +218,18 @@ def build_clip(seed: int = 0):
         return comfy.sd.CLIP(target=target, embedding_directory=None)
 
 
-def build_vae(seed: int = 0, lite: bool = False):
-    """VAE: comfy.sd.VAE built from a config and a (filled) tiny AutoencoderKL state dict."""
-    ddconfig = VAE_LITE_DDCONFIG if lite else VAE_DDCONFIG
-    config = {"params": {"embed_dim": VAE_EMBED_DIM, "ddconfig": dict(ddconfig)}}
+def build_vae(seed: int = 0, lite: bool = False, channels: int = VAE_EMBED_DIM):
+    """VAE: comfy.sd.VAE built from a config and a (filled) tiny AutoencoderKL state dict; ``channels``: latent
+    channels (4 for SD, 16 for the flow transformers' VAEs)."""
+    ddconfig = dict(VAE_LITE_DDCONFIG if lite else VAE_DDCONFIG, z_channels=channels)
+    config = {"params": {"embed_dim": channels, "ddconfig": dict(ddconfig)}}
     with torch.no_grad():
-        source = AutoencoderKL(embed_dim=VAE_EMBED_DIM, ddconfig=dict(ddconfig))
+        source = AutoencoderKL(embed_dim=channels, ddconfig=dict(ddconfig))
         fill_parameters(source, seed)
         state_dict = {k: v.detach().clone() for k, v in source.state_dict().items()}
         del source
         vae = comfy.sd.VAE(sd=state_dict, config=config)
+    vae.latent_channels = channels  # what the host's detection sets for such a VAE loaded from a file
     return vae
 
 

@@ -119,6 +119,84 @@ class TestExactness:
             gs.linear_time_sigmas(sd_sigma, 0)
 
 
+def identity_views(n: int, c: int, size: int) -> gs.LatentViews:
+    """``n`` views whose renders and inverse renders are exact identities (each latent pixel is its own texel):
+    Algorithm 1 with alignment off is then the plain sampler of its noise form."""
+    centres = (torch.arange(size, dtype=torch.float32) + 0.5) / size * 2 - 1
+    yy, xx = torch.meshgrid(centres, centres, indexing="ij")
+    grid = torch.stack([xx, yy], dim=-1).expand(n, size, size, 2).contiguous()
+    ones = torch.ones((n, 1, size, size))
+    return gs.LatentViews(mask=ones, render_grid=grid, inverse_grid=grid, visible=ones.bool(), weights=ones / n,
+                          covered=torch.ones((1, 1, size, size), dtype=torch.bool))
+
+
+class TestFlowMatching:
+    """Algorithm 1 for flow-matching models (x = (1 - sigma) x0 + sigma eps): the same DDIM step on the same VP
+    path as the eps form, the host's Euler when alignment and the stochastic term are off."""
+
+    def test_flow_and_eps_forms_follow_the_same_x0_path(self, duck_views):
+        """A Gaussian prior's exact denoiser in each form; on matched schedules (the same alpha per step) the
+        states are scalings of one another (x_flow = (1 - sigma) x_eps) and the x0 estimates are equal."""
+        cams, views = duck_views
+        steps = 8
+        flow_sigmas = torch.cat([torch.linspace(0.95, 0.05, steps, dtype=torch.float64), torch.zeros(1)])
+        eps_sigmas = flow_sigmas / (1 - flow_sigmas)
+        shape = (len(cams), 3, 32, 32)
+        noise = gs.SamplerNoise.generate(shape, steps, seed=5)
+        c = galign.AlignSchedule().weights(steps)
+        mean = torch.rand(shape, generator=torch.Generator().manual_seed(2))
+        tau2 = 0.25  # the prior: x0 ~ N(mean, tau^2 I)
+
+        def gaussian_denoiser(flow):
+            def denoise(x, sigma):
+                a, b = gs.noise_scales(sigma, flow)
+                return mean + a * tau2 / (a * a * tau2 + b * b) * (x - a * mean)
+            return denoise
+
+        for eta in (0.0, 1.0):
+            seen = {True: [], False: []}
+            for flow, sig in ((True, flow_sigmas), (False, eps_sigmas)):
+                out = gs.texture_space_sampling(gaussian_denoiser(flow), sig, views, noise, c, eta=eta, flow=flow,
+                                                callback=lambda k, x, x0, s, f=flow: seen[f].append((x, x0)))
+                seen[flow].append(out)
+            for k, ((xf, x0f), (xe, x0e)) in enumerate(zip(seen[True][:-1], seen[False][:-1])):
+                assert torch.allclose(xf, (1 - float(flow_sigmas[k])) * xe, atol=1e-4), (eta, k)
+                assert torch.allclose(x0f, x0e, atol=1e-4), (eta, k)
+            assert torch.allclose(seen[True][-1], seen[False][-1], atol=1e-4)
+
+    def test_one_view_without_alignment_is_the_hosts_euler(self):
+        """Deterministic (eta 0), one view, identity geometry: the flow form is the rectified-flow Euler sampler
+        (k-diffusion's sample_euler on x = (1 - sigma) x0 + sigma eps), started from pure noise at sigma = 1."""
+        steps, size = 6, 16
+        views = identity_views(1, 4, size)
+        shift = 3.0
+        t = 1.0 - torch.arange(steps, dtype=torch.float64) / steps
+        sigmas = torch.cat([shift * t / (1 + (shift - 1) * t), torch.zeros(1)])  # SD3's shifted schedule
+        noise = gs.SamplerNoise.generate((1, 4, size, size), steps, seed=11)
+        target = torch.rand((1, 4, size, size), generator=torch.Generator().manual_seed(4))
+
+        def denoiser(x, sigma):  # any x-dependent model
+            return 0.7 * target + 0.2 * torch.tanh(x) * (1 - sigma)
+
+        ours = gs.texture_space_sampling(denoiser, sigmas, views, noise, torch.zeros(steps), eta=0.0, flow=True)
+        x = noise.eps_init.clone()  # the host: noise_scaling at sigma = 1 is the noise itself
+        for k in range(steps):
+            s, s_next = float(sigmas[k]), float(sigmas[k + 1])
+            denoised = denoiser(x, s)
+            x = x + (x - denoised) / s * (s_next - s)
+        assert torch.allclose(ours, denoised, atol=1e-5)
+        assert torch.allclose(x, denoised, atol=1e-5)  # the last Euler step lands on the estimate
+
+    def test_flow_sigmas_beyond_one_are_refused(self, duck_views):
+        cams, views = duck_views
+        noise = gs.SamplerNoise.generate((len(cams), 3, 32, 32), 2, seed=0)
+        with pytest.raises(gs.SamplingError, match="flow-matching sigmas lie in"):
+            gs.texture_space_sampling(lambda x, s: x, torch.tensor([5.0, 1.0, 0.0]), views, noise, torch.zeros(2),
+                                      flow=True)
+        with pytest.raises(gs.SamplingError, match="a flow-matching sigma lies in"):
+            gs.NoiseSchedule("flow", None, 0.01, 14.6, flow=True)
+
+
 def psnr(a, b, mask):
     return float(10 * torch.log10(1.0 / ((a - b)[mask] ** 2).mean()))
 

@@ -204,4 +204,4 @@ def test_non_unet_model_refused(plugin_host, inputs):
     p["gtex"]["inputs"]["model"] = ["dit", 0]
     r = plugin_host.run_prompt(p, check=False)
     msg = r.error_summary()
-    assert "needs a Stable Diffusion UNet model" in msg and "TinyDiT" in msg
+    assert "needs an image diffusion model" in msg and "TinyDiT" in msg

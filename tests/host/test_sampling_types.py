@@ -145,7 +145,7 @@ def test_schedule_of_every_core_kind(plugin_host, steps):
             assert torch.allclose(t.float(), t.float().round()), name
 
 
-def test_flow_models_are_refused(plugin_host):
+def test_flow_models_get_the_flow_schedule_and_other_forms_are_refused(plugin_host):
     import comfy.model_sampling as cms
 
     from comfyui_genesistex.nodes import _models
@@ -155,8 +155,18 @@ def test_flow_models_are_refused(plugin_host):
     if const is None or flow is None:
         pytest.skip("this host has no flow-matching sampling classes")
     ms = type("MS", (flow, const), {})(None)
-    with pytest.raises(_models.ModelCompatibilityError, match="flow-matching") as err:
-        _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
+    ms.set_parameters(shift=3.0)
+    sched = _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
+    sig = sched.linear_time(4)
+    assert sched.flow and float(sig[0]) == pytest.approx(1.0) and float(sig[-1]) == 0.0
+    assert [float(x) for x in sig[:-1]] == pytest.approx([3 * t / (1 + 2 * t) for t in (1, 0.75, 0.5, 0.25)],
+                                                         abs=1e-3)
+    rflow = getattr(cms, "COSMOS_RFLOW", None)
+    if rflow is None:
+        return
+    other = type("MS", (cms.ModelSamplingContinuousEDM, rflow), {})(None)
+    with pytest.raises(_models.ModelCompatibilityError, match="COSMOS_RFLOW") as err:
+        _models.noise_schedule(_stub_model(other), "GTexTextureSpaceSampler")
     # a GTexError: the CLI and the executor's report give its message in one line, no traceback
     from comfyui_genesistex.gtex_core.errors import GTexError
     from comfyui_genesistex.headless.engine import execution

@@ -1,0 +1,82 @@
+"""Tiny random-weight flow-matching transformers (SD3's MMDiT, FLUX), built from the host's own classes.
+
+``build_flow_model`` returns what the host's loader would for a checkpoint of that family: a ``ModelPatcher``
+around ``model_base.SD3`` / ``model_base.Flux`` (CONST sampling on ``ModelSamplingDiscreteFlow`` with SD3's shift
+3, or ``ModelSamplingFlux``) with a two-block transformer of 64-128 channels and 16-channel latents;
+``build_flow_vae`` a 16-channel ``AutoencoderKL``; ``flow_conditioning`` the text conditioning the family's
+encoders would give (token embeddings and a pooled vector, in the tiny models' widths), since the tests need
+no tokenizer. Hosts older than the families (the March 2024 engine) have no such classes: the builders raise
+:class:`FlowModelsUnavailable`, which tests turn into a skip.
+"""
+
+from __future__ import annotations
+
+import comfy.model_management
+import comfy.model_patcher
+import comfy.supported_models
+import torch
+
+from .models import _tensor_seed, build_vae, fill_parameters
+
+#: The families built here and the host's supported-model class of each.
+FLOW_ARCHS = {"sd3": "SD3", "flux": "Flux"}
+#: Width of the tiny text conditioning (tokens and pooled vector).
+TEXT_WIDTH = 32
+LATENT_CHANNELS = 16
+
+
+class FlowModelsUnavailable(RuntimeError):
+    """The host has no classes for the flow-matching family (ComfyUI before mid 2024)."""
+
+
+def _config(arch: str):
+    if arch not in FLOW_ARCHS:
+        raise ValueError(f"unknown tiny flow model arch {arch!r}; expected one of {sorted(FLOW_ARCHS)}")
+    cls = getattr(comfy.supported_models, FLOW_ARCHS[arch], None)
+    if cls is None:
+        raise FlowModelsUnavailable(f"this ComfyUI has no {FLOW_ARCHS[arch]} model class (added in mid 2024)")
+    if arch == "sd3":  # MMDiT: 64 channels per block of depth (2 blocks, 128 wide, 2 heads)
+        unet = {"in_channels": LATENT_CHANNELS, "out_channels": LATENT_CHANNELS, "patch_size": 2, "depth": 2,
+                "adm_in_channels": TEXT_WIDTH, "pos_embed_max_size": 32, "num_patches": 32 * 32,
+                "pos_embed_scaling_factor": None, "qk_norm": None, "x_block_self_attn_layers": [],
+                "context_size": TEXT_WIDTH,
+                "context_embedder_config": {"target": "torch.nn.Linear",
+                                            "params": {"in_features": TEXT_WIDTH, "out_features": 128}}}
+    else:  # one double and one single stream block, 64 wide, 2 heads of 32 (RoPE axes 8 + 12 + 12)
+        unet = {"image_model": "flux", "in_channels": LATENT_CHANNELS, "out_channels": LATENT_CHANNELS,
+                "patch_size": 2, "vec_in_dim": TEXT_WIDTH, "context_in_dim": TEXT_WIDTH, "hidden_size": 64,
+                "mlp_ratio": 4.0, "num_heads": 2, "depth": 1, "depth_single_blocks": 1, "axes_dim": [8, 12, 12],
+                "theta": 10000, "qkv_bias": True, "guidance_embed": False}
+    config = cls(unet)
+    config.set_inference_dtype(torch.float32, None)
+    return config
+
+
+def build_flow_model(seed: int = 0, arch: str = "sd3"):
+    """MODEL: a ModelPatcher around the host's SD3 / Flux model with a tiny transformer."""
+    config = _config(arch)
+    mm = comfy.model_management
+    with torch.no_grad():
+        model = config.get_model({}, "")
+        # MMDiT's pos_embed is an uninitialised buffer (a checkpoint fills it): filled like a bias, so it is not
+        # whatever the memory held (NaN, or finite values that overflow later)
+        for name, buffer in model.diffusion_model.named_buffers():
+            if buffer.is_floating_point():
+                gen = torch.Generator().manual_seed(_tensor_seed(seed, name))
+                buffer.copy_(0.05 * torch.randn(buffer.shape, generator=gen))
+        fill_parameters(model.diffusion_model, seed)
+    return comfy.model_patcher.ModelPatcher(model, load_device=mm.get_torch_device(),
+                                            offload_device=mm.unet_offload_device())
+
+
+def build_flow_vae(seed: int = 0):
+    """VAE: a 16-channel AutoencoderKL (three downsamples), as SD3's and FLUX's VAEs have."""
+    return build_vae(seed, channels=LATENT_CHANNELS)
+
+
+def flow_conditioning(seed: int = 0, tokens: int = 8):
+    """CONDITIONING as the family's text encoders give it: (1, tokens, TEXT_WIDTH) embeddings and a pooled
+    (1, TEXT_WIDTH) vector."""
+    g = torch.Generator().manual_seed(int(seed))
+    return [[torch.randn((1, tokens, TEXT_WIDTH), generator=g),
+             {"pooled_output": torch.randn((1, TEXT_WIDTH), generator=g)}]]

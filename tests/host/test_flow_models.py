@@ -1,0 +1,151 @@
+"""Texture-space sampling and the refiners on flow-matching transformers (SD3's MMDiT, FLUX), with tiny
+random-weight models built from the host's own classes (``headless/tiny_models/flow_models.py``).
+
+The March 2024 engine of CI has no such classes: these tests run on a current ComfyUI (``GTEX_COMFYUI_PATH``,
+v0.3.64) and skip elsewhere, saying so."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.nodes import _models
+
+STEPS = 4
+ARCHS = ("flux", "sd3")
+
+
+@pytest.fixture(scope="module")
+def flow_models(plugin_host):
+    """The tiny flow-model builders (they import the host's classes: only once the host runs)."""
+    from comfyui_genesistex.headless.tiny_models import flow_models
+
+    return flow_models
+
+
+@pytest.fixture(scope="module")
+def built(plugin_host, flow_models):
+    """arch -> (MODEL, VAE) for SD3 and FLUX; skipped on hosts without the classes."""
+    try:
+        return {arch: (flow_models.build_flow_model(0, arch), flow_models.build_flow_vae(0))
+                for arch in flow_models.FLOW_ARCHS}
+    except flow_models.FlowModelsUnavailable as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="module")
+def scene(plugin_host, mesh_path):
+    """spot in an xatlas layout, two cameras of 128² (16² latents: 8² transformer patches), the paper's c(t)."""
+    nodes = plugin_host.node_class_mappings
+    mesh = guv.xatlas_unwrap(gmesh.load_mesh(str(mesh_path("spot.obj"))), guv.UnwrapOptions(texture_size=128))
+    cameras = nodes["GTexCameraSet"]().build("custom", "0", "0, 180", "perspective", 50.0, 2.6, 2.2, 128, 128)[0]
+    schedule = nodes["GTexDynamicAlignSchedule"]().build("paper", 0.0, 1.0, 0.3, 0.7, "", 20)[0]
+    return mesh, cameras, schedule
+
+
+def _recording(model, seen: list):
+    """A clone of MODEL that records the sigma of every diffusion-model call."""
+    m = model.clone()
+
+    def wrapper(apply_model, args):
+        seen.append(float(args["timestep"].reshape(-1)[0]))
+        return apply_model(args["input"], args["timestep"], **args["c"])
+
+    m.set_model_unet_function_wrapper(wrapper)
+    return m
+
+
+def _sample(plugin_host, model, vae, scene, cfg=1.0, eta=1.0):
+    from comfyui_genesistex.headless.tiny_models import flow_models
+
+    mesh, cameras, schedule = scene
+    cond = flow_models.flow_conditioning(1)
+    sampler = plugin_host.node_class_mappings["GTexTextureSpaceSampler"]()
+    return sampler.sample(model, cond, flow_models.flow_conditioning(2), vae, mesh, cameras, schedule, 7, STEPS, cfg,
+                          eta, 1.0, 0.0, 1.0, True, 0, 0, 128, 0.1)
+
+
+def _shifted(shift: float, steps: int) -> list[float]:
+    """The flow schedule the host's sigma grids give at t = 1 - k / steps: shift t / (1 + (shift - 1) t)."""
+    return [shift * t / (1 + (shift - 1) * t) for t in (1 - k / steps for k in range(steps))]
+
+
+def _flux_shifted(shift: float, steps: int) -> list[float]:
+    """FLUX's time shift (mu = shift, sigma 1): e^mu / (e^mu + (1 / t - 1))."""
+    return [math.exp(shift) / (math.exp(shift) + (1 / t - 1)) for t in (1 - k / steps for k in range(steps))]
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_the_sampler_runs_on_the_flow_schedule_from_pure_noise(plugin_host, built, scene, arch):
+    model, vae = built[arch]
+    seen: list[float] = []
+    texture, coverage, views, hints, info = _sample(plugin_host, _recording(model, seen), vae, scene)
+    assert texture.shape == (1, 128, 128, 3) and bool(torch.isfinite(texture).all())
+    assert views.shape == (2, 128, 128, 3) and float(coverage.float().mean()) > 0.05
+    expected = _shifted(3.0, STEPS) if arch == "sd3" else _flux_shifted(1.15, STEPS)
+    assert seen[0] == pytest.approx(1.0, abs=1e-6)  # pure noise first
+    assert seen == pytest.approx(expected, abs=2e-3)  # one call per step at cfg 1, on the grid of the host
+
+
+def test_a_shift_patch_moves_the_schedule(plugin_host, built, scene):
+    """Core ModelSamplingSD3 with shift 1 and 3 on the SD3 model: the sampler follows the patched schedule."""
+    model, vae = built["sd3"]
+    patch = plugin_host.node_class_mappings["ModelSamplingSD3"]()
+    for shift in (1.0, 3.0):
+        seen: list[float] = []
+        patched = patch.patch(model, shift)[0]
+        assert _models.noise_schedule(patched, "test").flow
+        _sample(plugin_host, _recording(patched, seen), vae, scene)
+        assert seen == pytest.approx(_shifted(shift, STEPS), abs=2e-3), shift
+
+
+def test_cfg_batches_both_prompts_and_the_views(plugin_host, built, scene):
+    model, vae = built["flux"]
+    shapes: list[tuple] = []
+    m = model.clone()
+
+    def wrapper(apply_model, args):
+        shapes.append(tuple(args["input"].shape))
+        return apply_model(args["input"], args["timestep"], **args["c"])
+
+    m.set_model_unet_function_wrapper(wrapper)
+    _sample(plugin_host, m, vae, scene, cfg=3.5)
+    assert shapes == [(4, 16, 16, 16)] * STEPS  # 2 views x (cond, uncond), 16 latent channels
+
+
+def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene, flow_models):
+    model, vae = built["sd3"]
+    mesh, cameras, schedule = scene
+    texture = _sample(plugin_host, model, vae, scene)[0]
+    nodes = plugin_host.node_class_mappings
+    refine = nodes["GTexImg2ImgRefine"]()
+    spec = {**refine.INPUT_TYPES()["required"], **refine.INPUT_TYPES().get("optional", {})}
+    def default(entry):
+        options = entry[1] if len(entry) > 1 and isinstance(entry[1], dict) else {}
+        return options.get("default", entry[0][0] if isinstance(entry[0], (list, tuple)) else None)
+
+    kwargs = {k: default(v) for k, v in spec.items()}
+    kwargs.update(model=model, positive=flow_models.flow_conditioning(1), negative=flow_models.flow_conditioning(2),
+                  vae=vae, mesh=mesh, cameras=cameras, texture=texture, steps=2, view_size=128, texture_size=128)
+    out = getattr(refine, refine.FUNCTION)(**{k: v for k, v in kwargs.items() if k in spec})
+    assert out[0].shape == texture.shape and bool(torch.isfinite(out[0]).all())
+
+
+def test_an_sd_controlnet_on_a_flow_model_is_refused(plugin_host, built):
+    from comfyui_genesistex.headless.tiny_models import models as tiny
+
+    model, _ = built["flux"]
+    with pytest.raises(_models.ModelCompatibilityError, match="UNet ControlNet.*flow-matching transformer"):
+        _models.check_control_net(model, tiny.build_controlnet(0, "sd15"), "GTexTextureSpaceSampler")
+
+
+def test_style_consistency_names_what_it_cannot_patch_yet(plugin_host, built):
+    model, _ = built["sd3"]
+    node = plugin_host.node_class_mappings["GTexStyleConsistency"]()
+    with pytest.raises(Exception, match="SD3, a flow-matching transformer") as err:  # the plugin's own class
+        getattr(node, node.FUNCTION)(model, True, True, "all_views", 4, False, False)
+    assert type(err.value).__name__ == "ModelCompatibilityError"
