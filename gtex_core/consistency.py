@@ -131,3 +131,60 @@ def joint_spatial_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torc
             out[:, :, start:start + chunk] = F.scaled_dot_product_attention(qs[:, :, start:start + chunk], ks, vs)
         out = out[:, 0].transpose(1, 2).reshape(g, c, num_views * h, w)
     return out.reshape(g, out.shape[1], num_views, h, w).transpose(1, 2).reshape(b, out.shape[1], h, w)
+
+
+def joint_cross_view_attention(attention, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, num_views: int,
+                               image_tokens: int, scope: torch.Tensor, token_dim: int = 1,
+                               out_token_dim: int = 1, heads: int = 1,
+                               score_budget: int | None = None) -> torch.Tensor:
+    """Cross-view attention inside a transformer's joint attention (FLUX, SD3, Qwen-Image: text tokens first,
+    then the image's): every view's image tokens attend to its own text tokens and to the image tokens of the
+    views in its scope; text tokens attend as the block has them (their own view's text and image).
+
+    ``attention(q, k, v)`` is the host's own kernel for this call (its head count, layout and options bound);
+    it takes keys longer than the queries. The image queries' scores grow as (N L)² per head for scope "all"
+    (4 FLUX views at 1024²: 4096 image tokens each, 16384 keys, 24 heads: 3.2 GB of bf16 scores per view):
+    where they would pass ``score_budget`` bytes (default :data:`JOINT_ATTENTION_SCORE_BUDGET`, as for the VAE's
+    joint attention) the image queries run in chunks that fit it, so a kernel that keeps its whole score
+    matrix (the host's basic and sliced ones) stays bounded too.
+
+    Args:
+        q, k, v: the call's tensors, tokens on axis ``token_dim`` (1 for (B, L, H D), 2 for (B, H, L, D)),
+            B = chunks * N views.
+        image_tokens: the image tokens among the L (the last ones); L - image_tokens text tokens come first.
+        scope: (N, K) from :func:`scope_indices`.
+        out_token_dim: the token axis of what ``attention`` returns.
+        heads: the call's attention heads (for the size of its scores).
+    Returns:
+        What ``attention(q, k, v)`` would return, with the image queries' rows attending across views.
+    """
+    length = q.shape[token_dim]
+    text = length - int(image_tokens)
+    if text < 0 or k.shape[token_dim] != length:
+        raise ConsistencyError(f"{image_tokens} image tokens in a joint attention of {length} queries and "
+                               f"{k.shape[token_dim]} keys")
+
+    def tokens_first(t):  # (B, L, rest) with the token axis first after the batch
+        moved = t.movedim(token_dim, 1)
+        return moved.reshape(moved.shape[0], moved.shape[1], -1), moved.shape[2:]
+
+    def back(t, rest):
+        return t.reshape(t.shape[0], t.shape[1], *rest).movedim(1, token_dim)
+
+    extended = []
+    for t in (k, v):
+        flat, rest = tokens_first(t)
+        others = gather_views(flat[:, text:].contiguous(), num_views, scope)  # (B, K L_img, rest)
+        extended.append(back(torch.cat([flat[:, :text], others], dim=1), rest))
+    image = length - text
+    keys = extended[0].shape[token_dim]
+    budget = JOINT_ATTENTION_SCORE_BUDGET if score_budget is None else int(score_budget)
+    rows = q.shape[0] * max(int(heads), 1) * q.element_size() * keys  # score bytes per image query
+    chunk = max(1, min(image, budget // max(rows, 1)))
+    parts = [attention(q.narrow(token_dim, start, min(chunk, length - start)), extended[0], extended[1])
+             for start in range(text, length, chunk)]
+    image_out = parts[0] if len(parts) == 1 else torch.cat(parts, dim=out_token_dim)
+    if text == 0:
+        return image_out
+    text_out = attention(q.narrow(token_dim, 0, text), k, v)
+    return torch.cat([text_out, image_out], dim=out_token_dim)

@@ -50,6 +50,13 @@ def latent_channels(model) -> int:
     return int(getattr(getattr(getattr(model, "model", None), "latent_format", None), "latent_channels", 4))
 
 
+def is_unet(model) -> bool:
+    """True when the MODEL's diffusion model is a Stable Diffusion UNet."""
+    from comfy.ldm.modules.diffusionmodules.openaimodel import UNetModel
+
+    return isinstance(getattr(getattr(model, "model", None), "diffusion_model", None), UNetModel)
+
+
 def diffusion_model_of(model, node: str):
     """The diffusion model of a ComfyUI MODEL that texture-space sampling and the refiners can run: a Stable
     Diffusion UNet (4-channel latents) or a flow-matching image model (FLUX, SD3, Qwen-Image: CONST sampling on

@@ -7,7 +7,12 @@ samplers (which bound the VAE's attention memory with the same kernel).
   of the host's own GroupNorm class that shares the original's Parameter objects (LoRA, casting and low-VRAM
   offload keep working) and normalises over the views of each chunk;
 - the chunk layout (N = batch // len(cond_or_uncond)) reaches the group norms through a model function wrapper
-  that chains onto any wrapper already set.
+  that chains onto any wrapper already set;
+- flow-matching transformers (FLUX, SD3, Qwen-Image) have neither attn1 nor GroupNorm: their joint attention goes
+  through the host's attention override (``transformer_options["optimized_attention_override"]``, ComfyUI
+  v0.3.64), which gives each view's image tokens the image tokens of the views in scope
+  (:func:`~gtex_core.consistency.joint_cross_view_attention`); a model function wrapper tells it how many of a
+  call's tokens are the image's.
 Nothing is patched globally and the upstream MODEL/VAE are never changed.
 """
 
@@ -106,13 +111,89 @@ def make_attn1_patch(scope: str, scope_views: int):
     return cross_view_attn1
 
 
-def patch_model(model, attention: bool = True, group_norm: bool = True, scope: str = "all", scope_views: int = 4):
-    """A clone of MODEL with cross-view attention and/or group norm."""
-    if _models.is_flow_model(model):
+#: The key of transformer_options that carries a call's image token count to the attention override.
+IMAGE_TOKENS = "gtex_image_tokens"
+
+
+def make_attention_override(scope: str, scope_views: int, previous=None):
+    """The host's attention override for a transformer's joint attention: calls whose last tokens are the image's
+    (:data:`IMAGE_TOKENS` set by the model function wrapper) attend across the views of each cond/uncond chunk;
+    every other call (and a batch of one view) goes on to ``previous`` or the host's kernel unchanged."""
+    cache = {}
+
+    def host(func, *args, **kwargs):
+        return previous(func, *args, **kwargs) if previous is not None else func(*args, **kwargs)
+
+    def cross_view_attention(func, q, k, v, heads, *args, **kwargs):
+        options = kwargs.get("transformer_options") or {}
+        image = options.get(IMAGE_TOKENS)
+        chunks = len(options.get("cond_or_uncond", [0])) or 1
+        token_dim = 2 if kwargs.get("skip_reshape") else 1
+        if image is None or args or kwargs.get("mask") is not None or q.shape[0] % chunks:
+            return host(func, q, k, v, heads, *args, **kwargs)
+        views = q.shape[0] // chunks
+        if views <= 1 or q.shape[token_dim] < image or k.shape[token_dim] != q.shape[token_dim]:
+            return host(func, q, k, v, heads, *args, **kwargs)
+        if views not in cache:
+            cache[views] = gcons.scope_indices(views, scope, scope_views)
+
+        def attention(qq, kk, vv):
+            return host(func, qq, kk, vv, heads, **kwargs)
+
+        out_dim = 2 if kwargs.get("skip_output_reshape") else 1
+        return gcons.joint_cross_view_attention(attention, q, k, v, views, int(image), cache[views], token_dim,
+                                                out_dim, heads=int(heads))
+
+    cross_view_attention.gtex_cross_view = True
+    cross_view_attention.gtex_previous = previous
+    return cross_view_attention
+
+
+def _patch_transformer(model, attention: bool, scope: str, scope_views: int):
+    """A clone of a flow-matching transformer MODEL with cross-view joint attention (group norm: it has none)."""
+    import comfy.ldm.modules.attention as host_attention
+
+    if not hasattr(host_attention, "wrap_attn"):
         raise _models.ModelCompatibilityError(
-            f"{NODE} patches the self-attention and group norms of Stable Diffusion UNets; the MODEL is "
-            f"{_models.model_kind(model)}, a flow-matching transformer, whose cross-view attention GenesisTex does not "
-            "have yet. Leave Style Consistency out of the graph for this model (the sampler runs without it).")
+            f"{NODE}: cross-view attention for {_models.model_kind(model)} needs the attention override of "
+            "ComfyUI v0.3.64 or newer (transformer_options['optimized_attention_override']); this ComfyUI has "
+            "none. Update ComfyUI, or leave Style Consistency out of the graph for this model.")
+    m = model.clone()
+    if not attention:
+        return m
+    dm = _models.diffusion_model_of(model, NODE)
+    patch = getattr(dm, "patch_size", 2)
+    patch = int(patch[-1] if isinstance(patch, (tuple, list)) else patch)
+    m.model_options = copy.copy(m.model_options)
+    to = m.model_options["transformer_options"] = dict(m.model_options.get("transformer_options", {}))
+    previous = to.get("optimized_attention_override")
+    if getattr(previous, "gtex_cross_view", False):  # patching a patched model again: replace our override
+        previous = previous.gtex_previous
+    to["optimized_attention_override"] = make_attention_override(scope, scope_views, previous)
+    before = m.model_options.get("model_function_wrapper")
+    if getattr(before, "gtex_image_tokens", False):
+        before = before.gtex_previous
+
+    def wrapper(apply_model, args):
+        x = args["input"]
+        c = dict(args["c"])
+        c["transformer_options"] = {**c.get("transformer_options", {}),
+                                    IMAGE_TOKENS: -(-x.shape[-2] // patch) * -(-x.shape[-1] // patch)}
+        if before is not None:
+            return before(apply_model, {**args, "c": c})
+        return apply_model(x, args["timestep"], **c)
+
+    wrapper.gtex_image_tokens = True
+    wrapper.gtex_previous = before
+    m.set_model_unet_function_wrapper(wrapper)
+    return m
+
+
+def patch_model(model, attention: bool = True, group_norm: bool = True, scope: str = "all", scope_views: int = 4):
+    """A clone of MODEL with cross-view attention and/or group norm (a flow-matching transformer: cross-view
+    joint attention, :func:`_patch_transformer`)."""
+    if _models.is_flow_model(model) and not _models.is_unet(model):
+        return _patch_transformer(model, attention, scope, scope_views)
     unet = _models.unet_of(model, NODE)
     m = model.clone()
     if attention:

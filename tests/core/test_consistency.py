@@ -102,3 +102,75 @@ class TestJointSpatialAttention:
         chunked = gc.joint_spatial_attention(attention, q, k, v, 4, score_budget=48 * 4 * 2 * 7)  # 7 queries/chunk
         assert len(calls) == 1  # the host kernel was not called again
         assert torch.allclose(chunked, whole, atol=1e-5)
+
+
+def _sdpa(q, k, v):
+    """(B, H, L, D) attention, as the host's kernels compute it."""
+    return torch.nn.functional.scaled_dot_product_attention(q, k, v)
+
+
+class TestJointCrossViewAttention:
+    """Image tokens of every view attend to their own text and the image tokens of the views in scope."""
+
+    def _qkv(self, b=4, heads=2, text=3, image=5, dim=8, seed=0):
+        g = torch.Generator().manual_seed(seed)
+        return [torch.randn((b, heads, text + image, dim), generator=g) for _ in range(3)]
+
+    def test_a_scope_of_itself_is_the_plain_joint_attention(self):
+        q, k, v = self._qkv()
+        own = torch.arange(2)[:, None]  # each of the 2 views sees only itself
+        out = gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 5, own, token_dim=2, out_token_dim=2)
+        assert torch.allclose(out, _sdpa(q, k, v), atol=1e-6)
+
+    def test_golden_against_an_explicit_softmax(self):
+        q, k, v = self._qkv(b=4, text=3, image=5)  # 2 chunks (cond, uncond) of 2 views
+        out = gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 5, gc.scope_indices(2), token_dim=2,
+                                               out_token_dim=2)
+        for b in range(4):
+            chunk = b // 2 * 2
+            keys = torch.cat([k[b, :, :3], k[chunk, :, 3:], k[chunk + 1, :, 3:]], dim=1)
+            values = torch.cat([v[b, :, :3], v[chunk, :, 3:], v[chunk + 1, :, 3:]], dim=1)
+            weights = torch.softmax(q[b, :, 3:] @ keys.transpose(1, 2) / 8 ** 0.5, dim=-1)
+            assert torch.allclose(out[b, :, 3:], weights @ values, atol=1e-5), b
+            assert torch.allclose(out[b, :, :3], _sdpa(q[b:b + 1], k[b:b + 1], v[b:b + 1])[0, :, :3], atol=1e-6)
+
+    def test_token_layouts_agree(self):
+        """(B, L, H D) in and out (SD3's MMDiT) gives what (B, H, L, D) gives (FLUX)."""
+        q, k, v = self._qkv()
+        scope = gc.scope_indices(2)
+        heads_first = gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 5, scope, token_dim=2, out_token_dim=2)
+
+        def flat(t):
+            return t.transpose(1, 2).reshape(t.shape[0], t.shape[2], -1)
+
+        def sdpa_flat(qq, kk, vv):
+            split = [t.reshape(t.shape[0], t.shape[1], 2, -1).transpose(1, 2) for t in (qq, kk, vv)]
+            return flat(_sdpa(*split))
+
+        tokens_first = gc.joint_cross_view_attention(sdpa_flat, flat(q), flat(k), flat(v), 2, 5, scope)
+        assert torch.allclose(tokens_first, flat(heads_first), atol=1e-6)
+
+    def test_image_queries_run_in_chunks_within_the_score_budget(self):
+        q, k, v = self._qkv(b=4, heads=2, text=3, image=40)
+        calls = []
+
+        def counted(qq, kk, vv):
+            calls.append(qq.shape[2])
+            return _sdpa(qq, kk, vv)
+
+        scope = gc.scope_indices(2)
+        whole = gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 40, scope, token_dim=2, out_token_dim=2, heads=2)
+        # scores of one image query: 4 batch x 2 heads x 83 keys x 4 bytes; a budget of 10 queries' worth
+        budget = 10 * 4 * 2 * 83 * 4
+        chunked = gc.joint_cross_view_attention(counted, q, k, v, 2, 40, scope, token_dim=2, out_token_dim=2,
+                                                heads=2, score_budget=budget)
+        assert calls == [10, 10, 10, 10, 3]  # four image chunks, then the text queries
+        assert torch.allclose(chunked, whole, atol=1e-6)
+
+    def test_image_only_attention_and_bad_counts(self):
+        q, k, v = self._qkv(text=0, image=6)
+        out = gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 6, gc.scope_indices(2), token_dim=2,
+                                               out_token_dim=2)
+        assert out.shape == q.shape
+        with pytest.raises(gc.ConsistencyError, match="7 image tokens in a joint attention of 6"):
+            gc.joint_cross_view_attention(_sdpa, q, k, v, 2, 7, gc.scope_indices(2), token_dim=2)

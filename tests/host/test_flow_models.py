@@ -143,9 +143,39 @@ def test_an_sd_controlnet_on_a_flow_model_is_refused(plugin_host, built):
         _models.check_control_net(model, tiny.build_controlnet(0, "sd15"), "GTexTextureSpaceSampler")
 
 
-def test_style_consistency_names_what_it_cannot_patch_yet(plugin_host, built):
-    model, _ = built["sd3"]
+@pytest.mark.parametrize("arch", ARCHS)
+def test_cross_view_attention_changes_the_views_and_leaves_the_model_as_it_was(plugin_host, built, scene, arch):
+    """Style Consistency on a transformer: the joint attention's image tokens see every view's, so the sampled
+    views change; the MODEL it was given samples bit for bit as before."""
+    model, vae = built[arch]
     node = plugin_host.node_class_mappings["GTexStyleConsistency"]()
-    with pytest.raises(Exception, match="SD3, a flow-matching transformer") as err:  # the plugin's own class
-        getattr(node, node.FUNCTION)(model, True, True, "all_views", 4, False, False)
-    assert type(err.value).__name__ == "ModelCompatibilityError"
+    before = _sample(plugin_host, model, vae, scene)[2]
+    patched = getattr(node, node.FUNCTION)(model, True, False, "all_views", 4, False, False)[0]
+    crossed = _sample(plugin_host, patched, vae, scene)[2]
+    after = _sample(plugin_host, model, vae, scene)[2]
+    assert torch.equal(before, after)  # the upstream model is untouched
+    assert float((crossed - before).abs().max()) > 1e-3
+    assert bool(torch.isfinite(crossed).all())
+
+
+def test_the_override_reaches_every_joint_attention_with_the_image_tokens(plugin_host, built, scene):
+    from comfyui_genesistex.gtex_core import consistency as gcons
+
+    model, vae = built["flux"]
+    node = plugin_host.node_class_mappings["GTexStyleConsistency"]()
+    patched = getattr(node, node.FUNCTION)(model, True, False, "all_views", 4, False, False)[0]
+    seen = []
+    original = gcons.joint_cross_view_attention
+
+    def spy(attention, q, k, v, num_views, image_tokens, scope, token_dim=1, out_token_dim=1, heads=1):
+        seen.append((num_views, image_tokens, q.shape[token_dim], tuple(scope.shape), heads))
+        return original(attention, q, k, v, num_views, image_tokens, scope, token_dim, out_token_dim, heads)
+
+    plugin = __import__(type(node).__module__.rsplit(".", 1)[0] + "._style_patches", fromlist=["gcons"])
+    plugin.gcons.joint_cross_view_attention = spy
+    try:
+        _sample(plugin_host, patched, vae, scene)
+    finally:
+        plugin.gcons.joint_cross_view_attention = original
+    # one double and one single block per step; 2 views, 8 x 8 image tokens after 8 text tokens
+    assert seen == [(2, 64, 72, (2, 2), 2)] * (2 * STEPS)
