@@ -128,10 +128,16 @@ def check_control_net(model, control_net, node: str) -> None:
         )
 
 
-def attach_control(conditionings, control_net, hint, strength, start, end):
+def attach_control(conditionings, control_net, hint, strength, start, end, vae=None):
     """Copies of each conditioning in ``conditionings`` with ``control_net`` applied to every entry, hint
     (N, 3, H, W) in view order; like core ControlNetApplyAdvanced: chains onto a ControlNet already there, and
-    the conditionings share one ControlNet copy per previous one, so the host can batch cond and uncond."""
+    the conditionings share one ControlNet copy per previous one, so the host can batch cond and uncond. A
+    ControlNet that takes its hint as a latent (FLUX's and SD3.5's: ``latent_format`` set) gets ``vae`` to
+    encode it with, as core's node passes its VAE input."""
+    takes_latents = getattr(control_net, "latent_format", None) is not None
+    if takes_latents and vae is None:
+        raise ModelCompatibilityError(f"the CONTROL_NET ({type(getattr(control_net, 'control_model', None)).__name__})"
+                                      " encodes its hint with the VAE, and none was given")
     cnets = {}
     result = []
     for conditioning in conditionings:
@@ -142,7 +148,11 @@ def attach_control(conditionings, control_net, hint, strength, start, end):
             if prev in cnets:
                 c_net = cnets[prev]
             else:
-                c_net = control_net.copy().set_cond_hint(hint, strength, (start, end))
+                c_net = control_net.copy()
+                if takes_latents:
+                    c_net = c_net.set_cond_hint(hint, strength, (start, end), vae=vae)
+                else:
+                    c_net = c_net.set_cond_hint(hint, strength, (start, end))
                 c_net.set_previous_controlnet(prev)
                 cnets[prev] = c_net
             d["control"] = c_net
@@ -152,12 +162,13 @@ def attach_control(conditionings, control_net, hint, strength, start, end):
     return result
 
 
-def control_inputs(conditionings_pos_neg, control_net, hint, strength, start, end, both_sides: bool):
-    """(positive, negative) with the depth ControlNet attached to both, or to the positive only."""
+def control_inputs(conditionings_pos_neg, control_net, hint, strength, start, end, both_sides: bool, vae=None):
+    """(positive, negative) with the depth ControlNet attached to both, or to the positive only (``vae``: for a
+    ControlNet that encodes its hint, :func:`attach_control`)."""
     positive, negative = conditionings_pos_neg
     if both_sides:
-        return tuple(attach_control([positive, negative], control_net, hint, strength, start, end))
-    (positive,) = attach_control([positive], control_net, hint, strength, start, end)
+        return tuple(attach_control([positive, negative], control_net, hint, strength, start, end, vae))
+    (positive,) = attach_control([positive], control_net, hint, strength, start, end, vae)
     return positive, negative
 
 
@@ -390,7 +401,7 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
     if control_net is not None and hints is not None:
         h = hints.float()[:, None].expand(-1, 3, -1, -1)
         positive, negative = control_inputs((positive, negative), control_net, h, control_strength, control_start,
-                                            control_end, control_uncond)
+                                            control_end, control_uncond, vae)
     noise = torch.cat([comfy.sample.prepare_noise(latent[i:i + 1], int(s)) for i, s in enumerate(seeds)])
 
     def sampler_function(model_k, x, sigmas_dev, extra_args=None, callback=None, disable=None):

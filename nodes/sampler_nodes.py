@@ -178,7 +178,7 @@ class GTexTextureSpaceSampler:
         if control_net is not None:
             hint = hints.movedim(-1, 1)
             positive, negative = _models.control_inputs((positive, negative), control_net, hint, control_strength,
-                                                        control_start, control_end, bool(control_uncond))
+                                                        control_start, control_end, bool(control_uncond), vae)
 
         sigmas = schedule_sigmas.float()
         noise = gs.SamplerNoise.generate((n, channels, h, w), int(steps), int(seed))

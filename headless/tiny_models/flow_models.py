@@ -69,6 +69,41 @@ def build_flow_model(seed: int = 0, arch: str = "sd3"):
                                             offload_device=mm.unet_offload_device())
 
 
+def build_flow_controlnet(seed: int = 0, arch: str = "sd3"):
+    """CONTROL_NET: the family's ControlNet as core's loaders build one from a file (SD3.5's MMDiT ControlNet,
+    FLUX's InstantX/union layout: the hint is VAE-encoded, 16 latent channels), on the tiny transformer's
+    config."""
+    import comfy.cldm.mmdit
+    import comfy.controlnet
+    import comfy.latent_formats
+    import comfy.ldm.flux.controlnet
+    import comfy.ops
+
+    config = {k: v for k, v in _config(arch).unet_config.items() if k not in ("dtype", "device", "operations")}
+    mm = comfy.model_management
+    common = {"dtype": torch.float32, "device": mm.unet_offload_device(), "operations": comfy.ops.disable_weight_init}
+    with torch.no_grad():
+        if arch == "sd3":
+            control_model = comfy.cldm.mmdit.ControlNet(num_blocks=1, control_latent_channels=LATENT_CHANNELS,
+                                                        **common, **config)
+            latent_format = comfy.latent_formats.SD3()
+            latent_format.shift_factor = 0  # as core's SD3 ControlNet loader sets it
+            extra = {}
+        else:
+            config.pop("image_model", None)
+            control_model = comfy.ldm.flux.controlnet.ControlNetFlux(
+                latent_input=True, num_union_modes=0, control_latent_channels=LATENT_CHANNELS, **common, **config)
+            latent_format = comfy.latent_formats.Flux()
+            extra = {"extra_conds": ["y", "guidance"]}
+        for name, buffer in control_model.named_buffers():
+            if buffer.is_floating_point():
+                buffer.copy_(0.05 * torch.randn(buffer.shape, generator=torch.Generator().manual_seed(
+                    _tensor_seed(seed, name))))
+        fill_parameters(control_model, seed)
+    return comfy.controlnet.ControlNet(control_model, compression_ratio=1, latent_format=latent_format,
+                                       load_device=mm.get_torch_device(), manual_cast_dtype=None, **extra)
+
+
 def build_flow_vae(seed: int = 0):
     """VAE: a 16-channel AutoencoderKL (three downsamples), as SD3's and FLUX's VAEs have."""
     return build_vae(seed, channels=LATENT_CHANNELS)

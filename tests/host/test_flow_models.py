@@ -59,14 +59,14 @@ def _recording(model, seen: list):
     return m
 
 
-def _sample(plugin_host, model, vae, scene, cfg=1.0, eta=1.0):
+def _sample(plugin_host, model, vae, scene, cfg=1.0, eta=1.0, control_net=None):
     from comfyui_genesistex.headless.tiny_models import flow_models
 
     mesh, cameras, schedule = scene
     cond = flow_models.flow_conditioning(1)
     sampler = plugin_host.node_class_mappings["GTexTextureSpaceSampler"]()
     return sampler.sample(model, cond, flow_models.flow_conditioning(2), vae, mesh, cameras, schedule, 7, STEPS, cfg,
-                          eta, 1.0, 0.0, 1.0, True, 0, 0, 128, 0.1)
+                          eta, 1.0, 0.0, 1.0, True, 0, 0, 128, 0.1, control_net=control_net)
 
 
 def _shifted(shift: float, steps: int) -> list[float]:
@@ -133,6 +133,33 @@ def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene, flow_models
                   vae=vae, mesh=mesh, cameras=cameras, texture=texture, steps=2, view_size=128, texture_size=128)
     out = getattr(refine, refine.FUNCTION)(**{k: v for k, v in kwargs.items() if k in spec})
     assert out[0].shape == texture.shape and bool(torch.isfinite(out[0]).all())
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_the_familys_depth_controlnet_gets_each_views_hint(plugin_host, built, scene, flow_models, arch):
+    """FLUX's (InstantX layout) and SD3.5's ControlNets, as core's loaders build them: every view's depth hint,
+    VAE-encoded, reaches the ControlNet with that view's latent, for both prompts; the views change with it."""
+    model, vae = built[arch]
+    control = flow_models.build_flow_controlnet(0, arch)
+    seen = []
+    forward = control.control_model.forward
+
+    def spy(x, *args, **kwargs):
+        seen.append((tuple(x.shape), kwargs["hint"].detach().clone()))
+        return forward(x, *args, **kwargs)
+
+    control.control_model.forward = spy
+    try:
+        with_control = _sample(plugin_host, model, vae, scene, cfg=2.0, control_net=control)
+    finally:
+        control.control_model.forward = forward
+    plain = _sample(plugin_host, model, vae, scene, cfg=2.0)
+    assert len(seen) == STEPS and all(shape == (4, 16, 16, 16) for shape, _ in seen)
+    hint = seen[0][1]
+    assert hint.shape[:2] == (4, 16)  # latents of the hints, one per (prompt, view)
+    assert torch.allclose(hint[0], hint[2]) and torch.allclose(hint[1], hint[3])  # cond and uncond: same view
+    assert float((hint[0] - hint[1]).abs().max()) > 1e-3  # the two views' hints differ
+    assert float((with_control[2] - plain[2]).abs().max()) > 1e-4
 
 
 def test_an_sd_controlnet_on_a_flow_model_is_refused(plugin_host, built):
