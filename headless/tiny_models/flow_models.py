@@ -52,18 +52,22 @@ def _config(arch: str):
     return config
 
 
+def _fill_buffers(module: torch.nn.Module, seed: int) -> None:
+    """Fill every floating buffer like a bias: MMDiT's pos_embed is left uninitialised for a checkpoint to fill,
+    and would otherwise hold whatever the memory held (NaN, or finite values that overflow later)."""
+    for name, buffer in module.named_buffers():
+        if buffer.is_floating_point():
+            gen = torch.Generator().manual_seed(_tensor_seed(seed, name))
+            buffer.copy_(0.05 * torch.randn(buffer.shape, generator=gen))
+
+
 def build_flow_model(seed: int = 0, arch: str = "sd3"):
     """MODEL: a ModelPatcher around the host's SD3 / Flux model with a tiny transformer."""
     config = _config(arch)
     mm = comfy.model_management
     with torch.no_grad():
         model = config.get_model({}, "")
-        # MMDiT's pos_embed is an uninitialised buffer (a checkpoint fills it): filled like a bias, so it is not
-        # whatever the memory held (NaN, or finite values that overflow later)
-        for name, buffer in model.diffusion_model.named_buffers():
-            if buffer.is_floating_point():
-                gen = torch.Generator().manual_seed(_tensor_seed(seed, name))
-                buffer.copy_(0.05 * torch.randn(buffer.shape, generator=gen))
+        _fill_buffers(model.diffusion_model, seed)
         fill_parameters(model.diffusion_model, seed)
     return comfy.model_patcher.ModelPatcher(model, load_device=mm.get_torch_device(),
                                             offload_device=mm.unet_offload_device())
@@ -95,10 +99,7 @@ def build_flow_controlnet(seed: int = 0, arch: str = "sd3"):
                 latent_input=True, num_union_modes=0, control_latent_channels=LATENT_CHANNELS, **common, **config)
             latent_format = comfy.latent_formats.Flux()
             extra = {"extra_conds": ["y", "guidance"]}
-        for name, buffer in control_model.named_buffers():
-            if buffer.is_floating_point():
-                buffer.copy_(0.05 * torch.randn(buffer.shape, generator=torch.Generator().manual_seed(
-                    _tensor_seed(seed, name))))
+        _fill_buffers(control_model, seed)
         fill_parameters(control_model, seed)
     return comfy.controlnet.ControlNet(control_model, compression_ratio=1, latent_format=latent_format,
                                        load_device=mm.get_torch_device(), manual_cast_dtype=None, **extra)
