@@ -4,9 +4,11 @@
 around ``model_base.SD3`` / ``model_base.Flux`` (CONST sampling on ``ModelSamplingDiscreteFlow`` with SD3's shift
 3, or ``ModelSamplingFlux``) with a two-block transformer of 64-128 channels and 16-channel latents;
 ``build_flow_vae`` a 16-channel ``AutoencoderKL``; ``flow_conditioning`` the text conditioning the family's
-encoders would give (token embeddings and a pooled vector, in the tiny models' widths), since the tests need
-no tokenizer. Hosts older than the families (the March 2024 engine) have no such classes: the builders raise
-:class:`FlowModelsUnavailable`, which tests turn into a skip.
+encoders would give (token embeddings and a pooled vector, in the tiny models' widths) for tests that need no
+tokenizer. The transformers read the tiny CLIP's width (its tokens and pooled output), so the tiny-model loader
+nodes give graphs the tiny CLIP with them (``GTexTestTinyCheckpoint`` arch "sd3" / "flux"). Hosts older than the
+families (the March 2024 engine) have no such classes: the builders raise :class:`FlowModelsUnavailable`, which
+tests turn into a skip.
 """
 
 from __future__ import annotations
@@ -16,12 +18,12 @@ import comfy.model_patcher
 import comfy.supported_models
 import torch
 
-from .models import _tensor_seed, build_vae, fill_parameters
+from .models import CLIP_HIDDEN, _tensor_seed, build_vae, fill_parameters
 
 #: The families built here and the host's supported-model class of each.
 FLOW_ARCHS = {"sd3": "SD3", "flux": "Flux"}
-#: Width of the tiny text conditioning (tokens and pooled vector).
-TEXT_WIDTH = 32
+#: Width of the text conditioning (tokens and pooled vector): the tiny CLIP's, so graphs encode prompts with it.
+TEXT_WIDTH = CLIP_HIDDEN
 LATENT_CHANNELS = 16
 
 

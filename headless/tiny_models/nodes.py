@@ -1,7 +1,8 @@
 """The tiny-model package's node classes and ``NODE_CLASS_MAPPINGS`` (V1 API), re-exported by ``__init__.py``.
 
 - ``GTexTestTinyCheckpoint`` (like CheckpointLoaderSimple) -> MODEL, CLIP, VAE, and ``GTexTestTinyControlNet``
-  (like ControlNetLoader) -> CONTROL_NET: the models of :mod:`.models`, from a seed and an architecture.
+  (like ControlNetLoader) -> CONTROL_NET: the models of :mod:`.models` (and, for "sd3" / "flux", the
+  transformers of :mod:`.flow_models` with the tiny CLIP), from a seed and an architecture.
 - ``GTexTestValue`` outputs a Python object the caller registered (any type; ``Host.put_value`` fills it), and
   ``GTexTestSink`` is an output node taking anything (graphs must end in one); the tests and benchmarks use both.
 - ``Preview3D``: :mod:`.preview3d`'s stand-in, only on hosts without their own.
@@ -14,8 +15,10 @@ from __future__ import annotations
 from .models import ARCHS, build_clip, build_controlnet, build_model, build_vae
 from .preview3d import register_preview3d_stand_in
 
+#: The flow-matching transformers (:mod:`.flow_models`; on hosts that have their classes).
+FLOW_ARCHS = ("sd3", "flux")
 _SEED = ("INT", {"default": 0, "min": 0, "max": 2**31 - 1})
-_ARCH = (list(ARCHS), {"default": "sd15"})
+_ARCH = (list(ARCHS) + list(FLOW_ARCHS), {"default": "sd15"})
 
 
 class GTexTestTinyCheckpoint:
@@ -31,6 +34,10 @@ class GTexTestTinyCheckpoint:
 
     def load(self, seed=0, arch="sd15"):
         # Independent seeds per component, all derived from ``seed``.
+        if arch in FLOW_ARCHS:  # imported here: the host's flow classes exist only on current ComfyUI
+            from .flow_models import build_flow_model, build_flow_vae
+
+            return (build_flow_model(seed, arch), build_clip(seed + 1), build_flow_vae(seed + 2))
         return (build_model(seed, arch), build_clip(seed + 1), build_vae(seed + 2, lite=arch.endswith("_lite")))
 
 
@@ -46,6 +53,10 @@ class GTexTestTinyControlNet:
     CATEGORY = "GenesisTex/testing"
 
     def load(self, seed=0, arch="sd15"):
+        if arch in FLOW_ARCHS:
+            from .flow_models import build_flow_controlnet
+
+            return (build_flow_controlnet(seed, arch),)
         return (build_controlnet(seed, arch),)
 
 

@@ -125,6 +125,25 @@ The region: "Stroke on view 1" is a rectangle drawn on sampling view 1 (the seco
 
 The prompt says what the region becomes. Every stage (sampling, inpainting, img2img) repaints only the region; texels outside it are the file's own, bit for bit. Output: output/GenesisTex/ (GLB + texture PNG)."""
 
+_FLUX_NOTE = """GenesisTex on FLUX.1 (flow matching; needs ComfyUI v0.3.64 or newer)
+
+Models:
+- Load Checkpoint: a FLUX.1 checkpoint that holds its text encoders and VAE, in models/checkpoints (e.g. flux1-dev-fp8.safetensors; for flux1-schnell-fp8.safetensors set 4 steps). FLUX dev is guidance-distilled: CFG stays 1.0 (the negative prompt is then not used) and the model runs at its default guidance 3.5 (core FluxGuidance after the prompt changes it).
+- Load ControlNet Model: a FLUX depth or union ControlNet that core Load ControlNet Model reads (the InstantX / Shakker-Labs layout, e.g. FLUX.1-dev-ControlNet-Union-Pro-2.0.safetensors), in models/controlnet. An SD1.5/SDXL ControlNet is refused before anything runs.
+
+Stages: 1 sampling in texture space over 4 views of 1024 x 1024 (20 steps of the flow form of the paper's DDIM step on the model's own shifted schedule, dynamic alignment, cross-view joint attention on the transformer and the VAE), 2 reference inpainting over 13 views, 3 img2img over 8 views with histogram matching, 4 export (output/GenesisTex/)."""
+
+_SD35_NOTE = """GenesisTex on SD3.5 Large (flow matching; needs ComfyUI v0.3.64 or newer)
+
+Models:
+- Load Checkpoint: an SD3.5 checkpoint that holds its text encoders, in models/checkpoints (e.g. sd3.5_large_fp8_scaled.safetensors). SD3.5 Medium runs too with a depth ControlNet made for it.
+- Load ControlNet Model: the SD3.5 Large depth ControlNet (sd3.5_large_controlnet_depth.safetensors) in models/controlnet. An SD1.5/SDXL ControlNet is refused before anything runs.
+
+Stages: 1 sampling in texture space over 4 views of 1024 x 1024 (20 steps, CFG 4.5, the flow form of the paper's DDIM step on the model's shift-3 schedule, dynamic alignment, cross-view joint attention on the transformer and the VAE), 2 reference inpainting over 13 views, 3 img2img over 8 views with histogram matching, 4 export (output/GenesisTex/)."""
+
+#: The tiny-model architectures of flow-matching transformers (the tests skip their runs on hosts without them).
+FLOW_ARCHS = ("flux", "sd3")
+
 VARIANTS = {
     "genesistex_paper_sd15": Variant("genesistex_paper_sd15", "GenesisTex paper pipeline (SD1.5)",
                                      SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024,
@@ -143,6 +162,12 @@ VARIANTS = {
                                            "GenesisTex re-texture a region (SD1.5, the rest kept)",
                                            SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024, "sd15_lite", True,
                                            True, 20, _EDIT_NOTE, edit=True, mesh="3d/fuze.obj"),
+    "genesistex_flux": Variant("genesistex_flux", "GenesisTex on FLUX.1 (flow matching)", "flux1-dev-fp8.safetensors",
+                               "FLUX.1-dev-ControlNet-Union-Pro-2.0.safetensors", 1024, 2048, "flux", True, True, 20,
+                               _FLUX_NOTE, cfg=1.0),
+    "genesistex_sd35": Variant("genesistex_sd35", "GenesisTex on SD3.5 Large (flow matching)",
+                               "sd3.5_large_fp8_scaled.safetensors", "sd3.5_large_controlnet_depth.safetensors", 1024,
+                               2048, "sd3", True, True, 20, _SD35_NOTE, cfg=4.5),
 }
 
 EDIT_PROMPT = "a label with bright blue and white stripes"
@@ -200,7 +225,8 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
     guidance = {} if variant.cfg is None else {"cfg": variant.cfg}
     refine_steps = {} if variant.refine_steps is None else {"steps": variant.refine_steps}
     if variant.style_consistency:
-        style = g.add("GTexStyleConsistency", 0, title="Style consistency (UNet + VAE)",
+        style = g.add("GTexStyleConsistency", 0, title="Style consistency (joint attention + VAE)"
+                      if variant.arch in FLOW_ARCHS else "Style consistency (UNet + VAE)",
                       inputs={"model": model, "vae": vae})
         models.append(style)
         s_model, s_vae = style.out("model"), style.out("vae")

@@ -201,6 +201,9 @@ def test_workflow_loads_renders_and_runs(page, comfy_server, name):
 
     if name in LOAD_ONLY:
         return
+    if shipped.VARIANTS[name].arch in shipped.FLOW_ARCHS and "ModelSamplingFlux" not in comfy_server.get(
+            "/object_info/ModelSamplingFlux"):
+        return  # loaded and converted above; the March 2024 engine has no FLUX/SD3 classes to run it
     # queue it from the UI (quick settings) and wait until the server has run it
     assert page.execute_script(_QUICK_SETTINGS) >= 1
     before = set(comfy_server.get("/history"))

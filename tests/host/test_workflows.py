@@ -23,12 +23,20 @@ RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in N
 #: Steps of every sampling and refinement stage in the headless runs.
 RUN_STEPS = 2
 REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 128, "genesistex_retexture_region": 128,
-                 "genesistex_paper_sd15": 128}
+                 "genesistex_paper_sd15": 128, "genesistex_flux": 128, "genesistex_sd35": 128}
 #: SDXL runs 1 step per stage: its 13 + 8 refinement views on the double-width canvas cost minutes of CI per step,
 #: and every node, view and model call (pooled output, size inputs) runs at any step count.
 STEPS = {"genesistex_paper_sdxl": 1}
 #: SDXL's 2048² texture: its bakes over 21 views were most of the test's time at any view size.
-REDUCED_TEXTURE = {"genesistex_paper_sdxl": 512}
+REDUCED_TEXTURE = {"genesistex_paper_sdxl": 512, "genesistex_flux": 512, "genesistex_sd35": 512}
+
+
+def skip_without_flow_models(plugin_host, variant) -> None:
+    """Skip a run of a flow-matching workflow on a host without the families' classes (the March 2024 engine)."""
+    import comfy.supported_models
+
+    if variant.arch in shipped.FLOW_ARCHS and not hasattr(comfy.supported_models, "Flux"):
+        pytest.skip(f"{variant.name}: this ComfyUI has no FLUX/SD3 model classes (ComfyUI v0.3.64 runs it)")
 
 
 def _load(name, api=False):
@@ -166,6 +174,7 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     from PIL import Image
 
     variant = shipped.VARIANTS[name]
+    skip_without_flow_models(plugin_host, variant)
     prompt = overrides.swap_loaders(_load(name, api=True), variant.arch)
     changed = {k for k in prompt if prompt[k] != _load(name, api=True)[k]}
     assert {prompt[k]["class_type"] for k in changed} == {"GTexTestTinyCheckpoint", "GTexTestTinyControlNet"}
