@@ -352,6 +352,29 @@ def counting_work(model, work):
     return counted
 
 
+def reads_control_image(model) -> bool:
+    """True for a FLUX model that takes a control image's latent beside its own (FLUX.1-Depth-dev / Canny-dev, or
+    FLUX dev with their control LoRA): its image input has twice the latent channels (the host's
+    ``Flux.concat_cond`` rule)."""
+    base = getattr(model, "model", None)
+    dm = getattr(base, "diffusion_model", None)
+    img_in = getattr(dm, "img_in", None)
+    if not is_flow_model(model) or img_in is None or not hasattr(img_in, "weight"):
+        return False
+    patch = int(getattr(dm, "patch_size", 2))
+    config = getattr(getattr(base, "model_config", None), "unet_config", None) or {}
+    out = int(config.get("out_channels", latent_channels(model)))
+    return out < img_in.weight.shape[1] // (patch * patch) <= 2 * out
+
+
+def with_control_image(conditionings, vae, hints):
+    """Copies of ``conditionings`` whose entries carry the VAE latents of ``hints`` (N, H, W, 3), one per view
+    in view order, as the image a control-image model reads (``concat_latent_image``, as core
+    InstructPixToPixConditioning gives it)."""
+    latents = vae.encode(hints[..., :3].float())
+    return [[[e, {**o, "concat_latent_image": latents}] for e, o in c] for c in conditionings]
+
+
 def is_inpaint_model(model) -> bool:
     """True for inpainting checkpoints (9-channel UNet input: latent + mask + masked-image latent)."""
     dm = getattr(getattr(model, "model", None), "diffusion_model", None)
@@ -398,6 +421,9 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
             extra = {"concat_latent_image": concat, "concat_mask": noise_mask}
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]
+    if hints is not None and reads_control_image(model):
+        positive, negative = with_control_image((positive, negative), vae, hints.float()[..., None].expand(
+            -1, -1, -1, 3))
     if control_net is not None and hints is not None:
         h = hints.float()[:, None].expand(-1, 3, -1, -1)
         positive, negative = control_inputs((positive, negative), control_net, h, control_strength, control_start,

@@ -175,6 +175,8 @@ class GTexTextureSpaceSampler:
         n = len(cameras)
 
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
+        if _models.reads_control_image(model):  # FLUX.1-Depth: each view's depth latent beside its own
+            positive, negative = _models.with_control_image((positive, negative), vae, hints)
         if control_net is not None:
             hint = hints.movedim(-1, 1)
             positive, negative = _models.control_inputs((positive, negative), control_net, hint, control_strength,

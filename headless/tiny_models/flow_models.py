@@ -20,8 +20,9 @@ import torch
 
 from .models import CLIP_HIDDEN, _tensor_seed, build_vae, fill_parameters
 
-#: The families built here and the host's supported-model class of each.
-FLOW_ARCHS = {"sd3": "SD3", "flux": "Flux"}
+#: The families built here and the host's supported-model class of each ("flux_depth": FLUX.1-Depth's layout, a
+#: control image's latent beside the noisy one: twice the input channels).
+FLOW_ARCHS = {"sd3": "SD3", "flux": "Flux", "flux_depth": "Flux"}
 #: Width of the text conditioning (tokens and pooled vector): the tiny CLIP's, so graphs encode prompts with it.
 TEXT_WIDTH = CLIP_HIDDEN
 LATENT_CHANNELS = 16
@@ -45,7 +46,8 @@ def _config(arch: str):
                 "context_embedder_config": {"target": "torch.nn.Linear",
                                             "params": {"in_features": TEXT_WIDTH, "out_features": 128}}}
     else:  # one double and one single stream block, 64 wide, 2 heads of 32 (RoPE axes 8 + 12 + 12)
-        unet = {"image_model": "flux", "in_channels": LATENT_CHANNELS, "out_channels": LATENT_CHANNELS,
+        inputs = 2 * LATENT_CHANNELS if arch == "flux_depth" else LATENT_CHANNELS
+        unet = {"image_model": "flux", "in_channels": inputs, "out_channels": LATENT_CHANNELS,
                 "patch_size": 2, "vec_in_dim": TEXT_WIDTH, "context_in_dim": TEXT_WIDTH, "hidden_size": 64,
                 "mlp_ratio": 4.0, "num_heads": 2, "depth": 1, "depth_single_blocks": 1, "axes_dim": [8, 12, 12],
                 "theta": 10000, "qkv_bias": True, "guidance_embed": False}

@@ -117,13 +117,14 @@ def test_cfg_batches_both_prompts_and_the_views(plugin_host, built, scene):
     assert shapes == [(4, 16, 16, 16)] * STEPS  # 2 views x (cond, uncond), 16 latent channels
 
 
-def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene, flow_models):
-    model, vae = built["sd3"]
-    mesh, cameras, schedule = scene
-    texture = _sample(plugin_host, model, vae, scene)[0]
-    nodes = plugin_host.node_class_mappings
-    refine = nodes["GTexImg2ImgRefine"]()
+def _img2img(plugin_host, model, vae, scene, texture):
+    """GTexImg2ImgRefine with its defaults (2 steps) on ``texture`` over the scene's cameras."""
+    from comfyui_genesistex.headless.tiny_models import flow_models
+
+    mesh, cameras, _ = scene
+    refine = plugin_host.node_class_mappings["GTexImg2ImgRefine"]()
     spec = {**refine.INPUT_TYPES()["required"], **refine.INPUT_TYPES().get("optional", {})}
+
     def default(entry):
         options = entry[1] if len(entry) > 1 and isinstance(entry[1], dict) else {}
         return options.get("default", entry[0][0] if isinstance(entry[0], (list, tuple)) else None)
@@ -131,7 +132,13 @@ def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene, flow_models
     kwargs = {k: default(v) for k, v in spec.items()}
     kwargs.update(model=model, positive=flow_models.flow_conditioning(1), negative=flow_models.flow_conditioning(2),
                   vae=vae, mesh=mesh, cameras=cameras, texture=texture, steps=2, view_size=128, texture_size=128)
-    out = getattr(refine, refine.FUNCTION)(**{k: v for k, v in kwargs.items() if k in spec})
+    return getattr(refine, refine.FUNCTION)(**{k: v for k, v in kwargs.items() if k in spec})
+
+
+def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene):
+    model, vae = built["sd3"]
+    texture = _sample(plugin_host, model, vae, scene)[0]
+    out = _img2img(plugin_host, model, vae, scene, texture)
     assert out[0].shape == texture.shape and bool(torch.isfinite(out[0]).all())
 
 
@@ -160,6 +167,36 @@ def test_the_familys_depth_controlnet_gets_each_views_hint(plugin_host, built, s
     assert torch.allclose(hint[0], hint[2]) and torch.allclose(hint[1], hint[3])  # cond and uncond: same view
     assert float((hint[0] - hint[1]).abs().max()) > 1e-3  # the two views' hints differ
     assert float((with_control[2] - plain[2]).abs().max()) > 1e-4
+
+
+def test_a_flux_depth_model_reads_each_views_depth_latent(plugin_host, built, scene, flow_models):
+    """FLUX.1-Depth's layout (twice the input channels): without a ControlNet, every view's depth hint is
+    VAE-encoded and given as the control image beside that view's latent, in the sampler and the refiners."""
+    model = flow_models.build_flow_model(0, "flux_depth")
+    vae = built["flux"][1]
+    assert _models.reads_control_image(model) and not _models.reads_control_image(built["flux"][0])
+    inputs = []
+    forward = model.model.diffusion_model.forward
+
+    def spy(x, *args, **kwargs):
+        inputs.append(x.detach().clone())
+        return forward(x, *args, **kwargs)
+
+    model.model.diffusion_model.forward = spy
+    try:
+        texture, _, views, hints, _ = _sample(plugin_host, model, vae, scene)
+        sampled = len(inputs)
+        _img2img(plugin_host, model, vae, scene, texture)
+    finally:
+        model.model.diffusion_model.forward = forward
+    assert len(inputs) > sampled and all(x.shape[1] == 32 for x in inputs)  # the refiners' views too
+    inputs = inputs[:sampled]
+    assert len(inputs) == STEPS and all(x.shape == (2, 32, 16, 16) for x in inputs)
+    control = inputs[0][:, 16:]
+    expected = model.model.process_latent_in(vae.encode(hints[..., :3]))
+    assert torch.allclose(control, expected.to(control.dtype), atol=1e-4)  # each view's own depth, in order
+    assert float((control[0] - control[1]).abs().max()) > 1e-3
+    assert all(torch.equal(x[:, 16:], control) for x in inputs)  # the same control image at every step
 
 
 def test_an_sd_controlnet_on_a_flow_model_is_refused(plugin_host, built):
