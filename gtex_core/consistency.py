@@ -137,8 +137,8 @@ def joint_cross_view_attention(attention, q: torch.Tensor, k: torch.Tensor, v: t
                                image_tokens: int, scope: torch.Tensor, token_dim: int = 1,
                                out_token_dim: int = 1, heads: int = 1,
                                score_budget: int | None = None) -> torch.Tensor:
-    """Cross-view attention inside a transformer's joint attention (FLUX, SD3, Qwen-Image: text tokens first,
-    then the image's): every view's image tokens attend to its own text tokens and to the image tokens of the
+    """Cross-view attention inside a transformer's joint attention (FLUX, SD3: text tokens first, then the
+    image's): every view's image tokens attend to its own text tokens and to the image tokens of the
     views in its scope; text tokens attend as the block has them (their own view's text and image).
 
     ``attention(q, k, v)`` is the host's own kernel for this call (its head count, layout and options bound);

@@ -241,8 +241,17 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
         try:
             result = gltf_document.write_back(mesh.source_document, texture, metadata, _new_layout(mesh))
         except gltf_document.GltfDocumentError as exc:
+            if mesh.unpainted_parts:  # a file rebuilt from the mesh would lose them
+                raise ExportError(f"{mesh.source}: the texture cannot be written back into the file ({exc}), and a "
+                                  f"file rebuilt from the mesh would lose {', '.join(map(repr, mesh.unpainted_parts))} "
+                                  "(left out of the painting: UV mode textured_only); unwrap with 'keep_if_valid' to "
+                                  "paint every part.") from None
             log.warning("%s: rebuilding the file from the mesh (skins, animations and extensions are not kept): "
                         "%s", mesh.source, exc)
+    if result is None and mesh.unpainted_parts:
+        raise ExportError(f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting "
+                          "(UV mode textured_only), and only the GLB written back into your file keeps them; export "
+                          "with textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
     if result is not None:
         log.info("%s: the painted texture written back into the file (material %s; nodes, skins, animations, "
                  "morph targets and everything else as they were)%s", mesh.source, ", ".join(result.materials),
@@ -453,6 +462,11 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
     os.makedirs(folder, exist_ok=True)
     if not _inside(output_dir, folder):  # a symlinked subfolder pointing elsewhere
         raise ExportError(f"'{subfolder}' links outside the output folder {output_dir}; choose another prefix.")
+    if mesh.unpainted_parts and ("obj" in formats or per_object):
+        raise ExportError(
+            f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting (UV mode "
+            "textured_only), and only the GLB written back into your file keeps them; export the GLB alone with "
+            "textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
     payloads: dict[str, bytes] = {}
     if "glb" in formats:
         payloads["glb"] = glb_bytes(mesh, texture, metadata, per_object)

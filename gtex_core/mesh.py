@@ -157,6 +157,8 @@ class GTexMesh:
             re-indexing with the vertices, so the export can write a new UV layout into the file.
         partial_uvs: the file's UVs when only some parts have them (:class:`PartialUVs`), else None.
         materials: the file's material names per face (:class:`MaterialNames`), or None (one material, unnamed).
+        unpainted_parts: the names of the file's parts left out of the painting (UV mode ``textured_only``): their
+            faces are not in the mesh, and only the write-back into the user's glTF keeps them.
     """
 
     vertices: torch.Tensor
@@ -174,6 +176,7 @@ class GTexMesh:
     vertex_origins: torch.Tensor | None = None
     partial_uvs: PartialUVs | None = None
     materials: MaterialNames | None = None
+    unpainted_parts: tuple[str, ...] = ()
 
     @property
     def num_vertices(self) -> int:

@@ -155,16 +155,29 @@ def shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
 
 
 def part_colour(visual) -> np.ndarray:
-    """(3,) the base colour in [0, 1] a part without UVs shows: its material's base colour factor (glTF) or
-    diffuse colour (OBJ), its vertex colours' main colour; white (glTF's default factor) when it gives none."""
+    """(3,) the colour in [0, 1] a part without UVs shows, as a base-colour texture stores it (sRGB): its glTF
+    material's base colour factor (linear, so encoded), its OBJ material's diffuse colour or its vertex colours'
+    main colour (both stored as they are shown); white (glTF's default factor) when it gives none."""
     mat = getattr(visual, "material", None)
-    for value in (getattr(mat, "baseColorFactor", None), getattr(mat, "diffuse", None),
-                  getattr(visual, "main_color", None) if getattr(visual, "kind", None) in ("vertex", "face")
-                  else None):
+    factor = getattr(mat, "baseColorFactor", None)
+    if factor is not None and np.size(factor) >= 3:
+        return _linear_to_srgb(_unit(factor))
+    for value in (getattr(mat, "diffuse", None),
+                  getattr(visual, "main_color", None) if getattr(visual, "kind", None) in ("vertex", "face") else None):
         if value is not None and np.size(value) >= 3:
-            rgb = np.asarray(value, dtype=np.float64).reshape(-1)[:3]
-            return np.clip(rgb / 255.0 if rgb.max() > 1.0 or np.asarray(value).dtype == np.uint8 else rgb, 0, 1)
+            return _unit(value)
     return np.ones(3)
+
+
+def _unit(value) -> np.ndarray:
+    """The first three channels of a colour in [0, 1] (trimesh keeps them as uint8 0..255)."""
+    rgb = np.asarray(value, dtype=np.float64).reshape(-1)[:3]
+    return np.clip(rgb / 255.0 if np.asarray(value).dtype == np.uint8 or rgb.max() > 1.0 else rgb, 0.0, 1.0)
+
+
+def _linear_to_srgb(rgb: np.ndarray) -> np.ndarray:
+    """The sRGB encoding of linear values in [0, 1] (glTF's base colour factor is linear, its texture sRGB)."""
+    return np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
 
 
 def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray] | None:

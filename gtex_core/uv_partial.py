@@ -66,10 +66,11 @@ def complete_partial_uvs(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions(
     check = check_existing_uvs(laid)
     if not check.valid:
         raise PartialLayoutError(f"the file's own UVs are not valid for baking ({check.reason})")
+    if charted.numel() == 0:  # the faces without UVs were all dropped (degenerate): nothing to chart
+        return laid.replace(texture=partial.texture), f"kept the file's own UVs ({mesh.source})"
     grid = FREE_SPACE_GRID
     owners = laid.texel_faces
-    occupied = coverage_count(uv_to_pixels(kept_uvs.clamp(0, 1), grid), mesh.faces[owners[face_kept[owners]]],
-                              grid, grid).numpy() > 0
+    occupied = _occupied_cells(kept_uvs, mesh.faces[owners[face_kept[owners]]], grid)
     gap = int(math.ceil(options.padding * grid / options.texture_size)) + 1
     row, col, side = largest_free_square(_grown(occupied, gap))
     if side < MIN_FREE_SIDE * grid:
@@ -143,9 +144,11 @@ def textured_parts_only(mesh: GTexMesh) -> tuple[GTexMesh, str]:
     if partial is None:
         raise UVError(f"{mesh.source} has no UVs: no part is textured to paint; use mode 'keep_if_valid' or "
                       "'xatlas'")
-    if mesh.source_document is None:
-        raise UVError(f"{mesh.source}: painting only the textured parts needs a glTF/GLB file, whose export keeps "
-                      "the other parts as they are (an OBJ export would leave them out); use 'keep_if_valid'")
+    if mesh.source_document is None or mesh.vertex_origins is None:
+        why = ("a glTF/GLB file, whose export keeps the other parts as they are (an OBJ export would leave them "
+               "out)" if mesh.source_document is None else
+               "a glTF whose primitives the loader could match to the mesh (this file's could not be)")
+        raise UVError(f"{mesh.source}: painting only the textured parts needs {why}; use 'keep_if_valid'")
     given = torch.isfinite(partial.uvs).all(dim=1)
     face_kept = given[mesh.faces].all(dim=1)
     scene = mesh.scene
@@ -157,7 +160,8 @@ def textured_parts_only(mesh: GTexMesh) -> tuple[GTexMesh, str]:
     done = mesh.replace(
         faces=mesh.faces[face_kept].contiguous(), scene=scene, materials=materials, texture=partial.texture,
         uvs=torch.where(given[:, None], partial.uvs, torch.zeros_like(partial.uvs)).contiguous(),
-        partial_uvs=None, notes=mesh.notes + ("painting only the parts with UVs",))
+        partial_uvs=None, notes=mesh.notes + ("painting only the parts with UVs",),
+        unpainted_parts=tuple(n or "a part without a name" for n in partial.missing))
     check = check_existing_uvs(done)
     if not check.valid:
         raise UVError(f"{mesh.source}: its UVs cannot be kept ({check.reason}); use mode 'xatlas'")
@@ -180,6 +184,25 @@ def _charts_in_their_colour(mesh: GTexMesh, texture: torch.Tensor, charted: torc
     c0, c1 = col * w // grid, -(-(col + side) * w // grid)
     painted[r0:r1, c0:c1] = fill_gutters(painted[r0:r1, c0:c1].contiguous(), inside[r0:r1, c0:c1].contiguous())
     return painted.contiguous()
+
+
+def _occupied_cells(uvs: torch.Tensor, faces: torch.Tensor, grid: int) -> np.ndarray:
+    """(grid, grid) bool: the cells the charts of ``faces`` cover or touch. Cell centres inside a face, and the
+    cells of points along every edge at half a cell apart, so an island smaller than a cell, or a sliver between
+    centres, still counts (a centre test alone misses them, and the new charts would be packed over them)."""
+    occupied = coverage_count(uv_to_pixels(uvs.clamp(0, 1), grid), faces, grid, grid).numpy() > 0
+    if faces.numel() == 0:
+        return occupied
+    corners = uvs.clamp(0, 1).double()[faces]  # (F, 3, 2)
+    starts, ends = corners.reshape(-1, 2), corners.roll(-1, dims=1).reshape(-1, 2)
+    steps = ((ends - starts).abs().max(dim=1).values * grid * 2).ceil().long().clamp_min(1)
+    edge = torch.repeat_interleave(torch.arange(len(steps)), steps + 1)
+    offsets = torch.arange(int(edge.numel())) - torch.repeat_interleave(torch.cumsum(steps + 1, 0) - (steps + 1),
+                                                                          steps + 1)
+    t = (offsets.double() / steps[edge].double())[:, None]
+    points = uv_to_pixels(starts[edge] * (1 - t) + ends[edge] * t, grid).floor().long().clamp(0, grid - 1)
+    occupied[points[:, 1].numpy(), points[:, 0].numpy()] = True
+    return occupied
 
 
 def _grown(occupied: np.ndarray, cells: int) -> np.ndarray:

@@ -35,7 +35,7 @@ def model_kind(model) -> str:
 
 
 def is_flow_model(model) -> bool:
-    """True for a flow-matching image model (the host's CONST sampling: FLUX, SD3, AuraFlow, Qwen-Image...)."""
+    """True for a flow-matching model (the host's CONST sampling: FLUX, SD3, AuraFlow, Qwen-Image...)."""
     import comfy.model_sampling as cms
 
     const = getattr(cms, "CONST", None)
@@ -46,7 +46,7 @@ def is_flow_model(model) -> bool:
 
 
 def latent_channels(model) -> int:
-    """The channels of the model's latent (4 for SD1.x/SD2.x/SDXL, 16 for FLUX, SD3 and Qwen-Image)."""
+    """The channels of the model's latent (4 for SD1.x/SD2.x/SDXL, 16 for FLUX and SD3)."""
     return int(getattr(getattr(getattr(model, "model", None), "latent_format", None), "latent_channels", 4))
 
 
@@ -59,8 +59,8 @@ def is_unet(model) -> bool:
 
 def diffusion_model_of(model, node: str):
     """The diffusion model of a ComfyUI MODEL that texture-space sampling and the refiners can run: a Stable
-    Diffusion UNet (4-channel latents) or a flow-matching image model (FLUX, SD3, Qwen-Image: CONST sampling on
-    a 2D latent). Refuses the rest (video, audio, 3D models), naming the model type."""
+    Diffusion UNet (4-channel latents) or a flow-matching image model (FLUX, SD3: CONST sampling on a 2-D
+    latent). Refuses the rest (Qwen-Image's 3-D latents, video, audio, 3D models), naming the model type."""
     from comfy.ldm.modules.diffusionmodules.openaimodel import UNetModel
 
     base = getattr(model, "model", None)
@@ -72,7 +72,7 @@ def diffusion_model_of(model, node: str):
         return dm
     raise ModelCompatibilityError(
         f"{node} needs an image diffusion model: a Stable Diffusion UNet (SD1.x, SD2.x, SDXL) or a flow-matching "
-        f"image model (FLUX, SD3, Qwen-Image); the MODEL input is {model_kind(model)} ({type(dm).__name__}).")
+        f"image model with 2-D latents (FLUX, SD3); the MODEL input is {model_kind(model)} ({type(dm).__name__}).")
 
 
 def unet_of(model, node: str):
@@ -354,13 +354,15 @@ def counting_work(model, work):
 
 def reads_control_image(model) -> bool:
     """True for a FLUX model that takes a control image's latent beside its own (FLUX.1-Depth-dev / Canny-dev, or
-    FLUX dev with their control LoRA): its image input has twice the latent channels (the host's
-    ``Flux.concat_cond`` rule)."""
+    FLUX dev with their control LoRA, which widens the image input when the host applies its patches): its image
+    input has more than the latent channels (the host's ``Flux.concat_cond`` rule)."""
     base = getattr(model, "model", None)
     dm = getattr(base, "diffusion_model", None)
     img_in = getattr(dm, "img_in", None)
     if not is_flow_model(model) or img_in is None or not hasattr(img_in, "weight"):
         return False
+    if "diffusion_model.img_in.weight" in (getattr(model, "patches", None) or {}):
+        return True  # a control LoRA: the patched weight is wider (zero-filled concat channels when it is not)
     patch = int(getattr(dm, "patch_size", 2))
     config = getattr(getattr(base, "model_config", None), "unet_config", None) or {}
     out = int(config.get("out_channels", latent_channels(model)))

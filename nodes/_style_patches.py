@@ -8,7 +8,7 @@ samplers (which bound the VAE's attention memory with the same kernel).
   offload keep working) and normalises over the views of each chunk;
 - the chunk layout (N = batch // len(cond_or_uncond)) reaches the group norms through a model function wrapper
   that chains onto any wrapper already set;
-- flow-matching transformers (FLUX, SD3, Qwen-Image) have neither attn1 nor GroupNorm: their joint attention goes
+- flow-matching transformers (FLUX, SD3) have neither attn1 nor GroupNorm: their joint attention goes
   through the host's attention override (``transformer_options["optimized_attention_override"]``, ComfyUI
   v0.3.64), which gives each view's image tokens the image tokens of the views in scope
   (:func:`~gtex_core.consistency.joint_cross_view_attention`); a model function wrapper tells it how many of a
@@ -173,12 +173,20 @@ def _patch_transformer(model, attention: bool, scope: str, scope_views: int):
     before = m.model_options.get("model_function_wrapper")
     if getattr(before, "gtex_image_tokens", False):
         before = before.gtex_previous
+    warned: list[bool] = []
 
     def wrapper(apply_model, args):
         x = args["input"]
         c = dict(args["c"])
-        c["transformer_options"] = {**c.get("transformer_options", {}),
-                                    IMAGE_TOKENS: -(-x.shape[-2] // patch) * -(-x.shape[-1] // patch)}
+        # FLUX Kontext's reference images add tokens after the image's: the count would not say which are the
+        # view's, so such calls keep the model's own attention (with a warning once)
+        if c.get("ref_latents") is None:
+            c["transformer_options"] = {**c.get("transformer_options", {}),
+                                        IMAGE_TOKENS: -(-x.shape[-2] // patch) * -(-x.shape[-1] // patch)}
+        elif not warned:
+            warned.append(True)
+            log.warning("%s: reference-image conditioning (FLUX Kontext) adds image tokens of its own; cross-view "
+                        "attention is left out for those calls", NODE)
         if before is not None:
             return before(apply_model, {**args, "c": c})
         return apply_model(x, args["timestep"], **c)

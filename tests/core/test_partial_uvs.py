@@ -56,6 +56,17 @@ class TestLargestFreeSquare:
         assert uv_partial.largest_free_square(np.zeros((6, 4), dtype=bool)) == (0, 0, 4)
 
 
+def test_islands_smaller_than_a_cell_still_occupy_it():
+    """A kept island between the free-space grid's cell centres (a bolt at 4096²) still counts as occupied, so the
+    new charts are not packed over it."""
+    uvs = torch.tensor([[0.5001, 0.5001], [0.5020, 0.5001], [0.5001, 0.5020]])
+    occupied = uv_partial._occupied_cells(uvs, torch.tensor([[0, 1, 2]]), 256)
+    assert int(occupied.sum()) >= 1 and bool(occupied[127, 128])  # row 0 is v = 1: v 0.5 is row 127.97
+    sliver = torch.tensor([[0.1, 0.3001], [0.9, 0.3001], [0.9, 0.3003]])  # long and thinner than a cell
+    occupied = uv_partial._occupied_cells(sliver, torch.tensor([[0, 1, 2]]), 256)
+    assert int(occupied.sum()) >= int(0.8 * 256 * 0.8)
+
+
 class TestCompletePartialUVs:
     def test_loading_keeps_the_partial_layout_and_names_the_part(self, loaded):
         assert loaded.uvs is None and loaded.partial_uvs is not None
@@ -95,7 +106,8 @@ class TestCompletePartialUVs:
         on_visor = torch.isin(owner, laid.part_faces[visor])
         on_body = (owner >= 0) & ~on_visor
         assert int(on_visor.sum()) > 0
-        glass = torch.tensor([51, 102, 230]) / 255.0  # the glass material's base colour factor
+        linear = torch.tensor([51, 102, 230]).double() / 255.0  # the glass material's base colour factor (linear)
+        glass = torch.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055).float()
         assert torch.allclose(laid.texture[on_visor], glass.expand(int(on_visor.sum()), 3), atol=1e-6)
         assert torch.equal(laid.texture[on_body], file_texture[on_body])  # the body's texels as the file has them
         changed = (laid.texture != file_texture).any(dim=-1)
@@ -209,6 +221,18 @@ class TestTexturedPartsOnly:
         for k in range(len(before["accessors"])):
             assert np.array_equal(_rows(after, after_bin, k), _rows(before, before_bin, k))
         gltf_clients.assert_valid(out.paths[0])
+
+    def test_exports_that_would_lose_the_unpainted_parts_are_refused(self, loaded, tmp_path):
+        laid, _ = guv.ensure_uvs(loaded, "textured", OPTIONS)
+        assert laid.unpainted_parts == (skinned_asset.VISOR,)
+        for kwargs in ({"formats": ("glb", "obj")}, {"per_object": True}):
+            with pytest.raises(gexport.ExportError, match="'Visor' were left out of the painting"):
+                gexport.export_mesh(laid, torch.rand(16, 16, 3), str(tmp_path), "char", **kwargs)
+        assert not list(tmp_path.iterdir())  # refused before anything was written
+        broken = laid.replace(source_document=gdoc.GltfSource(laid.source, {"asset": {"version": "2.0"},
+                                                                            "materials": []}, b"", None))
+        with pytest.raises(gexport.ExportError, match="would lose 'Visor'"):
+            gexport.glb_bytes(broken, torch.rand(16, 16, 3))
 
     def test_refused_where_it_cannot_keep_the_other_parts(self, loaded, mesh_path, tmp_path):
         with pytest.raises(guv.UVError, match="needs a glTF/GLB file"):

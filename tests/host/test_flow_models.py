@@ -175,6 +175,12 @@ def test_a_flux_depth_model_reads_each_views_depth_latent(plugin_host, built, sc
     model = flow_models.build_flow_model(0, "flux_depth")
     vae = built["flux"][1]
     assert _models.reads_control_image(model) and not _models.reads_control_image(built["flux"][0])
+    # FLUX dev with a depth control LoRA: the host widens img_in only when it applies the patch, at sampling
+    with_lora = built["flux"][0].clone()
+    weight = with_lora.model.diffusion_model.img_in.weight
+    with_lora.add_patches({"diffusion_model.img_in.weight": ("diff", (torch.zeros(weight.shape[0], 2 * weight.shape[1]),
+                                                                      {"pad_weight": True}))}, 1.0)
+    assert _models.reads_control_image(with_lora)
     inputs = []
     forward = model.model.diffusion_model.forward
 
