@@ -343,7 +343,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         verts, faces = m.vertices, m.faces
         normals = scene_flatten.file_normals(m)
         origins = scene_flatten.vertex_origins(m)
-        uvs = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
+        uvs = mesh_textures.visual_uvs(m.visual)
         image = mesh_textures.material_image(m.visual) if uvs is not None else None
     else:
         uvs, image, why_not = mesh_textures.shared_uv_space(meshes)

@@ -127,6 +127,11 @@ def _declared_gltf_images(path: str, ext: str) -> int:
         return 0
 
 
+def visual_uvs(visual):
+    """The per-vertex UVs of a trimesh visual (a texture visual's ``uv``), or None."""
+    return getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+
+
 def _same_image(a, b) -> bool:
     if a is b:
         return True
@@ -139,11 +144,10 @@ def shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
     """The concatenated (sum V_p, 2) UVs and the one base-colour image of ``meshes`` when they share one UV space
     (every part has UVs, and all use one image or none), else (None, None, why not)."""
     uvs, images = [], []
-    if not any(getattr(m.visual, "kind", None) == "texture" and getattr(m.visual, "uv", None) is not None
-               for m in meshes):
+    if not any(visual_uvs(m.visual) is not None for m in meshes):
         return None, None, NO_UVS
     for m in meshes:
-        uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
+        uv = visual_uvs(m.visual)
         if uv is None or len(uv) != len(m.vertices):
             return None, None, "some objects have no UVs"
         uvs.append(np.asarray(uv, dtype=np.float64))
@@ -187,7 +191,7 @@ def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray]
     part or every part has UVs, or the parts with UVs use different images."""
     uvs, images, missing, colours = [], [], [], []
     for k, m in enumerate(meshes):
-        uv = getattr(m.visual, "uv", None) if getattr(m.visual, "kind", None) == "texture" else None
+        uv = visual_uvs(m.visual)
         n = len(m.vertices)
         if uv is None or len(uv) != n:
             missing.append(k)

@@ -107,10 +107,27 @@ class UnwrapOptions:
 UNWRAP_CACHE = OwnedCache("xatlas unwraps", max_bytes=256 * 2**20)
 
 
-def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> GTexMesh:
-    """A copy of ``mesh`` with a fresh xatlas atlas (vertices split at chart seams). Cached by geometry+options."""
+def generate_atlas(vertices: torch.Tensor, faces: torch.Tensor, resolution: int, padding: int,
+                   options: UnwrapOptions):
+    """An xatlas ``Atlas`` of (V, 3) ``vertices`` and (F, 3) ``faces`` packed at ``resolution`` with ``padding``
+    atlas texels, chart iterations and brute force from ``options``, bilinear-safe."""
     import xatlas
 
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(vertices.numpy(), faces.numpy().astype("uint32"))
+    chart = xatlas.ChartOptions()
+    chart.max_iterations = int(options.chart_iterations)
+    pack = xatlas.PackOptions()
+    pack.resolution = int(resolution)
+    pack.padding = int(padding)
+    pack.bruteForce = bool(options.brute_force)
+    pack.bilinear = True
+    atlas.generate(chart, pack)
+    return atlas
+
+
+def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> GTexMesh:
+    """A copy of ``mesh`` with a fresh xatlas atlas (vertices split at chart seams). Cached by geometry+options."""
     options.validate()
     if mesh.num_faces > MAX_XATLAS_FACES:
         raise UVError(
@@ -124,16 +141,7 @@ def xatlas_unwrap(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions()) -> G
         resolution = options.resolution or options.texture_size
         # Padding is given in final texels; xatlas counts atlas texels.
         pad = int(math.ceil(options.padding * resolution / options.texture_size))
-        atlas = xatlas.Atlas()
-        atlas.add_mesh(mesh.vertices.numpy(), mesh.faces.numpy().astype("uint32"))
-        chart = xatlas.ChartOptions()
-        chart.max_iterations = int(options.chart_iterations)
-        pack = xatlas.PackOptions()
-        pack.resolution = int(resolution)
-        pack.padding = pad
-        pack.bruteForce = bool(options.brute_force)
-        pack.bilinear = True
-        atlas.generate(chart, pack)
+        atlas = generate_atlas(mesh.vertices, mesh.faces, int(resolution), pad, options)
         if atlas.atlas_count != 1:
             raise UVError(
                 f"{mesh.source}: xatlas packed the charts into {atlas.atlas_count} atlases, but one texture is "

@@ -22,7 +22,7 @@ from .grid import uv_to_pixels
 from .mesh import GTexMesh, MaterialNames, SceneLayout
 from .raster import coverage_count, interpolate
 from .render import rasterize_uv
-from .uv import MAX_XATLAS_FACES, UnwrapOptions, UVError, check_existing_uvs, fill_gutters
+from .uv import MAX_XATLAS_FACES, UnwrapOptions, UVError, check_existing_uvs, fill_gutters, generate_atlas
 
 log = logging.getLogger(LOGGER_NAME)
 
@@ -49,8 +49,6 @@ def complete_partial_uvs(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions(
         PartialLayoutError: the kept charts are not valid for baking, leave no free square of
             :data:`MIN_FREE_SIDE`, or xatlas cannot pack the others into it.
     """
-    import xatlas
-
     partial = mesh.partial_uvs
     if partial is None:
         raise UVError(f"{mesh.source}: the mesh has no partial UVs to complete")
@@ -79,16 +77,7 @@ def complete_partial_uvs(mesh: GTexMesh, options: UnwrapOptions = UnwrapOptions(
             f"the {len(partial.missing)} part(s) without UVs")
     used, local = torch.unique(mesh.faces[charted], return_inverse=True)
     resolution = max(16, int(side / grid * options.texture_size))
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(mesh.vertices[used].numpy(), local.numpy().astype("uint32"))
-    chart = xatlas.ChartOptions()
-    chart.max_iterations = int(options.chart_iterations)
-    pack = xatlas.PackOptions()
-    pack.resolution = resolution
-    pack.padding = int(options.padding)
-    pack.bruteForce = bool(options.brute_force)
-    pack.bilinear = True
-    atlas.generate(chart, pack)
+    atlas = generate_atlas(mesh.vertices[used], local, resolution, int(options.padding), options)
     if atlas.atlas_count != 1:
         raise PartialLayoutError(f"xatlas could not pack the parts without UVs into the free {side}/{grid} square")
     vmapping, indices, chart_uvs = atlas[0]

@@ -1,4 +1,8 @@
-"""Checks and glue for the host's models (MODEL, VAE, CONTROL_NET, CONDITIONING); imported only at run time."""
+"""Checks and glue for the host's models (MODEL, VAE, CONTROL_NET, CONDITIONING); imported only at run time.
+
+About 490 lines on purpose: the model checks (which family, which schedule, which ControlNet, which control image)
+and the one place refiner images go through the model (:func:`diffuse_images`) read the same introspection of the
+host's MODEL and are one unit of host-facing glue; the node modules stay thin by calling it."""
 
 from __future__ import annotations
 

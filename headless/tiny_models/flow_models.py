@@ -14,11 +14,10 @@ tests turn into a skip.
 from __future__ import annotations
 
 import comfy.model_management
-import comfy.model_patcher
 import comfy.supported_models
 import torch
 
-from .models import CLIP_HIDDEN, _tensor_seed, build_vae, fill_parameters
+from .models import CLIP_HIDDEN, _tensor_seed, build_vae, fill_parameters, patched_model
 
 #: The families built here and the host's supported-model class of each ("flux_depth": FLUX.1-Depth's layout, a
 #: control image's latent beside the noisy one: twice the input channels).
@@ -67,14 +66,7 @@ def _fill_buffers(module: torch.nn.Module, seed: int) -> None:
 
 def build_flow_model(seed: int = 0, arch: str = "sd3"):
     """MODEL: a ModelPatcher around the host's SD3 / Flux model with a tiny transformer."""
-    config = _config(arch)
-    mm = comfy.model_management
-    with torch.no_grad():
-        model = config.get_model({}, "")
-        _fill_buffers(model.diffusion_model, seed)
-        fill_parameters(model.diffusion_model, seed)
-    return comfy.model_patcher.ModelPatcher(model, load_device=mm.get_torch_device(),
-                                            offload_device=mm.unet_offload_device())
+    return patched_model(_config(arch), seed, prepare=lambda dm: _fill_buffers(dm, seed))
 
 
 def build_flow_controlnet(seed: int = 0, arch: str = "sd3"):

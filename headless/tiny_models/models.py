@@ -167,15 +167,22 @@ def precision(config=None) -> tuple[torch.dtype, torch.dtype | None]:
     return dtype, mm.unet_manual_cast(dtype, mm.get_torch_device(), supported)
 
 
-def build_model(seed: int = 0, arch: str = "sd15"):
-    """MODEL: a ModelPatcher around the host's BaseModel/SDXL with a tiny UNet."""
-    config = _model_config(arch)
+def patched_model(config, seed: int, prepare=None):
+    """MODEL: a ModelPatcher around ``config``'s model with its diffusion model's parameters filled from ``seed``
+    (``prepare(diffusion_model)`` first, for what a family leaves uninitialised)."""
     mm = comfy.model_management
     with torch.no_grad():
         model = config.get_model({}, "")
+        if prepare is not None:
+            prepare(model.diffusion_model)
         fill_parameters(model.diffusion_model, seed)
     return comfy.model_patcher.ModelPatcher(model, load_device=mm.get_torch_device(),
                                             offload_device=mm.unet_offload_device())
+
+
+def build_model(seed: int = 0, arch: str = "sd15"):
+    """MODEL: a ModelPatcher around the host's BaseModel/SDXL with a tiny UNet."""
+    return patched_model(_model_config(arch), seed)
 
 
 _CLIP_CONFIG_PATH: str | None = None
