@@ -61,22 +61,106 @@ def is_unet(model) -> bool:
     return isinstance(getattr(getattr(model, "model", None), "diffusion_model", None), UNetModel)
 
 
+#: Image models whose latents have a time axis of one frame (Wan 2.1's latent format, a video VAE): the nodes
+#: keep (N, C, h, w) latents and give the host (N, C, 1, h, w). Video models (Wan, HunyuanVideo...) are refused.
+TIME_AXIS_IMAGE_MODELS = ("QwenImage",)
+
+
+def latent_dimensions(model) -> int:
+    """2 for image latents (N, C, h, w); 3 for latents with a time axis (N, C, T, h, w)."""
+    return int(getattr(getattr(getattr(model, "model", None), "latent_format", None), "latent_dimensions", 2))
+
+
 def diffusion_model_of(model, node: str):
     """The diffusion model of a ComfyUI MODEL that texture-space sampling and the refiners can run: a Stable
     Diffusion UNet (4-channel latents) or a flow-matching image model (FLUX, SD3: CONST sampling on a 2-D
-    latent). Refuses the rest (Qwen-Image's 3-D latents, video, audio, 3D models), naming the model type."""
+    latent; Qwen-Image: one frame of a 3-D latent). Refuses the rest (video, audio, 3D models), naming the model
+    type."""
     from comfy.ldm.modules.diffusionmodules.openaimodel import UNetModel
 
     base = getattr(model, "model", None)
     dm = getattr(base, "diffusion_model", None)
     if isinstance(dm, UNetModel):
         return unet_of(model, node)
-    dimensions = int(getattr(getattr(base, "latent_format", None), "latent_dimensions", 2))
-    if dm is not None and is_flow_model(model) and dimensions == 2:
+    dimensions = latent_dimensions(model)
+    image_model = dimensions == 2 or (dimensions == 3 and type(base).__name__ in TIME_AXIS_IMAGE_MODELS)
+    if dm is not None and is_flow_model(model) and image_model:
+        _refuse_one_image_control(model, node)
         return dm
     raise ModelCompatibilityError(
         f"{node} needs an image diffusion model: a Stable Diffusion UNet (SD1.x, SD2.x, SDXL) or a flow-matching "
-        f"image model with 2-D latents (FLUX, SD3); the MODEL input is {model_kind(model)} ({type(dm).__name__}).")
+        f"image model (FLUX, SD3, Qwen-Image); the MODEL input is {model_kind(model)} ({type(dm).__name__}"
+        + (", a video model" if dimensions == 3 else "") + ").")
+
+
+def _refuse_one_image_control(model, node: str) -> None:
+    """Qwen-Image's model-patch control (core QwenImageDiffsynthControlnet) gives every view the one image it was
+    given; GenesisTex's views each need their own depth, which a ControlNet input gets."""
+    patches = (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {})
+    if any(type(p).__name__ == "DiffSynthCnetPatch" for p in patches.get("double_block", [])):
+        raise ModelCompatibilityError(
+            f"{node}: the MODEL carries a model-patch control (QwenImageDiffsynthControlnet), which gives every view "
+            "the same control image; GenesisTex renders each view's own depth. Take that node out and load a "
+            "Qwen-Image ControlNet (e.g. the InstantX one) with Load ControlNet Model into control_net instead.")
+
+
+def vae_dimensions(vae) -> int:
+    """2 for an image VAE; 3 for a video VAE (Wan 2.1's, which Qwen-Image uses): latents with a time axis."""
+    return int(getattr(vae, "latent_dim", 2))
+
+
+def check_vae(model, vae, node: str) -> None:
+    """Refuse, before any work, a VAE whose latents are not the model's (channels, or a time axis)."""
+    want = (latent_channels(model), latent_dimensions(model))
+    have = (int(getattr(vae, "latent_channels", want[0])), vae_dimensions(vae))
+    if have != want:
+        def describe(channels, dims):
+            return f"{channels}-channel " + ("latents with a time axis" if dims == 3 else "image latents")
+
+        raise ModelCompatibilityError(
+            f"{node}: the VAE makes {describe(*have)}; the MODEL {model_kind(model)} takes {describe(*want)}. "
+            "Connect the VAE made for this model (e.g. qwen_image_vae.safetensors for Qwen-Image, ae.safetensors "
+            "for FLUX, the checkpoint's own VAE for SD).")
+
+
+def to_model_latents(model, latents):
+    """(N, C, h, w) latents in the layout the model takes: (N, C, 1, h, w) for a model with a time axis."""
+    return latents.unsqueeze(2) if latent_dimensions(model) == 3 and latents.ndim == 4 else latents
+
+
+def from_model_latents(latents):
+    """(N, C, 1, h, w) -> (N, C, h, w); image latents unchanged."""
+    if latents.ndim == 5:
+        if latents.shape[2] != 1:
+            raise ModelCompatibilityError(f"expected latents of one frame, got {tuple(latents.shape)}")
+        return latents[:, :, 0]
+    return latents
+
+
+def encode_images(vae, pixels):
+    """(N, H, W, 3) in [0, 1] -> (N, C, h, w) latents. A video VAE reads a batch as the frames of one clip, so
+    there each image is encoded as a clip of one frame."""
+    import torch
+
+    if vae_dimensions(vae) != 3:
+        return vae.encode(pixels)
+    return torch.cat([from_model_latents(vae.encode(pixels[i:i + 1])) for i in range(pixels.shape[0])])
+
+
+class PerImageEncoder:
+    """A video VAE as a ControlNet uses it: a batch of hints is encoded image by image (one frame each, latents
+    with their time axis, as the ControlNet's latent format takes them); everything else is the VAE's own."""
+
+    def __init__(self, vae):
+        self._vae = vae
+
+    def encode(self, pixels):
+        import torch
+
+        return torch.cat([self._vae.encode(pixels[i:i + 1]) for i in range(pixels.shape[0])])
+
+    def __getattr__(self, name):
+        return getattr(self._vae, name)
 
 
 def unet_of(model, node: str):
@@ -142,6 +226,8 @@ def attach_control(conditionings, control_net, hint, strength, start, end, vae=N
     if takes_latents and vae is None:
         raise ModelCompatibilityError(f"the CONTROL_NET ({type(getattr(control_net, 'control_model', None)).__name__})"
                                       " encodes its hint with the VAE, and none was given")
+    if takes_latents and vae_dimensions(vae) == 3:
+        vae = PerImageEncoder(vae)  # one hint per view, not the frames of one clip
     cnets = {}
     result = []
     for conditioning in conditionings:
@@ -199,8 +285,11 @@ def oom_errors() -> tuple:
 
 
 def decode_memory(vae, shape) -> int:
-    """Bytes the host estimates for decoding latents of ``shape`` (N, 4, h, w) as one batch."""
-    per_image = vae.memory_used_decode((1, *tuple(shape)[1:]), vae.vae_dtype)
+    """Bytes the host estimates for decoding latents of ``shape`` (N, C, h, w) or (N, C, 1, h, w) as one batch."""
+    shape = tuple(shape)
+    if vae_dimensions(vae) == 3 and len(shape) == 4:
+        shape = (shape[0], shape[1], 1, *shape[2:])
+    per_image = vae.memory_used_decode((1, *shape[1:]), vae.vae_dtype)
     return int(per_image) * int(shape[0])
 
 
@@ -229,7 +318,7 @@ def check_decode_fits(vae, shape, node: str) -> None:
 
 
 def decode_views(vae, samples):
-    """Decode (N, 4, h, w) latents as ONE batch -> (N, H, W, 3) in [0, 1].
+    """Decode (N, C, h, w) latents (or (N, C, 1, h, w): one frame each) as ONE batch -> (N, H, W, 3) in [0, 1].
 
     A style-consistent VAE must see all N views at once (its group norms and mid-block attention span the
     batch), and VAE.decode splits batches by free memory, so the first-stage model is called on the whole batch
@@ -240,6 +329,9 @@ def decode_views(vae, samples):
     import comfy.model_management as mm
     import torch
 
+    samples = from_model_latents(samples)
+    if vae_dimensions(vae) == 3:  # a video VAE: each view a clip of one frame
+        samples = samples.unsqueeze(2)
     need = decode_memory(vae, samples.shape)
     try:
         mm.load_models_gpu([vae.patcher], memory_required=need)
@@ -252,10 +344,13 @@ def decode_views(vae, samples):
         if not is_cross_view_vae(vae):
             _log().warning("GenesisTex: out of memory decoding %d views at once; the host decodes them in slices",
                            samples.shape[0])
-            return vae.decode(samples)[..., :3].to(mm.intermediate_device()).float().contiguous()
+            images = vae.decode(samples)[..., :3]
+            return images.reshape(-1, *images.shape[-3:]).to(mm.intermediate_device()).float().contiguous()
         _log().warning("GenesisTex: out of memory decoding %d views with the style-consistent VAE on %s; decoding "
                        "them on the CPU (same result, slower)", samples.shape[0], vae.device)
         out = _decode_on_cpu(vae, samples)
+    if out.ndim == 5:  # (N, 3, 1, H, W)
+        out = out[:, :, 0]
     images = vae.process_output(out.float())
     return images.movedim(1, -1).to(mm.intermediate_device()).contiguous()
 
@@ -377,7 +472,7 @@ def with_control_image(conditionings, vae, hints):
     """Copies of ``conditionings`` whose entries carry the VAE latents of ``hints`` (N, H, W, 3), one per view
     in view order, as the image a control-image model reads (``concat_latent_image``, as core
     InstructPixToPixConditioning gives it)."""
-    latents = vae.encode(hints[..., :3].float())
+    latents = encode_images(vae, hints[..., :3].float())
     return [[[e, {**o, "concat_latent_image": latents}] for e, o in c] for c in conditionings]
 
 
@@ -417,13 +512,13 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
         raise ModelCompatibilityError(f"{node}: {len(seeds)} seeds for {images.shape[0]} images")
     sigmas = noise_schedule(model, node).linear_time(int(steps), float(denoise)).float()
     pixels = images[..., :3].float()
-    latent = vae.encode(pixels)
+    latent = to_model_latents(model, encode_images(vae, pixels))
     noise_mask = None
     if masks is not None:
-        noise_mask = masks.float()[:, None]
+        noise_mask = to_model_latents(model, masks.float()[:, None])  # one mask per image, not per frame
         if is_inpaint_model(model):
             hard = (masks > 0.5).float()[..., None]
-            concat = vae.encode(pixels * (1 - hard) + 0.5 * hard)
+            concat = encode_images(vae, pixels * (1 - hard) + 0.5 * hard)
             extra = {"concat_latent_image": concat, "concat_mask": noise_mask}
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]

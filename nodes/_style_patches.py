@@ -125,6 +125,8 @@ def make_attention_override(scope: str, scope_views: int, previous=None):
         return previous(func, *args, **kwargs) if previous is not None else func(*args, **kwargs)
 
     def cross_view_attention(func, q, k, v, heads, *args, **kwargs):
+        if args and args[0] is None and len(args) == 1:  # Qwen-Image gives its (absent) mask by position
+            args = ()
         options = kwargs.get("transformer_options") or {}
         image = options.get(IMAGE_TOKENS)
         chunks = len(options.get("cond_or_uncond", [0])) or 1
@@ -239,6 +241,14 @@ def patch_model(model, attention: bool = True, group_norm: bool = True, scope: s
     return m
 
 
+def _is_mid_attention(name: str, module) -> bool:
+    """The VAE's mid-block attention: SD's ``mid.attn_1``, or Wan 2.1's ``middle.1`` (Qwen-Image's VAE), both
+    with a (B, C, H, W) kernel in ``optimized_attention`` (Wan's frames folded into the batch)."""
+    last = name.rsplit(".", 2)[-2:]
+    return hasattr(module, "optimized_attention") and (name.endswith("mid.attn_1") or (
+        len(last) == 2 and last[0] == "middle" and last[1].isdigit()))
+
+
 def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool = True, group_norm: bool = True):
     """A copy of VAE whose decoder (and optionally encoder) shares statistics and mid-block attention across the
     whole batch (GenesisTex decodes the N views as one batch)."""
@@ -259,7 +269,7 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
         if group_norm and isinstance(mod, torch.nn.GroupNorm):
             new.patcher.add_object_patch(name, cross_view_norm(_current(new.patcher, name), classes, grouping))
             found += 1
-        if attention and name.endswith("mid.attn_1") and hasattr(mod, "optimized_attention"):
+        if attention and _is_mid_attention(name, mod):
             key = name + ".optimized_attention"
             kernel = _current(new.patcher, key)
             kernel = getattr(kernel, "gtex_kernel", kernel)
@@ -289,7 +299,7 @@ def bounded_attention_vae(vae):
         return vae
     new = None
     for name, mod in first.named_modules():
-        if not (name.endswith("mid.attn_1") and hasattr(mod, "optimized_attention")):
+        if not _is_mid_attention(name, mod):
             continue
         key = name + ".optimized_attention"
         holder = new.patcher if new is not None else vae.patcher

@@ -120,6 +120,7 @@ class GTexTextureSpaceSampler:
         if steps < 1:
             raise gs.SamplingError(f"{NODE}: steps must be >= 1, got {steps}")
         _models.diffusion_model_of(model, NODE)
+        _models.check_vae(model, vae, NODE)
         channels = _models.latent_channels(model)
         vae = bounded_attention_vae(vae)
         if control_net is not None:
@@ -188,7 +189,7 @@ class GTexTextureSpaceSampler:
         if edit is not None:  # the kept texture as every view shows it, encoded: sampling is tied to it there
             original, emask = edit
             pixels = gedit.known_views(full_views, original)
-            latents = vae.encode(pixels)[:, :channels].float().cpu()
+            latents = _models.encode_images(vae, pixels)[:, :channels].float().cpu()
             known = gs.KnownContent(latents, gedit.view_keep_weights(full_views, emask))
         work = gwork.ModelWork()
         samples = self._run(_models.counting_work(model, work), positive, negative, cfg, sigmas, views, noise,
@@ -215,28 +216,33 @@ class GTexTextureSpaceSampler:
         import comfy.samplers
         import latent_preview
 
+        # Algorithm 1 runs on (N, C, h, w); a model with a time axis (Qwen-Image) is given (N, C, 1, h, w)
+        def to_model(t):
+            return _models.to_model_latents(model, t)
+
         def sampler_function(model_k, x, sigmas_dev, extra_args=None, callback=None, disable=None):
             extra_args = extra_args or {}
             lv = views.to(x.device, x.dtype)
             nz = noise.to(x.device, x.dtype)
             kn = None
             if known is not None:  # the VAE's latents in the model's space (the host's latent format)
-                kn = gs.KnownContent(model.model.process_latent_in(known.latents.to(x.device, x.dtype)),
-                                     known.keep.to(x.device, x.dtype))
+                latents = model.model.process_latent_in(to_model(known.latents.to(x.device, x.dtype)))
+                kn = gs.KnownContent(_models.from_model_latents(latents), known.keep.to(x.device, x.dtype))
             s_in = x.new_ones([x.shape[0]])
 
             def denoise(xx, sigma):
-                return model_k(xx, sigma * s_in, **extra_args)
+                return _models.from_model_latents(model_k(to_model(xx), sigma * s_in, **extra_args))
 
             def step_callback(k, xx, x0, sigma):
                 if callback is not None:
-                    callback({"x": xx, "i": k, "sigma": sigma, "sigma_hat": sigma, "denoised": x0})
+                    callback({"x": to_model(xx), "i": k, "sigma": sigma, "sigma_hat": sigma,
+                              "denoised": to_model(x0)})
 
-            return gs.texture_space_sampling(denoise, sigmas_dev, lv, nz, c_weights, float(eta), step_callback,
-                                             _host.check_interrupted, known=kn, flow=flow)
+            return to_model(gs.texture_space_sampling(denoise, sigmas_dev, lv, nz, c_weights, float(eta),
+                                                      step_callback, _host.check_interrupted, known=kn, flow=flow))
 
         sampler = comfy.samplers.KSAMPLER(sampler_function)
-        latent = torch.zeros((n, noise.background.shape[1], h, w))
+        latent = to_model(torch.zeros((n, noise.background.shape[1], h, w)))
         callback = latent_preview.prepare_callback(model, int(sigmas.shape[0]) - 1)
         return comfy.sample.sample_custom(model, torch.zeros_like(latent), float(cfg), sampler, sigmas, positive,
                                           negative, latent, callback=callback, disable_pbar=True, seed=int(seed))

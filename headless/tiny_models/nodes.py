@@ -16,7 +16,7 @@ from .models import ARCHS, build_clip, build_controlnet, build_model, build_vae
 from .preview3d import register_preview3d_stand_in
 
 #: The flow-matching transformers (:mod:`.flow_models`; on hosts that have their classes).
-FLOW_ARCHS = ("sd3", "flux")
+FLOW_ARCHS = ("sd3", "flux", "qwen")
 _SEED = ("INT", {"default": 0, "min": 0, "max": 2**31 - 1})
 _ARCH = (list(ARCHS) + list(FLOW_ARCHS), {"default": "sd15"})
 
@@ -37,7 +37,7 @@ class GTexTestTinyCheckpoint:
         if arch in FLOW_ARCHS:  # imported here: the host's flow classes exist only on current ComfyUI
             from .flow_models import build_flow_model, build_flow_vae
 
-            return (build_flow_model(seed, arch), build_clip(seed + 1), build_flow_vae(seed + 2))
+            return (build_flow_model(seed, arch), build_clip(seed + 1), build_flow_vae(seed + 2, arch))
         return (build_model(seed, arch), build_clip(seed + 1), build_vae(seed + 2, lite=arch.endswith("_lite")))
 
 

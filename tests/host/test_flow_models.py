@@ -1,5 +1,6 @@
-"""Texture-space sampling and the refiners on flow-matching transformers (SD3's MMDiT, FLUX), with tiny
-random-weight models built from the host's own classes (``headless/tiny_models/flow_models.py``).
+"""Texture-space sampling and the refiners on flow-matching transformers (SD3's MMDiT, FLUX, Qwen-Image), with
+tiny random-weight models built from the host's own classes (``headless/tiny_models/flow_models.py``). Qwen-Image's
+latents have a time axis of one frame and its VAE is Wan 2.1's video VAE.
 
 The March 2024 engine of CI has no such classes: these tests run on a current ComfyUI (``GTEX_COMFYUI_PATH``,
 v0.3.64) and skip elsewhere, saying so."""
@@ -16,7 +17,12 @@ from comfyui_genesistex.gtex_core import uv as guv
 from comfyui_genesistex.nodes import _models
 
 STEPS = 4
-ARCHS = ("flux", "sd3")
+ARCHS = ("flux", "sd3", "qwen")
+
+
+def _model_input(arch: str, batch: int, channels: int = 16) -> tuple:
+    """The latent shape the transformer receives for 16² latents: Qwen-Image's with its one-frame time axis."""
+    return (batch, channels, 1, 16, 16) if arch == "qwen" else (batch, channels, 16, 16)
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +35,9 @@ def flow_models(plugin_host):
 
 @pytest.fixture(scope="module")
 def built(plugin_host, flow_models):
-    """arch -> (MODEL, VAE) for SD3 and FLUX; skipped on hosts without the classes."""
+    """arch -> (MODEL, VAE) for SD3, FLUX and Qwen-Image; skipped on hosts without the classes."""
     try:
-        return {arch: (flow_models.build_flow_model(0, arch), flow_models.build_flow_vae(0))
+        return {arch: (flow_models.build_flow_model(0, arch), flow_models.build_flow_vae(0, arch))
                 for arch in flow_models.FLOW_ARCHS}
     except flow_models.FlowModelsUnavailable as exc:
         pytest.skip(str(exc))
@@ -86,18 +92,20 @@ def test_the_sampler_runs_on_the_flow_schedule_from_pure_noise(plugin_host, buil
     texture, coverage, views, hints, info = _sample(plugin_host, _recording(model, seen), vae, scene)
     assert texture.shape == (1, 128, 128, 3) and bool(torch.isfinite(texture).all())
     assert views.shape == (2, 128, 128, 3) and float(coverage.float().mean()) > 0.05
-    expected = _shifted(3.0, STEPS) if arch == "sd3" else _flux_shifted(1.15, STEPS)
+    expected = _shifted(3.0, STEPS) if arch == "sd3" else _flux_shifted(1.15, STEPS)  # Qwen-Image: FLUX's
     assert seen[0] == pytest.approx(1.0, abs=1e-6)  # pure noise first
     assert seen == pytest.approx(expected, abs=2e-3)  # one call per step at cfg 1, on the grid of the host
 
 
-def test_a_shift_patch_moves_the_schedule(plugin_host, built, scene):
-    """Core ModelSamplingSD3 with shift 1 and 3 on the SD3 model: the sampler follows the patched schedule."""
-    model, vae = built["sd3"]
-    patch = plugin_host.node_class_mappings["ModelSamplingSD3"]()
+@pytest.mark.parametrize("arch, patch_node", [("sd3", "ModelSamplingSD3"), ("qwen", "ModelSamplingAuraFlow")])
+def test_a_shift_patch_moves_the_schedule(plugin_host, built, scene, arch, patch_node):
+    """Core ModelSamplingSD3 on SD3, and ModelSamplingAuraFlow on Qwen-Image (as its template uses it), with
+    shift 1 and 3: the sampler follows the patched schedule."""
+    model, vae = built[arch]
+    patch = plugin_host.node_class_mappings[patch_node]()
     for shift in (1.0, 3.0):
         seen: list[float] = []
-        patched = patch.patch(model, shift)[0]
+        patched = getattr(patch, patch.FUNCTION)(model, shift)[0]
         assert _models.noise_schedule(patched, "test").flow
         _sample(plugin_host, _recording(patched, seen), vae, scene)
         assert seen == pytest.approx(_shifted(shift, STEPS), abs=2e-3), shift
@@ -117,12 +125,12 @@ def test_cfg_batches_both_prompts_and_the_views(plugin_host, built, scene):
     assert shapes == [(4, 16, 16, 16)] * STEPS  # 2 views x (cond, uncond), 16 latent channels
 
 
-def _img2img(plugin_host, model, vae, scene, texture):
-    """GTexImg2ImgRefine with its defaults (2 steps) on ``texture`` over the scene's cameras."""
+def _refine(plugin_host, node_name, model, vae, scene, **inputs):
+    """A refiner node with its defaults (2 steps, 128² views and texture) over the scene's cameras."""
     from comfyui_genesistex.headless.tiny_models import flow_models
 
     mesh, cameras, _ = scene
-    refine = plugin_host.node_class_mappings["GTexImg2ImgRefine"]()
+    refine = plugin_host.node_class_mappings[node_name]()
     spec = {**refine.INPUT_TYPES()["required"], **refine.INPUT_TYPES().get("optional", {})}
 
     def default(entry):
@@ -131,21 +139,35 @@ def _img2img(plugin_host, model, vae, scene, texture):
 
     kwargs = {k: default(v) for k, v in spec.items()}
     kwargs.update(model=model, positive=flow_models.flow_conditioning(1), negative=flow_models.flow_conditioning(2),
-                  vae=vae, mesh=mesh, cameras=cameras, texture=texture, steps=2, view_size=128, texture_size=128)
+                  vae=vae, mesh=mesh, cameras=cameras, steps=2, view_size=128, texture_size=128, **inputs)
     return getattr(refine, refine.FUNCTION)(**{k: v for k, v in kwargs.items() if k in spec})
 
 
-def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene):
-    model, vae = built["sd3"]
+def _img2img(plugin_host, model, vae, scene, texture):
+    return _refine(plugin_host, "GTexImg2ImgRefine", model, vae, scene, texture=texture)
+
+
+@pytest.mark.parametrize("arch", ("sd3", "qwen"))
+def test_the_refiners_run_on_a_flow_model(plugin_host, built, scene, arch):
+    model, vae = built[arch]
     texture = _sample(plugin_host, model, vae, scene)[0]
     out = _img2img(plugin_host, model, vae, scene, texture)
     assert out[0].shape == texture.shape and bool(torch.isfinite(out[0]).all())
+    assert float((out[0] - texture).abs().max()) > 1e-4  # the views were painted
+    # inpainting (a mask per view, latent blending): half the texture marked blank, from the sampled views
+    coverage = torch.zeros((1, 128, 128))
+    coverage[:, :, :64] = 1
+    inpainted = _refine(plugin_host, "GTexRefInpaint", model, vae, scene, texture=texture, coverage=coverage,
+                        reference_cameras=scene[1], min_blank=0.0)
+    assert inpainted[0].shape == texture.shape and bool(torch.isfinite(inpainted[0]).all())
+    assert inpainted[-1].startswith("inpainted 2 of 2 views") and float((inpainted[0] - texture).abs().max()) > 1e-4
 
 
 @pytest.mark.parametrize("arch", ARCHS)
 def test_the_familys_depth_controlnet_gets_each_views_hint(plugin_host, built, scene, flow_models, arch):
-    """FLUX's (InstantX layout) and SD3.5's ControlNets, as core's loaders build them: every view's depth hint,
-    VAE-encoded, reaches the ControlNet with that view's latent, for both prompts; the views change with it."""
+    """FLUX's (InstantX layout), SD3.5's and Qwen-Image's (InstantX) ControlNets, as core's loaders build them:
+    every view's depth hint, VAE-encoded (Qwen-Image's video VAE: each hint its own frame), reaches the
+    ControlNet with that view's latent, for both prompts; the views change with it."""
     model, vae = built[arch]
     control = flow_models.build_flow_controlnet(0, arch)
     seen = []
@@ -161,9 +183,9 @@ def test_the_familys_depth_controlnet_gets_each_views_hint(plugin_host, built, s
     finally:
         control.control_model.forward = forward
     plain = _sample(plugin_host, model, vae, scene, cfg=2.0)
-    assert len(seen) == STEPS and all(shape == (4, 16, 16, 16) for shape, _ in seen)
+    assert len(seen) == STEPS and all(shape == _model_input(arch, 4) for shape, _ in seen)
     hint = seen[0][1]
-    assert hint.shape[:2] == (4, 16)  # latents of the hints, one per (prompt, view)
+    assert hint.shape[:2] == (4, 16) and hint.shape[-2:] == (16, 16)  # latents of the hints, per (prompt, view)
     assert torch.allclose(hint[0], hint[2]) and torch.allclose(hint[1], hint[3])  # cond and uncond: same view
     assert float((hint[0] - hint[1]).abs().max()) > 1e-3  # the two views' hints differ
     assert float((with_control[2] - plain[2]).abs().max()) > 1e-4
@@ -228,10 +250,12 @@ def test_cross_view_attention_changes_the_views_and_leaves_the_model_as_it_was(p
     assert bool(torch.isfinite(crossed).all())
 
 
-def test_the_override_reaches_every_joint_attention_with_the_image_tokens(plugin_host, built, scene):
+@pytest.mark.parametrize("arch", ("flux", "qwen"))
+def test_the_override_reaches_every_joint_attention_with_the_image_tokens(plugin_host, built, scene, arch):
+    """Both families put the text tokens first (Qwen-Image gives its absent mask by position)."""
     from comfyui_genesistex.gtex_core import consistency as gcons
 
-    model, vae = built["flux"]
+    model, vae = built[arch]
     node = plugin_host.node_class_mappings["GTexStyleConsistency"]()
     patched = getattr(node, node.FUNCTION)(model, True, False, "all_views", 4, False, False)[0]
     seen = []
@@ -247,5 +271,59 @@ def test_the_override_reaches_every_joint_attention_with_the_image_tokens(plugin
         _sample(plugin_host, patched, vae, scene)
     finally:
         plugin.gcons.joint_cross_view_attention = original
-    # one double and one single block per step; 2 views, 8 x 8 image tokens after 8 text tokens
+    # two blocks per step (FLUX: one double, one single); 2 views, 8 x 8 image tokens after 8 text tokens
     assert seen == [(2, 64, 72, (2, 2), 2)] * (2 * STEPS)
+
+
+def test_qwen_images_video_vae_encodes_and_decodes_each_view_as_its_own_frame(plugin_host, built):
+    """A video VAE reads a batch as one clip's frames: the views are encoded one frame each, and a view's latent
+    does not depend on the other views (as a clip's later frames would)."""
+    _, vae = built["qwen"]
+    g = torch.Generator().manual_seed(3)
+    images = torch.rand((3, 64, 64, 3), generator=g)
+    latents = _models.encode_images(vae, images)
+    assert latents.shape == (3, 16, 8, 8)
+    alone = _models.encode_images(vae, images[2:3])
+    assert torch.allclose(latents[2:3], alone, atol=1e-5)
+    decoded = _models.decode_views(vae, latents)
+    assert decoded.shape == (3, 64, 64, 3) and bool(torch.isfinite(decoded).all())
+    assert torch.allclose(_models.decode_views(vae, latents[1:2]), decoded[1:2], atol=1e-5)
+
+
+def test_a_vae_of_another_latent_layout_is_refused_before_sampling(plugin_host, built, scene):
+    qwen, wan_vae = built["qwen"]
+    flux, flux_vae = built["flux"]
+    # the node's own copy of the error class (the plugin is loaded as a custom node package)
+    with pytest.raises(Exception, match="makes 16-channel image latents; the MODEL QwenImage takes 16-channel "
+                                        "latents with a time axis") as refused:
+        _sample(plugin_host, qwen, flux_vae, scene)
+    assert type(refused.value).__name__ == "ModelCompatibilityError"
+    with pytest.raises(Exception, match="with a time axis; the MODEL Flux takes 16-channel image latents"):
+        _sample(plugin_host, flux, wan_vae, scene)
+
+
+def test_the_cross_view_decoder_of_qwen_images_vae_joins_the_views(plugin_host, built):
+    """Style Consistency's VAE decoder on Wan 2.1's VAE: its mid-block attention spans the views (it has no group
+    norms: RMS norms are per pixel); the VAE it was given decodes as before."""
+    _, vae = built["qwen"]
+    node = plugin_host.node_class_mappings["GTexStyleConsistency"]()
+    model = built["qwen"][0]
+    patched_vae = getattr(node, node.FUNCTION)(model, False, False, "all_views", 4, True, False, vae=vae)[1]
+    latents = torch.randn((2, 16, 8, 8), generator=torch.Generator().manual_seed(4))
+    plain = _models.decode_views(vae, latents)
+    joined = _models.decode_views(patched_vae, latents)
+    assert float((joined - plain).abs().max()) > 1e-4
+    assert torch.equal(_models.decode_views(vae, latents), plain)
+
+
+def test_qwen_images_one_image_model_patch_control_is_refused_naming_the_controlnet_way(plugin_host, built, scene,
+                                                                                        flow_models):
+    """core QwenImageDiffsynthControlnet gives every view one image: refused before sampling, with the fix."""
+    from comfy_extras import nodes_model_patch
+
+    model, vae = built["qwen"]
+    patched = nodes_model_patch.QwenImageDiffsynthControlnet().diffsynth_controlnet(
+        model, flow_models.build_qwen_model_patch(0), vae, torch.rand((1, 64, 64, 3)), 1.0)[0]
+    with pytest.raises(Exception, match="model-patch control .*same control image.*Load ControlNet Model"):
+        _sample(plugin_host, patched, vae, scene)
+    _sample(plugin_host, model, vae, scene)  # the model it was given still samples
