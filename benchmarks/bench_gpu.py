@@ -160,7 +160,8 @@ WORK_OUTPUTS = {"GTexTextureSpaceSampler": ("1 sampling", 4), "GTexRefInpaint": 
 
 def paper_refinement(prompt):
     """The prompt with the refinement settings of the paper and of the workflows before the model-work round:
-    every view with a blank pixel inpainted on the paper canvas, img2img with the inpainting's step count."""
+    every view with a blank pixel inpainted on the paper canvas, img2img on whole views with the inpainting's
+    step count."""
     import copy
 
     p = copy.deepcopy(prompt)
@@ -168,8 +169,10 @@ def paper_refinement(prompt):
     for n in inpaint:
         n["inputs"].update(canvas="paper", min_blank=0.0)
     for n in p.values():
-        if n["class_type"] == "GTexImg2ImgRefine" and inpaint:
-            n["inputs"]["steps"] = inpaint[0]["inputs"]["steps"]
+        if n["class_type"] == "GTexImg2ImgRefine":
+            n["inputs"]["crop_views"] = False
+            if inpaint:
+                n["inputs"]["steps"] = inpaint[0]["inputs"]["steps"]
     return p
 
 

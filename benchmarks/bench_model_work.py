@@ -1,13 +1,15 @@
 """Model work of the paper pipeline, device-independently: today's settings against the shipped ones, with the
 oracle measures that say what the savings cost. Prints Markdown tables.
 
-    python benchmarks/bench_model_work.py [--view-size 256] [--thresholds 0,0.01,0.02,0.05]
+    python benchmarks/bench_model_work.py [--view-size 256] [--thresholds 0,0.01,0.02,0.05] [--layouts compact,region]
 
 The work is counted as :mod:`gtex_core.model_work` counts it (latent pixels x batch x calls, in evaluations of a
 512² view's latent) from what the oracle pipeline asks of its models with the node settings: sampling 4 views x
-20 steps with CFG, one inpainting call per painted view (its canvas) x its steps, img2img 8 views x its steps.
-"Paper" is today's workflow (every view with a blank pixel inpainted, 20 img2img steps); "shipped" the shipped
-workflow's settings (:data:`headless.workflows.shipped.REFINEMENT`). Black texels: chart texels left (0, 0, 0).
+20 steps with CFG, one inpainting call per painted view (its canvas) x its steps, img2img 8 views (their part
+around the object with ``img2img_crop``) x its steps. "Paper" is the workflow before the refinement-cost round
+(every view with a blank pixel inpainted on the paper canvas, whole img2img views, 20 img2img steps); "shipped"
+the shipped workflow's settings (:data:`headless.workflows.shipped.REFINEMENT`). Black texels: chart texels left
+(0, 0, 0).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def main(argv=None) -> int:
     ap.add_argument("--meshes", default=",".join(DEFAULT_MESHES))
     ap.add_argument("--thresholds", help="also sweep the inpainting min_blank over these shares (e.g. 0,0.01)")
     ap.add_argument("--overlaps", help="also sweep the refiners' batching overlap (e.g. 0,0.05; 'none': off)")
+    ap.add_argument("--layouts", help="also sweep the inpainting canvas (e.g. compact,region)")
     args = ap.parse_args(argv)
     base = oracle.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size)
     settings = {"paper": base, "shipped": dataclasses.replace(base, **shipped.REFINEMENT.oracle_settings())}
@@ -63,6 +66,11 @@ def main(argv=None) -> int:
         for t in args.overlaps.split(","):
             value = None if t == "none" else float(t)
             settings[f"overlap {t}"] = dataclasses.replace(settings["shipped"], batch_overlap=value)
+    if args.layouts:
+        for t in args.layouts.split(","):
+            for crop in (False, True):
+                settings[f"canvas {t}, img2img crop {'on' if crop else 'off'}"] = dataclasses.replace(
+                    settings["shipped"], inpaint_layout=t, img2img_crop=crop)
     rows = [(label, run(name, cfg)) for name in args.meshes.split(",") for label, cfg in settings.items()]
     print(f"Model work in 512²-view evaluations (oracle pipeline, {args.view_size}² views, "
           f"{args.texture_size}² texture; the work is counted at the node settings)\n")

@@ -69,6 +69,8 @@ class PaintRequest:
             view's foreground).
         hint: (H, W') depth hint of the same layout (near = 1, background = 0), for a depth ControlNet.
         reference: the reference view's camera (inpainting) or None.
+        region: (x, y, width, height) of the view that the canvas's view half shows at the view's resolution
+            (the "region" canvas, :func:`paint_region`), or None: the whole view.
     """
 
     index: int
@@ -77,6 +79,7 @@ class PaintRequest:
     mask: torch.Tensor
     hint: torch.Tensor
     reference: Camera | None = None
+    region: tuple[int, int, int, int] | None = None
 
 
 @dataclass
@@ -92,6 +95,7 @@ class InpaintIteration:
     painted_texels: int
     batch: int = 1  # views painted in the same model call
     batch_start: bool = True  # the first view of its batch
+    painted_view: torch.Tensor | None = None  # (H, W, 3) the view as painted (before the colour match)
 
 
 @dataclass(frozen=True)
@@ -133,8 +137,73 @@ def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Te
 #: Inpainting canvas layouts: the scale of each half ([reference | view]) against the view size. "paper" is the
 #: paper's (512 x 1024 for SD1.5's 512² views, twice the area the model was trained on); "compact" scales the
 #: canvas to the view's own area (about 360 x 720), nearer the model's native size, at the cost of painting at
-#: 0.7x the view's resolution.
-CANVAS_LAYOUTS = {"paper": 1.0, "compact": 0.5 ** 0.5}
+#: 0.7x the view's resolution. "region" paints only the part of the view around its blank area, at the view's
+#: own resolution (:func:`paint_region`), beside the reference scaled to that size; a view whose region would
+#: not be smaller than the compact canvas gets the compact one (its scale, here).
+CANVAS_LAYOUTS = {"paper": 1.0, "compact": 0.5 ** 0.5, "region": 0.5 ** 0.5}
+#: The smallest region, as a share of the view's width and height: the model keeps some of the object around
+#: the patch (and SD its working size).
+REGION_MIN_SHARE = 0.5
+
+
+def _round_up8(value: float) -> int:
+    return int(-(-int(value) // 8) * 8)
+
+
+def content_region(mask: torch.Tensor, max_area: int, margin: int | None = None
+                   ) -> tuple[int, int, int, int] | None:
+    """(x, y, width, height) of the part of a view worth a diffusion: the box around ``mask`` (H, W)'s nonzero
+    pixels (an inpainting view's blurred blank area, an img2img view's foreground) grown by ``margin`` pixels of
+    context on each side (default 1/16 of the view's larger side, at least 8), at least
+    :data:`REGION_MIN_SHARE` of the view each way, in multiples of 8 (the latent grid) and inside the view.
+    None when the mask is empty or the region's area would not be below ``max_area`` (paint the whole view)."""
+    if mask.ndim != 2:
+        raise RefineError(f"a region's mask must be (H, W), got {tuple(mask.shape)}")
+    height, width = int(mask.shape[0]), int(mask.shape[1])
+    ys, xs = torch.nonzero(mask > 0, as_tuple=True)
+    if ys.numel() == 0:
+        return None
+    margin = max(8, max(width, height) // 16) if margin is None else int(margin)
+
+    def side(lo: int, hi: int, size: int) -> tuple[int, int]:
+        length = min(size, max(_round_up8(hi - lo + 1 + 2 * margin), _round_up8(size * REGION_MIN_SHARE)))
+        start = min(max(0, (lo + hi + 1) // 2 - length // 2), size - length)
+        return start, length
+
+    x, w = side(int(xs.min()), int(xs.max()), width)
+    y, h = side(int(ys.min()), int(ys.max()), height)
+    return None if w * h >= max_area else (x, y, w, h)
+
+
+def paint_region(mask: torch.Tensor, layout: str = "region") -> tuple[int, int, int, int] | None:
+    """The region the "region" inpainting canvas paints (:func:`content_region` of the blurred blank ``mask``),
+    or None (paint the compact canvas) when it would not be smaller than the compact canvas's view half, or for
+    another ``layout``."""
+    if layout != "region":
+        return None
+    cw, ch = canvas_half_size(int(mask.shape[1]), int(mask.shape[0]), "compact")
+    return content_region(mask, cw * ch)
+
+
+def paste_region(view: torch.Tensor, patch: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
+    """``view`` (H, W, C) with ``patch`` (h, w, C) written at ``region`` (x, y, w, h); the patch itself when
+    ``region`` is None (it was the whole view)."""
+    if region is None:
+        return patch
+    x, y, w, h = region
+    if tuple(patch.shape[:2]) != (h, w):
+        raise RefineError(f"the model returned a {patch.shape[1]}x{patch.shape[0]} region, expected {w}x{h}")
+    out = view.clone()
+    out[y:y + h, x:x + w] = patch.to(out.dtype)
+    return out
+
+
+def crop_region(image: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
+    """The part of ``image`` (H, W, ...) inside ``region`` (x, y, w, h); the image itself when None."""
+    if region is None:
+        return image
+    x, y, w, h = region
+    return image[y:y + h, x:x + w]
 
 
 def canvas_half_size(width: int, height: int, layout: str) -> tuple[int, int]:
@@ -209,7 +278,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     the geometry and the texture live during the epoch (the model's device; :func:`render.geometry_device` falls
     back to the CPU); the model sees images there, and the results come back on the texture's device. ``layout``
     (:data:`CANVAS_LAYOUTS`): the canvas the model paints, each half :func:`canvas_half_size`; the model's output
-    is scaled back to the view size before it is written. ``min_blank`` (a share of the view's foreground, in
+    is scaled back to the view size before it is written ("region": each view's own region at its resolution,
+    :func:`paint_region`, written back in place; views with canvases of different sizes are not batched).
+    ``min_blank`` (a share of the view's foreground, in
     [0, 1)): a view whose blank area is smaller is not painted (a full diffusion for a few texels); what it would
     have painted is left to the surface fill that ends the stage (:func:`stages.finish`), and the outcome counts
     those texels. Blank areas only shrink as the epoch goes on, so a view below the threshold stays below it.
@@ -248,11 +319,16 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
 
     def prepare(i: int, blank: torch.Tensor, mask: torch.Tensor) -> _InpaintView:
         image = grender.render_texture(views[i], texture, background)
-        model_input = _canvas(ref_image, image, cw, ch)
-        full_mask = _canvas(torch.zeros_like(mask)[..., None], mask[..., None].float(), cw, ch)[..., 0]
-        hint = _canvas(ref_hint[..., None], grender.depth_hint(views[i])[..., None], cw, ch)[..., 0]
+        view_hint = grender.depth_hint(views[i])
+        region = paint_region(mask, layout)
+        half_w, half_h = (cw, ch) if region is None else region[2:]  # a region: at the view's resolution
+        image_half, mask_half, hint_half = (crop_region(t, region) for t in (image, mask, view_hint))
+        model_input = _canvas(ref_image, image_half, half_w, half_h)
+        full_mask = _canvas(torch.zeros_like(mask_half)[..., None], mask_half[..., None].float(), half_w,
+                            half_h)[..., 0]
+        hint = _canvas(ref_hint[..., None], hint_half[..., None], half_w, half_h)[..., 0]
         return _InpaintView(i, blank, image, mask, PaintRequest(i, cameras[i], model_input, full_mask, hint,
-                                                                reference))
+                                                                reference, region))
 
     def access(i: int, mask: torch.Tensor) -> gbatch.TexelAccess:
         """What painting view i reads (its rendering) and may write (its blank texels and, blending, the
@@ -285,6 +361,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             group = gbatch.independent_group(order, _Lazy(lambda i, masks=masks: access(i, masks[i])), overlap,
                                              limit)
         batch = [prepare(i, blanks[i], masks[i]) for i in group]
+        # one model call takes canvases of one size ("region" canvases differ): the others wait for a later
+        # batch (they do not interact with this one, so the result is the same)
+        batch = [b for b in batch if b.request.image.shape == batch[0].request.image.shape]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):
             model_input = b.request.image
@@ -294,7 +373,12 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             result = result.to(dev)
             tv = seen[b.index]
             new = tv.visible & ~coverage
-            painted_view = resize_image(result[:, cw:].float(), w, h)
+            half = result[:, result.shape[1] // 2:].float()
+            if b.request.region is None:
+                painted_view = resize_image(half, w, h)
+            else:  # the region painted at the view's resolution; the rest of the view as it was
+                painted_view = paste_region(b.image.float(), half, b.request.region)
+            as_painted = painted_view
             if match_colours:
                 painted_view = match_patch_colour(painted_view, b.image, b.mask, b.blank | ~views[b.index].mask)
             baked = grender.inverse_render(painted_view, tv)
@@ -306,7 +390,7 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             coverage |= new
             it = InpaintIteration(b.index, counts[b.index], model_input.to(home), b.request.mask.to(home),
                                   b.request.hint.to(home), result.to(home), int(new.sum()), len(batch),
-                                  b is batch[0])
+                                  b is batch[0], as_painted.to(home))
             iterations.append(it)
             remaining.remove(b.index)
             if on_iteration is not None:
@@ -338,7 +422,7 @@ def similarity_update(texture: torch.Tensor, baked: torch.Tensor, weight: torch.
 
 def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img2img_fn,
                   histogram_matching: bool = True, space: str = "rgb", background: float = 1.0,
-                  on_iteration=None, device=None, overlap: float | None = None,
+                  on_iteration=None, device=None, overlap: float | None = None, crop: bool = False,
                   ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The img2img epoch over ``cameras`` (paper: the 8-view img2img set), in camera order.
 
@@ -346,7 +430,10 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     is the view's foreground); its foreground is histogram-matched to the rendering (the VAE's colour drift) and
     written back weighted by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. ``overlap`` as
     there: consecutive views that do not interact (what one writes, weight > 0, the next ones neither read nor
-    write) are painted in one batch. Returns the texture and the refined views (on the texture's device).
+    write) are painted in one batch. ``crop``: the model repaints only the part of each view around the object
+    (:func:`content_region` of its foreground) at the view's resolution, not the background around it; views
+    whose parts differ in size are not batched. Returns the texture and the refined views, whole (on the
+    texture's device).
     """
     size = check_texture(texture)
     if len(cameras) == 0:
@@ -365,19 +452,30 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     def access(i: int) -> gbatch.TexelAccess:
         return gbatch.TexelAccess(gbatch.texel_footprint(views[i], size), texels(i).similarity > 0)
 
+    whole = cameras.width * cameras.height
+    regions = _Lazy(lambda i: content_region(views[i].mask, whole) if crop else None)
+
+    def shape(i: int) -> tuple[int, int]:
+        r = regions[i]
+        return (cameras.height, cameras.width) if r is None else (r[3], r[2])
+
     outputs = []
     todo = list(range(len(cameras)))
     while todo:
         limit = batch_limit(img2img_fn, (cameras.height, cameras.width), len(todo))
         group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap, limit)
+        same = [shape(i) == shape(group[0]) for i in group] + [False]
+        group = group[:same.index(False)]  # one model call takes images of one size
         images = {i: grender.render_texture(views[i], texture, background) for i in group}
-        requests = [PaintRequest(i, cameras[i], images[i], views[i].mask, grender.depth_hint(views[i]))
+        requests = [PaintRequest(i, cameras[i], crop_region(images[i], regions[i]),
+                                 crop_region(views[i].mask, regions[i]),
+                                 crop_region(grender.depth_hint(views[i]), regions[i]), region=regions[i])
                     for i in group]
-        for i, out in zip(group, paint_views(img2img_fn, requests)):
+        for i, r, out in zip(group, requests, paint_views(img2img_fn, requests)):
             image = images[i]
-            if out.shape != image.shape:
-                raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(image.shape)}")
-            out = out.to(dev)
+            if out.shape != r.image.shape:
+                raise RefineError(f"the img2img model returned {tuple(out.shape)}, expected {tuple(r.image.shape)}")
+            out = paste_region(image, out.to(dev), regions[i])
             if histogram_matching:
                 m = views[i].mask[None].float()
                 out = gcolor.match_histograms(out[None].float(), image[None], m, m, space)[0]

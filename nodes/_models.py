@@ -492,14 +492,16 @@ def diffuse_image(model, positive, negative, vae, image, *, seed, hint=None, mas
 
 def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg, denoise, hints=None,
                    control_net=None, control_strength=1.0, control_start=0.0, control_end=1.0, control_uncond=True,
-                   masks=None, eta=1.0, node="GenesisTex refinement"):
+                   masks=None, eta=1.0, node="GenesisTex refinement", keep_left: int = 0):
     """Images through the user's model the way core nodes do it, as one batch: VAE-encode, re-noise to the
     fraction ``denoise`` of the paper's linear time schedule (:meth:`NoiseSchedule.linear_time`), sample ``steps``
     DDIM steps with ``eta`` (the paper's sigma_i is eta 1: the host's euler_ancestral; eta 0: its deterministic
     euler), depth ControlNet on both prompts (or the positive only: ``control_uncond`` off), optional inpainting
     masks (latent blending, or the host's inpaint conditioning for 9-channel checkpoints), decode. Each image has
     its own seed and its own noise (the starting noise and every ancestral step's), so an image comes out the
-    same in a batch as alone. images (B, H, W, 3), hints/masks (B, H, W), ``seeds`` B ints -> (B, H, W, 3)."""
+    same in a batch as alone. ``keep_left``: pixel columns on the left (a multiple of 8) that come back as they
+    went in, not decoded (the inpainting canvas's reference half: the mask keeps it, so its decode would be
+    thrown away). images (B, H, W, 3), hints/masks (B, H, W), ``seeds`` B ints -> (B, H, W, 3)."""
     import comfy.k_diffusion.sampling as kds
     import comfy.sample
     import comfy.samplers
@@ -510,6 +512,8 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
         raise ModelCompatibilityError(f"{node}: eta must lie in [0, 1], got {eta}")
     if len(seeds) != images.shape[0]:
         raise ModelCompatibilityError(f"{node}: {len(seeds)} seeds for {images.shape[0]} images")
+    if keep_left % 8 or not 0 <= keep_left < images.shape[2]:
+        raise ModelCompatibilityError(f"{node}: keep_left must be a multiple of 8 inside the image, got {keep_left}")
     sigmas = noise_schedule(model, node).linear_time(int(steps), float(denoise)).float()
     pixels = images[..., :3].float()
     latent = to_model_latents(model, encode_images(vae, pixels))
@@ -543,7 +547,9 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
     samples = comfy.sample.sample_custom(model, noise, float(cfg), comfy.samplers.KSAMPLER(sampler_function),
                                          sigmas, positive, negative, latent, noise_mask=noise_mask,
                                          callback=callback, disable_pbar=True, seed=int(seeds[0]))
-    out = decode_views(vae, samples)
+    out = decode_views(vae, samples[..., keep_left // 8:])
+    if keep_left:
+        out = torch.cat([pixels[:, :, :keep_left].to(out), out], dim=2)
     if out.shape[1:3] != images.shape[1:3]:
         raise ModelCompatibilityError(f"the VAE decoded a {images.shape[2]}x{images.shape[1]} image to "
                                       f"{out.shape[2]}x{out.shape[1]}; use the VAE that matches the model")

@@ -34,11 +34,14 @@ _SAMPLING_INPUTS = {
 _CONTROL = {"control_net": _inputs.CONTROL_NET}
 #: canvas value = the core's layout (gtex_core.refine.CANVAS_LAYOUTS)
 CANVASES = Choices(
-    values=("paper", "compact"),
+    values=("paper", "compact", "region"),
     legacy={"paper (reference | view)": "paper", "compact (the view's area)": "compact"},
     help={"paper": "the paper's [reference | view] at the view size (twice the area SD was trained on)",
           "compact": "the same scaled to the view's own area (nearer the model's native size; paints at 0.7x the "
-                     "view resolution)"},
+                     "view resolution)",
+          "region": "only the part of the view around its blank area (at least half the view each way), at the "
+                    "view's resolution, beside the reference at that size; the compact canvas where that part "
+                    "is not smaller"},
 )
 # last in the widget list, so workflows saved before it keep their values
 _ETA = {"eta": ("FLOAT", {"default": 1.0, "min": 0.0, "max": 1.0, "step": 0.01,
@@ -74,9 +77,11 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
         _host.check_interrupted()
         pos, neg = prompts(requests[0].index)  # the prompt of the views being painted (the same for all)
         seeds = [view_seed(seed, count["n"] + k) for k in range(len(requests))]
+        # an inpainting canvas's reference half is kept by its mask: only the view half is decoded
         out = _models.diffuse_images(model, pos, neg, vae, torch.stack([r.image for r in requests]), seeds=seeds,
                                      hints=torch.stack([r.hint for r in requests]),
-                                     masks=torch.stack([r.mask for r in requests]) if masked else None, **settings)
+                                     masks=torch.stack([r.mask for r in requests]) if masked else None,
+                                     keep_left=requests[0].image.shape[1] // 2 if masked else 0, **settings)
         count["n"] += len(requests)
         bar.update_absolute(count["n"], total)
         return list(out)
@@ -120,8 +125,9 @@ def view_seed(seed: int, view: int) -> int:
     return (int(seed) + int(view)) % 2**64
 
 
-def _check_model_inputs(model, control_net, node):
+def _check_model_inputs(model, vae, control_net, node):
     _models.diffusion_model_of(model, node)
+    _models.check_vae(model, vae, node)
     if control_net is not None:
         _models.check_control_net(model, control_net, node)
 
@@ -217,7 +223,7 @@ class GTexRefInpaint:
                                               "tooltip": "Shift each new patch's colour to the painted ring "
                                                          "around it (the model's and the VAE's colour drift) "
                                                          "before it is written."}),
-                "canvas": CANVASES.input("compact", "What the model paints."),
+                "canvas": CANVASES.input("region", "What the model paints."),
             },
             "optional": {
                 # optional, so API prompts saved before it still validate (they get the default)
@@ -250,7 +256,7 @@ class GTexRefInpaint:
 
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
-                match_colours=True, canvas="compact", min_blank=DEFAULT_MIN_BLANK, batch_views=True,
+                match_colours=True, canvas="region", min_blank=DEFAULT_MIN_BLANK, batch_views=True,
                 batch_overlap=0.0, control_net=None, reference_cameras=None, edit_mask=None):
         finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta,
                        min_blank=min_blank, batch_overlap=batch_overlap)
@@ -259,7 +265,7 @@ class GTexRefInpaint:
             raise grefine.RefineError(f"GTexRefInpaint: min_blank is a percentage of the view in [0, 100), got "
                                       f"{min_blank}")
         canvas = CANVASES.resolve(canvas, "GTexRefInpaint", "canvas")
-        _check_model_inputs(model, control_net, "GTexRefInpaint")
+        _check_model_inputs(model, vae, control_net, "GTexRefInpaint")
         _check_schedule(model, "GTexRefInpaint", steps, denoise, eta)
         vae = bounded_attention_vae(vae)
         require_uvs(mesh, "GTexRefInpaint", "inpainting a texture")
@@ -290,9 +296,15 @@ class GTexRefInpaint:
                                  blur_radius=int(blur_radius), device=_models.load_device(model),
                                  match_colours=bool(match_colours), layout=canvas, min_blank=float(min_blank) / 100,
                                  overlap=overlap)
-        cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
         its = result.iterations
-        views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
+        if canvas == "region":  # canvases of several sizes: each shown as reference | the whole view painted
+            w, h = cameras.width, cameras.height
+            views = torch.stack([torch.cat([grefine.resize_image(it.result[:, :it.result.shape[1] // 2], w, h),
+                                            it.painted_view.to(it.result.dtype)], dim=1) for it in its]) if its \
+                else torch.zeros((1, h, 2 * w, 3))
+        else:
+            cw, ch = grefine.canvas_half_size(cameras.width, cameras.height, canvas)
+            views = torch.stack([it.result for it in its]) if its else torch.zeros((1, ch, 2 * cw, 3))
         return (result.texture[None].clamp(0, 1), result.coverage[None].float(), views.clamp(0, 1), mode,
                 inpaint_info(result, len(cameras), float(min_blank), work))
 
@@ -315,7 +327,13 @@ class GTexImg2ImgRefine:
                 "match_space": (list(gcolor.SPACES), {"tooltip": "Colour space of the histogram matching."}),
                 **_ETA,
             },
-            "optional": {**_CONTROL, "edit_mask": _EDIT_MASK, **_BATCHING},
+            "optional": {**_CONTROL, "edit_mask": _EDIT_MASK, **_BATCHING,
+                         # last and optional, so workflows and API prompts saved before it keep their values
+                         "crop_views": ("BOOLEAN", {"default": True,
+                                                    "tooltip": "Repaint only the part of each view around the "
+                                                               "object (at least half the view each way), at the "
+                                                               "view's resolution: the model's work on the "
+                                                               "background is left out. Off: whole views."})},
         }
 
     RETURN_TYPES = ("IMAGE", "IMAGE", "STRING")
@@ -327,11 +345,11 @@ class GTexImg2ImgRefine:
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
                control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None,
-               edit_mask=None, batch_views=True, batch_overlap=0.0):
+               edit_mask=None, batch_views=True, batch_overlap=0.0, crop_views=True):
         finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta,
                        batch_overlap=batch_overlap)
         overlap = _overlap(batch_views, batch_overlap, "GTexImg2ImgRefine")
-        _check_model_inputs(model, control_net, "GTexImg2ImgRefine")
+        _check_model_inputs(model, vae, control_net, "GTexImg2ImgRefine")
         _check_schedule(model, "GTexImg2ImgRefine", steps, strength, eta)
         vae = bounded_attention_vae(vae)
         if not 0.0 < strength <= 1.0:
@@ -352,7 +370,7 @@ class GTexImg2ImgRefine:
                              masked=False, work=work)
         out, views = gstages.img2img(mesh, cameras, tex, paint, edit=edit,
                                      histogram_matching=bool(histogram_matching), space=match_space,
-                                     device=_models.load_device(model), overlap=overlap)
+                                     device=_models.load_device(model), overlap=overlap, crop=bool(crop_views))
         info = f"refined {len(views)} views\n{work.describe()}"
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1), info)
 

@@ -94,6 +94,7 @@ class PipelineConfig:
     inpaint_layout: str = "paper"  # the inpainting canvas (refine.CANVAS_LAYOUTS)
     inpaint_min_blank: float = 0.0  # views with a smaller blank share of their foreground are not inpainted
     batch_overlap: float | None = None  # refiners: None one view per model call, else refine's batching overlap
+    img2img_crop: bool = False  # img2img repaints the part of each view around the object (refine.content_region)
     # what the model work is counted with (model_work): the nodes' settings (the oracles need no steps or CFG)
     cfg: float = 7.5
     inpaint_steps: int = 20
@@ -216,9 +217,10 @@ def oracle_inpainter(targets: torch.Tensor):
 
     def paint(request: grefine.PaintRequest) -> torch.Tensor:
         out = request.image.clone()
-        half = request.image.shape[1] // 2  # the canvas may be scaled (layout "compact")
+        half = request.image.shape[1] // 2  # the canvas may be scaled (layout "compact") or a region
         m = request.mask[:, half:, None]
-        target = grefine.resize_image(targets[request.index], half, request.image.shape[0])
+        target = grefine.resize_image(grefine.crop_region(targets[request.index], request.region), half,
+                                      request.image.shape[0])
         out[:, half:] = request.image[:, half:] * (1 - m) + target * m
         return out
 
@@ -232,7 +234,7 @@ def oracle_img2img(targets: torch.Tensor, strength: float, drift: tuple[float, f
 
     def paint(request: grefine.PaintRequest) -> torch.Tensor:
         image = request.image
-        out = (1 - strength) * image + strength * targets[request.index]
+        out = (1 - strength) * image + strength * grefine.crop_region(targets[request.index], request.region)
         return torch.where(request.mask[..., None], (out * gain + offset).clamp(0, 1), image)
 
     return paint
@@ -343,7 +345,8 @@ def run_pipeline(mesh: GTexMesh, config: PipelineConfig = PipelineConfig(), gt_t
         rcams, rgt = oracle_targets(mesh, gcam.PAPER_IMG2IMG, size, gt, "img2img")
         painter = CountedPainter(oracle_img2img(rgt, config.img2img_strength, config.img2img_drift),
                                  config.img2img_steps, config.cfg)
-        texture, _ = gstages.img2img(mesh, rcams, texture, painter, edit=kept, overlap=config.batch_overlap)
+        texture, _ = gstages.img2img(mesh, rcams, texture, painter, edit=kept, overlap=config.batch_overlap,
+                                     crop=config.img2img_crop)
         stages.append(StageRecord("img2img", texture, coverage, time.perf_counter() - t0, painter.work))
     return PipelineResult(config, stages, decoded, cams, gt_views, torch.stack([v.mask for v in full_views]))
 

@@ -67,17 +67,20 @@ class Refinement:
     ``min_blank_percent``: Reference Inpaint skips views whose blank area is smaller (a share of the view's
     foreground); ``img2img_steps``: the paper's 20-step DDIM schedule at strength 0.35 visits 7 timesteps
     (349, 299, ..., 49), which is what 7 steps inside the strength give on the nodes' trailing schedule;
-    ``canvas``: the inpainting canvas at the view's own area (half the paper's, nearer SD's native size)."""
+    ``canvas``: the inpainting canvas: the part of each view around its blank area at the view's resolution
+    (the compact canvas, the view's own area, where that part is not smaller); ``crop_views``: img2img repaints
+    the part of each view around the object, not the background."""
 
     min_blank_percent: float = 1.0
     img2img_steps: int = 7
-    canvas: str = "compact"
+    canvas: str = "region"
+    crop_views: bool = True
     batch_overlap: float = 0.0  # the refiners batch views that do not interact at all (the exact result)
 
     def oracle_settings(self) -> dict:
         """The same settings as :class:`gtex_core.evaluation.oracle.PipelineConfig` fields."""
         return {"inpaint_min_blank": self.min_blank_percent / 100.0, "img2img_steps": self.img2img_steps,
-                "inpaint_layout": self.canvas, "batch_overlap": self.batch_overlap}
+                "inpaint_layout": self.canvas, "img2img_crop": self.crop_views, "batch_overlap": self.batch_overlap}
 
 
 #: What the shipped workflows' refiners use.
@@ -277,7 +280,7 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
         g.align_columns([3], GROUP_GAP)
         refine = g.add("GTexImg2ImgRefine", 3, title="Img2img refinement",
                        widgets={"seed": 2, **guidance, "steps": REFINEMENT.img2img_steps, **refine_steps,
-                                "batch_overlap": REFINEMENT.batch_overlap},
+                                "batch_overlap": REFINEMENT.batch_overlap, "crop_views": REFINEMENT.crop_views},
                        inputs={"model": model, "positive": pos.out(0), "negative": neg.out(0), "vae": vae,
                                "mesh": mesh, "texture": inpaint.out("texture"), "cameras": img2img_cams.out("cameras"),
                                "control_net": cnet.out(0), **_mask_only(edit_inputs)})

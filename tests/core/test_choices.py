@@ -34,7 +34,8 @@ COMBOS = [
         "all views (paper)": "all_views", "reference + neighbours": "reference_neighbours"}),
     (GTexUVUnwrap, "mode", UV_MODES, {"keep existing if valid": "keep_if_valid", "always xatlas": "xatlas",
                                       "textured_only": "textured_only"}),
-    (GTexRefInpaint, "canvas", CANVASES, {"paper (reference | view)": "paper", "compact (the view's area)": "compact"}),
+    (GTexRefInpaint, "canvas", CANVASES, {"paper (reference | view)": "paper", "compact (the view's area)": "compact",
+                                            "region": "region"}),
     (GTexDynamicAlignSchedule, "shape", SHAPES, {
         "paper (weak, strong mid-term, weak)": "paper", "constant": "constant", "per-step list": "per_step"}),
     (GTexExportGLB, "textures", TEXTURES, {"one atlas": "atlas", "one per object": "per_object"}),
@@ -137,7 +138,7 @@ def _combo_values(prompt: dict):
 
 #: inputs the shipped workflows changed on purpose since the legacy files (the refinement-cost round)
 REFINEMENT_INPUTS = {"GTexRefInpaint": ("canvas", "min_blank", "batch_views", "batch_overlap"),
-                     "GTexImg2ImgRefine": ("steps", "batch_views", "batch_overlap")}
+                     "GTexImg2ImgRefine": ("steps", "batch_views", "batch_overlap", "crop_views")}
 
 
 def _without_refinement_settings(prompt: dict) -> dict:
@@ -163,6 +164,8 @@ def test_the_shipped_workflows_use_the_measured_refinement_settings():
             if node["class_type"] in ("GTexRefInpaint", "GTexImg2ImgRefine"):
                 assert node["inputs"]["batch_views"] is True, path.name
                 assert node["inputs"]["batch_overlap"] == shipped.REFINEMENT.batch_overlap, path.name
+            if node["class_type"] == "GTexImg2ImgRefine":
+                assert node["inputs"]["crop_views"] is shipped.REFINEMENT.crop_views, path.name
             if node["class_type"] == "GTexImg2ImgRefine" and "fewstep" not in path.name:
                 assert node["inputs"]["steps"] == shipped.REFINEMENT.img2img_steps, path.name
 

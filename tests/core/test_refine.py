@@ -155,6 +155,41 @@ class TestInpaintEpoch:
         # both layouts paint the same texels
         assert torch.equal(outs["paper"].coverage, outs["compact"].coverage)
 
+    def test_region_canvas_paints_the_blank_part_at_the_views_resolution(self, fuze):
+        """A view with a small blank area is painted on [reference | its region]: fewer pixels than the compact
+        canvas, at the view's own resolution, and the same texels as on the paper's canvas."""
+        size = 128
+        front = gcam.make_camera_set([(0, 0), (0, 90), (0, 180), (0, 270)], 128, 128)
+        cov = coverage_from(fuze, front, size)
+        start = torch.where(cov[..., None], torch.full((size, size, 3), 0.5), torch.zeros(size, size, 3))
+        cams = gcam.make_camera_set([(0, 45), (0, 135)], 128, 128)  # between the painted views: thin slivers
+        target = torch.tensor([0.9, 0.1, 0.3])
+        requests = []
+
+        def paint(request):
+            requests.append(request)
+            out = request.image.clone()
+            out[:, request.image.shape[1] // 2:] = target
+            return out
+
+        outs = {layout: grefine.inpaint_epoch(fuze, cams, start, cov, front[0], paint, blur_radius=2,
+                                              match_colours=False, layout=layout) for layout in ("paper", "region")}
+        regions = [r for r in requests if r.region is not None]
+        assert regions, "no view had a small enough blank area"
+        cw, ch = grefine.canvas_half_size(128, 128, "compact")
+        for r in regions:
+            x, y, w, h = r.region
+            assert r.image.shape == (h, 2 * w, 3) and r.mask.shape == r.hint.shape == (h, 2 * w)
+            assert w % 8 == 0 and h % 8 == 0 and w >= 64 and h >= 64 and w * h < cw * ch
+            assert 0 <= x <= 128 - w and 0 <= y <= 128 - h
+            assert float(r.mask[:, :w].abs().max()) == 0.0  # the reference half is kept
+        # the same texels painted, with the model's colour
+        assert torch.equal(outs["paper"].coverage, outs["region"].coverage)
+        fresh = outs["region"].coverage & ~cov
+        assert torch.allclose(outs["region"].texture[fresh], target.expand(int(fresh.sum()), 3), atol=1e-4)
+        it = outs["region"].iterations[-1]
+        assert it.painted_view.shape == (128, 128, 3)
+
     def test_canvas_sizes(self):
         assert grefine.canvas_half_size(512, 512, "paper") == (512, 512)
         assert grefine.canvas_half_size(512, 512, "compact") == (360, 360)  # 2 x 360² = 0.99 x 512²
@@ -250,6 +285,65 @@ class TestImg2ImgEpoch:
         cams = gcam.make_camera_set([(0, 0)], 64, 64)
         with pytest.raises(grefine.RefineError, match="returned"):
             grefine.img2img_epoch(fuze, cams, torch.zeros(64, 64, 3), lambda r: r.image[:32])
+
+    def test_cropped_views_repaint_the_object_only_and_give_the_same_texture(self, fuze):
+        """With ``crop`` the model sees the part of each view around the object at the view's resolution; a
+        model that works pixel by pixel gives the same texture and whole views."""
+        size = 128
+        tex = torch.nn.functional.interpolate(fuze.texture.permute(2, 0, 1)[None], size=size, mode="area")[0]
+        tex = tex.permute(1, 2, 0).contiguous()
+        cams = gcam.make_camera_set([(0, 0), (0, 90), (30, 180)], 128, 128)
+        seen = []
+
+        def model(request):  # a colour change per pixel, as an oracle's
+            seen.append(request)
+            return (request.image * torch.tensor([0.8, 1.1, 0.9]) + 0.05).clamp(0, 1)
+
+        whole, whole_views = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False)
+        seen.clear()
+        cropped, cropped_views = grefine.img2img_epoch(fuze, cams, tex, model, histogram_matching=False, crop=True)
+        assert any(r.region is not None for r in seen)
+        for r in seen:
+            if r.region is not None:
+                x, y, w, h = r.region
+                assert r.image.shape == (h, w, 3) and r.mask.shape == r.hint.shape == (h, w)
+                assert int(r.mask.sum()) == int(grender.view_geometry(fuze, cams[r.index], 128, 128).mask.sum())
+        assert torch.allclose(cropped, whole, atol=1e-6)
+        assert all(a.shape == b.shape == (128, 128, 3) for a, b in zip(cropped_views, whole_views))
+
+
+class TestContentRegion:
+    def test_golden_boxes(self):
+        mask = torch.zeros(256, 256)
+        mask[100:120, 30:200] = 1  # a wide band
+        # 170 + 2 x 16 = 202 -> 208 wide; 20 + 32 = 52 -> at least half the view: 128 high; centred on the band
+        assert grefine.content_region(mask, 256 * 256) == (11, 46, 208, 128)
+        assert grefine.content_region(mask, 208 * 128) is None  # not smaller than the limit: the whole view
+        corner = torch.zeros(256, 256)
+        corner[0:4, 250:256] = 1
+        assert grefine.content_region(corner, 256 * 256) == (128, 0, 128, 128)  # kept inside the view
+        assert grefine.content_region(torch.zeros(64, 64), 64 * 64) is None
+        assert grefine.content_region(mask, 256 * 256, margin=0) == (27, 46, 176, 128)  # 170 -> 176, centred
+
+    def test_paint_region_is_compared_with_the_compact_canvas(self):
+        mask = torch.zeros(256, 256)
+        mask[100:120, 30:200] = 1
+        assert grefine.paint_region(mask, "region") == (11, 46, 208, 128)  # 26624 px < 176² = 30976
+        assert grefine.paint_region(mask, "compact") is None
+        mask[20:230, 30:200] = 1
+        assert grefine.paint_region(mask, "region") is None  # 208 x 248 > 176²: the compact canvas
+
+    def test_crop_and_paste_round_trip(self):
+        view = torch.rand(64, 64, 3)
+        region = (8, 16, 32, 24)
+        patch = grefine.crop_region(view, region)
+        assert patch.shape == (24, 32, 3)
+        assert torch.equal(grefine.paste_region(view, patch, region), view)
+        painted = grefine.paste_region(view, torch.zeros(24, 32, 3), region)
+        assert float(painted[16:40, 8:40].abs().max()) == 0.0 and torch.equal(painted[:16], view[:16])
+        assert grefine.paste_region(view, patch, None) is patch
+        with pytest.raises(grefine.RefineError, match="returned a 8x8 region, expected 32x24"):
+            grefine.paste_region(view, torch.zeros(8, 8, 3), region)
 
 
 class TestGeometryDevice:

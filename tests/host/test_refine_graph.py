@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 
+from comfyui_genesistex.gtex_core import refine as grefine
+from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from . import harness
@@ -43,17 +47,26 @@ def test_refinement_graph(plugin_host, inputs):
     # painted texels change only where they blend into a new patch (the blurred mask's falloff): most never do
     kept = (tex[0][painted] == sampled[0][painted]).all(-1)
     assert 0.5 < float(kept.float().mean()) < 1.0
-    assert views.shape[1:] == (88, 176, 3)  # reference | inpainted view, the compact canvas (the default)
+    # the region canvas (the default): shown as reference | the whole view as painted
+    assert views.shape[1:] == (128, 256, 3)
     assert "noise-mask inpainting" in mode
     # the model work counts the host's own UNet calls: 2 steps per painted view, cond and uncond in one batch
     # on the CPU every view has a model call of its own (batches ran slower there; on a GPU views that do not
     # interact share one: TestBatchedDiffusion)
     painted_views = views.shape[0]
     assert f"inpainted {painted_views} of 3 views in {painted_views} batches" in info
-    assert f"{2 * painted_views} model calls, {2 * painted_views * 2 * 11 * 22:,} latent pixels" in info
+    work = re.search(r"(\d+) model calls, ([\d,]+) latent pixels", info)
+    assert int(work[1]) == 2 * painted_views
+    # each canvas at most the compact one (11 x 22 latents for 128² views), and at least half a view each way
+    assert 2 * painted_views * 2 * 8 * 16 <= int(work[2].replace(",", "")) <= 2 * painted_views * 2 * 11 * 22
     refined, rviews, rinfo = (r.output("img2img", k) for k in range(3))
-    assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)
-    assert f"{4 * 2 * 16 * 16:,} latent pixels" in rinfo
+    assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)  # whole views
+    # img2img repaints the part of each view around the object (crop_views, the default): 2 steps x 2 prompts
+    mesh, rcams = r.output("uv", 0), r.output("rcams", 0)
+    regions = [grefine.content_region(grender.view_geometry(mesh, cam, 128, 128).mask, 128 * 128) for cam in rcams]
+    areas = [16 * 16 if reg is None else reg[2] // 8 * reg[3] // 8 for reg in regions]
+    assert any(reg is not None for reg in regions)
+    assert f"{sum(2 * 2 * a for a in areas):,} latent pixels" in rinfo
     # the sampler: both views in every call; this host runs cond and uncond apart there (their ControlNets differ)
     assert f"{2 * 2 * 2 * 16 * 16:,} latent pixels" in r.output("gtex", 4)
     assert torch.isfinite(refined).all() and not torch.equal(refined, tex)
@@ -173,6 +186,29 @@ class TestBatchedDiffusion:
         with pytest.raises(models.ModelCompatibilityError, match="1 seeds for 2 images"):
             models.diffuse_images(model, cond, cond, vae, images, seeds=[7], **settings)
 
+    def test_the_kept_reference_half_is_given_back_not_decoded(self, tiny, monkeypatch):
+        """Inpainting's reference half (mask 0) comes back as it went in, and only the view half's latents are
+        decoded (as an image of its own: the decoder's group norms and mid-block attention see that half only)."""
+        model, cond, vae, models = tiny
+        monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
+        g = torch.Generator().manual_seed(2)
+        image = torch.rand(1, 64, 128, 3, generator=g)
+        mask = torch.zeros(1, 64, 128)
+        mask[:, 16:48, 80:112] = 1
+        settings = dict(seeds=[3], steps=2, cfg=5.0, denoise=1.0, eta=1.0, masks=mask)
+        decoded = []
+        original = models.decode_views
+        monkeypatch.setattr(models, "decode_views", lambda v, s: decoded.append(tuple(s.shape)) or original(v, s))
+        whole = models.diffuse_images(model, cond, cond, vae, image, **settings)
+        half = models.diffuse_images(model, cond, cond, vae, image, keep_left=64, **settings)
+        assert decoded == [(1, 4, 8, 16), (1, 4, 8, 8)]  # the second decodes the view half only
+        assert torch.equal(half[:, :, :64], image[:, :, :64])
+        assert half.shape == whole.shape and bool(torch.isfinite(half).all())
+        painted = mask[0] > 0
+        assert float((half[0][painted] - image[0][painted]).abs().mean()) > 0.05  # the view half was painted
+        with pytest.raises(models.ModelCompatibilityError, match="keep_left must be a multiple of 8"):
+            models.diffuse_images(model, cond, cond, vae, image, keep_left=60, **settings)
+
     def test_batches_are_sized_from_the_free_memory(self, tiny, monkeypatch):
         import comfy.model_management as mm
 
@@ -207,6 +243,7 @@ class TestBatchedDiffusion:
         assert len(out) == 3 and out[0].shape == (64, 128, 3)
         assert work.calls == 2 * 2 and work.latent_pixels == 2 * 3 * 2 * 8 * 16  # batches of 2 and 1, 2 steps
         # seeds follow the order: the third view (seed 5 + 2) is what it is painted alone
+        # (an inpainting canvas: its reference half, the left, comes back as it went in)
         alone = models.diffuse_image(model, cond, cond, vae, requests[2].image, seed=7, mask=requests[2].mask,
-                                     hint=requests[2].hint, steps=2, cfg=5.0, denoise=1.0, eta=1.0)
+                                     hint=requests[2].hint, steps=2, cfg=5.0, denoise=1.0, eta=1.0, keep_left=64)
         assert torch.allclose(out[2], alone, atol=1e-4)
