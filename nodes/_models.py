@@ -85,7 +85,7 @@ def diffusion_model_of(model, node: str):
     dimensions = latent_dimensions(model)
     image_model = dimensions == 2 or (dimensions == 3 and type(base).__name__ in TIME_AXIS_IMAGE_MODELS)
     if dm is not None and is_flow_model(model) and image_model:
-        _refuse_one_image_control(model, node)
+        _check_patch_controls(model, node)
         return dm
     raise ModelCompatibilityError(
         f"{node} needs an image diffusion model: a Stable Diffusion UNet (SD1.x, SD2.x, SDXL) or a flow-matching "
@@ -93,15 +93,78 @@ def diffusion_model_of(model, node: str):
         + (", a video model" if dimensions == 3 else "") + ").")
 
 
-def _refuse_one_image_control(model, node: str) -> None:
-    """Qwen-Image's model-patch control (core QwenImageDiffsynthControlnet) gives every view the one image it was
-    given; GenesisTex's views each need their own depth, which a ControlNet input gets."""
+def _one_image_controls(model) -> list:
+    """The model-patch controls of core QwenImageDiffsynthControlnet on ``model`` (one control image each)."""
     patches = (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {})
-    if any(type(p).__name__ == "DiffSynthCnetPatch" for p in patches.get("double_block", [])):
+    return [p for p in patches.get("double_block", []) if type(p).__name__ == "DiffSynthCnetPatch"]
+
+
+def _check_patch_controls(model, node: str) -> None:
+    """A model-patch control with a mask (its inpainting variant) marks one image's area: refused, since each
+    view gets its own depth in its place."""
+    if any(getattr(p, "mask", None) is not None for p in _one_image_controls(model)):
         raise ModelCompatibilityError(
-            f"{node}: the MODEL carries a model-patch control (QwenImageDiffsynthControlnet), which gives every view "
-            "the same control image; GenesisTex renders each view's own depth. Take that node out and load a "
-            "Qwen-Image ControlNet (e.g. the InstantX one) with Load ControlNet Model into control_net instead.")
+            f"{node}: the MODEL's model-patch control (QwenImageDiffsynthControlnet) has a mask, which marks one "
+            "image's area; GenesisTex gives every view its own depth image there. Leave the mask input empty.")
+
+
+class PerViewPatchControl:
+    """Core's block-wise model-patch control (QwenImageDiffsynthControlnet) with each view's own control image:
+    the patch's model and strength, the views' depth hints (N, H, W, 3) in view order, encoded once (a video VAE
+    one frame each) and repeated for each cond/uncond chunk of a batch, as the host repeats a ControlNet's."""
+
+    def __init__(self, patch, vae, hints):
+        import copy
+
+        import torch
+
+        self.inner = copy.copy(patch)
+        self.inner.vae = PerImageEncoder(vae) if vae_dimensions(vae) == 3 else vae
+        self.inner.image = hints
+        with torch.no_grad():  # a plain tensor: the host deep-copies the model options it sits in
+            latents = self.inner.encode_latent_cond(hints)
+            self.per_view = patch.model_patch.model.process_input_latent_image(latents).detach()
+        self.inner.encoded_image = self.per_view
+        self.inner.encoded_image_size = (int(hints.shape[1]), int(hints.shape[2]))
+        self.views = int(hints.shape[0])
+
+    def __deepcopy__(self, memo):
+        # the host deep-copies a MODEL's options on every clone: this holds the VAE and the model patch, which
+        # nothing changes, so clones share it
+        return self
+
+    def __call__(self, kwargs):
+        img = kwargs.get("img")
+        if img.shape[0] % self.views:
+            raise ModelCompatibilityError(f"a batch of {img.shape[0]} is not a multiple of the {self.views} views "
+                                          "whose control images the model patch holds")
+        self.inner.encoded_image = self.per_view.to(img.device).repeat(img.shape[0] // self.views, 1, 1)
+        return self.inner(kwargs)
+
+    def to(self, device_or_dtype):
+        import torch
+
+        if isinstance(device_or_dtype, torch.device):
+            self.per_view = self.per_view.to(device_or_dtype)
+        return self
+
+    def models(self):
+        return self.inner.models()
+
+
+def with_view_control_images(model, vae, hints):
+    """``model`` with each of its model-patch controls (:class:`PerViewPatchControl`) given the views' hints
+    (N, H, W, 3) instead of its one image; ``model`` itself when it has none."""
+    controls = _one_image_controls(model)
+    if not controls:
+        return model
+    _log().info("GenesisTex: the model-patch control reads each view's depth in place of its one image")
+    m = model.clone()
+    to = m.model_options["transformer_options"] = dict(m.model_options["transformer_options"])
+    to["patches"] = dict(to["patches"])
+    to["patches"]["double_block"] = [PerViewPatchControl(p, vae, hints) if type(p).__name__ == "DiffSynthCnetPatch"
+                                     else p for p in to["patches"]["double_block"]]
+    return m
 
 
 def vae_dimensions(vae) -> int:
@@ -160,6 +223,8 @@ class PerImageEncoder:
         return torch.cat([self._vae.encode(pixels[i:i + 1]) for i in range(pixels.shape[0])])
 
     def __getattr__(self, name):
+        if name.startswith("__") or name == "_vae":  # copy protocols look these up before _vae is set
+            raise AttributeError(name)
         return getattr(self._vae, name)
 
 
@@ -526,6 +591,8 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
             extra = {"concat_latent_image": concat, "concat_mask": noise_mask}
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]
+    if hints is not None:  # model-patch controls (Qwen-Image's): each image's own hint
+        model = with_view_control_images(model, vae, hints.float()[..., None].expand(-1, -1, -1, 3))
     if hints is not None and reads_control_image(model):
         positive, negative = with_control_image((positive, negative), vae, hints.float()[..., None].expand(
             -1, -1, -1, 3))

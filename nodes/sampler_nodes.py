@@ -176,6 +176,7 @@ class GTexTextureSpaceSampler:
         n = len(cameras)
 
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
+        model = _models.with_view_control_images(model, vae, hints)  # Qwen-Image's model-patch control
         if _models.reads_control_image(model):  # FLUX.1-Depth: each view's depth latent beside its own
             positive, negative = _models.with_control_image((positive, negative), vae, hints)
         if control_net is not None:

@@ -316,14 +316,45 @@ def test_the_cross_view_decoder_of_qwen_images_vae_joins_the_views(plugin_host, 
     assert torch.equal(_models.decode_views(vae, latents), plain)
 
 
-def test_qwen_images_one_image_model_patch_control_is_refused_naming_the_controlnet_way(plugin_host, built, scene,
-                                                                                        flow_models):
-    """core QwenImageDiffsynthControlnet gives every view one image: refused before sampling, with the fix."""
+def test_qwen_images_model_patch_control_reads_each_views_depth(plugin_host, built, scene, flow_models):
+    """core QwenImageDiffsynthControlnet (the block-wise model patch) holds one control image: the sampler gives
+    it each view's depth hint instead (encoded one frame each), for both prompts of every step; the views change
+    with it, and the MODEL given samples as before. A patch with a mask (its inpainting variant) is refused."""
     from comfy_extras import nodes_model_patch
 
     model, vae = built["qwen"]
-    patched = nodes_model_patch.QwenImageDiffsynthControlnet().diffsynth_controlnet(
-        model, flow_models.build_qwen_model_patch(0), vae, torch.rand((1, 64, 64, 3)), 1.0)[0]
-    with pytest.raises(Exception, match="model-patch control .*same control image.*Load ControlNet Model"):
-        _sample(plugin_host, patched, vae, scene)
-    _sample(plugin_host, model, vae, scene)  # the model it was given still samples
+    model_patch = flow_models.build_qwen_model_patch(0)
+    node = nodes_model_patch.QwenImageDiffsynthControlnet()
+    with torch.inference_mode():  # as the executor runs nodes
+        patched = node.diffsynth_controlnet(model, model_patch, vae, torch.rand((1, 64, 64, 3)), 1.0)[0]
+        masked = node.diffsynth_controlnet(model, model_patch, vae, torch.rand((1, 64, 64, 3)), 1.0,
+                                           mask=torch.ones((1, 64, 64)))[0]
+    seen = []
+    control_block = model_patch.model.control_block
+
+    def spy(img, conditioning, block_id):
+        seen.append((img.shape[0], conditioning.detach().clone()))
+        return control_block(img, conditioning, block_id)
+
+    model_patch.model.control_block = spy
+    try:
+        texture, _, views, hints, _ = _sample(plugin_host, patched, vae, scene, cfg=2.0)
+        sampled = list(seen)
+        _img2img(plugin_host, patched, vae, scene, texture)  # the refiners: each view's own hint too
+    finally:
+        model_patch.model.control_block = control_block
+    refined, seen = seen[len(sampled):], sampled
+    assert refined and all(batch == c.shape[0] for batch, c in refined)
+    plain = _sample(plugin_host, model, vae, scene, cfg=2.0)[2]
+    assert len(seen) == 2 * STEPS  # two blocks per step
+    batch, conditioning = seen[0]
+    assert batch == 4 and conditioning.shape[0] == 4  # 2 views x (cond, uncond)
+    per_view = model_patch.model.process_input_latent_image(
+        torch.cat([vae.encode(hints[i:i + 1, ..., :3]) for i in range(2)]))
+    assert torch.allclose(conditioning[:2], per_view, atol=1e-4) and torch.allclose(conditioning[2:], per_view,
+                                                                                     atol=1e-4)
+    assert float((conditioning[0] - conditioning[1]).abs().max()) > 1e-3  # each view its own depth
+    assert float((views - plain).abs().max()) > 1e-4
+    assert torch.equal(_sample(plugin_host, model, vae, scene, cfg=2.0)[2], plain)
+    with pytest.raises(Exception, match="model-patch control .*has a mask"):
+        _sample(plugin_host, masked, vae, scene)
