@@ -180,15 +180,15 @@ def _patch_transformer(model, attention: bool, scope: str, scope_views: int):
     def wrapper(apply_model, args):
         x = args["input"]
         c = dict(args["c"])
-        # FLUX Kontext's reference images add tokens after the image's: the count would not say which are the
-        # view's, so such calls keep the model's own attention (with a warning once)
+        # FLUX Kontext's and Qwen-Image-Edit's reference images add tokens after the image's: the count would not
+        # say which are the view's, so such calls keep the model's own attention (with a warning once)
         if c.get("ref_latents") is None:
             c["transformer_options"] = {**c.get("transformer_options", {}),
                                         IMAGE_TOKENS: -(-x.shape[-2] // patch) * -(-x.shape[-1] // patch)}
         elif not warned:
             warned.append(True)
-            log.warning("%s: reference-image conditioning (FLUX Kontext) adds image tokens of its own; cross-view "
-                        "attention is left out for those calls", NODE)
+            log.warning("%s: reference-image conditioning (FLUX Kontext, Qwen-Image-Edit) adds image tokens of its "
+                        "own; cross-view attention is left out for those calls", NODE)
         if before is not None:
             return before(apply_model, {**args, "c": c})
         return apply_model(x, args["timestep"], **c)
