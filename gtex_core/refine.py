@@ -138,16 +138,21 @@ def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Te
 #: paper's (512 x 1024 for SD1.5's 512² views, twice the area the model was trained on); "compact" scales the
 #: canvas to the view's own area (about 360 x 720), nearer the model's native size, at the cost of painting at
 #: 0.7x the view's resolution. "region" paints only the part of the view around its blank area, at the view's
-#: own resolution (:func:`paint_region`), beside the reference scaled to that size; a view whose region would
-#: not be smaller than the compact canvas gets the compact one (its scale, here).
+#: own resolution (:func:`paint_region`), beside the whole reference fitted into that size (:func:`fit_image`);
+#: a view whose region would not be smaller than the compact canvas gets the compact one (its scale, here).
 CANVAS_LAYOUTS = {"paper": 1.0, "compact": 0.5 ** 0.5, "region": 0.5 ** 0.5}
 #: The smallest region, as a share of the view's width and height: the model keeps some of the object around
 #: the patch (and SD its working size).
 REGION_MIN_SHARE = 0.5
 
 
-def _round_up8(value: float) -> int:
-    return int(-(-int(value) // 8) * 8)
+#: Regions are multiples of this many pixels: 2 x 2 latent patches for the flow transformers (a latent of odd
+#: size is padded by wrapping its opposite edge in), whole latent pixels for SD.
+REGION_STEP = 16
+
+
+def _round_up(value: float) -> int:
+    return int(-(-int(value) // REGION_STEP) * REGION_STEP)
 
 
 def content_region(mask: torch.Tensor, max_area: int, margin: int | None = None
@@ -155,7 +160,8 @@ def content_region(mask: torch.Tensor, max_area: int, margin: int | None = None
     """(x, y, width, height) of the part of a view worth a diffusion: the box around ``mask`` (H, W)'s nonzero
     pixels (an inpainting view's blurred blank area, an img2img view's foreground) grown by ``margin`` pixels of
     context on each side (default 1/16 of the view's larger side, at least 8), at least
-    :data:`REGION_MIN_SHARE` of the view each way, in multiples of 8 (the latent grid) and inside the view.
+    :data:`REGION_MIN_SHARE` of the view each way, in multiples of :data:`REGION_STEP` (or the view's side) and
+    inside the view.
     None when the mask is empty or the region's area would not be below ``max_area`` (paint the whole view)."""
     if mask.ndim != 2:
         raise RefineError(f"a region's mask must be (H, W), got {tuple(mask.shape)}")
@@ -166,7 +172,7 @@ def content_region(mask: torch.Tensor, max_area: int, margin: int | None = None
     margin = max(8, max(width, height) // 16) if margin is None else int(margin)
 
     def side(lo: int, hi: int, size: int) -> tuple[int, int]:
-        length = min(size, max(_round_up8(hi - lo + 1 + 2 * margin), _round_up8(size * REGION_MIN_SHARE)))
+        length = min(size, max(_round_up(hi - lo + 1 + 2 * margin), _round_up(size * REGION_MIN_SHARE)))
         start = min(max(0, (lo + hi + 1) // 2 - length // 2), size - length)
         return start, length
 
@@ -195,6 +201,16 @@ def paste_region(view: torch.Tensor, patch: torch.Tensor, region: tuple[int, int
         raise RefineError(f"the model returned a {patch.shape[1]}x{patch.shape[0]} region, expected {w}x{h}")
     out = view.clone()
     out[y:y + h, x:x + w] = patch.to(out.dtype)
+    return out
+
+
+def fit_image(image: torch.Tensor, width: int, height: int, fill: float) -> torch.Tensor:
+    """(H, W, C) -> (height, width, C): scaled to fit with its aspect kept, centred, the rest ``fill``."""
+    scale = min(width / image.shape[1], height / image.shape[0])
+    w, h = max(1, min(width, round(image.shape[1] * scale))), max(1, min(height, round(image.shape[0] * scale)))
+    out = torch.full((height, width, image.shape[2]), float(fill), dtype=image.dtype, device=image.device)
+    x, y = (width - w) // 2, (height - h) // 2
+    out[y:y + h, x:x + w] = resize_image(image, w, h)
     return out
 
 
@@ -323,10 +339,14 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
         region = paint_region(mask, layout)
         half_w, half_h = (cw, ch) if region is None else region[2:]  # a region: at the view's resolution
         image_half, mask_half, hint_half = (crop_region(t, region) for t in (image, mask, view_hint))
-        model_input = _canvas(ref_image, image_half, half_w, half_h)
+        ref_half, ref_hint_half = ref_image, ref_hint
+        if region is not None:  # the whole reference beside the region, its aspect kept
+            ref_half = fit_image(ref_image, half_w, half_h, background)
+            ref_hint_half = fit_image(ref_hint[..., None], half_w, half_h, 0.0)[..., 0]
+        model_input = _canvas(ref_half, image_half, half_w, half_h)
         full_mask = _canvas(torch.zeros_like(mask_half)[..., None], mask_half[..., None].float(), half_w,
                             half_h)[..., 0]
-        hint = _canvas(ref_hint[..., None], hint_half[..., None], half_w, half_h)[..., 0]
+        hint = _canvas(ref_hint_half[..., None], hint_half[..., None], half_w, half_h)[..., 0]
         return _InpaintView(i, blank, image, mask, PaintRequest(i, cameras[i], model_input, full_mask, hint,
                                                                 reference, region))
 

@@ -95,8 +95,7 @@ def diffusion_model_of(model, node: str):
 
 def _one_image_controls(model) -> list:
     """The model-patch controls of core QwenImageDiffsynthControlnet on ``model`` (one control image each)."""
-    patches = (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {})
-    return [p for p in patches.get("double_block", []) if type(p).__name__ == "DiffSynthCnetPatch"]
+    return [p for p in _double_block_patches(model) if type(p).__name__ == "DiffSynthCnetPatch"]
 
 
 def _check_patch_controls(model, node: str) -> None:
@@ -110,32 +109,37 @@ def _check_patch_controls(model, node: str) -> None:
 
 class PerViewPatchControl:
     """Core's block-wise model-patch control (QwenImageDiffsynthControlnet) with each view's own control image:
-    the patch's model and strength, the views' depth hints (N, H, W, 3) in view order, encoded once (a video VAE
-    one frame each) and repeated for each cond/uncond chunk of a batch, as the host repeats a ControlNet's."""
+    the patch's model and strength, the views' depth hints (N, H, W, 3) in view order (:meth:`set_hints`),
+    encoded once (a video VAE one frame each) and repeated for each cond/uncond chunk of a batch, as the host
+    repeats a ControlNet's."""
 
-    def __init__(self, patch, vae, hints):
+    def __init__(self, patch, vae):
         import copy
 
+        self.inner = copy.copy(patch)  # the user's patch keeps its image
+        self.inner.vae = PerImageEncoder(vae) if vae_dimensions(vae) == 3 else vae
+        self.per_view = None
+        self.views = 0
+
+    def set_hints(self, hints) -> None:
         import torch
 
-        self.inner = copy.copy(patch)
-        self.inner.vae = PerImageEncoder(vae) if vae_dimensions(vae) == 3 else vae
-        self.inner.image = hints
-        with torch.no_grad():  # a plain tensor: the host deep-copies the model options it sits in
+        with torch.no_grad():  # a plain tensor
             latents = self.inner.encode_latent_cond(hints)
-            self.per_view = patch.model_patch.model.process_input_latent_image(latents).detach()
+            self.per_view = self.inner.model_patch.model.process_input_latent_image(latents).detach()
+        self.inner.image = hints
         self.inner.encoded_image = self.per_view
         self.inner.encoded_image_size = (int(hints.shape[1]), int(hints.shape[2]))
         self.views = int(hints.shape[0])
 
     def __deepcopy__(self, memo):
         # the host deep-copies a MODEL's options on every clone: this holds the VAE and the model patch, which
-        # nothing changes, so clones share it
+        # must stay the objects the host has loaded, so clones share it
         return self
 
     def __call__(self, kwargs):
         img = kwargs.get("img")
-        if img.shape[0] % self.views:
+        if self.per_view is None or img.shape[0] % self.views:
             raise ModelCompatibilityError(f"a batch of {img.shape[0]} is not a multiple of the {self.views} views "
                                           "whose control images the model patch holds")
         self.inner.encoded_image = self.per_view.to(img.device).repeat(img.shape[0] // self.views, 1, 1)
@@ -144,7 +148,7 @@ class PerViewPatchControl:
     def to(self, device_or_dtype):
         import torch
 
-        if isinstance(device_or_dtype, torch.device):
+        if isinstance(device_or_dtype, torch.device) and self.per_view is not None:
             self.per_view = self.per_view.to(device_or_dtype)
         return self
 
@@ -152,19 +156,37 @@ class PerViewPatchControl:
         return self.inner.models()
 
 
-def with_view_control_images(model, vae, hints):
-    """``model`` with each of its model-patch controls (:class:`PerViewPatchControl`) given the views' hints
-    (N, H, W, 3) instead of its one image; ``model`` itself when it has none."""
+def _double_block_patches(model) -> list:
+    return (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {}).get(
+        "double_block", [])
+
+
+def with_view_control_images(model, vae, hints=None):
+    """``model`` with each of its model-patch controls replaced by a :class:`PerViewPatchControl` around the
+    user's own patch (so the host keeps the patch model it loaded), given the views' ``hints`` (N, H, W, 3) now or
+    later (:func:`set_view_control_images`); ``model`` itself when it has none."""
     controls = _one_image_controls(model)
     if not controls:
         return model
+    originals = iter(controls)
     _log().info("GenesisTex: the model-patch control reads each view's depth in place of its one image")
     m = model.clone()
     to = m.model_options["transformer_options"] = dict(m.model_options["transformer_options"])
     to["patches"] = dict(to["patches"])
-    to["patches"]["double_block"] = [PerViewPatchControl(p, vae, hints) if type(p).__name__ == "DiffSynthCnetPatch"
-                                     else p for p in to["patches"]["double_block"]]
+    to["patches"]["double_block"] = [PerViewPatchControl(next(originals), vae)
+                                     if type(p).__name__ == "DiffSynthCnetPatch" else p
+                                     for p in to["patches"]["double_block"]]
+    if hints is not None:
+        set_view_control_images(m, hints)
     return m
+
+
+def set_view_control_images(model, hints) -> bool:
+    """Give the :class:`PerViewPatchControl` patches of ``model`` the hints (N, H, W, 3); False when it has none."""
+    controls = [p for p in _double_block_patches(model) if isinstance(p, PerViewPatchControl)]
+    for control in controls:
+        control.set_hints(hints)
+    return bool(controls)
 
 
 def vae_dimensions(vae) -> int:
@@ -565,8 +587,9 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
     masks (latent blending, or the host's inpaint conditioning for 9-channel checkpoints), decode. Each image has
     its own seed and its own noise (the starting noise and every ancestral step's), so an image comes out the
     same in a batch as alone. ``keep_left``: pixel columns on the left (a multiple of 8) that come back as they
-    went in, not decoded (the inpainting canvas's reference half: the mask keeps it, so its decode would be
-    thrown away). images (B, H, W, 3), hints/masks (B, H, W), ``seeds`` B ints -> (B, H, W, 3)."""
+    went in, not decoded (the inpainting canvas's reference half: its mask keeps it and its pixels are not used;
+    the rest is decoded as an image of its own, so the decoder's statistics are that part's alone). images
+    (B, H, W, 3), hints/masks (B, H, W), ``seeds`` B ints -> (B, H, W, 3)."""
     import comfy.k_diffusion.sampling as kds
     import comfy.sample
     import comfy.samplers
@@ -592,7 +615,9 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]
     if hints is not None:  # model-patch controls (Qwen-Image's): each image's own hint
-        model = with_view_control_images(model, vae, hints.float()[..., None].expand(-1, -1, -1, 3))
+        rgb = hints.float()[..., None].expand(-1, -1, -1, 3)
+        if not set_view_control_images(model, rgb):  # wrapped once by the node's painter, else here
+            model = with_view_control_images(model, vae, rgb)
     if hints is not None and reads_control_image(model):
         positive, negative = with_control_image((positive, negative), vae, hints.float()[..., None].expand(
             -1, -1, -1, 3))

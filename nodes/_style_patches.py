@@ -256,6 +256,9 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
     if first is None or not hasattr(vae, "patcher"):
         raise _models.ModelCompatibilityError(f"{NODE}: the VAE input is a {type(vae).__name__} without a "
                                               "first-stage model; connect an SD/SDXL VAE.")
+    if encoder and _models.vae_dimensions(vae) == 3:
+        log.warning("%s: a video VAE (Wan 2.1's, Qwen-Image's) encodes each view as a clip of its own, so its "
+                    "encoder cannot share statistics across the views; vae_encoder has no effect on it", NODE)
     parts = [p for p, on in (("decoder.", decoder), ("encoder.", encoder)) if on]
     new = copy.copy(vae)
     new.patcher = vae.patcher.clone()

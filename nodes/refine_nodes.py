@@ -68,6 +68,8 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     host makes."""
     bar = _host.progress_bar(total)
     count = {"n": 0}
+    # Qwen-Image's model-patch control: wrapped once (a clone copies the patch), given each call's hints
+    model = _models.with_view_control_images(model, vae)
     if work is not None:
         model = _models.counting_work(model, work)
     settings = dict(steps=steps, cfg=cfg, denoise=denoise, control_net=control_net,

@@ -183,6 +183,13 @@ class TestInpaintEpoch:
             assert w % 8 == 0 and h % 8 == 0 and w >= 64 and h >= 64 and w * h < cw * ch
             assert 0 <= x <= 128 - w and 0 <= y <= 128 - h
             assert float(r.mask[:, :w].abs().max()) == 0.0  # the reference half is kept
+            # the whole reference fitted with its aspect kept (128² into w x h): white where it does not reach
+            if w != h:
+                side = min(w, h)
+                gap = (max(w, h) - side) // 2
+                ref_half = r.image[:, :w]
+                margin = ref_half[:, :gap] if w > h else ref_half[:gap]
+                assert gap > 0 and bool((margin == 1.0).all())
         # the same texels painted, with the model's colour
         assert torch.equal(outs["paper"].coverage, outs["region"].coverage)
         fresh = outs["region"].coverage & ~cov
@@ -332,6 +339,14 @@ class TestContentRegion:
         assert grefine.paint_region(mask, "compact") is None
         mask[20:230, 30:200] = 1
         assert grefine.paint_region(mask, "region") is None  # 208 x 248 > 176²: the compact canvas
+
+    def test_fit_image_keeps_the_aspect(self):
+        image = torch.rand(64, 64, 3)
+        out = grefine.fit_image(image, 128, 64, fill=1.0)  # a square image in a 2:1 box: centred, white beside
+        assert out.shape == (64, 128, 3)
+        assert torch.equal(out[:, 32:96], image) and bool((out[:, :32] == 1).all()) and bool((out[:, 96:] == 1).all())
+        tall = grefine.fit_image(image, 32, 64, fill=0.0)
+        assert tall.shape == (64, 32, 3) and bool((tall[:16] == 0).all()) and bool((tall[48:] == 0).all())
 
     def test_crop_and_paste_round_trip(self):
         view = torch.rand(64, 64, 3)
