@@ -2,7 +2,8 @@
 
 Both loops are host-agnostic: the diffusion model enters as a callable that takes one :class:`PaintRequest` (which
 view, its camera, image, mask and depth hint) and returns the painted image, so tests drive them with analytic
-"models" and the nodes with the user's checkpoint.
+"models" and the nodes with the user's checkpoint. The canvases and regions they paint are :mod:`.refine_canvas`
+(re-exported here).
 """
 
 from __future__ import annotations
@@ -15,12 +16,21 @@ from . import color as gcolor
 from . import render as grender
 from . import view_batches as gbatch
 from .cameras import Camera, CameraSet
-from .errors import GTexError
 from .mesh import GTexMesh
-
-
-class RefineError(GTexError):
-    """Invalid refinement inputs; the message names the input and the fix."""
+from .refine_canvas import CANVAS_LAYOUTS as CANVAS_LAYOUTS
+from .refine_canvas import REGION_MIN_SHARE as REGION_MIN_SHARE
+from .refine_canvas import REGION_STEP as REGION_STEP
+from .refine_canvas import RefineError as RefineError
+from .refine_canvas import (
+    canvas_half_size,
+    content_region,
+    crop_region,
+    fit_image,
+    paint_region,
+    paste_region,
+    resize_image,
+    side_by_side,
+)
 
 
 def check_texture(texture: torch.Tensor, coverage: torch.Tensor | None = None) -> int:
@@ -134,118 +144,6 @@ def match_patch_colour(result: torch.Tensor, image: torch.Tensor, mask: torch.Te
     return (result - offset * mask[..., None]).clamp(0, 1)
 
 
-#: Inpainting canvas layouts: the scale of each half ([reference | view]) against the view size. "paper" is the
-#: paper's (512 x 1024 for SD1.5's 512² views, twice the area the model was trained on); "compact" scales the
-#: canvas to the view's own area (about 360 x 720), nearer the model's native size, at the cost of painting at
-#: 0.7x the view's resolution. "region" paints only the part of the view around its blank area, at the view's
-#: own resolution (:func:`paint_region`), beside the whole reference fitted into that size (:func:`fit_image`);
-#: a view whose region would not be smaller than the compact canvas gets the compact one (its scale, here).
-CANVAS_LAYOUTS = {"paper": 1.0, "compact": 0.5 ** 0.5, "region": 0.5 ** 0.5}
-#: The smallest region, as a share of the view's width and height: the model keeps some of the object around
-#: the patch (and SD its working size).
-REGION_MIN_SHARE = 0.5
-
-
-#: Regions are multiples of this many pixels: 2 x 2 latent patches for the flow transformers (a latent of odd
-#: size is padded by wrapping its opposite edge in), whole latent pixels for SD.
-REGION_STEP = 16
-
-
-def _round_up(value: float) -> int:
-    return int(-(-int(value) // REGION_STEP) * REGION_STEP)
-
-
-def content_region(mask: torch.Tensor, max_area: int, margin: int | None = None
-                   ) -> tuple[int, int, int, int] | None:
-    """(x, y, width, height) of the part of a view worth a diffusion: the box around ``mask`` (H, W)'s nonzero
-    pixels (an inpainting view's blurred blank area, an img2img view's foreground) grown by ``margin`` pixels of
-    context on each side (default 1/16 of the view's larger side, at least 8), at least
-    :data:`REGION_MIN_SHARE` of the view each way, in multiples of :data:`REGION_STEP` (or the view's side) and
-    inside the view.
-    None when the mask is empty or the region's area would not be below ``max_area`` (paint the whole view)."""
-    if mask.ndim != 2:
-        raise RefineError(f"a region's mask must be (H, W), got {tuple(mask.shape)}")
-    height, width = int(mask.shape[0]), int(mask.shape[1])
-    ys, xs = torch.nonzero(mask > 0, as_tuple=True)
-    if ys.numel() == 0:
-        return None
-    margin = max(8, max(width, height) // 16) if margin is None else int(margin)
-
-    def side(lo: int, hi: int, size: int) -> tuple[int, int]:
-        length = min(size, max(_round_up(hi - lo + 1 + 2 * margin), _round_up(size * REGION_MIN_SHARE)))
-        start = min(max(0, (lo + hi + 1) // 2 - length // 2), size - length)
-        return start, length
-
-    x, w = side(int(xs.min()), int(xs.max()), width)
-    y, h = side(int(ys.min()), int(ys.max()), height)
-    return None if w * h >= max_area else (x, y, w, h)
-
-
-def paint_region(mask: torch.Tensor, layout: str = "region") -> tuple[int, int, int, int] | None:
-    """The region the "region" inpainting canvas paints (:func:`content_region` of the blurred blank ``mask``),
-    or None (paint the compact canvas) when it would not be smaller than the compact canvas's view half, or for
-    another ``layout``."""
-    if layout != "region":
-        return None
-    cw, ch = canvas_half_size(int(mask.shape[1]), int(mask.shape[0]), "compact")
-    return content_region(mask, cw * ch)
-
-
-def paste_region(view: torch.Tensor, patch: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
-    """``view`` (H, W, C) with ``patch`` (h, w, C) written at ``region`` (x, y, w, h); the patch itself when
-    ``region`` is None (it was the whole view)."""
-    if region is None:
-        return patch
-    x, y, w, h = region
-    if tuple(patch.shape[:2]) != (h, w):
-        raise RefineError(f"the model returned a {patch.shape[1]}x{patch.shape[0]} region, expected {w}x{h}")
-    out = view.clone()
-    out[y:y + h, x:x + w] = patch.to(out.dtype)
-    return out
-
-
-def fit_image(image: torch.Tensor, width: int, height: int, fill: float) -> torch.Tensor:
-    """(H, W, C) -> (height, width, C): scaled to fit with its aspect kept, centred, the rest ``fill``."""
-    scale = min(width / image.shape[1], height / image.shape[0])
-    w, h = max(1, min(width, round(image.shape[1] * scale))), max(1, min(height, round(image.shape[0] * scale)))
-    out = torch.full((height, width, image.shape[2]), float(fill), dtype=image.dtype, device=image.device)
-    x, y = (width - w) // 2, (height - h) // 2
-    out[y:y + h, x:x + w] = resize_image(image, w, h)
-    return out
-
-
-def crop_region(image: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
-    """The part of ``image`` (H, W, ...) inside ``region`` (x, y, w, h); the image itself when None."""
-    if region is None:
-        return image
-    x, y, w, h = region
-    return image[y:y + h, x:x + w]
-
-
-def canvas_half_size(width: int, height: int, layout: str) -> tuple[int, int]:
-    """(width, height) of each half of the inpainting canvas for views of ``width`` x ``height``: scaled, then
-    rounded down to multiples of 8 (the latent grid), so "compact" never exceeds the view's area."""
-    if layout not in CANVAS_LAYOUTS:
-        raise RefineError(f"unknown canvas layout {layout!r}; expected one of {list(CANVAS_LAYOUTS)}")
-    scale = CANVAS_LAYOUTS[layout]
-    return (max(8, int(width * scale / 8) * 8), max(8, int(height * scale / 8) * 8))
-
-
-def resize_image(image: torch.Tensor, width: int, height: int) -> torch.Tensor:
-    """(H, W, C) -> (height, width, C), bilinear (antialiased when shrinking); unchanged at the same size."""
-    if tuple(image.shape[:2]) == (height, width):
-        return image
-    x = image.float().movedim(-1, 0)[None]
-    out = torch.nn.functional.interpolate(x, size=(height, width), mode="bilinear", align_corners=False,
-                                          antialias=bool(height < image.shape[0] or width < image.shape[1]))
-    return out[0].movedim(0, -1).to(image.dtype)
-
-
-def _canvas(left: torch.Tensor, right: torch.Tensor, width: int, height: int) -> torch.Tensor:
-    """[left | right], each half resized on its own (nothing bleeds across the seam): (height, 2 width, C)."""
-    return torch.cat([resize_image(left, width, height), resize_image(right, width, height)], dim=1)
-
-
 def batch_limit(paint_fn, image_shape, count: int) -> int | None:
     """How many views of ``image_shape`` (H, W') ``paint_fn`` can take in one call (its ``batch_limit``, the
     host's memory), or None for no limit (a painter without one)."""
@@ -333,20 +231,19 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     iterations: list[InpaintIteration] = []
     skipped: list[SkippedView] = []
 
-    def prepare(i: int, blank: torch.Tensor, mask: torch.Tensor) -> _InpaintView:
+    def prepare(i: int, blank: torch.Tensor, mask: torch.Tensor, region) -> _InpaintView:
         image = grender.render_texture(views[i], texture, background)
         view_hint = grender.depth_hint(views[i])
-        region = paint_region(mask, layout)
         half_w, half_h = (cw, ch) if region is None else region[2:]  # a region: at the view's resolution
         image_half, mask_half, hint_half = (crop_region(t, region) for t in (image, mask, view_hint))
         ref_half, ref_hint_half = ref_image, ref_hint
         if region is not None:  # the whole reference beside the region, its aspect kept
             ref_half = fit_image(ref_image, half_w, half_h, background)
             ref_hint_half = fit_image(ref_hint[..., None], half_w, half_h, 0.0)[..., 0]
-        model_input = _canvas(ref_half, image_half, half_w, half_h)
-        full_mask = _canvas(torch.zeros_like(mask_half)[..., None], mask_half[..., None].float(), half_w,
+        model_input = side_by_side(ref_half, image_half, half_w, half_h)
+        full_mask = side_by_side(torch.zeros_like(mask_half)[..., None], mask_half[..., None].float(), half_w,
                             half_h)[..., 0]
-        hint = _canvas(ref_hint_half[..., None], hint_half[..., None], half_w, half_h)[..., 0]
+        hint = side_by_side(ref_hint_half[..., None], hint_half[..., None], half_w, half_h)[..., 0]
         return _InpaintView(i, blank, image, mask, PaintRequest(i, cameras[i], model_input, full_mask, hint,
                                                                 reference, region))
 
@@ -380,10 +277,15 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             limit = batch_limit(inpaint_fn, (ch, 2 * cw), len(order))
             group = gbatch.independent_group(order, _Lazy(lambda i, masks=masks: access(i, masks[i])), overlap,
                                              limit)
-        batch = [prepare(i, blanks[i], masks[i]) for i in group]
+        regions = {i: paint_region(masks[i], layout) for i in group}
+
+        def half_size(i: int, regions=regions) -> tuple[int, int]:
+            return (cw, ch) if regions[i] is None else regions[i][2:]
+
         # one model call takes canvases of one size ("region" canvases differ): the others wait for a later
         # batch (they do not interact with this one, so the result is the same)
-        batch = [b for b in batch if b.request.image.shape == batch[0].request.image.shape]
+        group = [i for i in group if half_size(i) == half_size(group[0])]
+        batch = [prepare(i, blanks[i], masks[i], regions[i]) for i in group]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):
             model_input = b.request.image

@@ -1,8 +1,10 @@
 """Checks and glue for the host's models (MODEL, VAE, CONTROL_NET, CONDITIONING); imported only at run time.
 
-About 490 lines on purpose: the model checks (which family, which schedule, which ControlNet, which control image)
-and the one place refiner images go through the model (:func:`diffuse_images`) read the same introspection of the
-host's MODEL and are one unit of host-facing glue; the node modules stay thin by calling it."""
+About 600 lines on purpose: the model checks (which family, which schedule, which ControlNet, which control image,
+which latent layout) and the one place refiner images go through the model and the VAE (:func:`diffuse_images`,
+with the encode/decode rules for image and video VAEs it shares with the sampler) read the same introspection of
+the host's MODEL and VAE and are one unit of host-facing glue; the node modules stay thin by calling it. Qwen-Image's
+per-view model-patch control, which builds on it, is :mod:`._patch_control`."""
 
 from __future__ import annotations
 
@@ -85,108 +87,14 @@ def diffusion_model_of(model, node: str):
     dimensions = latent_dimensions(model)
     image_model = dimensions == 2 or (dimensions == 3 and type(base).__name__ in TIME_AXIS_IMAGE_MODELS)
     if dm is not None and is_flow_model(model) and image_model:
-        _check_patch_controls(model, node)
+        from ._patch_control import check_patch_controls  # imported here: it builds on this module
+
+        check_patch_controls(model, node)
         return dm
     raise ModelCompatibilityError(
         f"{node} needs an image diffusion model: a Stable Diffusion UNet (SD1.x, SD2.x, SDXL) or a flow-matching "
         f"image model (FLUX, SD3, Qwen-Image); the MODEL input is {model_kind(model)} ({type(dm).__name__}"
         + (", a video model" if dimensions == 3 else "") + ").")
-
-
-def _one_image_controls(model) -> list:
-    """The model-patch controls of core QwenImageDiffsynthControlnet on ``model`` (one control image each)."""
-    return [p for p in _double_block_patches(model) if type(p).__name__ == "DiffSynthCnetPatch"]
-
-
-def _check_patch_controls(model, node: str) -> None:
-    """A model-patch control with a mask (its inpainting variant) marks one image's area: refused, since each
-    view gets its own depth in its place."""
-    if any(getattr(p, "mask", None) is not None for p in _one_image_controls(model)):
-        raise ModelCompatibilityError(
-            f"{node}: the MODEL's model-patch control (QwenImageDiffsynthControlnet) has a mask, which marks one "
-            "image's area; GenesisTex gives every view its own depth image there. Leave the mask input empty.")
-
-
-class PerViewPatchControl:
-    """Core's block-wise model-patch control (QwenImageDiffsynthControlnet) with each view's own control image:
-    the patch's model and strength, the views' depth hints (N, H, W, 3) in view order (:meth:`set_hints`),
-    encoded once (a video VAE one frame each) and repeated for each cond/uncond chunk of a batch, as the host
-    repeats a ControlNet's."""
-
-    def __init__(self, patch, vae):
-        import copy
-
-        self.inner = copy.copy(patch)  # the user's patch keeps its image
-        self.inner.vae = PerImageEncoder(vae) if vae_dimensions(vae) == 3 else vae
-        self.per_view = None
-        self.views = 0
-
-    def set_hints(self, hints) -> None:
-        import torch
-
-        with torch.no_grad():  # a plain tensor
-            latents = self.inner.encode_latent_cond(hints)
-            self.per_view = self.inner.model_patch.model.process_input_latent_image(latents).detach()
-        self.inner.image = hints
-        self.inner.encoded_image = self.per_view
-        self.inner.encoded_image_size = (int(hints.shape[1]), int(hints.shape[2]))
-        self.views = int(hints.shape[0])
-
-    def __deepcopy__(self, memo):
-        # the host deep-copies a MODEL's options on every clone: this holds the VAE and the model patch, which
-        # must stay the objects the host has loaded, so clones share it
-        return self
-
-    def __call__(self, kwargs):
-        img = kwargs.get("img")
-        if self.per_view is None or img.shape[0] % self.views:
-            raise ModelCompatibilityError(f"a batch of {img.shape[0]} is not a multiple of the {self.views} views "
-                                          "whose control images the model patch holds")
-        self.inner.encoded_image = self.per_view.to(img.device).repeat(img.shape[0] // self.views, 1, 1)
-        return self.inner(kwargs)
-
-    def to(self, device_or_dtype):
-        import torch
-
-        if isinstance(device_or_dtype, torch.device) and self.per_view is not None:
-            self.per_view = self.per_view.to(device_or_dtype)
-        return self
-
-    def models(self):
-        return self.inner.models()
-
-
-def _double_block_patches(model) -> list:
-    return (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {}).get(
-        "double_block", [])
-
-
-def with_view_control_images(model, vae, hints=None):
-    """``model`` with each of its model-patch controls replaced by a :class:`PerViewPatchControl` around the
-    user's own patch (so the host keeps the patch model it loaded), given the views' ``hints`` (N, H, W, 3) now or
-    later (:func:`set_view_control_images`); ``model`` itself when it has none."""
-    controls = _one_image_controls(model)
-    if not controls:
-        return model
-    originals = iter(controls)
-    _log().info("GenesisTex: the model-patch control reads each view's depth in place of its one image")
-    m = model.clone()
-    to = m.model_options["transformer_options"] = dict(m.model_options["transformer_options"])
-    to["patches"] = dict(to["patches"])
-    to["patches"]["double_block"] = [PerViewPatchControl(next(originals), vae)
-                                     if type(p).__name__ == "DiffSynthCnetPatch" else p
-                                     for p in to["patches"]["double_block"]]
-    if hints is not None:
-        set_view_control_images(m, hints)
-    return m
-
-
-def set_view_control_images(model, hints) -> bool:
-    """Give the :class:`PerViewPatchControl` patches of ``model`` the hints (N, H, W, 3); False when it has none."""
-    controls = [p for p in _double_block_patches(model) if isinstance(p, PerViewPatchControl)]
-    for control in controls:
-        control.set_hints(hints)
-    return bool(controls)
 
 
 def vae_dimensions(vae) -> int:
@@ -615,6 +523,8 @@ def diffuse_images(model, positive, negative, vae, images, *, seeds, steps, cfg,
             positive = [[e, {**o, **extra}] for e, o in positive]
             negative = [[e, {**o, **extra}] for e, o in negative]
     if hints is not None:  # model-patch controls (Qwen-Image's): each image's own hint
+        from ._patch_control import set_view_control_images, with_view_control_images
+
         rgb = hints.float()[..., None].expand(-1, -1, -1, 3)
         if not set_view_control_images(model, rgb):  # wrapped once by the node's painter, else here
             model = with_view_control_images(model, vae, rgb)

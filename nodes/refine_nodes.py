@@ -11,7 +11,7 @@ from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import model_work as gwork
 from ..gtex_core import refine as grefine
 from ..gtex_core import stages as gstages
-from . import _conditioning, _host, _inputs, _models
+from . import _conditioning, _host, _inputs, _models, _patch_control
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 from ._choices import Choices
 from ._style_patches import bounded_attention_vae
@@ -69,7 +69,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     bar = _host.progress_bar(total)
     count = {"n": 0}
     # Qwen-Image's model-patch control: wrapped once (a clone copies the patch), given each call's hints
-    model = _models.with_view_control_images(model, vae)
+    model = _patch_control.with_view_control_images(model, vae)
     if work is not None:
         model = _models.counting_work(model, work)
     settings = dict(steps=steps, cfg=cfg, denoise=denoise, control_net=control_net,

@@ -10,7 +10,7 @@ from ..gtex_core import model_work as gwork
 from ..gtex_core import render as grender
 from ..gtex_core import sampling as gs
 from ..gtex_core import stages as gstages
-from . import _conditioning, _host, _inputs, _models
+from . import _conditioning, _host, _inputs, _models, _patch_control
 from ._checks import NodeInputError, check_memory, finite_numbers, finite_values, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
@@ -176,7 +176,7 @@ class GTexTextureSpaceSampler:
         n = len(cameras)
 
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
-        model = _models.with_view_control_images(model, vae, hints)  # Qwen-Image's model-patch control
+        model = _patch_control.with_view_control_images(model, vae, hints)  # Qwen-Image's model-patch control
         if _models.reads_control_image(model):  # FLUX.1-Depth: each view's depth latent beside its own
             positive, negative = _models.with_control_image((positive, negative), vae, hints)
         if control_net is not None:

@@ -176,6 +176,7 @@ class TestInpaintEpoch:
                                               match_colours=False, layout=layout) for layout in ("paper", "region")}
         regions = [r for r in requests if r.region is not None]
         assert regions, "no view had a small enough blank area"
+        assert any(r.region[2] != r.region[3] for r in regions)  # a non-square one: the fitted reference below
         cw, ch = grefine.canvas_half_size(128, 128, "compact")
         for r in regions:
             x, y, w, h = r.region
