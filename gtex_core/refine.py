@@ -23,12 +23,15 @@ from .refine_canvas import REGION_STEP as REGION_STEP
 from .refine_canvas import RefineError as RefineError
 from .refine_canvas import (
     canvas_half_size,
+    common_size,
     content_region,
     crop_region,
     fit_image,
+    grow_region,
     paint_region,
     paste_region,
     resize_image,
+    shared_regions,
     side_by_side,
 )
 
@@ -193,7 +196,8 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     back to the CPU); the model sees images there, and the results come back on the texture's device. ``layout``
     (:data:`CANVAS_LAYOUTS`): the canvas the model paints, each half :func:`canvas_half_size`; the model's output
     is scaled back to the view size before it is written ("region": each view's own region at its resolution,
-    :func:`paint_region`, written back in place; views with canvases of different sizes are not batched).
+    :func:`paint_region`, written back in place; the regions of a batch are grown to its largest,
+    :func:`grow_region`, while that stays under the compact canvas, :func:`shared_regions`).
     ``min_blank`` (a share of the view's foreground, in
     [0, 1)): a view whose blank area is smaller is not painted (a full diffusion for a few texels); what it would
     have painted is left to the surface fill that ends the stage (:func:`stages.finish`), and the outcome counts
@@ -277,14 +281,16 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             limit = batch_limit(inpaint_fn, (ch, 2 * cw), len(order))
             group = gbatch.independent_group(order, _Lazy(lambda i, masks=masks: access(i, masks[i])), overlap,
                                              limit)
-        regions = {i: paint_region(masks[i], layout) for i in group}
-
-        def half_size(i: int, regions=regions) -> tuple[int, int]:
-            return (cw, ch) if regions[i] is None else regions[i][2:]
-
-        # one model call takes canvases of one size ("region" canvases differ): the others wait for a later
-        # batch (they do not interact with this one, so the result is the same)
-        group = [i for i in group if half_size(i) == half_size(group[0])]
+        # one model call takes canvases of one size: regions are grown to the largest of the batch (more context
+        # around each blank area) while that stays under the compact canvas; a view that does not fit waits for a
+        # later batch (it does not interact with this one, so the result is the same)
+        found = [paint_region(masks[i], layout) for i in group]
+        kept = shared_regions(found, cw * ch)
+        group = [group[k] for k in kept]
+        regions = {i: found[k] for i, k in zip(group, kept)}
+        if len(group) > 1 and regions[group[0]] is not None:
+            shared = common_size([regions[i] for i in group])
+            regions = {i: None if r is None else grow_region(r, *shared, w, h) for i, r in regions.items()}
         batch = [prepare(i, blanks[i], masks[i], regions[i]) for i in group]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):
@@ -353,9 +359,9 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     written back weighted by the view similarity (Eq. 9). ``device`` as in :func:`inpaint_epoch`. ``overlap`` as
     there: consecutive views that do not interact (what one writes, weight > 0, the next ones neither read nor
     write) are painted in one batch. ``crop``: the model repaints only the part of each view around the object
-    (:func:`content_region` of its foreground) at the view's resolution, not the background around it; views
-    whose parts differ in size are not batched. Returns the texture and the refined views, whole (on the
-    texture's device).
+    (:func:`content_region` of its foreground) at the view's resolution, not the background around it; the
+    parts of a batch are grown to its largest (the whole view when one of them is). Returns the texture and the
+    refined views, whole (on the texture's device).
     """
     size = check_texture(texture)
     if len(cameras) == 0:
@@ -377,17 +383,17 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
     whole = cameras.width * cameras.height
     regions = _Lazy(lambda i: content_region(views[i].mask, whole) if crop else None)
 
-    def shape(i: int) -> tuple[int, int]:
-        r = regions[i]
-        return (cameras.height, cameras.width) if r is None else (r[3], r[2])
-
     outputs = []
     todo = list(range(len(cameras)))
     while todo:
         limit = batch_limit(img2img_fn, (cameras.height, cameras.width), len(todo))
         group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap, limit)
-        same = [shape(i) == shape(group[0]) for i in group] + [False]
-        group = group[:same.index(False)]  # one model call takes images of one size
+        if len(group) > 1 and crop:  # one model call takes images of one size: the batch's largest part
+            parts = [regions[i] for i in group]
+            shared = None if any(r is None for r in parts) else common_size(parts)
+            for i in group:
+                regions[i] = None if shared is None or shared == (cameras.width, cameras.height) else \
+                    grow_region(regions[i], *shared, cameras.width, cameras.height)
         images = {i: grender.render_texture(views[i], texture, background) for i in group}
         requests = [PaintRequest(i, cameras[i], crop_region(images[i], regions[i]),
                                  crop_region(views[i].mask, regions[i]),

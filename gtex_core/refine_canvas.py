@@ -71,6 +71,43 @@ def paint_region(mask: torch.Tensor, layout: str = "region") -> tuple[int, int, 
     return content_region(mask, cw * ch)
 
 
+def grow_region(region: tuple[int, int, int, int], width: int, height: int, view_width: int, view_height: int
+                ) -> tuple[int, int, int, int]:
+    """``region`` (x, y, w, h) grown to ``width`` x ``height`` (at least its own size, at most the view's) around
+    its centre, inside the view: it still holds the whole region (the mask and its context), with more context
+    around it. Regions of several views painted in one model call are grown to one size."""
+    x, y, w, h = (int(v) for v in region)
+    if not (w <= width <= view_width and h <= height <= view_height):
+        raise RefineError(f"cannot grow a {w}x{h} region to {width}x{height} inside a {view_width}x{view_height} view")
+
+    def start(lo: int, length: int, new: int, size: int) -> int:
+        return min(max(lo + length // 2 - new // 2, max(0, lo + length - new)), min(lo, size - new))
+
+    return start(x, w, width, view_width), start(y, h, height, view_height), int(width), int(height)
+
+
+def shared_regions(regions: list, limit_area: int) -> list[int]:
+    """Which of ``regions`` ((x, y, w, h) or None: the whole canvas) can share a model call with the first: those
+    of its kind (None with None), regions while the box holding all of them (their largest width and height)
+    stays below ``limit_area`` pixels. Returns their positions; grow them with :func:`grow_region` to
+    :func:`common_size`."""
+    if not regions:
+        return []
+    if regions[0] is None:
+        return [k for k, r in enumerate(regions) if r is None]
+    kept, width, height = [0], regions[0][2], regions[0][3]
+    for k, r in enumerate(regions[1:], start=1):
+        if r is not None and max(width, r[2]) * max(height, r[3]) < limit_area:
+            kept.append(k)
+            width, height = max(width, r[2]), max(height, r[3])
+    return kept
+
+
+def common_size(regions: list) -> tuple[int, int]:
+    """(width, height): the largest width and height of ``regions`` (none None), the size they share."""
+    return max(int(r[2]) for r in regions), max(int(r[3]) for r in regions)
+
+
 def paste_region(view: torch.Tensor, patch: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
     """``view`` (H, W, C) with ``patch`` (h, w, C) written at ``region`` (x, y, w, h); the patch itself when
     ``region`` is None (it was the whole view)."""

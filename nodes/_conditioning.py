@@ -57,7 +57,7 @@ def _count_error(node: str, what: str, batch: int, n: int) -> NodeInputError:
     )
 
 
-def _rows(opts: dict, cond: torch.Tensor, rows: slice) -> tuple[torch.Tensor, dict]:
+def _rows(opts: dict, cond: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, dict]:
     """The rows of ``cond`` and of a pooled output of the same batch."""
     opts = dict(opts)
     pooled = opts.get("pooled_output")
@@ -95,15 +95,23 @@ def for_views(conditioning, cameras: CameraSet, node: str, what: str):
 
 def for_view(conditioning, cameras: CameraSet, index: int, node: str, what: str):
     """The conditioning of camera ``index`` alone (batch 1), chosen the same way as :func:`for_views`."""
+    return for_batch(conditioning, cameras, [index], node, what)
+
+
+def for_batch(conditioning, cameras: CameraSet, indices, node: str, what: str):
+    """The conditioning of cameras ``indices`` painted as one batch (a refiner's model call): one row per view, in
+    the order of ``indices`` (a GTexViewPrompts entry re-made for them, the rows of an entry with one prompt per
+    camera), a one-prompt entry shared. The host gives a batch's image i its conditioning's row i."""
+    indices = [int(i) for i in indices]
     n = len(cameras)
     out = []
     for cond, opts in conditioning:
-        entry = _from_table(opts, cameras.subset([index]))
+        entry = _from_table(opts, cameras.subset(indices))
         if entry is None:
             if cond.shape[0] == 1:
                 entry = [cond, opts]
             elif cond.shape[0] == n:
-                entry = list(_rows(opts, cond, slice(index, index + 1)))
+                entry = list(_rows(opts, cond, indices))
             else:
                 raise _count_error(node, what, int(cond.shape[0]), n)
         out.append(entry)

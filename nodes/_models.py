@@ -572,23 +572,34 @@ def per_image_noise(x, seeds):
     return sample
 
 
+#: On a CPU, the most latent pixels (batch x h x w, cond and uncond) a batched model call is given. Measured on
+#: SD1.5 + depth ControlNet (2 threads, fp32; time per view against one view per call): 11 x 22 latents (a 128²
+#: view's compact canvas) 2 and 4 at a time took 0.71x and 0.56x, 32 x 32 two at a time 0.86x, a 45 x 90 canvas
+#: (512² views) two at a time 1.05x. Small latents leave the cores waiting on the weights; large ones keep them
+#: busy one image at a time.
+CPU_CALL_LATENT_PIXELS = 8192
+
+
 def fitting_batch(model, vae, count: int, image_shape, cfg: float) -> int:
     """How many of ``count`` images of ``image_shape`` (H, W) one model call can take on the model's device:
     the host's own estimates (the model's working memory for the batch, cond and uncond; decoding it) against
-    the device's free memory, less the weights while they are not loaded. Never below 1; 1 on the CPU (measured
-    with benchmarks/bench_gpu.py --cpu: batched views took 1.3x the time of the same views one by one)."""
+    the device's free memory, less the weights while they are not loaded. On a CPU also at most
+    :data:`CPU_CALL_LATENT_PIXELS` per call (batches pay there only on small latents). Never below 1."""
     import comfy.model_management as mm
 
     from ..gtex_core.model_work import guidance_batch
 
     device = load_device(model)
-    if count <= 1 or str(device) == "cpu":  # a CPU is busy with one view already: batches ran slower there
+    if count <= 1:
         return 1
     height, width = int(image_shape[0]) // 8, int(image_shape[1]) // 8
+    cpu = str(device) == "cpu"
+    if cpu:
+        count = min(int(count), CPU_CALL_LATENT_PIXELS // (guidance_batch(cfg) * max(1, height * width)))
     free = mm.get_free_memory(device)
-    loaded = any(getattr(getattr(lm, "model", None), "model", None) is model.model
-                 for lm in getattr(mm, "current_loaded_models", []))
-    if not loaded:
+    loaded = cpu or any(getattr(getattr(lm, "model", None), "model", None) is model.model
+                        for lm in getattr(mm, "current_loaded_models", []))
+    if not loaded:  # (on a CPU the weights already sit in its memory)
         free -= model.model_size()
     channels = int(getattr(getattr(model.model, "latent_format", None), "latent_channels", 4))
     for batch in range(int(count), 1, -1):

@@ -62,7 +62,8 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     """The host's side of a refinement epoch: ``paint(request) -> image`` diffuses one :class:`PaintRequest` with
     the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
     ``masked``), checks for interruption and advances the node's progress bar; ``paint.paint_batch(requests)``
-    diffuses several in as few model calls as the device's memory allows (views with the same prompt together).
+    diffuses several in as few model calls as :func:`_models.fitting_batch` allows (each view with its own
+    prompt: ``prompts(indices)`` gives a batch's conditioning, one row per view).
     Seeds follow the call order (an inpainting epoch paints views by blank area, not by index), so a view gets
     the same seed and noise painted alone or in a batch. ``work`` (:class:`ModelWork`) counts the model calls the
     host makes."""
@@ -77,7 +78,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
 
     def run(requests: list) -> list:
         _host.check_interrupted()
-        pos, neg = prompts(requests[0].index)  # the prompt of the views being painted (the same for all)
+        pos, neg = prompts([r.index for r in requests])  # one row per view: its own prompt
         seeds = [view_seed(seed, count["n"] + k) for k in range(len(requests))]
         # an inpainting canvas's reference half is kept by its mask: only the view half is decoded
         out = _models.diffuse_images(model, pos, neg, vae, torch.stack([r.image for r in requests]), seeds=seeds,
@@ -92,28 +93,12 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
         return run([request])[0]
 
     def paint_batch(requests: list) -> list:
-        results, start = [], 0
         fits = _models.fitting_batch(model, vae, len(requests), requests[0].image.shape[:2], cfg)
-        while start < len(requests):
-            pos, neg = prompts(requests[start].index)
-            stop = start + 1
-            while stop < len(requests) and stop - start < fits and \
-                    _same_prompts(prompts(requests[stop].index), (pos, neg)):
-                stop += 1
-            results += run(requests[start:stop])
-            start = stop
-        return results
+        return [out for start in range(0, len(requests), fits) for out in run(requests[start:start + fits])]
 
     paint.paint_batch = paint_batch
     paint.batch_limit = lambda image_shape, count: _models.fitting_batch(model, vae, count, image_shape, cfg)
     return paint
-
-
-def _same_prompts(a, b) -> bool:
-    """Whether two views' (positive, negative) are the same conditioning objects (one prompt for all views), so
-    they can share a model call."""
-    return all(len(x) == len(y) and all(cx is cy and ox is oy for (cx, ox), (cy, oy) in zip(x, y))
-               for x, y in zip(a, b))
 
 
 def _edit(edit_mask, texture: torch.Tensor) -> gstages.Edit | None:
@@ -142,16 +127,17 @@ def _check_schedule(model, node, steps, strength, eta):
 
 
 def _prompts_per_view(positive, negative, cameras, node):
-    """Before any work: both conditionings fit the camera set; returns ``view(index) -> (positive, negative)``
-    for one camera (its own prompt with GTexViewPrompts or one prompt per camera, else the shared one)."""
+    """Before any work: both conditionings fit the camera set; returns ``views(indices) -> (positive, negative)``
+    for a batch of cameras, one row each (its own prompt with GTexViewPrompts or one prompt per camera, else the
+    shared one)."""
     _conditioning.for_views(positive, cameras, node, "positive")
     _conditioning.for_views(negative, cameras, node, "negative")
 
-    def view(index):
-        return (_conditioning.for_view(positive, cameras, index, node, "positive"),
-                _conditioning.for_view(negative, cameras, index, node, "negative"))
+    def views(indices):
+        return (_conditioning.for_batch(positive, cameras, indices, node, "positive"),
+                _conditioning.for_batch(negative, cameras, indices, node, "negative"))
 
-    return view
+    return views
 
 
 def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> None:
@@ -172,16 +158,20 @@ def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> N
 
 #: Reference Inpaint's min_blank (%): measured with benchmarks/bench_model_work.py (no oracle measure worse)
 DEFAULT_MIN_BLANK = 1.0
+#: The refiners' batch_overlap: measured with benchmarks/bench_model_work.py --overlaps (render PSNR within
+#: 0.03 dB of the exact batches on three meshes at 128² and 256² views, fewer model calls)
+DEFAULT_BATCH_OVERLAP = 0.1
 # optional, so API prompts saved before them still validate (they get the defaults)
 _BATCHING = {
     "batch_views": ("BOOLEAN", {"default": True,
                                 "tooltip": "Paint views that do not interact (what one writes, the other neither "
                                            "reads nor writes) in one model call, as many as the device's free "
-                                           "memory allows; the texture is the same as painting them in turn."}),
-    "batch_overlap": ("FLOAT", {"default": 0.0, "min": 0.0, "max": 1.0, "step": 0.01,
+                                           "memory allows (on a CPU, while their latents are small)."}),
+    "batch_overlap": ("FLOAT", {"default": DEFAULT_BATCH_OVERLAP, "min": 0.0, "max": 1.0, "step": 0.01,
                                 "tooltip": "Let a view join a batch when the texels it shares with the batch are "
-                                           "at most this share of what it writes (0: nothing shared, the exact "
-                                           "result; more: bigger batches, approximately)."}),
+                                           "at most this share of what it writes (0: nothing shared, the same "
+                                           "texture as painting the views in turn; more: bigger batches, "
+                                           "approximately)."}),
 }
 
 
@@ -259,7 +249,7 @@ class GTexRefInpaint:
     def inpaint(self, model, positive, negative, vae, mesh, texture, coverage, cameras, seed, steps, cfg,
                 control_strength, control_uncond, denoise, blur_radius, reference_index, eta=1.0,
                 match_colours=True, canvas="region", min_blank=DEFAULT_MIN_BLANK, batch_views=True,
-                batch_overlap=0.0, control_net=None, reference_cameras=None, edit_mask=None):
+                batch_overlap=DEFAULT_BATCH_OVERLAP, control_net=None, reference_cameras=None, edit_mask=None):
         finite_numbers("GTexRefInpaint", cfg=cfg, control_strength=control_strength, denoise=denoise, eta=eta,
                        min_blank=min_blank, batch_overlap=batch_overlap)
         overlap = _overlap(batch_views, batch_overlap, "GTexRefInpaint")
@@ -347,7 +337,7 @@ class GTexImg2ImgRefine:
 
     def refine(self, model, positive, negative, vae, mesh, texture, cameras, strength, seed, steps, cfg,
                control_strength, control_uncond, histogram_matching, match_space, eta=1.0, control_net=None,
-               edit_mask=None, batch_views=True, batch_overlap=0.0, crop_views=True):
+               edit_mask=None, batch_views=True, batch_overlap=DEFAULT_BATCH_OVERLAP, crop_views=True):
         finite_numbers("GTexImg2ImgRefine", cfg=cfg, control_strength=control_strength, strength=strength, eta=eta,
                        batch_overlap=batch_overlap)
         overlap = _overlap(batch_views, batch_overlap, "GTexImg2ImgRefine")

@@ -75,7 +75,7 @@ class Refinement:
     img2img_steps: int = 7
     canvas: str = "region"
     crop_views: bool = True
-    batch_overlap: float = 0.0  # the refiners batch views that do not interact at all (the exact result)
+    batch_overlap: float = 0.1  # views sharing up to 10 % of their texels share a model call
 
     def oracle_settings(self) -> dict:
         """The same settings as :class:`gtex_core.evaluation.oracle.PipelineConfig` fields."""

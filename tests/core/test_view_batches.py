@@ -72,17 +72,19 @@ class TestGrouping:
 
 class _BatchPainter:
     """A deterministic "model" with the host painter's batch entry point: paints each request's masked area a
-    colour of its view, and records the batches."""
+    colour of its view, and records the batches (and each request's region)."""
 
     def __init__(self, half: bool):
-        self.half, self.batches = half, []
+        self.half, self.batches, self.regions = half, [], []
 
     def __call__(self, request):
-        self.batches.append([request.index])
-        return self._paint(request)
+        return self.paint_batch([request], batch=False)[0]
 
-    def paint_batch(self, requests):
+    def paint_batch(self, requests, batch=True):
+        if batch and len({tuple(r.image.shape) for r in requests}) != 1:
+            raise AssertionError("a batch of images of different sizes")
         self.batches.append([r.index for r in requests])
+        self.regions.append([r.region for r in requests])
         return [self._paint(r) for r in requests]
 
     def _paint(self, request):
@@ -125,3 +127,87 @@ class TestBatchedEpochs:
         assert len(together.batches) < len(cams)  # some neighbours do not interact
         assert torch.allclose(bat, seq, atol=1e-6)
         assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(bat_views, seq_views))
+
+    def test_inpainting_regions_of_different_sizes_share_a_call_grown_to_one_size(self, fuze):
+        """Region canvases of one batch are grown to its largest region: more context around each blank area,
+        the same texture as painting the views in turn (a per-pixel model)."""
+        size = 128
+        front = gcam.make_camera_set([(0, 0)], 128, 128)
+        cov = torch.zeros(size, size, dtype=torch.bool)
+        texels = grender.texel_geometry(fuze, size)
+        painted = gcam.make_camera_set([(0, 0), (0, 180), (45, 90), (-45, 270)], 128, 128)
+        for v in grender.render_geometry(fuze, painted):
+            cov |= grender.texel_view(texels, v).visible
+        start = torch.where(cov[..., None], torch.full((size, size, 3), 0.5), torch.zeros(size, size, 3))
+        cams = gcam.make_camera_set([(60, 90), (60, 180), (-30, 225)], 128, 128)
+        alone, together = _BatchPainter(False), _BatchPainter(False)
+        seq = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], alone, blur_radius=2, layout="region")
+        bat = grefine.inpaint_epoch(fuze, cams, start, cov, front[0], together, blur_radius=2, overlap=0.0,
+                                    layout="region")
+        assert [i for b in together.batches for i in b] == [it.view for it in seq.iterations]
+        own = {b[0]: r[0] for b, r in zip(alone.batches, alone.regions)}
+        shared = [(b, r) for b, r in zip(together.batches, together.regions) if len(b) > 1]
+        assert len(shared) == 1
+        views, regions = shared[0]
+        assert len({own[i][2:] for i in views}) == 2  # alone, the two regions differ in size
+        width, height = (max(own[i][k] for i in views) for k in (2, 3))
+        for i, grown in zip(views, regions):
+            assert grown[2:] == (width, height)
+            x, y, w, h = own[i]  # the grown region holds the view's own
+            assert grown[0] <= x and grown[1] <= y and x + w <= grown[0] + width and y + h <= grown[1] + height
+            assert grown[0] + width <= 128 and grown[1] + height <= 128
+        assert torch.allclose(bat.texture, seq.texture, atol=1e-6)
+        assert torch.equal(bat.coverage, seq.coverage)
+
+    def test_img2img_crops_of_a_batch_are_grown_to_one_size(self, fuze):
+        size = 128
+        tex = torch.rand(size, size, 3, generator=torch.Generator().manual_seed(0))
+        cams = gcam.make_camera_set(gcam.PAPER_IMG2IMG, 96, 96)
+        alone, together = _BatchPainter(True), _BatchPainter(True)
+        seq, seq_views = grefine.img2img_epoch(fuze, cams, tex, alone, crop=True)
+        bat, bat_views = grefine.img2img_epoch(fuze, cams, tex, together, overlap=0.0, crop=True)
+        assert [i for b in together.batches for i in b] == list(range(len(cams)))
+        own = {b[0]: r[0] for b, r in zip(alone.batches, alone.regions)}
+        shared = [(b, r) for b, r in zip(together.batches, together.regions) if len(b) > 1]
+        assert any(len({own[i][2:] for i in b}) > 1 for b, _ in shared)  # crops of different sizes share a call
+        assert all(len({r[2:] for r in regions}) == 1 for _, regions in shared)
+        assert torch.allclose(bat, seq, atol=1e-6)
+        assert all(v.shape == (96, 96, 3) for v in bat_views)  # whole views back
+        for i, (a, b) in enumerate(zip(bat_views, seq_views)):  # the same object (a grown crop shows more sky)
+            fg = grender.view_geometry(fuze, cams[i], 96, 96).mask
+            assert torch.allclose(a[fg], b[fg], atol=1e-6)
+
+
+class TestSharedRegions:
+    def test_grow_region_keeps_the_region_inside_the_view(self):
+        assert grefine.grow_region((40, 40, 32, 32), 64, 48, 128, 128) == (24, 32, 64, 48)  # around its centre
+        assert grefine.grow_region((0, 100, 32, 28), 64, 64, 128, 128) == (0, 64, 64, 64)  # held at the edges
+        assert grefine.grow_region((96, 0, 32, 32), 128, 32, 128, 128) == (0, 0, 128, 32)
+        assert grefine.grow_region((8, 8, 16, 16), 16, 16, 64, 64) == (8, 8, 16, 16)
+        with pytest.raises(grefine.RefineError, match="cannot grow a 32x32 region to 16x32"):
+            grefine.grow_region((0, 0, 32, 32), 16, 32, 64, 64)
+        with pytest.raises(grefine.RefineError, match="inside a 64x64 view"):
+            grefine.grow_region((0, 0, 32, 32), 80, 32, 64, 64)
+
+    def test_grown_regions_hold_the_original(self):
+        g = torch.Generator().manual_seed(3)
+        def pick(lo, hi):  # an int in [lo, hi]
+            return int(torch.randint(lo, hi + 1, (1,), generator=g))
+
+        for _ in range(500):
+            vw, vh = pick(16, 200), pick(16, 200)
+            w, h = pick(1, vw), pick(1, vh)
+            x, y = pick(0, vw - w), pick(0, vh - h)
+            nw, nh = pick(w, vw), pick(h, vh)
+            gx, gy, gw, gh = grefine.grow_region((x, y, w, h), nw, nh, vw, vh)
+            assert (gw, gh) == (nw, nh) and 0 <= gx <= x and 0 <= gy <= y
+            assert x + w <= gx + gw <= vw and y + h <= gy + gh <= vh
+
+    def test_shared_regions_take_one_kind_under_the_area(self):
+        regions = [(0, 0, 64, 64), None, (10, 10, 96, 64), (0, 0, 64, 112), (5, 5, 80, 80)]
+        assert grefine.shared_regions(regions, 96 * 80 + 1) == [0, 2, 4]  # 64x112 would make 96 x 112
+        assert grefine.shared_regions(regions, 96 * 80) == [0, 2]  # below the area, not at it
+        assert grefine.shared_regions(regions, 64 * 64) == [0]
+        assert grefine.shared_regions([None, (0, 0, 8, 8), None], 10 ** 6) == [0, 2]
+        assert grefine.shared_regions([], 100) == []
+        assert grefine.common_size([regions[0], regions[2], regions[4]]) == (96, 80)

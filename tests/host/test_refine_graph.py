@@ -50,23 +50,24 @@ def test_refinement_graph(plugin_host, inputs):
     # the region canvas (the default): shown as reference | the whole view as painted
     assert views.shape[1:] == (128, 256, 3)
     assert "noise-mask inpainting" in mode
-    # the model work counts the host's own UNet calls: 2 steps per painted view, cond and uncond in one batch
-    # on the CPU every view has a model call of its own (batches ran slower there; on a GPU views that do not
-    # interact share one: TestBatchedDiffusion)
+    # the model work counts the host's own UNet calls: 2 steps per batch, cond and uncond in one call; views
+    # that do not interact share a call, on the CPU too (their canvases are small: fitting_batch)
     painted_views = views.shape[0]
-    assert f"inpainted {painted_views} of 3 views in {painted_views} batches" in info
+    batches = int(re.search(rf"inpainted {painted_views} of 3 views in (\d+) batches", info)[1])
+    assert 1 <= batches < painted_views
     work = re.search(r"(\d+) model calls, ([\d,]+) latent pixels", info)
-    assert int(work[1]) == 2 * painted_views
+    assert int(work[1]) == 2 * batches
     # each canvas at most the compact one (11 x 22 latents for 128² views), and at least half a view each way
     assert 2 * painted_views * 2 * 8 * 16 <= int(work[2].replace(",", "")) <= 2 * painted_views * 2 * 11 * 22
     refined, rviews, rinfo = (r.output("img2img", k) for k in range(3))
     assert refined.shape == tex.shape and rviews.shape == (2, 128, 128, 3)  # whole views
-    # img2img repaints the part of each view around the object (crop_views, the default): 2 steps x 2 prompts
+    # img2img repaints the part of each view around the object (crop_views, the default): 2 steps x 2 prompts;
+    # the two views share their calls (batch_overlap's default), their parts grown to the larger's size
     mesh, rcams = r.output("uv", 0), r.output("rcams", 0)
     regions = [grefine.content_region(grender.view_geometry(mesh, cam, 128, 128).mask, 128 * 128) for cam in rcams]
-    areas = [16 * 16 if reg is None else reg[2] // 8 * reg[3] // 8 for reg in regions]
-    assert any(reg is not None for reg in regions)
-    assert f"{sum(2 * 2 * a for a in areas):,} latent pixels" in rinfo
+    assert all(reg is not None for reg in regions) and regions[0][2:] != regions[1][2:]
+    w, h = (max(reg[k] for reg in regions) // 8 for k in (2, 3))
+    assert f"2 model calls, {2 * 2 * 2 * w * h:,} latent pixels" in rinfo
     # the sampler: both views in every call; this host runs cond and uncond apart there (their ControlNets differ)
     assert f"{2 * 2 * 2 * 16 * 16:,} latent pixels" in r.output("gtex", 4)
     assert torch.isfinite(refined).all() and not torch.equal(refined, tex)
@@ -147,15 +148,14 @@ def test_img2img_strength_is_the_fraction_of_the_schedule(plugin_host, inputs):
     p["img2img"]["inputs"]["model"] = ["rec", 0]
     r = plugin_host.run_prompt(p)
     calls = plugin_host.node_class_mappings["GTexTestRecordCalls"].RECORDS["i2i_sigmas"]
-    assert len(calls) == 2 * 2  # 2 views x 2 steps, cond and uncond in one call
-    sigmas = [float(c["sigma"].reshape(-1)[0]) for c in calls]
+    # 2 steps; the 2 views share each step's call (they hardly overlap: batch_overlap), cond and uncond in it
+    assert [c["batch"] for c in calls] == [2 * 2, 2 * 2]
     betas = torch.linspace(0.00085 ** 0.5, 0.012 ** 0.5, 1000, dtype=torch.float64) ** 2
     alphas = torch.cumprod(1 - betas, 0)
     grid = ((1 - alphas) / alphas).sqrt()
-    # per view: t = 349, then round(1000 * 0.35 / 2) - 1 = 174
-    for first, second in (sigmas[0:2], sigmas[2:4]):
-        assert first == pytest.approx(float(grid[349]), rel=1e-3)
-        assert second == pytest.approx(float(grid[174]), rel=1e-3)
+    # every image: t = 349, then round(1000 * 0.35 / 2) - 1 = 174
+    for call, t in zip(calls, (349, 174)):
+        assert call["sigma"].reshape(-1).tolist() == pytest.approx([float(grid[t])] * 4, rel=1e-3)
     assert r.output("img2img", 0).shape == r.output("inpaint", 0).shape
 
 
@@ -185,6 +185,40 @@ class TestBatchedDiffusion:
         assert not torch.allclose(together[0], together[1], atol=1e-3)
         with pytest.raises(models.ModelCompatibilityError, match="1 seeds for 2 images"):
             models.diffuse_images(model, cond, cond, vae, images, seeds=[7], **settings)
+
+    def test_views_with_their_own_prompts_share_a_call(self, tiny, monkeypatch, plugin_host):
+        """The refiners' painter gives a batch one conditioning row per view (its camera's prompt): each view
+        comes out as it does painted alone with its own prompt."""
+        import nodes as host_nodes
+
+        model, cond, vae, models = tiny
+        refine_nodes = harness.plugin_module(plugin_host, "nodes.refine_nodes")
+        grefine = harness.plugin_module(plugin_host, "gtex_core.refine")
+        gcam = harness.plugin_module(plugin_host, "gtex_core.cameras")
+        monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
+        clip = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]().load(0, "sd15")[1]
+        (other,) = host_nodes.CLIPTextEncode().encode(clip, "a red barn at night")
+        per_camera = [[torch.cat([cond[0][0], other[0][0]]), dict(cond[0][1])]]  # one prompt per camera
+        cameras = gcam.make_camera_set([(0, 0), (0, 180)], 64, 64)
+        prompts = refine_nodes._prompts_per_view(per_camera, cond, cameras, "test")
+        settings = dict(seed=5, steps=2, cfg=5.0, denoise=1.0, control_net=None, control_strength=1.0,
+                        control_uncond=True, eta=1.0, node="test", total=2, masked=False)
+        monkeypatch.setattr(models, "fitting_batch", lambda *a, **k: 2)
+        calls = []
+        paint = refine_nodes.host_painter(model, vae, lambda idx: calls.append(list(idx)) or prompts(idx), **settings)
+        g = torch.Generator().manual_seed(4)
+        requests = [grefine.PaintRequest(i, cameras[i], torch.rand(64, 64, 3, generator=g),
+                                         torch.ones(64, 64), torch.rand(64, 64, generator=g)) for i in range(2)]
+        together = paint.paint_batch(requests)
+        assert calls == [[0, 1]]  # one call for both views
+        for k, request in enumerate(requests):
+            pos, neg = prompts([k])
+            alone = models.diffuse_image(model, pos, neg, vae, request.image, seed=5 + k, hint=request.hint,
+                                         steps=2, cfg=5.0, denoise=1.0, eta=1.0)
+            assert torch.allclose(together[k], alone, atol=1e-4), k
+        swapped = models.diffuse_image(model, prompts([1])[0], cond, vae, requests[0].image, seed=5,
+                                       hint=requests[0].hint, steps=2, cfg=5.0, denoise=1.0, eta=1.0)
+        assert not torch.allclose(together[0], swapped, atol=1e-3)  # the prompt matters
 
     def test_the_kept_reference_half_is_given_back_not_decoded(self, tiny, monkeypatch):
         """Inpainting's reference half (mask 0) comes back as it went in, and only the view half's latents are
@@ -216,7 +250,14 @@ class TestBatchedDiffusion:
         def need(batch):  # the host's estimates for a batch of 128 x 256 canvases with CFG
             return model.model.memory_required([2 * batch, 4, 16, 32]) + models.decode_memory(vae, (batch, 4, 16, 32))
 
-        assert models.fitting_batch(model, vae, 6, (128, 256), 7.5) == 1  # the CPU: one view at a time
+        # the CPU: small latents batch up to CPU_CALL_LATENT_PIXELS a call (cond and uncond), large ones go alone
+        assert models.CPU_CALL_LATENT_PIXELS == 8192
+        assert models.fitting_batch(model, vae, 20, (128, 256), 7.5) == 8  # 8 x 2 x 16 x 32 latent pixels
+        assert models.fitting_batch(model, vae, 20, (128, 256), 1.0) == 16  # no uncond at CFG 1
+        assert models.fitting_batch(model, vae, 3, (64, 128), 7.5) == 3
+        assert models.fitting_batch(model, vae, 6, (512, 1024), 7.5) == 1
+        monkeypatch.setattr(mm, "get_free_memory", lambda *a, **k: need(2) * 0.99)  # and what the RAM holds
+        assert models.fitting_batch(model, vae, 6, (128, 256), 7.5) == 1
         monkeypatch.setattr(models, "load_device", lambda m: torch.device("cuda", 0))  # a GPU's free memory
         monkeypatch.setattr(mm, "current_loaded_models", [])  # weights not loaded yet: they need room too
         for free, expected in ((need(6) * 1.01, 6), (need(3) * 1.01, 3), (need(2) * 0.99, 1), (0, 1)):

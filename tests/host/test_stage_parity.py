@@ -12,7 +12,7 @@ import torch
 
 # the inpainting settings are the node's defaults (the shipped workflows')
 CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2, "inpaint_layout": "region", "inpaint_min_blank": 0.01,
-          "img2img_crop": True, "batch_overlap": 0.0}
+          "img2img_crop": True, "batch_overlap": 0.1}
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,8 @@ from . import harness
 SAMPLING = "0, 90, 180, 270"  # front, side, back, side
 
 
-def _graph(host, *, view_prompts=True, probe=None, style=False, refine=False, seed=1, probe_first=False):
+def _graph(host, *, view_prompts=True, probe=None, style=False, refine=False, seed=1, probe_first=False,
+           refine_probe=None):
     g = PromptBuilder.for_nodes(host.node_class_mappings)
     ckpt = g.add("ckpt", "GTexTestTinyCheckpoint", seed=0, arch="sd15")
     model = ckpt[0]
@@ -39,6 +40,8 @@ def _graph(host, *, view_prompts=True, probe=None, style=False, refine=False, se
     out = gtex
     if refine:
         icams = g.add("icams", "GTexCameraSet", preset="paper_img2img", width=128, height=128)
+        if refine_probe is not None:  # the refiner's calls alone
+            model = g.add("refine_probe", "GTexTestRecordAttn2", model=model, **refine_probe)[0]
         out = g.add("refine", "GTexImg2ImgRefine", model=model, positive=pos[0], negative=neg, vae=ckpt[2], mesh=uv,
                     texture=gtex[0], cameras=icams, steps=2)
     g.add("sink", "GTexTestSink", value=out)
@@ -95,21 +98,29 @@ def test_each_view_gets_its_prompt_in_both_cfg_chunks(plugin_host, inputs):
 
 
 def test_refiner_gives_each_camera_the_prompt_of_its_direction(plugin_host, inputs):
-    r = plugin_host.run_prompt(_graph(plugin_host, probe={"key": "refine", "mode": "patch"}, refine=True))
+    r = plugin_host.run_prompt(_graph(plugin_host, refine_probe={"key": "refine", "mode": "patch"}, refine=True))
     _, table = _table(r)
     by_direction = {d: table.cond[d][0].float() for d in ("front", "side", "back")}
-    directions = []
-    for call in _records(plugin_host, "refine"):
+    directions, mixed, last = [], False, None
+    for call in _records(plugin_host, "refine"):  # one per cross-attention call
         ctx, chunks = call["context"], call["chunks"]
-        if ctx.shape[0] != len(chunks):
-            continue  # the sampler's 4-view calls
-        row = ctx[chunks.index(0)]
-        match = [d for d, c in by_direction.items() if torch.allclose(row, c)]
-        assert len(match) == 1
-        if not directions or directions[-1] != match[0]:
-            directions.append(match[0])
+        views = ctx.shape[0] // len(chunks)
+        rows = ctx[chunks.index(0) * views:(chunks.index(0) + 1) * views]  # the cond chunk: a row per view
+        found = []
+        for row in rows:
+            match = [d for d, c in by_direction.items() if torch.allclose(row, c)]
+            assert len(match) == 1
+            found.append(match[0])
+        mixed |= len(set(found)) > 1
+        if found == last:  # the same batch's next attention call or step
+            continue
+        last = found
+        for d in found:
+            if not directions or directions[-1] != d:
+                directions.append(d)
     # the paper's img2img order: back, back-left, back-right, the sides, the front pair, the front
     assert directions == ["back", "side", "front"]
+    assert mixed  # views that do not interact share a call, each with the prompt of its own direction
 
 
 def test_a_batch_that_matches_no_camera_set_is_refused(plugin_host):
