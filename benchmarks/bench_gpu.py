@@ -6,6 +6,7 @@
     python benchmarks/bench_gpu.py --cpu --tiny    # smoke run: tiny models, 128² views, 2 steps (CI)
     python benchmarks/bench_gpu.py --compare-refinement   # the paper's refinement settings against the shipped
                                                           # ones: seconds and model work per stage
+                                                          # (--repeat 2: both orders, the fastest of each)
 
 What it measures, per workflow:
 - seconds per stage (model loading, sampling, inpainting, img2img, export), from the executor's node events;
@@ -160,17 +161,17 @@ WORK_OUTPUTS = {"GTexTextureSpaceSampler": ("1 sampling", 4), "GTexRefInpaint": 
 
 def paper_refinement(prompt):
     """The prompt with the refinement settings of the paper and of the workflows before the model-work round:
-    every view with a blank pixel inpainted on the paper canvas, img2img on whole views with the inpainting's
-    step count."""
+    every view with a blank pixel inpainted on the paper canvas, one view per model call, img2img on whole views
+    with the inpainting's step count."""
     import copy
 
     p = copy.deepcopy(prompt)
     inpaint = [n for n in p.values() if n["class_type"] == "GTexRefInpaint"]
     for n in inpaint:
-        n["inputs"].update(canvas="paper", min_blank=0.0)
+        n["inputs"].update(canvas="paper", min_blank=0.0, batch_views=False)
     for n in p.values():
         if n["class_type"] == "GTexImg2ImgRefine":
-            n["inputs"]["crop_views"] = False
+            n["inputs"].update(crop_views=False, batch_views=False)
             if inpaint:
                 n["inputs"]["steps"] = inpaint[0]["inputs"]["steps"]
     return p
@@ -189,10 +190,12 @@ def model_work(result, prompt) -> dict:
     return work
 
 
-def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None):
+def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None, repeat=1):
     """The whole workflow with the paper's refinement settings and with the shipped ones, side by side: seconds
     per stage and the model's work per stage (in 512²-view evaluations). With ``steps`` (every stage's steps),
-    the shipped img2img takes the paper's share of them (7 of 20: at 2 steps, 1)."""
+    the shipped img2img takes the paper's share of them (7 of 20: at 2 steps, 1). ``repeat`` rounds run both
+    settings in turn, the order swapped every round (paper first, then shipped first, ...); the table gives each
+    setting's fastest run and a row with every run's seconds."""
     from comfyui_genesistex.gtex_core.model_work import VIEW_LATENT_PIXELS
     from comfyui_genesistex.headless.workflows import shipped
 
@@ -207,10 +210,14 @@ def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None
         for n in prompt.values():
             if n["class_type"] == "GTexImg2ImgRefine":
                 n["inputs"]["steps"] = max(1, round(steps * share))
-    measured = {}
-    for label, p in (("paper settings", old), ("shipped settings", prompt)):
-        result, stages = timed_run(host, p)
-        measured[label] = (stages, model_work(result, p))
+    measured, every = {}, {"paper settings": [], "shipped settings": []}
+    pair = [("paper settings", old), ("shipped settings", prompt)]
+    for round_ in range(max(1, int(repeat))):
+        for label, p in (pair if round_ % 2 == 0 else pair[::-1]):
+            result, stages = timed_run(host, p)
+            every[label].append(stages["whole workflow"])
+            if label not in measured or stages["whole workflow"] < measured[label][0]["whole workflow"]:
+                measured[label] = (stages, model_work(result, p))
     for stage in ("1 sampling", "2 inpainting", "3 img2img", "whole workflow"):
         (s_old, w_old), (s_new, w_new) = measured["paper settings"], measured["shipped settings"]
         if stage == "whole workflow":
@@ -223,6 +230,9 @@ def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None
         rows.append((name, f"{stage}: model work, paper / shipped settings",
                      f"{old / VIEW_LATENT_PIXELS:.1f} / {new / VIEW_LATENT_PIXELS:.1f} view-evaluations "
                      f"({100 * new / max(old, 1):.0f} %)"))
+    if len(every["paper settings"]) > 1:
+        runs = " / ".join(", ".join(f"{t:.1f}" for t in every[label]) for label in every)
+        rows.append((name, "whole workflow: every run, paper / shipped settings (s, in run order)", runs))
 
 
 def bench_workflow(host, name, tiny, files, rows, view_size=None, steps=None):
@@ -281,6 +291,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
     ap.add_argument("--compare-refinement", action="store_true",
                     help="only the whole workflow with the paper's refinement settings against the shipped ones")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="--compare-refinement: rounds of both settings, the order swapped every round; the "
+                         "fastest run of each is compared")
     args = ap.parse_args(argv)
 
     from comfyui_genesistex.headless.engine import HostOptions, start_host
@@ -304,8 +317,11 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         print(f"{name} ...", flush=True)
-        bench = compare_refinement if args.compare_refinement else bench_workflow
-        bench(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
+        if args.compare_refinement:
+            compare_refinement(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps,
+                               repeat=args.repeat)
+        else:
+            bench_workflow(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() and not args.cpu else "none"
     print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "

@@ -574,9 +574,9 @@ def per_image_noise(x, seeds):
 
 #: On a CPU, the most latent pixels (batch x h x w, cond and uncond) a batched model call is given. Measured on
 #: SD1.5 + depth ControlNet (2 threads, fp32; time per view against one view per call): 11 x 22 latents (a 128²
-#: view's compact canvas) 2 and 4 at a time took 0.71x and 0.56x, 32 x 32 two at a time 0.86x, a 45 x 90 canvas
-#: (512² views) two at a time 1.05x. Small latents leave the cores waiting on the weights; large ones keep them
-#: busy one image at a time.
+#: view's compact canvas) 2 and 4 at a time took 0.71x and 0.56x, 32 x 32 two and four at a time 0.86x and 0.73x,
+#: 32 x 64 two at a time (8192 latent pixels with CFG) 0.92x, a 45 x 90 canvas (512² views) two at a time 1.05x.
+#: Small latents leave the cores waiting on the weights; large ones keep them busy one image at a time.
 CPU_CALL_LATENT_PIXELS = 8192
 
 
