@@ -112,11 +112,11 @@ def our_step_seconds(device, n_views, view_size, texture_latent, steps=20) -> fl
     return (time.perf_counter() - t) / steps
 
 
-def workflow_prompt(host, name, tiny, files, view_size=None, steps=None):
+def workflow_prompt(host, name, tiny, files, view_size=None, steps=None, mesh="spot.obj"):
     from comfyui_genesistex.headless import workflows
 
     prompt = workflows.load_prompt(name, host)
-    ov = workflows.Overrides(mesh="spot.obj", steps=steps, view_size=view_size,
+    ov = workflows.Overrides(mesh=mesh, steps=steps, view_size=view_size,
                              texture_size=256 if tiny else None)
     if not tiny:
         ov = dataclasses.replace(ov, checkpoint=files["checkpoint"], controlnet=files["controlnet"])
@@ -190,7 +190,7 @@ def model_work(result, prompt) -> dict:
     return work
 
 
-def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None, repeat=1):
+def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None, repeat=1, mesh="spot.obj"):
     """The whole workflow with the paper's refinement settings and with the shipped ones, side by side: seconds
     per stage and the model's work per stage (in 512²-view evaluations). With ``steps`` (every stage's steps),
     the shipped img2img takes the paper's share of them (7 of 20: at 2 steps, 1). ``repeat`` rounds run both
@@ -202,7 +202,7 @@ def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None
     variant = shipped.VARIANTS[name]
     view = view_size or (128 if tiny else variant.view_size)
     prompt = workflow_prompt(host, name, tiny, files, view_size=view if view != variant.view_size else None,
-                             steps=steps or (2 if tiny else None))
+                             steps=steps or (2 if tiny else None), mesh=mesh)
     host.run_prompt(sampler_only(prompt, 1))  # warm-up
     old = paper_refinement(prompt)
     if steps:  # the shipped img2img runs the paper's share of the schedule (7 of 20 steps): the same share of these
@@ -291,10 +291,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, help="override every sampler/refiner's steps")
     ap.add_argument("--compare-refinement", action="store_true",
                     help="only the whole workflow with the paper's refinement settings against the shipped ones")
+    ap.add_argument("--mesh", default="spot.obj", help="--compare-refinement: the mesh (from shared/meshes)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="--compare-refinement: rounds of both settings, the order swapped every round; the "
                          "fastest run of each is compared")
     args = ap.parse_args(argv)
+    if not (MESHES / args.mesh).is_file():
+        ap.error(f"--mesh {args.mesh}: no such file in {MESHES}")
 
     from comfyui_genesistex.headless.engine import HostOptions, start_host
     from comfyui_genesistex.headless.testing import real_format_models as rfm
@@ -302,7 +305,8 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_gpu_"))
     host = start_host(work, args.comfyui, load_plugin=True, load_tiny_models=True,
                              options=HostOptions(cpu=args.cpu))
-    shutil.copy(MESHES / "spot.obj", host.input_dir / "spot.obj")
+    for mesh_name in {"spot.obj", args.mesh}:
+        shutil.copy(MESHES / mesh_name, host.input_dir / mesh_name)
     names = ["genesistex_paper_sd15"] + (["genesistex_paper_sdxl"] if args.sdxl else [])
     files = {}
     if not args.tiny:
@@ -319,7 +323,7 @@ def main(argv=None) -> int:
         print(f"{name} ...", flush=True)
         if args.compare_refinement:
             compare_refinement(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps,
-                               repeat=args.repeat)
+                               repeat=args.repeat, mesh=args.mesh)
         else:
             bench_workflow(host, name, args.tiny, files.get(name, {}), rows, args.view_size, args.steps)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
@@ -327,7 +331,8 @@ def main(argv=None) -> int:
     print(f"\n{host.describe()}\nGPU: {gpu}; torch {torch.__version__}; threads {torch.get_num_threads()}; "
           f"{'tiny models' if args.tiny else 'full-size random-weight files'}, "
           f"{f'{args.view_size}² views' if args.view_size else 'the workflows view sizes'}, "
-          f"{f'{args.steps} steps' if args.steps else 'their step counts'}")
+          f"{f'{args.steps} steps' if args.steps else 'their step counts'}"
+          f"{f', {args.mesh}' if args.compare_refinement else ''}")
     print("| workflow | measure | value |\n|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")

@@ -82,7 +82,7 @@ def main(argv=None) -> int:
         p = paper[r["mesh"]]
         w = r["work"]
         print(f"| {r['mesh']} | {label} | {w.get('sampling', 0):.0f} | {w.get('inpainting', 0):.0f} | "
-              f"{w.get('img2img', 0):.0f} | {r['total']:.0f} | {r['total'] / p['total'] * 100:.0f} % | "
+              f"{w.get('img2img', 0):.0f} | {r['total']:.0f} | {r['total'] / p['total'] * 100:.1f} % | "
               f"{r['calls'].get('inpainting', 0)}, {r['calls'].get('img2img', 0)} | "
               f"{r['psnr']:.2f} ({r['psnr'] - p['psnr']:+.2f}) | {r['seam']:.3f} | {r['black']:.2f} | "
               f"{r['seconds']:.1f} |")

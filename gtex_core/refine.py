@@ -22,6 +22,7 @@ from .refine_canvas import REGION_MIN_SHARE as REGION_MIN_SHARE
 from .refine_canvas import REGION_STEP as REGION_STEP
 from .refine_canvas import RefineError as RefineError
 from .refine_canvas import (
+    batch_regions,
     canvas_half_size,
     common_size,
     content_region,
@@ -31,9 +32,9 @@ from .refine_canvas import (
     paint_region,
     paste_region,
     resize_image,
-    shared_regions,
     side_by_side,
 )
+from .refine_canvas import shared_regions as shared_regions
 
 
 def check_texture(texture: torch.Tensor, coverage: torch.Tensor | None = None) -> int:
@@ -196,8 +197,9 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     back to the CPU); the model sees images there, and the results come back on the texture's device. ``layout``
     (:data:`CANVAS_LAYOUTS`): the canvas the model paints, each half :func:`canvas_half_size`; the model's output
     is scaled back to the view size before it is written ("region": each view's own region at its resolution,
-    :func:`paint_region`, written back in place; the regions of a batch are grown to its largest,
-    :func:`grow_region`, while that stays under the compact canvas, :func:`shared_regions`).
+    :func:`paint_region`, written back in place; the regions of a batch are grown to its largest
+    while that stays under the compact canvas, and a batch with a compact view paints all of its views on the
+    compact canvas: :func:`batch_regions`).
     ``min_blank`` (a share of the view's foreground, in
     [0, 1)): a view whose blank area is smaller is not painted (a full diffusion for a few texels); what it would
     have painted is left to the surface fill that ends the stage (:func:`stages.finish`), and the outcome counts
@@ -205,7 +207,7 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
     The reference is rendered once, from the texture the epoch starts with. ``overlap``: None paints one view
     per model call; a share in [0, 1] paints the largest view together with the later ones that do not interact
     with it (:func:`view_batches.independent_group`; 0: none of them touch what another reads or writes, so the
-    batch is the same as painting them in turn), through ``inpaint_fn.paint_batch`` when it has one
+    batch is the same as painting them in turn on the same canvases), through ``inpaint_fn.paint_batch`` when it has one
     (:func:`paint_views`), at most ``inpaint_fn.batch_limit`` views at a time (:func:`batch_limit`; 1 paints
     the views in the sequential order).
 
@@ -281,16 +283,11 @@ def inpaint_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, cov
             limit = batch_limit(inpaint_fn, (ch, 2 * cw), len(order))
             group = gbatch.independent_group(order, _Lazy(lambda i, masks=masks: access(i, masks[i])), overlap,
                                              limit)
-        # one model call takes canvases of one size: regions are grown to the largest of the batch (more context
-        # around each blank area) while that stays under the compact canvas; a view that does not fit waits for a
-        # later batch (it does not interact with this one, so the result is the same)
-        found = [paint_region(masks[i], layout) for i in group]
-        kept = shared_regions(found, cw * ch)
+        # one model call takes canvases of one size (batch_regions); a region that does not fit the batch's
+        # waits for a later one (it does not interact with this one, so the result is the same)
+        kept, chosen = batch_regions([paint_region(masks[i], layout) for i in group], cw * ch, w, h)
         group = [group[k] for k in kept]
-        regions = {i: found[k] for i, k in zip(group, kept)}
-        if len(group) > 1 and regions[group[0]] is not None:
-            shared = common_size([regions[i] for i in group])
-            regions = {i: None if r is None else grow_region(r, *shared, w, h) for i, r in regions.items()}
+        regions = dict(zip(group, chosen))
         batch = [prepare(i, blanks[i], masks[i], regions[i]) for i in group]
         results = paint_views(inpaint_fn, [b.request for b in batch])
         for b, result in zip(batch, results):

@@ -108,6 +108,24 @@ def common_size(regions: list) -> tuple[int, int]:
     return max(int(r[2]) for r in regions), max(int(r[3]) for r in regions)
 
 
+def batch_regions(regions: list, limit_area: int, view_width: int, view_height: int) -> tuple[list[int], list]:
+    """The canvases one model call paints a batch of inpainting views on, from each view's own ``regions``
+    ((x, y, w, h), or None: the compact canvas). Returns the positions of the views it takes and their regions.
+
+    A batch with a compact view paints every view on the compact canvas (any view can be painted there, and a
+    call saved costs more than a region's smaller area saves). Otherwise it takes the regions that
+    :func:`shared_regions` keeps under ``limit_area`` (the compact canvas's half), grown to their
+    :func:`common_size` (:func:`grow_region`); the others wait for a later batch."""
+    if None in regions:
+        return list(range(len(regions))), [None] * len(regions)
+    kept = shared_regions(regions, limit_area)
+    chosen = [regions[k] for k in kept]
+    if len(chosen) > 1:
+        width, height = common_size(chosen)
+        chosen = [grow_region(r, width, height, view_width, view_height) for r in chosen]
+    return kept, chosen
+
+
 def paste_region(view: torch.Tensor, patch: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
     """``view`` (H, W, C) with ``patch`` (h, w, C) written at ``region`` (x, y, w, h); the patch itself when
     ``region`` is None (it was the whole view)."""

@@ -211,3 +211,12 @@ class TestSharedRegions:
         assert grefine.shared_regions([None, (0, 0, 8, 8), None], 10 ** 6) == [0, 2]
         assert grefine.shared_regions([], 100) == []
         assert grefine.common_size([regions[0], regions[2], regions[4]]) == (96, 80)
+
+    def test_batch_regions_paint_a_mixed_batch_on_the_compact_canvas(self):
+        # a compact view in the batch: every view goes on the compact canvas, none waits
+        assert grefine.batch_regions([(0, 0, 64, 64), None, (8, 8, 80, 64)], 88 * 88, 128, 128) == ([0, 1, 2],
+                                                                                                   [None] * 3)
+        # regions only: those under the compact canvas's area, grown to their largest width and height
+        kept, regions = grefine.batch_regions([(10, 20, 64, 64), (40, 0, 80, 64), (0, 0, 64, 112)], 88 * 88, 128, 128)
+        assert kept == [0, 1] and regions == [(2, 20, 80, 64), (40, 0, 80, 64)]
+        assert grefine.batch_regions([(4, 4, 64, 80)], 88 * 88, 128, 128) == ([0], [(4, 4, 64, 80)])
