@@ -1,4 +1,5 @@
-"""Per-view CONDITIONING: one prompt per camera, for the sampler (a batch of N) and the refiners (one view each).
+"""Per-view CONDITIONING: one prompt per camera, for the sampler (a batch of N) and the refiners (a batch of the
+views one model call paints).
 
 A CONDITIONING entry is ``[cond (B, L, C), {"pooled_output": (B, C), ...}]``. With B = 1 every view shares it
 (the host repeats it to the batch). GTexViewPrompts makes B = N for its cameras and also stores the encoded prompt

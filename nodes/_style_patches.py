@@ -199,6 +199,16 @@ def _patch_transformer(model, attention: bool, scope: str, scope_views: int):
     return m
 
 
+def is_cross_view_model(model) -> bool:
+    """True for a MODEL patched by GTexStyleConsistency (cross-view attention, group norm or joint attention):
+    the images of one model call attend to each other, so views painted together would not come out as alone."""
+    opts = getattr(model, "model_options", None) or {}
+    to = opts.get("transformer_options", None) or {}
+    marked = [opts.get("model_function_wrapper"), to.get("optimized_attention_override"),
+              *((to.get("patches", None) or {}).get("attn1_patch", []))]
+    return any(getattr(p, "gtex_cross_view", False) for p in marked)
+
+
 def patch_model(model, attention: bool = True, group_norm: bool = True, scope: str = "all", scope_views: int = 4):
     """A clone of MODEL with cross-view attention and/or group norm (a flow-matching transformer: cross-view
     joint attention, :func:`_patch_transformer`)."""

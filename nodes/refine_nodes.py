@@ -11,7 +11,7 @@ from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import model_work as gwork
 from ..gtex_core import refine as grefine
 from ..gtex_core import stages as gstages
-from . import _conditioning, _host, _inputs, _models, _patch_control
+from . import _conditioning, _host, _inputs, _models, _patch_control, _style_patches
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 from ._choices import Choices
 from ._style_patches import bounded_attention_vae
@@ -63,12 +63,23 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
     ``masked``), checks for interruption and advances the node's progress bar; ``paint.paint_batch(requests)``
     diffuses several in as few model calls as :func:`_models.fitting_batch` allows (each view with its own
-    prompt: ``prompts(indices)`` gives a batch's conditioning, one row per view).
+    prompt: ``prompts(indices)`` gives a batch's conditioning, one row per view; views whose prompts differ in
+    token length do not share a call, since the joint attention of FLUX, SD3 and Qwen-Image would see the
+    repeated text). A style-consistent MODEL or VAE paints one view per call: the views of a call would share
+    its attention and statistics.
     Seeds follow the call order (an inpainting epoch paints views by blank area, not by index), so a view gets
     the same seed and noise painted alone or in a batch. ``work`` (:class:`ModelWork`) counts the model calls the
     host makes."""
     bar = _host.progress_bar(total)
     count = {"n": 0}
+    alone = _style_patches.is_cross_view_model(model) or _models.is_cross_view_vae(vae)
+
+    def limit(image_shape, n: int) -> int:
+        return 1 if alone else _models.fitting_batch(model, vae, n, image_shape, cfg)
+
+    def token_lengths(index: int) -> tuple:
+        pos, neg = prompts([index])
+        return tuple(int(c.shape[1]) for side in (pos, neg) for c, _ in side)
     # Qwen-Image's model-patch control: wrapped once (a clone copies the patch), given each call's hints
     model = _patch_control.with_view_control_images(model, vae)
     if work is not None:
@@ -93,11 +104,17 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
         return run([request])[0]
 
     def paint_batch(requests: list) -> list:
-        fits = _models.fitting_batch(model, vae, len(requests), requests[0].image.shape[:2], cfg)
-        return [out for start in range(0, len(requests), fits) for out in run(requests[start:start + fits])]
+        fits = limit(requests[0].image.shape[:2], len(requests))
+        results, chunk = [], []
+        for r in requests:  # in order, at most ``fits`` a call, prompts of one token length
+            if chunk and (len(chunk) >= fits or token_lengths(r.index) != token_lengths(chunk[0].index)):
+                results += run(chunk)
+                chunk = []
+            chunk.append(r)
+        return results + (run(chunk) if chunk else [])
 
     paint.paint_batch = paint_batch
-    paint.batch_limit = lambda image_shape, count: _models.fitting_batch(model, vae, count, image_shape, cfg)
+    paint.batch_limit = limit
     return paint
 
 

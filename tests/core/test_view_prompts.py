@@ -60,3 +60,31 @@ class TestViewPrompts:
     def test_phrases_must_name_every_direction(self):
         with pytest.raises(gvp.ViewPromptError, match=r"unknown \['rear'\], missing \['back'\]"):
             gvp.ViewPrompts("x", {"front": "", "side": "", "rear": "", "top": "", "bottom": ""})
+
+
+class TestBatchConditioning:
+    """A refiner's batch gets one conditioning row per view, in the batch's order (inpainting paints by blank
+    area, not by index), pooled outputs alike."""
+
+    def test_rows_of_a_per_camera_entry_and_of_a_view_prompt_table(self):
+        import torch
+
+        from comfyui_genesistex.nodes import _conditioning as cond_mod
+
+        cams = gcam.make_camera_set([(0, 0), (0, 90), (0, 180), (90, 0)], 64, 64)
+        rows = torch.arange(4.0)[:, None, None].expand(4, 77, 8).clone()  # row i holds i
+        pooled = torch.arange(4.0)[:, None].expand(4, 8).clone() + 10
+        per_camera = [[rows, {"pooled_output": pooled, "strength": 0.5}]]
+        (c, opts), = cond_mod.for_batch(per_camera, cams, [3, 1], "test", "positive")
+        assert c[:, 0, 0].tolist() == [3.0, 1.0] and opts["pooled_output"][:, 0].tolist() == [13.0, 11.0]
+        assert opts["strength"] == 0.5 and per_camera[0][0].shape[0] == 4  # the input is not changed
+        shared = [[rows[:1], {}]]
+        assert cond_mod.for_batch(shared, cams, [2, 0], "test", "positive")[0][0] is shared[0][0]
+        by_direction = {d: torch.full((1, 77, 8), float(k)) for k, d in enumerate(gvp.DIRECTIONS)}
+        table = cond_mod.EncodedViewPrompts(gvp.ViewPrompts("a cow"), by_direction,
+                                            {d: by_direction[d][:, 0] for d in gvp.DIRECTIONS})
+        (c, opts), = cond_mod.for_batch([[rows, {cond_mod.VIEW_PROMPTS_KEY: table}]], cams, [3, 2, 0], "t", "x")
+        expected = [float(gvp.DIRECTIONS.index(d)) for d in ("top", "back", "front")]
+        assert c[:, 0, 0].tolist() == expected and opts["pooled_output"][:, 0].tolist() == expected
+        with pytest.raises(cond_mod.NodeInputError, match="holds 3 prompts, and the node paints 4 views"):
+            cond_mod.for_batch([[rows[:3], {}]], cams, [0], "t", "positive")

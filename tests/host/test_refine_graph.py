@@ -210,7 +210,7 @@ class TestBatchedDiffusion:
         requests = [grefine.PaintRequest(i, cameras[i], torch.rand(64, 64, 3, generator=g),
                                          torch.ones(64, 64), torch.rand(64, 64, generator=g)) for i in range(2)]
         together = paint.paint_batch(requests)
-        assert calls == [[0, 1]]  # one call for both views
+        assert [c for c in calls if len(c) > 1] == [[0, 1]]  # one call for both views (and a look at each)
         for k, request in enumerate(requests):
             pos, neg = prompts([k])
             alone = models.diffuse_image(model, pos, neg, vae, request.image, seed=5 + k, hint=request.hint,
@@ -219,6 +219,44 @@ class TestBatchedDiffusion:
         swapped = models.diffuse_image(model, prompts([1])[0], cond, vae, requests[0].image, seed=5,
                                        hint=requests[0].hint, steps=2, cfg=5.0, denoise=1.0, eta=1.0)
         assert not torch.allclose(together[0], swapped, atol=1e-3)  # the prompt matters
+
+    def test_prompts_of_other_lengths_and_style_consistent_models_get_calls_of_their_own(self, tiny, monkeypatch,
+                                                                                           plugin_host):
+        """A batch never mixes token lengths (joint attention would see the repeated text), and a style-consistent
+        MODEL paints one view per call (its views would attend to each other)."""
+        import nodes as host_nodes
+
+        model, cond, vae, models = tiny
+        refine_nodes = harness.plugin_module(plugin_host, "nodes.refine_nodes")
+        grefine = harness.plugin_module(plugin_host, "gtex_core.refine")
+        style = harness.plugin_module(plugin_host, "nodes._style_patches")
+        clip = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]().load(0, "sd15")[1]
+        (long,) = host_nodes.CLIPTextEncode().encode(clip, "a red barn, " * 40)  # over 75 tokens: two chunks
+        assert long[0][0].shape[1] > cond[0][0].shape[1]
+        rows = {0: cond, 1: long, 2: cond}
+        calls = []
+
+        def prompts(indices):
+            conds = [rows[i][0][0] for i in indices]
+            assert len({c.shape[1] for c in conds}) == 1, f"views {indices} mix token lengths"
+            calls.append(list(indices))
+            return [[torch.cat(conds), dict(cond[0][1])]], cond
+
+        monkeypatch.setattr(models, "fitting_batch", lambda *a, **k: 3)
+        settings = dict(seed=5, steps=1, cfg=5.0, denoise=1.0, control_net=None, control_strength=1.0,
+                        control_uncond=True, eta=1.0, node="test", total=3, masked=False)
+        requests = [grefine.PaintRequest(i, None, torch.rand(64, 64, 3), torch.ones(64, 64), torch.rand(64, 64))
+                    for i in (0, 2, 1)]
+        paint = refine_nodes.host_painter(model, vae, prompts, **settings)
+        assert paint.batch_limit((64, 64), 3) == 3
+        assert len(paint.paint_batch(requests)) == 3
+        assert [c for c in calls if len(c) > 1] == [[0, 2]]  # 0 and 2 together, 1 (longer) alone
+        calls.clear()
+        styled = refine_nodes.host_painter(style.patch_model(model), vae, prompts, **settings)
+        assert style.is_cross_view_model(style.patch_model(model)) and not style.is_cross_view_model(model)
+        assert styled.batch_limit((64, 64), 3) == 1
+        styled.paint_batch([requests[0], requests[1]])
+        assert all(len(c) == 1 for c in calls)
 
     def test_the_kept_reference_half_is_given_back_not_decoded(self, tiny, monkeypatch):
         """Inpainting's reference half (mask 0) comes back as it went in, and only the view half's latents are
