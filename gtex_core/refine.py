@@ -24,16 +24,16 @@ from .refine_canvas import RefineError as RefineError
 from .refine_canvas import (
     batch_regions,
     canvas_half_size,
-    common_size,
     content_region,
     crop_region,
     fit_image,
-    grow_region,
     paint_region,
     paste_region,
     resize_image,
     side_by_side,
 )
+from .refine_canvas import common_size as common_size
+from .refine_canvas import grow_region as grow_region
 from .refine_canvas import shared_regions as shared_regions
 
 
@@ -386,11 +386,9 @@ def img2img_epoch(mesh: GTexMesh, cameras: CameraSet, texture: torch.Tensor, img
         limit = batch_limit(img2img_fn, (cameras.height, cameras.width), len(todo))
         group = todo[:1] if overlap is None else gbatch.independent_prefix(todo, _Lazy(access), overlap, limit)
         if len(group) > 1 and crop:  # one model call takes images of one size: the batch's largest part
-            parts = [regions[i] for i in group]
-            shared = None if any(r is None for r in parts) else common_size(parts)
-            for i in group:
-                regions[i] = None if shared is None or shared == (cameras.width, cameras.height) else \
-                    grow_region(regions[i], *shared, cameras.width, cameras.height)
+            _, parts = batch_regions([regions[i] for i in group], whole + 1, cameras.width, cameras.height)
+            for i, part in zip(group, parts):  # (every part fits under the whole view: none waits)
+                regions[i] = None if part is None or part[2:] == (cameras.width, cameras.height) else part
         images = {i: grender.render_texture(views[i], texture, background) for i in group}
         requests = [PaintRequest(i, cameras[i], crop_region(images[i], regions[i]),
                                  crop_region(views[i].mask, regions[i]),

@@ -109,13 +109,14 @@ def common_size(regions: list) -> tuple[int, int]:
 
 
 def batch_regions(regions: list, limit_area: int, view_width: int, view_height: int) -> tuple[list[int], list]:
-    """The canvases one model call paints a batch of inpainting views on, from each view's own ``regions``
-    ((x, y, w, h), or None: the compact canvas). Returns the positions of the views it takes and their regions.
+    """The canvases one model call paints a batch of views on, from each view's own ``regions`` ((x, y, w, h), or
+    None: the canvas any view can be painted on, inpainting's compact one, img2img's whole view). Returns the
+    positions of the views it takes and their regions.
 
-    A batch with a compact view paints every view on the compact canvas (any view can be painted there, and a
-    call saved costs more than a region's smaller area saves). Otherwise it takes the regions that
-    :func:`shared_regions` keeps under ``limit_area`` (the compact canvas's half), grown to their
-    :func:`common_size` (:func:`grow_region`); the others wait for a later batch."""
+    A batch with a None view paints every view that way (a call saved costs more than a region's smaller area
+    saves). Otherwise it takes the regions that :func:`shared_regions` keeps under ``limit_area`` (inpainting: the
+    compact canvas's half), grown to their :func:`common_size` (:func:`grow_region`); the others wait for a later
+    batch."""
     if None in regions:
         return list(range(len(regions))), [None] * len(regions)
     kept = shared_regions(regions, limit_area)

@@ -94,15 +94,11 @@ def for_views(conditioning, cameras: CameraSet, node: str, what: str):
     return out
 
 
-def for_view(conditioning, cameras: CameraSet, index: int, node: str, what: str):
-    """The conditioning of camera ``index`` alone (batch 1), chosen the same way as :func:`for_views`."""
-    return for_batch(conditioning, cameras, [index], node, what)
-
-
 def for_batch(conditioning, cameras: CameraSet, indices, node: str, what: str):
-    """The conditioning of cameras ``indices`` painted as one batch (a refiner's model call): one row per view, in
-    the order of ``indices`` (a GTexViewPrompts entry re-made for them, the rows of an entry with one prompt per
-    camera), a one-prompt entry shared. The host gives a batch's image i its conditioning's row i."""
+    """The conditioning of cameras ``indices`` painted as one batch (a refiner's model call; a batch of one: a
+    single view), chosen as :func:`for_views` chooses: one row per view, in the order of ``indices`` (a
+    GTexViewPrompts entry re-made for them, the rows of an entry with one prompt per camera), a one-prompt entry
+    shared. The host gives a batch's image i its conditioning's row i."""
     indices = [int(i) for i in indices]
     n = len(cameras)
     out = []

@@ -2,8 +2,9 @@
 
 About 600 lines on purpose: the model checks (which family, which schedule, which ControlNet, which control image,
 which latent layout) and the one place refiner images go through the model and the VAE (:func:`diffuse_images`,
-with the encode/decode rules for image and video VAEs it shares with the sampler) read the same introspection of
-the host's MODEL and VAE and are one unit of host-facing glue; the node modules stay thin by calling it. Qwen-Image's
+with the encode/decode rules for image and video VAEs it shares with the sampler, and how many images one call
+takes, :func:`fitting_batch`) read the same introspection of the host's MODEL and VAE and are one unit of
+host-facing glue; the node modules stay thin by calling it. Qwen-Image's
 per-view model-patch control, which builds on it, is :mod:`._patch_control`."""
 
 from __future__ import annotations

@@ -131,12 +131,12 @@ def test_a_batch_that_matches_no_camera_set_is_refused(plugin_host):
     cams = gcam.make_camera_set(gcam.preset_views("img2img"), 64, 64)
     batch = [[torch.zeros(3, 77, 64), {"pooled_output": torch.zeros(3, 64)}]]
     with pytest.raises(checks.NodeInputError, match="holds 3 prompts, and the node paints 8 views"):
-        conditioning.for_view(batch, cams, 0, "GTexImg2ImgRefine", "positive")
+        conditioning.for_batch(batch, cams, [0], "GTexImg2ImgRefine", "positive")
     with pytest.raises(checks.NodeInputError, match="GTexViewPrompts"):
         conditioning.for_views(batch, cams, "GTexTextureSpaceSampler", "positive")
     # one prompt per camera: each call takes its row, pooled output included
     per_view = [[torch.arange(8.0)[:, None, None].expand(8, 77, 64), {"pooled_output": torch.arange(8.0)[:, None]}]]
-    (cond, opts), = conditioning.for_view(per_view, cams, 5, "GTexImg2ImgRefine", "positive")
+    (cond, opts), = conditioning.for_batch(per_view, cams, [5], "GTexImg2ImgRefine", "positive")
     assert cond.shape == (1, 77, 64) and float(cond[0, 0, 0]) == 5.0 and float(opts["pooled_output"][0, 0]) == 5.0
     assert per_view[0][0].shape[0] == 8  # the input is not changed
 
