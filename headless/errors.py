@@ -24,6 +24,10 @@ class HostLoadError(HarnessError):
     """ComfyUI, its builtin nodes or a custom node package failed to load."""
 
 
+class HostUnsupportedError(HostLoadError):
+    """A ComfyUI too old or too new for the engine to drive; the message names its version and the supported range."""
+
+
 class PromptValidationError(HarnessError):
     """``execution.validate_prompt`` rejected the prompt.
 

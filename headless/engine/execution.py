@@ -1,16 +1,15 @@
 """Running API-format prompts in the host: validation, execution and what a run produced (:class:`PromptResult`).
 
-Prompts are validated with the host's own validator and executed by its own ``execution.PromptExecutor``; the
-signature and cache differences between the March 2024 and the current ComfyUI executors are handled here.
+Prompts are validated with the host's own validator and executed by its own ``execution.PromptExecutor``, built
+and called the way :mod:`.host_api` read from the host; what an executor leaves behind (its events, UI outputs and
+cached node outputs, stored differently by each ComfyUI generation) is read back here.
 :class:`~.host.Host`'s ``validate_prompt`` and ``run_prompt`` call these functions; this module does not start or
 configure a host (see :mod:`.host`).
 """
 
 from __future__ import annotations
 
-import asyncio
 import copy
-import inspect
 import sys
 import uuid
 from collections.abc import Iterable
@@ -18,17 +17,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import HarnessError, PromptExecutionError, PromptValidationError
+from .host_api import resolve_awaitable
 
 #: The client id put in ``extra_data`` so that the executor sends its events
 #: (``executing``, ``executed``, ``execution_error`` ...) to the stub server.
 CLIENT_ID = "gtex-harness"
-
-
-def resolve(value: Any) -> Any:
-    """Run ``value`` to completion if it is a coroutine (newer ComfyUI APIs are async)."""
-    if inspect.iscoroutine(value):
-        return asyncio.run(value)
-    return value
 
 
 def is_gtex_error(type_name: str) -> bool:
@@ -150,13 +143,7 @@ def validate_prompt(host, prompt: dict, prompt_id: str | None = None) -> list[st
             raise PromptValidationError(
                 f"node {node_id!r}: unknown class_type {node['class_type']!r} (package not loaded?)"
             )
-    validate = host.execution.validate_prompt
-    params = inspect.signature(validate).parameters
-    if len(params) >= 2:  # v0.3.x: (prompt_id, prompt, partial_execution_list)
-        extra = [None] if len(params) >= 3 else []
-        result = resolve(validate(prompt_id, prompt, *extra))
-    else:  # March 2024: (prompt)
-        result = resolve(validate(prompt))
+    result = host.api.validate_prompt(prompt_id, prompt)
     ok, error, good_outputs, node_errors = result[:4]
     # The host runs the valid outputs and drops the rest (the UI marks them); run headless, a dropped output
     # (an export whose filename_prefix is bad) would finish "successfully" without its file, so it is an error.
@@ -186,7 +173,10 @@ def run_prompt(
     executor = host.executor(fresh=fresh_executor)
     n_messages, n_progress = len(host.server.messages), len(host.progress)
     host.server.last_prompt_id = prompt_id
-    resolve(executor.execute(prompt, prompt_id, data, to_run))
+    try:
+        resolve_awaitable(executor.execute(prompt, prompt_id, data, to_run))
+    finally:
+        host.api.restore_core_functions()
 
     status = list(getattr(executor, "status_messages", []))
     messages = host.server.messages[n_messages:]

@@ -16,6 +16,10 @@ from ..errors import HarnessError
 UNET_PRECISIONS = {"fp16": "fp16_unet", "bf16": "bf16_unet", "fp32": "fp32_unet", "fp8_e4m3fn": "fp8_e4m3fn_unet",
                    "fp8_e5m2": "fp8_e5m2_unet"}
 VAE_PRECISIONS = {"fp16": "fp16_vae", "bf16": "bf16_vae", "fp32": "fp32_vae", "cpu": "cpu_vae"}
+#: Executor cache choices and the host's flag each sets (v0.3.x; ``main.py`` maps them to a cache type).
+CACHE_MODES = {"classic": "cache_classic", "lru": "cache_lru", "none": "cache_none", "ram": "cache_ram"}
+#: ``--cache-ram`` without a number (v0.3.75's own default headroom).
+DEFAULT_RAM_HEADROOM_GB = 4.0
 VRAM_MODES = {"gpu-only": "gpu_only", "highvram": "highvram", "normalvram": "normalvram", "lowvram": "lowvram",
               "novram": "novram"}
 
@@ -34,6 +38,9 @@ class HostOptions:
         vram: None or a key of :data:`VRAM_MODES` (``--lowvram``, ``--novram`` ...).
         cuda_device: the CUDA device index ComfyUI may use (``--cuda-device``), or None.
         threads: torch CPU threads; 0 keeps torch's default.
+        cache: None (the host's default, classic) or a key of :data:`CACHE_MODES`: the executor's node-output
+            cache (``--cache-classic``, ``--cache-lru N``, ``--cache-none``, ``--cache-ram GB``; v0.3.x).
+        cache_size: N node results for ``lru``, GB of RAM headroom for ``ram`` (0: the host's default 4 GB).
     """
 
     cpu: bool = False
@@ -42,6 +49,8 @@ class HostOptions:
     vram: str | None = None
     cuda_device: int | None = None
     threads: int = 0
+    cache: str | None = None
+    cache_size: float = 0
 
     def host_flags(self) -> dict[str, Any]:
         """The ``comfy.cli_args.args`` attributes to set; raises HarnessError on an unknown choice."""
@@ -60,6 +69,20 @@ class HostOptions:
             flags["cuda_device"] = int(self.cuda_device)
         if self.threads < 0:
             raise HarnessError(f"threads must be >= 0, got {self.threads}")
+        if self.cache is not None:
+            if self.cache not in CACHE_MODES:
+                raise HarnessError(f"cache {self.cache!r} is not one of {sorted(CACHE_MODES)}")
+            flag = CACHE_MODES[self.cache]
+            if self.cache == "lru":
+                if int(self.cache_size) < 1:
+                    raise HarnessError(f"an LRU cache holds at least 1 node result, got {self.cache_size}")
+                flags[flag] = int(self.cache_size)
+            elif self.cache == "ram":
+                if self.cache_size < 0:
+                    raise HarnessError(f"the RAM headroom must be >= 0 GB, got {self.cache_size}")
+                flags[flag] = float(self.cache_size or DEFAULT_RAM_HEADROOM_GB)
+            else:
+                flags[flag] = True
         return flags
 
 
