@@ -55,13 +55,28 @@ def _add_device(p: argparse.ArgumentParser) -> None:
     for name in VRAM_MODES:
         vram.add_argument(f"--{name}", dest="vram", action="store_const", const=name,
                           help=f"ComfyUI's --{name} memory mode")
+    cache = g.add_mutually_exclusive_group()  # the node-output cache of ComfyUI v0.3.x's own options
+    cache.add_argument("--cache-classic", dest="cache", action="store_const", const="classic",
+                       help="the host's classic node-output cache (its default)")
+    cache.add_argument("--cache-lru", dest="cache_lru", type=int, metavar="N",
+                       help="keep at most N node results (ComfyUI v0.3.x)")
+    cache.add_argument("--cache-none", dest="cache", action="store_const", const="none",
+                       help="keep no node results between items: least memory (ComfyUI v0.3.x)")
+    cache.add_argument("--cache-ram", dest="cache_ram", type=float, nargs="?", const=0.0, metavar="GB",
+                       help="drop cached node results when free RAM falls under GB (default 4; ComfyUI v0.3.75)")
 
 
 def host_options(args) -> HostOptions:
-    """The device, precision and thread options of the parsed command line, passed on to the engine."""
+    """The device, precision, cache and thread options of the parsed command line, passed on to the engine."""
+    cache, cache_size = getattr(args, "cache", None), 0.0
+    if getattr(args, "cache_lru", None) is not None:
+        cache, cache_size = "lru", float(args.cache_lru)
+    elif getattr(args, "cache_ram", None) is not None:
+        cache, cache_size = "ram", float(args.cache_ram)
     return HostOptions(cpu=bool(getattr(args, "cpu", False)), unet_precision=getattr(args, "unet_precision", None),
                        vae_precision=getattr(args, "vae_precision", None), vram=getattr(args, "vram", None),
-                       cuda_device=getattr(args, "cuda_device", None), threads=int(getattr(args, "threads", 0)))
+                       cuda_device=getattr(args, "cuda_device", None), threads=int(getattr(args, "threads", 0)),
+                       cache=cache, cache_size=cache_size)
 
 
 def _add_overrides(p: argparse.ArgumentParser, sizes: bool = True) -> None:

@@ -30,6 +30,7 @@ import torch
 
 from . import LOGGER_NAME, mesh_instances
 from .errors import GTexError
+from .owned_cache import owned_bytes, tensor_bytes
 
 if typing.TYPE_CHECKING:  # at run time __getattr__ below resolves them (mesh_loading imports this module)
     from .mesh_loading import SUPPORTED_EXTENSIONS, load_mesh
@@ -253,6 +254,15 @@ class GTexMesh:
         """(V, 3) float64 vertices in the user's units."""
         c = torch.tensor(self.center, dtype=torch.float64)
         return self.vertices.double() / self.scale + c
+
+    def get_ram_usage(self) -> int:
+        """Bytes this mesh keeps alive: its tensors, the file's binary chunk, and its share of the texel-geometry
+        and unwrap caches (their entries go when it goes). ComfyUI v0.3.75's RAM-pressure cache (``--cache-ram``)
+        reads it to choose which node results to drop first."""
+        binary = getattr(self.source_document, "binary", None)
+        held = tensor_bytes(*(getattr(self, f.name) for f in dataclasses.fields(self)))
+        return int(held + (len(binary) if isinstance(binary, (bytes, bytearray, memoryview)) else 0)
+                   + owned_bytes(self))
 
     def replace(self, **changes) -> GTexMesh:
         """A copy with some fields changed (meshes are immutable: nodes never alter their inputs)."""

@@ -33,6 +33,15 @@ def tensor_bytes(*values: Any) -> int:
     return total
 
 
+#: Every cache made, so that :func:`owned_bytes` can ask them all (weakly: a dropped cache drops out).
+_CACHES: weakref.WeakSet = weakref.WeakSet()
+
+
+def owned_bytes(owner: object) -> int:
+    """Bytes of every cache's entries that ``owner`` keeps alive, each entry shared evenly among its owners."""
+    return sum(cache.share_of(owner) for cache in list(_CACHES))
+
+
 @dataclasses.dataclass
 class _Entry:
     value: Any
@@ -51,6 +60,7 @@ class OwnedCache:
         # owners that died while the lock was held (a finalizer can run inside any allocation, even in a locked
         # section of this thread): released when the lock is let go
         self._dead: collections.deque[tuple[Hashable, int]] = collections.deque()
+        _CACHES.add(self)
 
     def __len__(self) -> int:
         with self._locked():
@@ -60,6 +70,13 @@ class OwnedCache:
     def nbytes(self) -> int:
         with self._locked():
             return sum(e.nbytes for e in self._entries.values())
+
+    def share_of(self, owner: object) -> float:
+        """Bytes of the entries ``owner`` holds, each split evenly among its owners (what dropping it frees when
+        the others go too)."""
+        oid = id(owner)
+        with self._locked():
+            return sum(e.nbytes / len(e.owners) for e in self._entries.values() if oid in e.owners)
 
     def get(self, key: Hashable, owner: object) -> Any | None:
         with self._locked():

@@ -38,36 +38,48 @@ fi
 step "browser ready"
 in_background gltf-tools bash scripts/install_gltf_tools.sh
 export GTEX_REQUIRE_GLTF_TOOLS=1
+# Two ComfyUIs: today's (v0.3.75, .host/comfyui), which every test runs on, and the oldest supported (the March
+# 2024 engine, .host/comfyui-2024), which the tests marked every_host run on too (the CLI, the shipped workflows,
+# the paper pipeline, the engine itself).
 python scripts/install_host.py
-step "host installed"
+step "hosts installed"
+export GTEX_COMFYUI_PATH="${GTEX_COMFYUI_PATH:-$PWD/.host/comfyui}"
+OLDEST_HOST="$PWD/.host/comfyui-2024"
 # The full-size real-format model files of tests/host/test_real_checkpoints.py (a no-op when built)
 in_background real-format-models python -m comfyui_genesistex.headless.testing.real_format_models \
-  --comfyui .host/comfyui --out "${GTEX_REAL_MODELS_DIR:-.host/real_format_models}"
+  --comfyui "$GTEX_COMFYUI_PATH" --out "${GTEX_REAL_MODELS_DIR:-.host/real_format_models}"
 bash scripts/lint.sh
 step "lint passed"
 finish gltf-tools
 finish real-format-models
 export GTEX_REQUIRE_HOST=1
 # --durations: CI has a time limit; its log names the slowest tests
-if [ $# -gt 0 ]; then  # a chosen part of the suite: one pytest
+if [ $# -gt 0 ]; then  # a chosen part of the suite: one pytest, on today's host (GTEX_COMFYUI_PATH=... for another)
   python -m pytest -q --durations=10 "$@"
   exit
 fi
-# The whole suite as two pytest processes side by side on a 2-core machine, each with one torch thread, its
-# subprocesses and servers too (two threads of one process on a core the other keeps busy made every op several
-# times slower): tests/host (the in-process engine and the command-line runs; and any folder not named below)
-# beside tests/core (no ComfyUI) and the tests that start ComfyUI servers of their own (tests/remote,
-# tests/browser): the two take about as long.
-# Nothing is shared between the two: only tests/host uses the installation's own folders.
+# The whole suite as two lines of pytest processes side by side on a 2-core machine, each with one torch thread,
+# its subprocesses and servers too (two threads of one process on a core the other keeps busy made every op several
+# times slower): tests/host on today's host (the in-process engine and the command-line runs; and any folder not
+# named below) beside tests/core (no ComfyUI), the tests that start ComfyUI servers of their own (tests/remote,
+# tests/browser; today's host) and then the every_host tests on the oldest host: the two lines take about as long.
+# Nothing is shared between them: each host's tests use that installation's own folders.
 export OMP_NUM_THREADS=1
-python -m pytest -q --durations=10 -p no:cacheprovider tests/core tests/remote tests/browser \
-  > .host/pytest-beside.log 2>&1 &
+beside_line() {
+  local rc=0
+  python -m pytest -q --durations=10 -p no:cacheprovider tests/core tests/remote tests/browser || rc=$?
+  echo "[test.sh] the every_host tests on the oldest host ($OLDEST_HOST) at ${SECONDS} s"
+  GTEX_COMFYUI_PATH="$OLDEST_HOST" python -m pytest -q --durations=10 -p no:cacheprovider -m every_host \
+    tests/host || rc=$?
+  return "$rc"
+}
+beside_line > .host/pytest-beside.log 2>&1 &
 beside=$!
 host_rc=0
 python -m pytest -q --durations=10 --ignore=tests/core --ignore=tests/remote --ignore=tests/browser || host_rc=$?
 beside_rc=0
 wait "$beside" || beside_rc=$?
-echo "[test.sh] tests/core, tests/remote and tests/browser (run beside tests/host; their output):"
+echo "[test.sh] tests/core, tests/remote, tests/browser and the oldest host's tests (run beside tests/host):"
 cat .host/pytest-beside.log
-step "tests finished (tests/host: exit ${host_rc}; tests/core, remote, browser: exit ${beside_rc})"
+step "tests finished (tests/host: exit ${host_rc}; tests/core, remote, browser, oldest host: exit ${beside_rc})"
 [ "$host_rc" = 0 ] && [ "$beside_rc" = 0 ]

@@ -224,12 +224,12 @@ def _ui_outputs(executor) -> dict:
 
 
 def _cached_output(executor, node_id: str):
-    """A node's output data from the executor: ``caches.outputs`` (new) or ``outputs`` (old)."""
+    """A node's output data from the executor: ``caches.outputs`` (v0.3.x) or ``outputs`` (March 2024)."""
     caches = getattr(executor, "caches", None)
     if caches is not None:
         value = caches.outputs.get(node_id)
-        # Later ComfyUI wraps cache entries (CacheEntry(ui=..., outputs=...)).
-        if value is not None and hasattr(value, "outputs") and not isinstance(value, (list, tuple)):
+        # v0.3.75 caches CacheEntry(ui=..., outputs=...), a NamedTuple: its outputs are the node's slots
+        if value is not None and "outputs" in getattr(type(value), "_fields", ()):
             value = value.outputs
         return value
     return getattr(executor, "outputs", {}).get(node_id)

@@ -35,7 +35,7 @@ _REQUIRED = {"execution": ("PromptExecutor", "validate_prompt"), "nodes": ("load
 
 def version_tuple(version: str) -> tuple[int, ...] | None:
     """(0, 3, 75) from "ComfyUI 0.3.75" (or "0.3.75"); None for a host without a release number."""
-    m = re.search(r"(?<![\w.])(\d+)\.(\d+)\.(\d+)", version)
+    m = re.match(r"\s*(?:ComfyUI\s+)?v?(\d+)\.(\d+)\.(\d+)\b", version)
     return tuple(int(g) for g in m.groups()) if m else None
 
 
@@ -230,6 +230,8 @@ def read_host_api(version: str, execution, nodes, args) -> HostAPI:
     cache = choose_cache(execution, args)
     try:
         kwargs = _executor_kwargs(version, execution, cache)
+    except HostUnsupportedError:
+        raise
     except (KeyError, ValueError, TypeError) as exc:  # a cache type or signature this engine cannot read
         raise HostLoadError(f"cannot set up {version}'s prompt executor: {exc!r}") from exc
     progress = _optional_module("comfy_execution.progress")
