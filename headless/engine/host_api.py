@@ -189,7 +189,7 @@ def _optional_module(name: str):
         return None
 
 
-def _executor_kwargs(version: str, execution, cache: CacheChoice) -> dict:
+def executor_kwargs(version: str, execution, cache: CacheChoice) -> dict:
     """The executor's keyword arguments for ``cache``, by the parameters this host's executor takes."""
     params = inspect.signature(execution.PromptExecutor.__init__).parameters
     unknown = [n for n, p in params.items() if n not in _KNOWN_EXECUTOR_PARAMETERS
@@ -229,7 +229,7 @@ def read_host_api(version: str, execution, nodes, args) -> HostAPI:
             ".".join(map(str, NEWEST_TESTED)))
     cache = choose_cache(execution, args)
     try:
-        kwargs = _executor_kwargs(version, execution, cache)
+        kwargs = executor_kwargs(version, execution, cache)
     except HostUnsupportedError:
         raise
     except (KeyError, ValueError, TypeError) as exc:  # a cache type or signature this engine cannot read

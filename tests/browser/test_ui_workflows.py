@@ -8,8 +8,10 @@ import json
 import time
 from pathlib import Path
 
+import host_features
 import pytest
 
+from comfyui_genesistex.headless.engine import locate
 from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
 
 from .conftest import artifacts_dir
@@ -109,14 +111,22 @@ def _ui(name):
 def page(browser, comfy_server):
     browser.get(comfy_server.url + "/")
     assert browser.execute_async_script(_WAIT_APP), "the ComfyUI frontend did not start:\n" + comfy_server.log_tail()
+    time.sleep(2)  # what the frontend opens on a first visit (v0.3.75: the Templates browser) comes up after the app
+    _close_dialogs(browser)
     return browser
 
 
 def _close_dialogs(page) -> None:
-    """Newer frontends greet a first visit with the templates browser (a dialog over the canvas): close it."""
-    page.execute_script("document.querySelectorAll('.p-dialog-close-button, .p-dialog-header-close')"
-                        ".forEach(b => b.click());")
-    time.sleep(0.5)
+    """Close what a frontend puts over the canvas: v0.3.75's greets a first visit with the Templates browser, and a
+    loaded workflow may raise its missing-models dialog (PrimeVue dialogs: their header's close button)."""
+    for _ in range(3):
+        left = page.execute_script("""
+          document.querySelectorAll('.p-dialog-close-button, .p-dialog-header-close, '
+            + '.p-dialog button:has(i.pi-times), .p-dialog button:has([class*="lucide--x"])').forEach(b => b.click());
+          return document.querySelectorAll('.p-dialog').length;""")
+        time.sleep(0.5)
+        if not left:
+            return
 
 
 def _input_names(server, class_type: str) -> set:
@@ -251,14 +261,16 @@ def test_node_search_finds_genesistex_nodes(page):
     assert len(offered) >= 3, text[:2000]
 
 
-def test_missing_models_dialog_offers_the_workflow_downloads(page):
+def test_missing_models_dialog_offers_the_workflow_downloads(page, comfy_server):
     """Opened unchanged on a machine without the models, the workflow's loaders name their files with download
     addresses: the frontend's missing-models dialog lists them as downloadable (frontends that have it)."""
     if not page.execute_script("return window.__COMFYUI_FRONTEND_VERSION__ || null"):
-        pytest.skip("this frontend has no missing-models dialog (the legacy frontend of the March 2024 host)")
+        host_features.feature_missing(locate.host_version(comfy_server.comfy),
+                                      "frontend with a missing-models dialog (the March 2024 one is legacy)")
     if not page.execute_script("const s = window.__gtexApp.extensionManager && window.__gtexApp.extensionManager"
                                ".setting; return !s || s.get('Comfy.Workflow.ShowMissingModelsWarning') !== false"):
         pytest.skip("the missing-models warning is switched off in this profile")
+    _close_dialogs(page)  # only this workflow's dialog on screen
     state = page.execute_async_script(_LOAD, _ui("genesistex_paper_sd15"))
     assert "error" not in state, state.get("error")
     page.save_screenshot(str(artifacts_dir() / "missing_models_dialog.png"))

@@ -8,9 +8,9 @@ import types
 
 import pytest
 
+from comfyui_genesistex.gtex_core.errors import GTexError
 from comfyui_genesistex.headless.engine import host_api
 from comfyui_genesistex.headless.errors import HostUnsupportedError
-from comfyui_genesistex.gtex_core.errors import GTexError
 
 
 def _args(**kw):

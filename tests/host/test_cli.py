@@ -19,6 +19,9 @@ from comfyui_genesistex.headless import runs
 from comfyui_genesistex.headless.runs import batch, staging
 from comfyui_genesistex.headless.workflows import Overrides, files, overrides
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 FAST = "genesistex_fast_preview"
 #: Sizes for runs whose subject is the command line (files, exit codes, resumes), not the painting.
 SMALL = ("--view-size", "128", "--texture-size", "256", "--steps", "1")

@@ -4,6 +4,7 @@ texturing nodes -> core SaveGLB) runs on hosts that have core's 3D nodes."""
 
 from __future__ import annotations
 
+import host_features
 import numpy as np
 import pytest
 import torch
@@ -56,7 +57,7 @@ def test_missing_mesh_file_still_refused_without_a_mesh(plugin_host, inputs):
 
 def test_core_3d_chain_voxel_to_savglb(plugin_host, inputs):
     if "VoxelToMesh" not in plugin_host.node_class_mappings or "SaveGLB" not in plugin_host.node_class_mappings:
-        pytest.skip(f"{plugin_host.version} has no core 3D nodes (VoxelToMesh, SaveGLB)")
+        host_features.feature_missing(plugin_host.version, "core 3D nodes (VoxelToMesh, SaveGLB)")
     import trimesh
 
     g = PromptBuilder.for_nodes(plugin_host.node_class_mappings)

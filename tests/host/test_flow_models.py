@@ -2,13 +2,14 @@
 tiny random-weight models built from the host's own classes (``headless/tiny_models/flow_models.py``). Qwen-Image's
 latents have a time axis of one frame and its VAE is Wan 2.1's video VAE.
 
-The March 2024 engine of CI has no such classes: these tests run on a current ComfyUI (``GTEX_COMFYUI_PATH``,
-v0.3.64) and skip elsewhere, saying so."""
+The March 2024 engine has no such classes: these tests run on today's host (v0.3.75, where a missing class fails)
+and skip on older ones, saying so."""
 
 from __future__ import annotations
 
 import math
 
+import host_features
 import pytest
 import torch
 
@@ -40,7 +41,7 @@ def built(plugin_host, flow_models):
         return {arch: (flow_models.build_flow_model(0, arch), flow_models.build_flow_vae(0, arch))
                 for arch in flow_models.FLOW_ARCHS}
     except flow_models.FlowModelsUnavailable as exc:
-        pytest.skip(str(exc))
+        host_features.feature_missing(plugin_host.version, f"flow-model classes ({exc})")
 
 
 @pytest.fixture(scope="module")

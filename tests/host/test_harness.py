@@ -14,6 +14,9 @@ from PIL import Image
 
 from . import harness
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 
 def _hints(n: int = 2, size: int = 64) -> torch.Tensor:
     """``n`` distinct depth-like hints, IMAGE layout [n, H, W, 3] in [0, 1]."""

@@ -32,7 +32,8 @@ CACHE = Path(os.environ.get("GTEX_REAL_MODELS_DIR", REPO / ".host" / "real_forma
 #: Memory a test may use (the CI machine has 24 GB and runs other jobs beside ours).
 RSS_LIMIT_GB = 12.0
 
-pytestmark = pytest.mark.slow
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = [pytest.mark.slow, pytest.mark.every_host]
 
 
 @pytest.fixture(scope="module")

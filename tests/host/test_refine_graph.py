@@ -14,6 +14,9 @@ from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 from . import harness
 from .test_sampler_graph import sampler_prompt
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 
 def refine_prompt(host, strength=0.35, texture_src=("gtex", 0), coverage_src=("gtex", 1)):
     """The sampler graph (two views leave the sides blank) -> inpainting -> img2img -> export."""

@@ -7,6 +7,9 @@ import torch
 
 from comfyui_genesistex.headless.workflows import PromptBuilder
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 
 def sampler_prompt(host, seed=1, steps=3, cfg=5.0, arch="sd15", control=True, control_arch=None, size=128,
                    mesh_file="3d/fuze.obj", control_uncond=False, views="0, 90, 180, 270"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import types
 
+import host_features
 import pytest
 import torch
 
@@ -153,7 +154,7 @@ def test_flow_models_get_the_flow_schedule_and_other_forms_are_refused(plugin_ho
     const = getattr(cms, "CONST", None)
     flow = getattr(cms, "ModelSamplingDiscreteFlow", None)
     if const is None or flow is None:
-        pytest.skip("this host has no flow-matching sampling classes")
+        host_features.feature_missing(plugin_host.version, "flow-matching sampling classes")
     ms = type("MS", (flow, const), {})(None)
     ms.set_parameters(shift=3.0)
     sched = _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")

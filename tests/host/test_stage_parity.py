@@ -10,6 +10,9 @@ import sys
 import pytest
 import torch
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 # the inpainting settings are the node's defaults (the shipped workflows')
 CONFIG = {"view_size": 64, "texture_size": 128, "steps": 2, "inpaint_layout": "region", "inpaint_min_blank": 0.01,
           "img2img_crop": True, "batch_overlap": 0.1}

@@ -13,6 +13,9 @@ from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from . import harness
 
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
+
 SCOPE_ALL = "all_views"
 
 

@@ -8,9 +8,13 @@ import json
 from pathlib import Path
 
 import gltf_clients
+import host_features
 import pytest
 
 from comfyui_genesistex.headless.workflows import conversion, overrides, shipped
+
+#: also on the oldest supported host (scripts/test.sh runs -m every_host there)
+pytestmark = pytest.mark.every_host
 
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 NAMES = sorted(shipped.VARIANTS)
@@ -36,7 +40,7 @@ def skip_without_flow_models(plugin_host, variant) -> None:
     import comfy.supported_models
 
     if variant.arch in shipped.FLOW_ARCHS and not hasattr(comfy.supported_models, "Flux"):
-        pytest.skip(f"{variant.name}: this ComfyUI has no FLUX/SD3 model classes (ComfyUI v0.3.64 runs it)")
+        host_features.feature_missing(plugin_host.version, f"FLUX/SD3 model classes (to run {variant.name})")
 
 
 def _load(name, api=False):
