@@ -92,6 +92,21 @@ def test_pyproject_passes_the_registry_metadata_check():
     assert "Repository is missing" in publishing and "Icon must be an https address" in publishing
 
 
+def test_the_stated_comfyui_range_ends_at_the_newest_tested_host():
+    import tomllib
+
+    from packaging.specifiers import SpecifierSet
+
+    from comfyui_genesistex.headless.engine import host_api
+
+    spec = SpecifierSet(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["comfy"]["requires-comfyui"])
+    newest = ".".join(map(str, host_api.NEWEST_TESTED))
+    major, minor, patch = host_api.NEWEST_TESTED
+    assert spec.contains(newest) and spec.contains("0.3.64") and spec.contains("0.1.0")
+    assert not spec.contains(f"{major}.{minor}.{patch + 1}")
+    assert newest in host_api.SUPPORTED_RANGE
+
+
 def test_registry_check_names_what_is_wrong():
     import copy
 
