@@ -67,8 +67,8 @@ def host_version(comfy_path: Path | str | None = None) -> str:
     """A human-readable version string of the ComfyUI at ``comfy_path``.
 
     Reads the ``__version__`` assignment in ``comfyui_version.py`` (ComfyUI >= late 2024), else the marker that
-    ``install_host.py`` writes for a copy without one (the March 2024 engine), else the commit in ``.git/HEAD``. Does not import or run
-    ComfyUI code.
+    ``install_host.py`` writes for a copy without one (the March 2024 engine), else the commit in ``.git/HEAD``.
+    Does not import or run ComfyUI code.
     """
     path = Path(comfy_path) if comfy_path is not None else find_comfyui_path()
     version_file = path / "comfyui_version.py"

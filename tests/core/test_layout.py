@@ -94,7 +94,6 @@ def test_pyproject_passes_the_registry_metadata_check():
 
 def test_the_stated_comfyui_range_ends_at_the_newest_tested_host():
     import tomllib
-
     from packaging.specifiers import SpecifierSet
 
     from comfyui_genesistex.headless.engine import host_api
