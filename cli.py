@@ -287,14 +287,14 @@ def _check_output_folder(path: Path) -> None:
 
 
 def _ablation(args) -> int:
-    from .gtex_core import mesh as gmesh
+    from .gtex_core import loading as gloading
     from .gtex_core.evaluation import ablation, oracle
 
     meshes = [] if args.meshes else ablation.default_meshes()
     for p in map(Path, args.meshes):
         if not p.is_file():
             raise RunError(f"mesh file not found: {p}")
-        meshes.append((p.name, oracle.evaluation_mesh(gmesh.load_mesh(str(p)))))
+        meshes.append((p.name, oracle.evaluation_mesh(gloading.load_mesh(str(p)))))
     cfg = oracle.PipelineConfig(view_size=args.view_size, texture_size=args.texture_size, steps=args.steps,
                                 seed=args.seed)
     cfg.validate()

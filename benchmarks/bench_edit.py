@@ -29,11 +29,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=12)
     args = parser.parse_args()
 
-    from comfyui_genesistex.gtex_core import edit as gedit
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core.evaluation import edits, oracle
+    from comfyui_genesistex.gtex_core.refine import edit as gedit
 
-    mesh = oracle.evaluation_mesh(gmesh.load_mesh(args.mesh))
+    mesh = oracle.evaluation_mesh(gloading.load_mesh(args.mesh))
     t = args.texture_size
     cfg = oracle.PipelineConfig(view_size=args.view_size, texture_size=t, steps=args.steps)
     truth = oracle.ground_truth_texture(mesh, t)

@@ -47,7 +47,7 @@ def rows(views: int, budget: int):
 def measured_chunks() -> list[int]:
     """The query chunk sizes the bound runs for a FLUX-1024²-shaped call scaled down (64 image tokens per view,
     4 views, 2 heads) at a budget of 8 queries' worth: the same arithmetic as the table."""
-    from comfyui_genesistex.gtex_core import consistency as gc
+    from comfyui_genesistex.gtex_core.diffusion import consistency as gc
 
     views, heads, text, image, dim = 4, 2, 8, 64, 16
     q, k, v = (torch.randn(views, heads, text + image, dim) for _ in range(3))

@@ -33,17 +33,20 @@ def _timed(fn, repeat):
 def bench_one(spec, device, repeat, queue):
     import torch
 
-    from comfyui_genesistex.gtex_core import cameras, mesh, raster, render, uv
+    from comfyui_genesistex.gtex_core import geometry as mesh
+    from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import render, uv
+    from comfyui_genesistex.gtex_core.render import cameras, raster
 
     name, path = spec
     if path.startswith("subdivided:"):
         import trimesh
 
-        base = mesh.load_mesh(path.split(":", 1)[1])
+        base = gloading.load_mesh(path.split(":", 1)[1])
         tm = trimesh.Trimesh(base.vertices.numpy(), base.faces.numpy(), process=False).subdivide()
         m = mesh.mesh_from_arrays(tm.vertices, tm.faces, source=name)
     else:
-        m = mesh.load_mesh(path)
+        m = gloading.load_mesh(path)
     row = {"mesh": name, "faces": m.num_faces}
     check = uv.check_existing_uvs(m)
     if check.valid:

@@ -90,9 +90,12 @@ def timed_run(host, prompt):
 
 def our_step_seconds(device, n_views, view_size, texture_latent, steps=20) -> float:
     """Our per-step work alone (the denoiser is a cheap stand-in) on ``device``."""
-    from comfyui_genesistex.gtex_core import align, cameras, mesh, sampling, uv
+    from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import uv
+    from comfyui_genesistex.gtex_core.diffusion import align, sampling
+    from comfyui_genesistex.gtex_core.render import cameras
 
-    m = mesh.load_mesh(str(MESHES / "spot.obj"))
+    m = gloading.load_mesh(str(MESHES / "spot.obj"))
     m, _ = uv.ensure_uvs(m, "keep", uv.UnwrapOptions(texture_size=1024))
     cams = cameras.make_camera_set(cameras.PAPER_SAMPLING[:n_views], view_size, view_size)
     views = sampling.build_latent_views(m, cams, texture_latent).to(device)
@@ -196,7 +199,7 @@ def compare_refinement(host, name, tiny, files, rows, view_size=None, steps=None
     the shipped img2img takes the paper's share of them (7 of 20: at 2 steps, 1). ``repeat`` rounds run both
     settings in turn, the order swapped every round (paper first, then shipped first, ...); the table gives each
     setting's fastest run and a row with every run's seconds."""
-    from comfyui_genesistex.gtex_core.model_work import VIEW_LATENT_PIXELS
+    from comfyui_genesistex.gtex_core.support.model_work import VIEW_LATENT_PIXELS
     from comfyui_genesistex.headless.workflows import shipped
 
     variant = shipped.VARIANTS[name]

@@ -1,4 +1,4 @@
-"""Memory estimates (gtex_core/memory_estimate.py) against measured peaks; prints a Markdown table.
+"""Memory estimates (gtex_core/support/memory_estimate.py) against measured peaks; prints a Markdown table.
 
     python benchmarks/bench_limits.py [--quick]
 
@@ -36,8 +36,10 @@ import json, sys
 from pathlib import Path
 import torch
 torch.set_num_threads(1)
-from comfyui_genesistex.gtex_core import cameras as gc, fill as gf, mesh as gm, render as gr, sampling as gs
-from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.gtex_core import loading as gm, render as gr, uv as guv
+from comfyui_genesistex.gtex_core.diffusion import sampling as gs
+from comfyui_genesistex.gtex_core.render import cameras as gc
+from comfyui_genesistex.gtex_core.uv import fill as gf
 
 def kb(field):
     return next(int(l.split()[1]) for l in Path("/proc/self/status").read_text().splitlines()
@@ -68,7 +70,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="two rows only")
     args = parser.parse_args()
-    from comfyui_genesistex.gtex_core import memory_estimate as gmem
+    from comfyui_genesistex.gtex_core.support import memory_estimate as gmem
 
     print("| mesh (faces) | views | view | latent tex | texture | measured peak | estimate | estimate / peak |")
     print("|---|---|---|---|---|---|---|---|")

@@ -93,12 +93,12 @@ def main(argv=None) -> int:
     import torch
 
     from comfyui_genesistex.gtex_core import DEMO_MESH
-    from comfyui_genesistex.gtex_core import cameras as gcam
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core.evaluation import oracle
+    from comfyui_genesistex.gtex_core.render import cameras as gcam
 
     torch.manual_seed(0)
-    mesh = oracle.evaluation_mesh(gmesh.load_mesh(str(args.mesh or DEMO_MESH)))
+    mesh = oracle.evaluation_mesh(gloading.load_mesh(str(args.mesh or DEMO_MESH)))
     size, tex, steps = (128, 256, 8) if args.quick else (256, 512, 16)
     cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, size, size)
 

@@ -27,10 +27,10 @@ DEFAULT_MESHES = ("spot.obj", "fuze.obj", "teapot.obj")
 
 
 def run(mesh_name: str, config) -> dict:
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core.evaluation import coverage, oracle
 
-    m = oracle.evaluation_mesh(gmesh.load_mesh(str(MESHES / mesh_name)))
+    m = oracle.evaluation_mesh(gloading.load_mesh(str(MESHES / mesh_name)))
     gt = oracle.ground_truth_texture(m, config.texture_size)
     t0 = time.perf_counter()
     result = oracle.run_pipeline(m, config, gt)

@@ -28,12 +28,14 @@ def timed(fn):
 
 
 def main() -> None:
-    from comfyui_genesistex.gtex_core import cameras, mesh, render
+    from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import render
     from comfyui_genesistex.gtex_core.evaluation import coverage, inception, metrics, oracle, reprojection, seams
+    from comfyui_genesistex.gtex_core.render import cameras
 
     rows = []
     for name in ("Duck.glb", "fuze.obj", "spot.obj", "trimesh-bunny.ply"):
-        m = oracle.evaluation_mesh(mesh.load_mesh(str(MESHES / name)))
+        m = oracle.evaluation_mesh(gloading.load_mesh(str(MESHES / name)))
         tex = oracle.ground_truth_texture(m, 1024)
         cams = cameras.make_camera_set(cameras.PAPER_SAMPLING, 512, 512)
         views = render.render_view_maps(m, cams, tex, 1.0).color

@@ -26,9 +26,12 @@ MESHES = REPO.parent / "shared" / "meshes"
 
 
 def our_costs():
-    from comfyui_genesistex.gtex_core import cameras, mesh, refine, render, uv
+    from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import render, uv
+    from comfyui_genesistex.gtex_core.refine import epochs as refine
+    from comfyui_genesistex.gtex_core.render import cameras
 
-    m = mesh.load_mesh(str(MESHES / "spot.obj"))
+    m = gloading.load_mesh(str(MESHES / "spot.obj"))
     m, _ = uv.ensure_uvs(m, "keep", uv.UnwrapOptions(texture_size=1024))
     size = 1024
     tex = torch.rand(size, size, 3)

@@ -26,9 +26,12 @@ MESHES = REPO.parent / "shared" / "meshes"
 
 
 def our_step_cost(device: str, steps: int = 20) -> float:
-    from comfyui_genesistex.gtex_core import align, cameras, mesh, sampling, uv
+    from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import uv
+    from comfyui_genesistex.gtex_core.diffusion import align, sampling
+    from comfyui_genesistex.gtex_core.render import cameras
 
-    m = mesh.load_mesh(str(MESHES / "spot.obj"))
+    m = gloading.load_mesh(str(MESHES / "spot.obj"))
     m, _ = uv.ensure_uvs(m, "keep", uv.UnwrapOptions(texture_size=1024))
     cams = cameras.make_camera_set(cameras.PAPER_SAMPLING, 512, 512)
     views = sampling.build_latent_views(m, cams, 256).to(device)

@@ -53,9 +53,9 @@ def main() -> None:
     from PIL import Image
 
     from comfyui_genesistex.gtex_core import export as gexport
-    from comfyui_genesistex.gtex_core import mesh as gmesh
-    from comfyui_genesistex.gtex_core import object_textures as gobj
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core import uv as guv
+    from comfyui_genesistex.gtex_core.uv import object_textures as gobj
     from comfyui_genesistex.headless.testing import scene_files
 
     t = args.texture_size
@@ -63,11 +63,11 @@ def main() -> None:
     atlas = torch.from_numpy(__import__("numpy").asarray(photo, dtype="float32") / 255.0)
     work = Path(tempfile.mkdtemp(prefix="gtex_bench_scene_"))
     scene_files.truck_glb(work / "truck.glb", textured=True)
-    truck = gmesh.load_mesh(str(work / "truck.glb"))
+    truck = gloading.load_mesh(str(work / "truck.glb"))
     scenes = [
         ("truck, own UVs (wheels instanced)", truck),
         ("truck, xatlas unwrap", guv.xatlas_unwrap(truck, guv.UnwrapOptions(texture_size=t, padding=4))),
-        ("OBJ objects + group, own UVs", gmesh.load_mesh(str(work / scene_files.objects_obj(work)))),
+        ("OBJ objects + group, own UVs", gloading.load_mesh(str(work / scene_files.objects_obj(work)))),
     ]
     print("| scene | textures | nodes | meshes | images | texels | colour diff mean / p99 (8-bit) | export s | "
           "GLB KB |")

@@ -7,7 +7,7 @@ import math
 import torch
 
 from ..gtex_core.errors import GTexError
-from ..gtex_core.mesh import GTexMesh, MissingUVsError
+from ..gtex_core.geometry import GTexMesh, MissingUVsError
 
 
 class NodeInputError(GTexError):
@@ -71,7 +71,7 @@ def check_memory(node: str, what: str, estimate, settings: tuple = (), device=No
 
     ``estimate(**changes)`` gives the bytes needed, with any of ``settings`` (``memory_estimate.Setting``) changed;
     the error names the largest value of each setting that fits."""
-    from ..gtex_core import memory_estimate as gmem
+    from ..gtex_core.support import memory_estimate as gmem
     from . import _host
 
     available, where = _host.available_memory(device)

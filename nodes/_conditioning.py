@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import torch
 
-from ..gtex_core.cameras import CameraSet
-from ..gtex_core.view_prompts import ViewPrompts
+from ..gtex_core.diffusion.view_prompts import ViewPrompts
+from ..gtex_core.render.cameras import CameraSet
 from ._checks import NodeInputError
 
 VIEW_PROMPTS_KEY = "gtex_view_prompts"

@@ -13,7 +13,7 @@ import logging
 import torch
 
 from ..gtex_core import LOGGER_NAME
-from ..gtex_core.mesh import GTexMesh, MeshError, mesh_from_arrays, texture_to_tensor
+from ..gtex_core.geometry import GTexMesh, MeshError, mesh_from_arrays, texture_to_tensor
 
 log = logging.getLogger(LOGGER_NAME)
 

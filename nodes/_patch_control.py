@@ -4,21 +4,8 @@ in its place. Imported only at run time."""
 
 from __future__ import annotations
 
-from ._models import ModelCompatibilityError, PerImageEncoder, _log, vae_dimensions
-
-
-def _one_image_controls(model) -> list:
-    """The model-patch controls of core QwenImageDiffsynthControlnet on ``model`` (one control image each)."""
-    return [p for p in _double_block_patches(model) if type(p).__name__ == "DiffSynthCnetPatch"]
-
-
-def check_patch_controls(model, node: str) -> None:
-    """A model-patch control with a mask (its inpainting variant) marks one image's area: refused, since each
-    view gets its own depth in its place."""
-    if any(getattr(p, "mask", None) is not None for p in _one_image_controls(model)):
-        raise ModelCompatibilityError(
-            f"{node}: the MODEL's model-patch control (QwenImageDiffsynthControlnet) has a mask, which marks one "
-            "image's area; GenesisTex gives every view its own depth image there. Leave the mask input empty.")
+from ._latents import PerImageEncoder, _log
+from ._model_checks import ModelCompatibilityError, _double_block_patches, _one_image_controls, vae_dimensions
 
 
 class PerViewPatchControl:
@@ -68,11 +55,6 @@ class PerViewPatchControl:
 
     def models(self):
         return self.inner.models()
-
-
-def _double_block_patches(model) -> list:
-    return (getattr(model, "model_options", {}) or {}).get("transformer_options", {}).get("patches", {}).get(
-        "double_block", [])
 
 
 def with_view_control_images(model, vae, hints=None):

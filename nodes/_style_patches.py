@@ -24,8 +24,8 @@ import logging
 import torch
 
 from ..gtex_core import LOGGER_NAME
-from ..gtex_core import consistency as gcons
-from . import _models
+from ..gtex_core.diffusion import consistency as gcons
+from . import _model_checks
 
 log = logging.getLogger(LOGGER_NAME)
 NODE = "GTexStyleConsistency"  # the node whose inputs these patches serve (error messages)
@@ -156,14 +156,14 @@ def _patch_transformer(model, attention: bool, scope: str, scope_views: int):
     import comfy.ldm.modules.attention as host_attention
 
     if not hasattr(host_attention, "wrap_attn"):
-        raise _models.ModelCompatibilityError(
-            f"{NODE}: cross-view attention for {_models.model_kind(model)} needs the attention override of "
+        raise _model_checks.ModelCompatibilityError(
+            f"{NODE}: cross-view attention for {_model_checks.model_kind(model)} needs the attention override of "
             "ComfyUI v0.3.64 or newer (transformer_options['optimized_attention_override']); this ComfyUI has "
             "none. Update ComfyUI, or leave Style Consistency out of the graph for this model.")
     m = model.clone()
     if not attention:
         return m
-    dm = _models.diffusion_model_of(model, NODE)
+    dm = _model_checks.diffusion_model_of(model, NODE)
     patch = getattr(dm, "patch_size", 2)
     patch = int(patch[-1] if isinstance(patch, (tuple, list)) else patch)
     m.model_options = copy.copy(m.model_options)
@@ -212,9 +212,9 @@ def is_cross_view_model(model) -> bool:
 def patch_model(model, attention: bool = True, group_norm: bool = True, scope: str = "all", scope_views: int = 4):
     """A clone of MODEL with cross-view attention and/or group norm (a flow-matching transformer: cross-view
     joint attention, :func:`_patch_transformer`)."""
-    if _models.is_flow_model(model) and not _models.is_unet(model):
+    if _model_checks.is_flow_model(model) and not _model_checks.is_unet(model):
         return _patch_transformer(model, attention, scope, scope_views)
-    unet = _models.unet_of(model, NODE)
+    unet = _model_checks.unet_of(model, NODE)
     m = model.clone()
     if attention:
         patches = m.model_options.get("transformer_options", {}).get("patches", {}).get("attn1_patch", [])
@@ -264,9 +264,9 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
     whole batch (GenesisTex decodes the N views as one batch)."""
     first = getattr(vae, "first_stage_model", None)
     if first is None or not hasattr(vae, "patcher"):
-        raise _models.ModelCompatibilityError(f"{NODE}: the VAE input is a {type(vae).__name__} without a "
+        raise _model_checks.ModelCompatibilityError(f"{NODE}: the VAE input is a {type(vae).__name__} without a "
                                               "first-stage model; connect an SD/SDXL VAE.")
-    if encoder and _models.vae_dimensions(vae) == 3:
+    if encoder and _model_checks.vae_dimensions(vae) == 3:
         log.warning("%s: a video VAE (Wan 2.1's, Qwen-Image's) encodes each view as a clip of its own, so its "
                     "encoder cannot share statistics across the views; vae_encoder has no effect on it", NODE)
     parts = [p for p, on in (("decoder.", decoder), ("encoder.", encoder)) if on]
@@ -294,7 +294,7 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
             new.patcher.add_object_patch(key, joint)
             found += 1
     if parts and not found:
-        raise _models.ModelCompatibilityError(f"{NODE}: found no group norm or mid-block attention in the VAE "
+        raise _model_checks.ModelCompatibilityError(f"{NODE}: found no group norm or mid-block attention in the VAE "
                                               f"({type(first).__name__}); it cannot be made cross-view.")
     return new
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..gtex_core import cameras as gcam
+from ..gtex_core.render import cameras as gcam
 from ._checks import finite_numbers
 from ._choices import Choices
 

@@ -3,8 +3,8 @@ region to repaint, from a UV-space mask or one drawn on a rendered view, grown a
 
 from __future__ import annotations
 
-from ..gtex_core import edit as gedit
 from ..gtex_core import render as grender
+from ..gtex_core.refine import edit as gedit
 from ._checks import NodeInputError, finite_values, require_uvs
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import datetime
 
 from ..gtex_core import export as gexport
-from ..gtex_core import fill as gfill
-from ..gtex_core import prefix_tokens as gtokens
 from ..gtex_core import uv as guv
+from ..gtex_core.diffusion import prefix_tokens as gtokens
 from ..gtex_core.errors import GTexError
+from ..gtex_core.uv import fill as gfill
 from . import _host
 from ._checks import NodeInputError, require_uvs, single_texture
 from ._choices import Choices

@@ -6,10 +6,11 @@ import hashlib
 import os
 from pathlib import Path
 
-from ..gtex_core import mesh as gmesh
+from ..gtex_core import geometry as gmesh
+from ..gtex_core import loading as gloading
 from ..gtex_core import uv as guv
 from ..gtex_core.errors import GTexError
-from ..gtex_core.mesh_files import companion_files
+from ..gtex_core.loading.files import companion_files
 from . import _host
 from ._checks import require_uvs, single_texture
 from ._choices import Choices
@@ -39,7 +40,7 @@ def list_input_meshes() -> list[str]:
         dirnames[:] = [d for d in dirnames if not d.startswith(".")]
         for f in filenames:
             full = os.path.join(dirpath, f)
-            if os.path.splitext(f)[1].lower() in gmesh.SUPPORTED_EXTENSIONS and _host.is_inside(root, full):
+            if os.path.splitext(f)[1].lower() in gloading.SUPPORTED_EXTENSIONS and _host.is_inside(root, full):
                 found.append(os.path.relpath(full, root).replace(os.sep, "/"))
     return sorted(found)
 
@@ -88,7 +89,7 @@ class GTexLoadMesh:
         if mesh is not None:
             m = mesh_from_comfy(mesh)
         else:
-            m = gmesh.load_mesh(resolve_input_mesh(mesh_file))
+            m = gloading.load_mesh(resolve_input_mesh(mesh_file))
         info = m.describe() + "".join(f"\n- {n}" for n in m.notes)
         return (m, info)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..gtex_core import view_prompts as gvp
+from ..gtex_core.diffusion import view_prompts as gvp
 from ._checks import finite_numbers
 from ._conditioning import VIEW_PROMPTS_KEY, EncodedViewPrompts
 

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import torch
 
-from ..gtex_core import cameras as gcam
-from ..gtex_core import color as gcolor
-from ..gtex_core import edit as gedit
-from ..gtex_core import memory_estimate as gmem
-from ..gtex_core import model_work as gwork
-from ..gtex_core import refine as grefine
-from ..gtex_core import stages as gstages
-from . import _conditioning, _host, _inputs, _models, _patch_control, _style_patches
+from ..gtex_core.refine import color as gcolor
+from ..gtex_core.refine import edit as gedit
+from ..gtex_core.refine import epochs as grefine
+from ..gtex_core.refine import stages as gstages
+from ..gtex_core.render import cameras as gcam
+from ..gtex_core.support import memory_estimate as gmem
+from ..gtex_core.support import model_work as gwork
+from . import _conditioning, _diffusion, _host, _inputs, _model_checks, _patch_control, _schedules, _style_patches
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 from ._choices import Choices
 from ._style_patches import bounded_attention_vae
@@ -62,7 +62,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     """The host's side of a refinement epoch: ``paint(request) -> image`` diffuses one :class:`PaintRequest` with
     the user's model (the view's own prompt, its depth hint; the request's mask as the noise mask when
     ``masked``), checks for interruption and advances the node's progress bar; ``paint.paint_batch(requests)``
-    diffuses several in as few model calls as :func:`_models.fitting_batch` allows (each view with its own
+    diffuses several in as few model calls as :func:`_diffusion.fitting_batch` allows (each view with its own
     prompt: ``prompts(indices)`` gives a batch's conditioning, one row per view; views whose prompts differ in
     token length do not share a call, since the joint attention of FLUX, SD3 and Qwen-Image would see the
     repeated text). A style-consistent MODEL or VAE paints one view per call: the views of a call would share
@@ -72,10 +72,10 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     host makes."""
     bar = _host.progress_bar(total)
     count = {"n": 0}
-    alone = _style_patches.is_cross_view_model(model) or _models.is_cross_view_vae(vae)
+    alone = _style_patches.is_cross_view_model(model) or _model_checks.is_cross_view_vae(vae)
 
     def limit(image_shape, n: int) -> int:
-        return 1 if alone else _models.fitting_batch(model, vae, n, image_shape, cfg)
+        return 1 if alone else _diffusion.fitting_batch(model, vae, n, image_shape, cfg)
 
     def token_lengths(index: int) -> tuple:
         pos, neg = prompts([index])
@@ -83,7 +83,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
     # Qwen-Image's model-patch control: wrapped once (a clone copies the patch), given each call's hints
     model = _patch_control.with_view_control_images(model, vae)
     if work is not None:
-        model = _models.counting_work(model, work)
+        model = _diffusion.counting_work(model, work)
     settings = dict(steps=steps, cfg=cfg, denoise=denoise, control_net=control_net,
                     control_strength=control_strength, control_uncond=bool(control_uncond), eta=eta, node=node)
 
@@ -92,7 +92,7 @@ def host_painter(model, vae, prompts, *, seed, steps, cfg, denoise, control_net,
         pos, neg = prompts([r.index for r in requests])  # one row per view: its own prompt
         seeds = [view_seed(seed, count["n"] + k) for k in range(len(requests))]
         # an inpainting canvas's reference half is kept by its mask: only the view half is decoded
-        out = _models.diffuse_images(model, pos, neg, vae, torch.stack([r.image for r in requests]), seeds=seeds,
+        out = _diffusion.diffuse_images(model, pos, neg, vae, torch.stack([r.image for r in requests]), seeds=seeds,
                                      hints=torch.stack([r.hint for r in requests]),
                                      masks=torch.stack([r.mask for r in requests]) if masked else None,
                                      keep_left=requests[0].image.shape[1] // 2 if masked else 0, **settings)
@@ -130,17 +130,17 @@ def view_seed(seed: int, view: int) -> int:
 
 
 def _check_model_inputs(model, vae, control_net, node):
-    _models.diffusion_model_of(model, node)
-    _models.check_vae(model, vae, node)
+    _model_checks.diffusion_model_of(model, node)
+    _model_checks.check_vae(model, vae, node)
     if control_net is not None:
-        _models.check_control_net(model, control_net, node)
+        _model_checks.check_control_net(model, control_net, node)
 
 
 def _check_schedule(model, node, steps, strength, eta):
     """Before any work: the model's schedule is one the refinement can sample, and steps/strength/eta fit it."""
     if not 0.0 <= eta <= 1.0:  # also refuses NaN
         raise grefine.RefineError(f"{node}: eta must lie in [0, 1], got {eta}")
-    _models.noise_schedule(model, node).linear_time(int(steps), float(strength))
+    _schedules.noise_schedule(model, node).linear_time(int(steps), float(strength))
 
 
 def _prompts_per_view(positive, negative, cameras, node):
@@ -170,7 +170,7 @@ def _check_epoch_memory(node, model, cameras, texture_size, bytes_of, what) -> N
     check_memory(node, f"{what} over {n} views of {cameras.width}x{cameras.height} on a {int(texture_size)}² texture",
                  need, (gmem.Setting("view_size", side, 64, label="the cameras' view size"),
                         gmem.Setting("texture_size", int(texture_size), 64, 64, label="the texture size")),
-                 grender.geometry_device(_models.load_device(model)))
+                 grender.geometry_device(_model_checks.load_device(model)))
 
 
 #: Reference Inpaint's min_blank (%): measured with benchmarks/bench_model_work.py (no oracle measure worse)
@@ -294,15 +294,15 @@ class GTexRefInpaint:
         prompts = _prompts_per_view(positive, negative, cameras, "GTexRefInpaint")
         _check_epoch_memory("GTexRefInpaint", model, cameras, tex.shape[0], gmem.inpaint_bytes, "inpainting")
         mode = ("inpainting checkpoint (9-channel UNet): host inpaint conditioning + noise mask"
-                if _models.is_inpaint_model(model) else
-                f"noise-mask inpainting (latent blending) with {_models.model_kind(model)}")
+                if _model_checks.is_inpaint_model(model) else
+                f"noise-mask inpainting (latent blending) with {_model_checks.model_kind(model)}")
         work = gwork.ModelWork()
         paint = host_painter(model, vae, prompts, seed=seed, steps=steps, cfg=cfg, denoise=denoise,
                              control_net=control_net, control_strength=control_strength,
                              control_uncond=control_uncond, eta=eta, node="GTexRefInpaint", total=len(cameras),
                              masked=True, work=work)
         result = gstages.inpaint(mesh, cameras, tex, coverage[0].bool(), ref, paint, edit=edit,
-                                 blur_radius=int(blur_radius), device=_models.load_device(model),
+                                 blur_radius=int(blur_radius), device=_model_checks.load_device(model),
                                  match_colours=bool(match_colours), layout=canvas, min_blank=float(min_blank) / 100,
                                  overlap=overlap)
         its = result.iterations
@@ -379,7 +379,7 @@ class GTexImg2ImgRefine:
                              masked=False, work=work)
         out, views = gstages.img2img(mesh, cameras, tex, paint, edit=edit,
                                      histogram_matching=bool(histogram_matching), space=match_space,
-                                     device=_models.load_device(model), overlap=overlap, crop=bool(crop_views))
+                                     device=_model_checks.load_device(model), overlap=overlap, crop=bool(crop_views))
         info = f"refined {len(views)} views\n{work.describe()}"
         return (out[None].clamp(0, 1), torch.stack(views).clamp(0, 1), info)
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..gtex_core import memory_estimate as gmem
 from ..gtex_core import render as grender
+from ..gtex_core.support import memory_estimate as gmem
 from . import _host, _inputs
 from ._checks import check_memory, finite_numbers, require_uvs, single_texture
 

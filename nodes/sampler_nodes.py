@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import torch
 
-from ..gtex_core import edit as gedit
-from ..gtex_core import memory_estimate as gmem
-from ..gtex_core import model_work as gwork
 from ..gtex_core import render as grender
-from ..gtex_core import sampling as gs
-from ..gtex_core import stages as gstages
-from . import _conditioning, _host, _inputs, _models, _patch_control
+from ..gtex_core.diffusion import sampling as gs
+from ..gtex_core.refine import edit as gedit
+from ..gtex_core.refine import stages as gstages
+from ..gtex_core.support import memory_estimate as gmem
+from ..gtex_core.support import model_work as gwork
+from . import _conditioning, _control, _diffusion, _host, _inputs, _latents, _model_checks, _patch_control, _schedules
 from ._checks import NodeInputError, check_memory, finite_numbers, finite_values, require_uvs, single_texture
 from ._style_patches import bounded_attention_vae
 
@@ -119,12 +119,12 @@ class GTexTextureSpaceSampler:
                 raise gs.SamplingError(f"{NODE}: {name} must be positive, got {value}")
         if steps < 1:
             raise gs.SamplingError(f"{NODE}: steps must be >= 1, got {steps}")
-        _models.diffusion_model_of(model, NODE)
-        _models.check_vae(model, vae, NODE)
-        channels = _models.latent_channels(model)
+        _model_checks.diffusion_model_of(model, NODE)
+        _model_checks.check_vae(model, vae, NODE)
+        channels = _model_checks.latent_channels(model)
         vae = bounded_attention_vae(vae)
         if control_net is not None:
-            _models.check_control_net(model, control_net, NODE)
+            _model_checks.check_control_net(model, control_net, NODE)
         if not 0.0 <= control_start <= control_end <= 1.0:
             raise gs.SamplingError(f"{NODE}: need 0 <= control_start <= control_end <= 1, got {control_start}, "
                                    f"{control_end}")
@@ -138,10 +138,10 @@ class GTexTextureSpaceSampler:
         positive = _conditioning.for_views(positive, cameras, NODE, "positive")
         negative = _conditioning.for_views(negative, cameras, NODE, "negative")
         c_weights = schedule.weights(int(steps))
-        noise_schedule = _models.noise_schedule(model, NODE)
+        noise_schedule = _schedules.noise_schedule(model, NODE)
         schedule_sigmas = noise_schedule.linear_time(int(steps))
         lt_size = int(latent_texture_size) or default_latent_texture_size(cameras)
-        _models.check_decode_fits(vae, (len(cameras), channels, cameras.height // 8, cameras.width // 8), NODE)
+        _latents.check_decode_fits(vae, (len(cameras), channels, cameras.height // 8, cameras.width // 8), NODE)
         side = max(cameras.width, cameras.height)
 
         def need(view_size=side, latent_texture_size=int(latent_texture_size), texture_size=int(texture_size)):
@@ -177,11 +177,11 @@ class GTexTextureSpaceSampler:
 
         # --- conditioning: one depth hint per view, in view order (the host repeats them per cond/uncond chunk)
         model = _patch_control.with_view_control_images(model, vae, hints)  # Qwen-Image's model-patch control
-        if _models.reads_control_image(model):  # FLUX.1-Depth: each view's depth latent beside its own
-            positive, negative = _models.with_control_image((positive, negative), vae, hints)
+        if _model_checks.reads_control_image(model):  # FLUX.1-Depth: each view's depth latent beside its own
+            positive, negative = _control.with_control_image((positive, negative), vae, hints)
         if control_net is not None:
             hint = hints.movedim(-1, 1)
-            positive, negative = _models.control_inputs((positive, negative), control_net, hint, control_strength,
+            positive, negative = _control.control_inputs((positive, negative), control_net, hint, control_strength,
                                                         control_start, control_end, bool(control_uncond), vae)
 
         sigmas = schedule_sigmas.float()
@@ -190,15 +190,15 @@ class GTexTextureSpaceSampler:
         if edit is not None:  # the kept texture as every view shows it, encoded: sampling is tied to it there
             original, emask = edit
             pixels = gedit.known_views(full_views, original)
-            latents = _models.encode_images(vae, pixels)[:, :channels].float().cpu()
+            latents = _latents.encode_images(vae, pixels)[:, :channels].float().cpu()
             known = gs.KnownContent(latents, gedit.view_keep_weights(full_views, emask))
         work = gwork.ModelWork()
-        samples = self._run(_models.counting_work(model, work), positive, negative, cfg, sigmas, views, noise,
+        samples = self._run(_diffusion.counting_work(model, work), positive, negative, cfg, sigmas, views, noise,
                             c_weights, eta, seed, n, h, w, known, flow=noise_schedule.flow)
 
-        decoded = _models.decode_views(vae, samples)
+        decoded = _latents.decode_views(vae, samples)
         if decoded.shape[:3] != (n, cameras.height, cameras.width):
-            raise _models.ModelCompatibilityError(
+            raise _model_checks.ModelCompatibilityError(
                 f"{NODE}: the VAE decoded latents of {w}x{h} to {tuple(decoded.shape)}; expected "
                 f"({n}, {cameras.height}, {cameras.width}, 3). Use the VAE that matches the model."
             )
@@ -219,7 +219,7 @@ class GTexTextureSpaceSampler:
 
         # Algorithm 1 runs on (N, C, h, w); a model with a time axis (Qwen-Image) is given (N, C, 1, h, w)
         def to_model(t):
-            return _models.to_model_latents(model, t)
+            return _latents.to_model_latents(model, t)
 
         def sampler_function(model_k, x, sigmas_dev, extra_args=None, callback=None, disable=None):
             extra_args = extra_args or {}
@@ -228,11 +228,11 @@ class GTexTextureSpaceSampler:
             kn = None
             if known is not None:  # the VAE's latents in the model's space (the host's latent format)
                 latents = model.model.process_latent_in(to_model(known.latents.to(x.device, x.dtype)))
-                kn = gs.KnownContent(_models.from_model_latents(latents), known.keep.to(x.device, x.dtype))
+                kn = gs.KnownContent(_latents.from_model_latents(latents), known.keep.to(x.device, x.dtype))
             s_in = x.new_ones([x.shape[0]])
 
             def denoise(xx, sigma):
-                return _models.from_model_latents(model_k(to_model(xx), sigma * s_in, **extra_args))
+                return _latents.from_model_latents(model_k(to_model(xx), sigma * s_in, **extra_args))
 
             def step_callback(k, xx, x0, sigma):
                 if callback is not None:

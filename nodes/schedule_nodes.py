@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..gtex_core import align as galign
-from ..gtex_core import cameras as gcam
+from ..gtex_core.diffusion import align as galign
+from ..gtex_core.render import cameras as gcam
 from ._checks import finite_numbers
 from ._choices import Choices
 

@@ -48,13 +48,13 @@ def write_thumbnails(size: int = 384) -> list[Path]:
     from PIL import Image
 
     from comfyui_genesistex.gtex_core import DEMO_MESH
-    from comfyui_genesistex.gtex_core import cameras as gcam
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core import render as grender
     from comfyui_genesistex.gtex_core import uv as guv
     from comfyui_genesistex.gtex_core.evaluation import oracle
+    from comfyui_genesistex.gtex_core.render import cameras as gcam
 
-    mesh = oracle.evaluation_mesh(gmesh.load_mesh(str(DEMO_MESH)))
+    mesh = oracle.evaluation_mesh(gloading.load_mesh(str(DEMO_MESH)))
     hero = gcam.make_camera_set([(15.0, 125.0)], size, size, name="thumbnail")
     icon_cams = gcam.make_camera_set([(15.0, 125.0)], ICON_SIZE, ICON_SIZE, name="icon")
     written = []
@@ -85,14 +85,14 @@ def _edit_thumbnail(config, size: int):
     kept."""
     import torch
 
-    from comfyui_genesistex.gtex_core import cameras as gcam
-    from comfyui_genesistex.gtex_core import edit as gedit
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
     from comfyui_genesistex.gtex_core import render as grender
     from comfyui_genesistex.gtex_core import uv as guv
     from comfyui_genesistex.gtex_core.evaluation import oracle
+    from comfyui_genesistex.gtex_core.refine import edit as gedit
+    from comfyui_genesistex.gtex_core.render import cameras as gcam
 
-    textured = oracle.evaluation_mesh(gmesh.load_mesh(str(Path(__file__).resolve().parents[2] / "shared" / "meshes"
+    textured = oracle.evaluation_mesh(gloading.load_mesh(str(Path(__file__).resolve().parents[2] / "shared" / "meshes"
                                                       / "fuze.obj")))
     t, v = config.texture_size, config.view_size
     own = oracle.ground_truth_texture(textured, t)

@@ -13,7 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from .. import DEMO_MESH
-from ..mesh import GTexMesh, load_mesh
+from ..geometry import GTexMesh
+from ..loading import load_mesh
 from .oracle import (
     EvaluationError,
     Measures,

@@ -18,7 +18,7 @@ import torch
 
 from .. import render as grender
 from ..errors import GTexError
-from ..mesh import GTexMesh
+from ..geometry import GTexMesh
 
 
 class QualityError(GTexError):
@@ -77,7 +77,7 @@ class UnseenArea:
         faces: number of faces.
         centroid: (x, y, z) area-weighted centre in normalised render space (+Y up, front +Z).
         elevation, azimuth: the camera direction that looks at it head-on (mean outward normal), in the camera
-            convention of :func:`gtex_core.cameras.make_camera_set`: add a view there to paint it.
+            convention of :func:`gtex_core.render.cameras.make_camera_set`: add a view there to paint it.
     """
 
     area_fraction: float

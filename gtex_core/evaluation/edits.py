@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import torch
 
-from .. import cameras as gcam
-from .. import edit as gedit
 from .. import render as grender
-from ..mesh import GTexMesh
+from ..geometry import GTexMesh
+from ..refine import edit as gedit
+from ..render import cameras as gcam
 from .metrics import psnr
 
 

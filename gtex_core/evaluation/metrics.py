@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .. import grid as ggrid
 from ..errors import GTexError
+from ..support import grid as ggrid
 
 
 class MetricError(GTexError):

@@ -8,7 +8,7 @@ buys without any network weights:
   view's ground-truth rendering passed through a style layer (:func:`style_layer`: group norm, a per-view style
   drift, self-attention), under a Gaussian prior of width tau (the posterior mean, so x0 depends on the noisy
   input as a network's does). With style consistency the layer's group-norm statistics and attention keys span
-  all views (the same :mod:`gtex_core.consistency` math the patched UNet uses); without, each view's own.
+  all views (the same :mod:`gtex_core.diffusion.consistency` math the patched UNet uses); without, each view's own.
 * Reference-based inpainting: returns the ground-truth rendering of the view under the blank mask.
 * Img2img: moves the rendering ``strength`` of the way to the ground truth, with a colour drift (the VAE's) that
   histogram matching removes.
@@ -27,18 +27,18 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from .. import align as galign
-from .. import cameras as gcam
-from .. import consistency as gcons
-from .. import edit as gedit
-from .. import model_work as gwork
-from .. import refine as grefine
 from .. import render as grender
-from .. import sampling as gs
-from .. import stages as gstages
 from .. import uv as guv
+from ..diffusion import align as galign
+from ..diffusion import consistency as gcons
+from ..diffusion import sampling as gs
 from ..errors import GTexError
-from ..mesh import GTexMesh
+from ..geometry import GTexMesh
+from ..refine import edit as gedit
+from ..refine import epochs as grefine
+from ..refine import stages as gstages
+from ..render import cameras as gcam
+from ..support import model_work as gwork
 from .coverage import coverage_report, texel_face_ids
 from .metrics import psnr, ssim
 from .reprojection import reprojection_consistency

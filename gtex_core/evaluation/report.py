@@ -20,11 +20,12 @@ from pathlib import Path
 
 import torch
 
-from .. import cameras as gcam
 from .. import export as gexport
-from .. import mesh as gmesh
+from .. import geometry as gmesh
+from .. import loading as gloading
 from .. import render as grender
 from ..errors import GTexError
+from ..render import cameras as gcam
 from . import inception as ginc
 from . import oracle
 from .coverage import coverage_map, coverage_report
@@ -161,7 +162,7 @@ def oracle_item(item, item_dir: Path, config: oracle.PipelineConfig, on_stage=No
     """Texture one item (``key``, ``mesh`` path, ``prompt``, ``seed`` attributes, e.g. a headless batch item) with
     the oracle pipeline and measure it (see the module docstring for the files)."""
     t0 = time.perf_counter()
-    mesh = oracle.evaluation_mesh(gmesh.load_mesh(str(item.mesh)))
+    mesh = oracle.evaluation_mesh(gloading.load_mesh(str(item.mesh)))
     if item.seed is not None:
         config = dataclasses.replace(config, seed=item.seed)
     gt = oracle.ground_truth_texture(mesh, config.texture_size)

@@ -3,7 +3,7 @@
 Each view's image is reprojected into the others through the mesh (depth-tested, on eroded silhouettes) and the
 colours are compared on co-visible pixels. Applied to the sampler's decoded views before the merge it measures the
 cross-view inconsistency the method's style consistency and dynamic alignment exist to remove; applied to renders
-of a finished texture it is near zero up to resampling. (Not to be confused with :mod:`gtex_core.consistency`, the
+of a finished texture it is near zero up to resampling. (Not to be confused with :mod:`..diffusion.consistency`, the
 style-consistency math inside the sampler.) Weight-free and CPU-only; bad inputs raise
 :class:`~gtex_core.evaluation.coverage.QualityError`.
 """
@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
-from .. import grid as ggrid
 from .. import render as grender
-from ..cameras import CameraSet
-from ..mesh import GTexMesh
-from ..raster import interpolate
+from ..geometry import GTexMesh
+from ..render.cameras import CameraSet
+from ..render.raster import interpolate
+from ..support import grid as ggrid
 from .coverage import QualityError
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from .. import render as grender
-from ..mesh import GTexMesh
+from ..geometry import GTexMesh
 from .coverage import QualityError
 
 

@@ -22,10 +22,10 @@ def turntable(glb_path: Path, out_png: Path, views: int = 8, size: int = 256, el
     import torch
 
     from ...gtex_core import export as gexport
-    from ...gtex_core import mesh as gmesh
+    from ...gtex_core import loading as gloading
     from ...gtex_core.evaluation.report import turntable_views
 
-    strip = torch.cat(list(turntable_views(gmesh.load_mesh(str(glb_path)), None, views, size, elevation)), dim=1)
+    strip = torch.cat(list(turntable_views(gloading.load_mesh(str(glb_path)), None, views, size, elevation)), dim=1)
     with open(out_png, "xb") as fh:  # never overwrite
         fh.write(gexport.texture_to_png(strip))
     return out_png

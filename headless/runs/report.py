@@ -21,11 +21,11 @@ from pathlib import Path
 
 import torch
 
-from ...gtex_core import cameras as gcam
-from ...gtex_core import mesh as gmesh
+from ...gtex_core import loading as gloading
 from ...gtex_core.evaluation import inception as ginc
 from ...gtex_core.evaluation import oracle
 from ...gtex_core.evaluation import report as erep
+from ...gtex_core.render import cameras as gcam
 from ..errors import RunError
 from ..workflows import Overrides, prompt_text
 from . import batch, single
@@ -145,7 +145,7 @@ def model_items(comfy_path: Path, workflow_name: str, items: list[batch.BatchIte
             on_item(item.key, f"item {k}/{len(items)}: reference images and measures")
         info = json.loads((item_dir / batch.DONE_FILE).read_text())
         glb = Path(info["glb"])
-        mesh = gmesh.load_mesh(str(glb))
+        mesh = gloading.load_mesh(str(glb))
         if mesh.texture is None or mesh.uvs is None:
             raise ReportError(f"{glb} has no UVs or no base-colour texture; it is not a GenesisTex export")
         size = int(mesh.texture.shape[0])

@@ -13,7 +13,7 @@ import logging
 import shutil
 from pathlib import Path
 
-from ...gtex_core.mesh_files import MeshFileError, companion_files
+from ...gtex_core.loading.files import MeshFileError, companion_files
 from ..errors import RunError
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")

@@ -6,7 +6,7 @@ turns the tip joint and drives the morph weight, a camera, a KHR_lights_punctual
 base colour factor and a metallic-roughness setting, and extras on the root, the mesh and the material. With
 ``visor=True`` it also has a part without UVs, as production assets do: a "Visor" (a sphere with normals, no UVs)
 in a factor-only, see-through material "Glass". Written
-with :func:`~comfyui_genesistex.gtex_core.gltf_document.glb_from`; the Khronos validator finds 0 errors and
+with :func:`~comfyui_genesistex.gtex_core.gltf.glb_from`; the Khronos validator finds 0 errors and
 0 warnings in it (tests/tools/validate_gltf.js).
 """
 
@@ -16,7 +16,7 @@ import io
 
 import numpy as np
 
-from ...gtex_core.gltf_document import glb_from
+from ...gtex_core.gltf import glb_from
 
 #: Names the file gives its parts (tests look for them after a round trip).
 NODE_NAMES = ("Body", "Armature", "Bone_Root", "Bone_Tip", "Camera", "Lamp")

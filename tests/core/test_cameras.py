@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 def cam(e, a, **kw):

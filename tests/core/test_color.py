@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import color as gcolor
+from comfyui_genesistex.gtex_core.refine import color as gcolor
 
 
 def sorted_cdf_reference(source, reference):

@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from comfyui_genesistex.gtex_core import consistency as gc
+from comfyui_genesistex.gtex_core.diffusion import consistency as gc
 
 
 class TestScope:

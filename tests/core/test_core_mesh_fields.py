@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
 from comfyui_genesistex.nodes._core_mesh import comfy_mesh_fields, mesh_from_comfy
 
 

@@ -6,18 +6,19 @@ from __future__ import annotations
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import edit as gedit
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
-from comfyui_genesistex.gtex_core import sampling as gs
+from comfyui_genesistex.gtex_core.diffusion import sampling as gs
 from comfyui_genesistex.gtex_core.errors import GTexError
 from comfyui_genesistex.gtex_core.evaluation import edits, oracle
+from comfyui_genesistex.gtex_core.refine import edit as gedit
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def duck(mesh_path):
-    return oracle.evaluation_mesh(gmesh.load_mesh(str(mesh_path("Duck.glb"))))
+    return oracle.evaluation_mesh(gloading.load_mesh(str(mesh_path("Duck.glb"))))
 
 
 class TestMasks:

@@ -7,14 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def fuze(mesh_path):
-    return gmesh.load_mesh(mesh_path("fuze.obj"))
+    return gloading.load_mesh(mesh_path("fuze.obj"))
 
 
 def read_glb_texcoords(path):
@@ -34,7 +35,7 @@ class TestGLB:
     def test_round_trip(self, fuze, tmp_path):
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "GenesisTex/fuze")
         assert res.relative == ("GenesisTex/fuze_00001_.glb",)
-        back = gmesh.load_mesh(res.paths[0])
+        back = gloading.load_mesh(res.paths[0])
         assert torch.allclose(back.uvs, fuze.uvs, atol=1e-6)
         expected = (fuze.texture.numpy() * 255 + 0.5).astype(np.uint8)
         assert np.array_equal((back.texture.numpy() * 255 + 0.5).astype(np.uint8), expected)
@@ -68,7 +69,7 @@ class TestGLB:
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "both", ("glb", "obj"))
         assert sorted(res.filenames) == ["both_00001_.glb", "both_00001_.mtl", "both_00001_.obj", "both_00001_.png"]
         obj = [p for p in res.paths if p.endswith(".obj")][0]
-        back = gmesh.load_mesh(obj)
+        back = gloading.load_mesh(obj)
         assert back.texture is not None and back.texture.shape == fuze.texture.shape
         assert back.num_faces == fuze.num_faces
 
@@ -81,7 +82,7 @@ class TestObjNames:
     def test_a_name_with_spaces_and_dashes_reads_back(self, fuze, tmp_path, prefix, stem):
         import trimesh
 
-        from comfyui_genesistex.gtex_core import mesh_files
+        from comfyui_genesistex.gtex_core.loading import files as mesh_files
 
         name = prefix.split("/")[-1]
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), prefix, ("glb", "obj"))
@@ -96,7 +97,7 @@ class TestObjNames:
         loaded = trimesh.load(str(obj), force="mesh")
         assert loaded.visual.material.image is not None
         assert loaded.visual.material.image.size == (fuze.texture.shape[1], fuze.texture.shape[0])
-        assert gmesh.load_mesh(str(obj)).texture is not None
+        assert gloading.load_mesh(str(obj)).texture is not None
         assert mesh_files.companion_files(obj) == ([mtl.resolve(), png.resolve()], [])
 
     def test_the_counter_is_free_for_both_names(self, fuze, tmp_path):
@@ -241,7 +242,7 @@ class TestExportNode:
         node.export(fuze, fuze.texture[None], "p/m", False, False, False, prompt=self.PROMPT,
                     extra_pnginfo={"workflow": workflow}, unique_id="export")
         assert gexport.read_glb_metadata(str(tmp_path / "p" / "m_00002_.glb")) == {}
-        a, b = (gmesh.load_mesh(str(tmp_path / "p" / f"m_0000{k}_.glb")) for k in (1, 2))
+        a, b = (gloading.load_mesh(str(tmp_path / "p" / f"m_0000{k}_.glb")) for k in (1, 2))
         assert torch.equal(a.vertices, b.vertices) and torch.equal(a.texture, b.texture)
 
     def test_host_disable_metadata_wins(self, fuze, tmp_path, monkeypatch):

@@ -1,17 +1,17 @@
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import fill as gfill
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.gtex_core.render import cameras as gcam
+from comfyui_genesistex.gtex_core.uv import fill as gfill
 
 
 @pytest.fixture(scope="module")
 def spot(mesh_path):
-    return guv.ensure_uvs(gmesh.load_mesh(mesh_path("spot.obj")))[0]
+    return guv.ensure_uvs(gloading.load_mesh(mesh_path("spot.obj")))[0]
 
 
 def _chart(mesh, size):
@@ -33,7 +33,7 @@ class TestFillUnpainted:
         assert torch.allclose(filled, torch.full_like(filled, 0.5), atol=1e-5)  # gutters too
         assert torch.equal(filled[coverage], texture[coverage])  # painted texels never change
         result = gexport.export_mesh(spot, filled, str(tmp_path), "fill/spot", ("glb",))
-        back = gmesh.load_mesh(str(tmp_path / result.relative[0]))
+        back = gloading.load_mesh(str(tmp_path / result.relative[0]))
         assert back.texture is not None
         assert float(back.texture[chart].min()) > 0.45  # no chart texel of the GLB is black
 

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import gltf_document as gdoc
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import gltf as gdoc
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
 from comfyui_genesistex.headless.testing import scene_files, skinned_asset
 
@@ -73,7 +74,7 @@ def skinned(tmp_path):
 class TestNormals:
     def test_unwrapped_smooth_mesh_gets_one_normal_per_position(self, mesh_path, tmp_path):
         """spot has no normals of its own: smooth ones, equal on both sides of every seam xatlas cut."""
-        mesh = guv.xatlas_unwrap(gmesh.load_mesh(mesh_path("spot.obj")), guv.UnwrapOptions(texture_size=256))
+        mesh = guv.xatlas_unwrap(gloading.load_mesh(mesh_path("spot.obj")), guv.UnwrapOptions(texture_size=256))
         glb = gexport.glb_bytes(mesh, torch.rand(32, 32, 3))
         [(pos, nrm)] = _exported_normals(glb)
         assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
@@ -93,7 +94,7 @@ class TestNormals:
     def test_file_normals_follow_the_unwrap(self, mesh_path):
         """Duck.glb has normals: after xatlas re-indexes the vertices each keeps its own (turned back into the
         node's frame by the export)."""
-        duck = gmesh.load_mesh(mesh_path("Duck.glb"))
+        duck = gloading.load_mesh(mesh_path("Duck.glb"))
         assert duck.normals is not None and bool(torch.isfinite(duck.normals).all())
         laid = guv.xatlas_unwrap(duck.replace(source_document=None), guv.UnwrapOptions(texture_size=256))
         assert laid.normals is not None and laid.normals.shape == (laid.num_vertices, 3)
@@ -109,7 +110,7 @@ class TestNormals:
 
     def test_hard_edges_of_the_file_are_kept(self, mesh_path):
         """BoxTextured.glb's cube has a normal per face corner: the export keeps them (not smoothed)."""
-        box = gmesh.load_mesh(mesh_path("BoxTextured.glb")).replace(source_document=None)
+        box = gloading.load_mesh(mesh_path("BoxTextured.glb")).replace(source_document=None)
         [(pos, nrm)] = _exported_normals(gexport.glb_bytes(box, torch.rand(16, 16, 3)))
         axis_aligned = np.isclose(np.abs(nrm).max(axis=1), 1.0, atol=1e-5)
         assert axis_aligned.all()  # a smoothed cube corner would point along (1, 1, 1) / sqrt(3)
@@ -119,14 +120,14 @@ class TestNormals:
         (unit length, facing out)."""
         path = tmp_path / "truck.glb"
         scene_files.truck_glb(path)
-        mesh = guv.xatlas_unwrap(gmesh.load_mesh(str(path)), guv.UnwrapOptions(texture_size=256))
+        mesh = guv.xatlas_unwrap(gloading.load_mesh(str(path)), guv.UnwrapOptions(texture_size=256))
         for pos, nrm in _exported_normals(gexport.glb_bytes(mesh, torch.rand(32, 32, 3))):
             assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-4)
             outward = ((pos - pos.mean(axis=0)) * nrm).sum(axis=1) > 0
             assert outward.mean() > 0.8
 
     def test_obj_has_vn_for_every_vertex(self, mesh_path):
-        mesh = guv.xatlas_unwrap(gmesh.load_mesh(mesh_path("spot.obj")), guv.UnwrapOptions(texture_size=256))
+        mesh = guv.xatlas_unwrap(gloading.load_mesh(mesh_path("spot.obj")), guv.UnwrapOptions(texture_size=256))
         text = gexport.obj_payloads(mesh, torch.rand(8, 8, 3), "spot")["obj"].decode()
         vn = [line for line in text.splitlines() if line.startswith("vn ")]
         faces = [line for line in text.splitlines() if line.startswith("f ")]
@@ -153,7 +154,7 @@ class TestWriteBack:
     def test_only_the_base_colour_changes(self, skinned, tmp_path):
         source = gdoc.read_document(str(skinned), torch.zeros(1, 2))
         before, before_bin = gdoc.parse_glb(skinned.read_bytes())
-        mesh = gmesh.load_mesh(str(skinned))
+        mesh = gloading.load_mesh(str(skinned))
         assert gexport.write_back_applies(mesh)
         texture = torch.rand(48, 48, 3)
         result = gexport.export_mesh(mesh, texture, str(tmp_path / "out"), "char", metadata={"prompt": "{}"})
@@ -177,7 +178,7 @@ class TestWriteBack:
         assert len(glb) < len(skinned.read_bytes()) + 3 * len(source.binary)  # the old image is not kept beside
 
     def test_validator_and_blender_find_the_rig(self, skinned, tmp_path):
-        mesh = gmesh.load_mesh(str(skinned))
+        mesh = gloading.load_mesh(str(skinned))
         result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path), "char")
         gltf_clients.assert_valid(result.paths[0])
         seen = gltf_clients.blender_import(result.paths[0])
@@ -239,7 +240,7 @@ class TestWriteBack:
         doc["images"][0] = {"name": "skin_albedo", "uri": "albedo.png"}
         doc["buffers"] = [{"byteLength": len(binary), "uri": "data.bin"}]
         (tmp_path / "character.gltf").write_text(json.dumps(doc))
-        mesh = gmesh.load_mesh(str(tmp_path / "character.gltf"))
+        mesh = gloading.load_mesh(str(tmp_path / "character.gltf"))
         assert gexport.write_back_applies(mesh)
         out = gexport.export_mesh(mesh, torch.rand(16, 16, 3), str(tmp_path / "out"), "char")
         after, after_bin = gdoc.parse_glb(open(out.paths[0], "rb").read())
@@ -296,7 +297,7 @@ class TestReindexedWriteBack:
     target and the names stay, and every vertex keeps its weights, joints, normal and morph delta."""
 
     def test_the_rig_stays_and_every_vertex_keeps_its_weights(self, skinned, tmp_path):
-        mesh = gmesh.load_mesh(str(skinned))
+        mesh = gloading.load_mesh(str(skinned))
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
         assert laid.num_vertices != mesh.num_vertices and gexport.write_back_applies(laid)
         out = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path / "out"), "char")
@@ -326,7 +327,7 @@ class TestReindexedWriteBack:
         assert all(pair in given for pair in keyed_uvs(after, after_bin, new, "TEXCOORD_1"))
 
     def test_validator_and_blender_find_the_rig_after_an_unwrap(self, skinned, tmp_path):
-        laid = guv.xatlas_unwrap(gmesh.load_mesh(str(skinned)), guv.UnwrapOptions(texture_size=128))
+        laid = guv.xatlas_unwrap(gloading.load_mesh(str(skinned)), guv.UnwrapOptions(texture_size=128))
         result = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path), "char")
         gltf_clients.assert_valid(result.paths[0])
         _assert_blender_finds_the_rig(gltf_clients.blender_import(result.paths[0]), 32)
@@ -335,7 +336,7 @@ class TestReindexedWriteBack:
         """The truck scene without UVs: every part is unwrapped, the nodes and names come back as they were."""
         path = tmp_path / "truck.glb"
         scene_files.truck_glb(path, textured=False)
-        mesh = gmesh.load_mesh(str(path))
+        mesh = gloading.load_mesh(str(path))
         assert mesh.uvs is None and mesh.vertex_origins is not None
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
         out = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path / "out"), "truck")
@@ -369,7 +370,7 @@ class TestReindexedWriteBack:
         doc["buffers"][0]["byteLength"] = len(grown)
         path = tmp_path / "tangents.glb"
         path.write_bytes(gdoc.glb_from(doc, grown))
-        mesh = gmesh.load_mesh(str(path))
+        mesh = gloading.load_mesh(str(path))
         assert any("drops the tangents of 1 primitive" in note for note in mesh.notes)  # Load Mesh's info
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
         with caplog.at_level("INFO"):
@@ -379,7 +380,7 @@ class TestReindexedWriteBack:
         assert "TANGENT" not in after["meshes"][0]["primitives"][0]["attributes"]
 
     def test_a_material_shared_with_a_primitive_not_painted_is_rebuilt(self, skinned, tmp_path, caplog):
-        mesh = gmesh.load_mesh(str(skinned))
+        mesh = gloading.load_mesh(str(skinned))
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
         doc = copy.deepcopy(laid.source_document.document)
         doc["meshes"].append({"primitives": [dict(doc["meshes"][0]["primitives"][0])]})  # the same, not in the mesh
@@ -392,7 +393,7 @@ class TestReindexedWriteBack:
 
 def test_a_document_that_does_not_fit_together_is_rebuilt(skinned, tmp_path, caplog):
     doc, binary = gdoc.parse_glb(skinned.read_bytes())
-    mesh = gmesh.load_mesh(str(skinned))
+    mesh = gloading.load_mesh(str(skinned))
     doc["materials"] = []  # the primitive names material 0, which is not there
     broken = gdoc.GltfSource(mesh.source, doc, binary, mesh.source_document.uvs)
     with pytest.raises(gdoc.GltfDocumentError, match="do not fit together"):
@@ -408,7 +409,7 @@ def test_a_written_back_file_without_normals_gets_smooth_ones(tmp_path):
     path = tmp_path / "truck.glb"
     scene_files.truck_glb(path, textured=True)
     before, before_bin = gdoc.parse_glb(path.read_bytes())
-    mesh = gmesh.load_mesh(str(path))
+    mesh = gloading.load_mesh(str(path))
     assert gexport.write_back_applies(mesh)
     out = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path / "out"), "truck")
     data = open(out.paths[0], "rb").read()

@@ -3,7 +3,7 @@
 import torch
 import torch.nn.functional as F
 
-from comfyui_genesistex.gtex_core import grid as ggrid
+from comfyui_genesistex.gtex_core.support import grid as ggrid
 
 
 class TestCoordinates:

@@ -142,7 +142,7 @@ def test_registry_check_names_what_is_wrong():
 def test_published_files_leave_out_what_comfyignore_names():
     check = _registry_check()
     rels = {p.relative_to(REPO).as_posix() for p in check.published_files()}
-    assert "nodes/mesh_nodes.py" in rels and "gtex_core/mesh.py" in rels
+    assert "nodes/mesh_nodes.py" in rels and "gtex_core/geometry/mesh.py" in rels
     assert not any(r.startswith(("tests/", "benchmarks/")) for r in rels)
 
 
@@ -158,3 +158,15 @@ def test_registry_code_scan_finds_exec_in_published_files_only(tmp_path):
     subprocess.run(["git", "add", "-A"], cwd=tmp_path, check=True)
     problems = check.code_problems(tmp_path)
     assert len(problems) == 1 and "plugin.py" in problems[0] and "S102" in problems[0]
+
+
+def test_the_layout_table_is_the_packages():
+    """docs/development.md's layout table is what scripts/layout_table.py makes of the package (each module's first
+    docstring line); after adding, moving or redescribing a module: python scripts/layout_table.py --write."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("layout_table", REPO / "scripts" / "layout_table.py")
+    layout = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(layout)
+    documented = layout.document_table((REPO / "docs" / "development.md").read_text(encoding="utf-8"))
+    assert documented == layout.table(), "run: python scripts/layout_table.py --write"

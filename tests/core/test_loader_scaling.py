@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import obj_objects, scene_flatten
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
+from comfyui_genesistex.gtex_core.loading import obj_objects
+from comfyui_genesistex.gtex_core.loading import scene as scene_flatten
 
 
 def many_objects_obj(n: int, twins: int = 0) -> str:
@@ -77,7 +79,7 @@ def _best_time(path, runs: int) -> tuple[float, gmesh.GTexMesh]:
     best, mesh = math.inf, None
     for _ in range(runs):
         t = time.perf_counter()
-        mesh = gmesh.load_mesh(str(path))
+        mesh = gloading.load_mesh(str(path))
         best = min(best, time.perf_counter() - t)
     assert mesh is not None
     return best, mesh
@@ -98,7 +100,7 @@ class TestManyObjects:
     def test_obj_of_many_objects_loads_in_near_linear_time(self, tmp_path):
         # before: 800 objects made 320 000 array_equal calls (about 10 s here, ~110x the 40-object file)
         (tmp_path / "warm.obj").write_text(many_objects_obj(3))
-        gmesh.load_mesh(str(tmp_path / "warm.obj"))
+        gloading.load_mesh(str(tmp_path / "warm.obj"))
         small, large = tmp_path / "small.obj", tmp_path / "large.obj"
         small.write_text(many_objects_obj(40))
         large.write_text(many_objects_obj(800))
@@ -114,7 +116,7 @@ class TestManyObjects:
     def test_twins_still_keep_the_file_as_one_object(self, tmp_path):
         # two objects with the same positions and triangle count cannot be told apart (as before the lookup)
         (tmp_path / "twins.obj").write_text(many_objects_obj(300, twins=2))
-        mesh = gmesh.load_mesh(str(tmp_path / "twins.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "twins.obj"))
         assert mesh.scene is None and mesh.num_faces == 1200
         assert any("could not be told apart" in note for note in mesh.notes)
 
@@ -133,26 +135,26 @@ class TestManyObjects:
     def test_a_split_past_the_caps_reads_the_file_as_one_object(self, tmp_path, monkeypatch):
         monkeypatch.setattr(obj_objects, "MAX_GEOMETRIES", 30)
         (tmp_path / "many.obj").write_text(many_objects_obj(40))
-        mesh = gmesh.load_mesh(str(tmp_path / "many.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "many.obj"))
         assert mesh.scene is None and mesh.num_faces == 160
         assert any("not kept apart (40 object/group/material parts, more than the 30 supported)" in note
                    for note in mesh.notes)
         monkeypatch.setattr(obj_objects, "MAX_GEOMETRIES", 10_000)
         monkeypatch.setattr(obj_objects, "MAX_SPLIT_GEOMETRY_VERTICES", 40 * 160 - 1)
-        mesh = gmesh.load_mesh(str(tmp_path / "many.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "many.obj"))
         assert mesh.scene is None and any("40 object/group/material parts over 160 vertices" in n for n in mesh.notes)
 
     def test_too_many_materials_are_refused(self, tmp_path, monkeypatch):
         monkeypatch.setattr(obj_objects, "MAX_GEOMETRIES", 30)
         (tmp_path / "mats.obj").write_text(many_objects_obj(40).replace("o part", "usemtl m"))
         with pytest.raises(gmesh.MeshError, match=r"mats\.obj: the OBJ uses 41 materials, more than the 30"):
-            gmesh.load_mesh(str(tmp_path / "mats.obj"))
+            gloading.load_mesh(str(tmp_path / "mats.obj"))
         (tmp_path / "same.obj").write_text(many_objects_obj(40).replace("o part", "usemtl m\n#"))
-        assert gmesh.load_mesh(str(tmp_path / "same.obj")).num_faces == 160  # 40 statements, one material
+        assert gloading.load_mesh(str(tmp_path / "same.obj")).num_faces == 160  # 40 statements, one material
         monkeypatch.setattr(obj_objects, "MAX_GEOMETRIES", 10_000)
         monkeypatch.setattr(obj_objects, "MAX_NAME_CLASHES", 100)
         with pytest.raises(gmesh.MeshError, match=r"41 materials with up to 820 name clashes"):
-            gmesh.load_mesh(str(tmp_path / "mats.obj"))
+            gloading.load_mesh(str(tmp_path / "mats.obj"))
 
 
 class TestDeepChain:
@@ -160,7 +162,7 @@ class TestDeepChain:
         # before: each node's world transform walked the chain through multi_dot, whose ordering is cubic in the
         # chain's length (a 100-node chain took 8 s, 400 nodes would take tens of minutes)
         (tmp_path / "warm.gltf").write_text(chain_gltf(3))
-        gmesh.load_mesh(str(tmp_path / "warm.gltf"))
+        gloading.load_mesh(str(tmp_path / "warm.gltf"))
         small, large = tmp_path / "small.gltf", tmp_path / "large.gltf"
         small.write_text(chain_gltf(10))
         large.write_text(chain_gltf(400))
@@ -182,7 +184,7 @@ class TestDeepChain:
     def test_a_chain_with_one_mesh_at_its_end(self, tmp_path):
         (tmp_path / "end.gltf").write_text(chain_gltf(1000, every=0))
         t = time.perf_counter()
-        mesh = gmesh.load_mesh(str(tmp_path / "end.gltf"))
+        mesh = gloading.load_mesh(str(tmp_path / "end.gltf"))
         assert time.perf_counter() - t < 30  # was far beyond 300 s at 500 nodes
         expect = functools.reduce(np.matmul, [_local(d) for d in range(1000)])  # multi_dot: cubic
         assert mesh.scene is None and np.allclose(mesh.original_vertices().numpy()[0], expect[:3, 3], atol=1e-3)
@@ -191,11 +193,11 @@ class TestDeepChain:
         monkeypatch.setattr(scene_flatten, "MAX_SCENE_NODES", 50)
         (tmp_path / "deep.gltf").write_text(chain_gltf(60))
         with pytest.raises(gmesh.MeshError, match=r"deep\.gltf: the scene has 60 nodes, more than the supported 50"):
-            gmesh.load_mesh(str(tmp_path / "deep.gltf"))
+            gloading.load_mesh(str(tmp_path / "deep.gltf"))
 
     def test_instances_past_the_face_limit_are_refused_before_they_are_copied(self, tmp_path, monkeypatch):
-        monkeypatch.setattr(gmesh, "MAX_FACES", 25)
+        monkeypatch.setattr(gmesh.build, "MAX_FACES", 25)
         (tmp_path / "wide.gltf").write_text(chain_gltf(60))
         with pytest.raises(gmesh.MeshError, match=r"wide\.gltf: its nodes place more than the supported 25 faces "
                                                   r"in all \(instances counted, 26 placed so far\)"):
-            gmesh.load_mesh(str(tmp_path / "wide.gltf"))
+            gloading.load_mesh(str(tmp_path / "wide.gltf"))

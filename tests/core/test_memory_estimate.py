@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from comfyui_genesistex.gtex_core import memory_estimate as gmem
+from comfyui_genesistex.gtex_core.support import memory_estimate as gmem
 
 GB = 2**30
 

@@ -7,41 +7,43 @@ import torch
 import trimesh
 from PIL import Image
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import mesh_loading, mesh_textures
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
+from comfyui_genesistex.gtex_core.loading import load as mesh_loading
+from comfyui_genesistex.gtex_core.loading import textures as mesh_textures
 
 
 class TestLoadFormats:
     def test_obj_with_mtl_texture(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("fuze.obj"))  # map_Kd file name has a space
+        m = gloading.load_mesh(mesh_path("fuze.obj"))  # map_Kd file name has a space
         assert m.num_faces == 1000
         assert m.uvs is not None and m.uvs.shape == (m.num_vertices, 2)
         assert m.texture is not None and m.texture.shape == (1024, 1024, 3)
         assert 0.0 <= float(m.texture.min()) and float(m.texture.max()) <= 1.0
 
     def test_obj_mtl_without_texture(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("ico4uv.obj"))
+        m = gloading.load_mesh(mesh_path("ico4uv.obj"))
         assert m.num_faces == 1280 and m.uvs is not None
 
     def test_obj_without_mtl_has_no_fake_texture(self, mesh_path):
         # trimesh invents a 2x2 placeholder image for OBJs without a material; it must not count as a texture
-        m = gmesh.load_mesh(mesh_path("spot.obj"))
+        m = gloading.load_mesh(mesh_path("spot.obj"))
         assert m.num_faces == 5856 and m.texture is None
 
     def test_ply(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))
+        m = gloading.load_mesh(mesh_path("trimesh-bunny.ply"))
         assert m.num_faces == 16301 and m.uvs is None
 
     def test_stl(self, tmp_path):
         path = tmp_path / "box.stl"
         trimesh.creation.box(extents=(2.0, 4.0, 6.0)).export(path)
-        m = gmesh.load_mesh(str(path))
+        m = gloading.load_mesh(str(path))
         assert m.num_faces == 12
         assert torch.allclose(m.original_vertices().abs().max(dim=0).values.float(),
                               torch.tensor([1.0, 2.0, 3.0]), atol=1e-5)
 
     def test_glb_applies_node_transform(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("Duck.glb"))
+        m = gloading.load_mesh(mesh_path("Duck.glb"))
         extent = m.original_vertices().max(0).values - m.original_vertices().min(0).values
         # raw geometry is ~100 units across; the node's 0.01 scale makes it ~1.6
         assert 1.0 < float(extent.max()) < 3.0
@@ -56,7 +58,7 @@ class TestLoadFormats:
         scene.add_geometry(trimesh.creation.icosphere(1), node_name="c", geom_name="ball")
         path = tmp_path / "scene.glb"
         scene.export(path)
-        m = gmesh.load_mesh(str(path))
+        m = gloading.load_mesh(str(path))
         assert m.num_faces == 12 + 12 + 80  # the box is instanced twice
         assert m.geometry_count == 3 and m.uvs is None
         ov = m.original_vertices()
@@ -66,14 +68,14 @@ class TestLoadFormats:
 
 class TestNormalise:
     def test_unit_radius_and_centre(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("teapot.obj"))
+        m = gloading.load_mesh(mesh_path("teapot.obj"))
         lo, hi = m.vertices.min(0).values, m.vertices.max(0).values
         assert torch.allclose((lo + hi) / 2, torch.zeros(3), atol=1e-6)
         assert float(m.vertices.norm(dim=1).max()) == pytest.approx(1.0, abs=1e-6)
 
     def test_original_units_round_trip(self, mesh_path):
         tm = trimesh.load(mesh_path("teapot.obj"))
-        m = gmesh.load_mesh(mesh_path("teapot.obj"))
+        m = gloading.load_mesh(mesh_path("teapot.obj"))
         assert np.allclose(m.original_vertices().numpy(), tm.vertices, atol=1e-5)
 
     def test_normals_are_unit_and_outward(self):
@@ -87,25 +89,25 @@ class TestNormalise:
 class TestValidation:
     def test_missing_file(self, tmp_path):
         with pytest.raises(gmesh.MeshError, match="not found"):
-            gmesh.load_mesh(str(tmp_path / "nope.obj"))
+            gloading.load_mesh(str(tmp_path / "nope.obj"))
 
     def test_unsupported_extension(self, tmp_path):
         p = tmp_path / "mesh.fbx"
         p.write_bytes(b"x")
         with pytest.raises(gmesh.MeshError, match="unsupported mesh format '.fbx'"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_unreadable_garbage(self, tmp_path):
         p = tmp_path / "broken.glb"
         p.write_bytes(b"not a glb at all")
         with pytest.raises(gmesh.MeshError, match="broken.glb"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_empty_file(self, tmp_path):
         p = tmp_path / "half_written.glb"
         p.write_bytes(b"")
         with pytest.raises(gmesh.MeshError, match="half_written.glb: the file is empty"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     @pytest.mark.parametrize(("name", "content", "expected"), [
         ("mesh.glb", b"v 0 0 0\nf 1 1 1\n", "not a binary glTF file"),
@@ -116,24 +118,24 @@ class TestValidation:
         p = tmp_path / name
         p.write_bytes(content)
         with pytest.raises(gmesh.MeshError, match=expected):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_overflowing_coordinates_are_not_called_degenerate(self, tmp_path):
         p = tmp_path / "huge.obj"
         p.write_text("v 0 0 0\nv 1e200 0 0\nv 0 1e200 0\nf 1 2 3\n")
         with pytest.raises(gmesh.MeshError, match="coordinates reach 1e\\+200.*scale the mesh down"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_an_infinite_vertex_is_not_a_point_cloud(self, tmp_path):
         p = tmp_path / "inf.obj"
         p.write_text("v 0 0 0\nv 1 0 0\nv inf 1 0\nf 1 2 3\n")
         with pytest.raises(gmesh.MeshError, match="all 1 faces use NaN or infinite vertex"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_faces_on_a_nan_vertex_are_dropped_and_counted(self, tmp_path):
         p = tmp_path / "nan.obj"
         p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv nan 0 1\nv 1 1 1\nf 1 2 3\nf 2 4 3\nf 4 1 2\nf 2 5 3\n")
-        m = gmesh.load_mesh(str(p))
+        m = gloading.load_mesh(str(p))
         assert m.faces.shape[0] == 2 and torch.isfinite(m.vertices).all()
         assert "dropped 2 faces on NaN/infinite vertices" in m.notes
 
@@ -148,7 +150,7 @@ class TestValidation:
         path = tmp_path / "twins.glb"
         scene.export(path)
         with caplog.at_level("INFO", logger="genesistex"):
-            m = gmesh.load_mesh(str(path))
+            m = gloading.load_mesh(str(path))
         messages = [r.getMessage() for r in caplog.records]
         assert any("faces on NaN/infinite vertices" in n for n in m.notes)
         assert any(n.startswith("merged 2 objects") for n in m.notes)
@@ -173,7 +175,7 @@ class TestValidation:
         p = tmp_path / "cloud.ply"
         trimesh.PointCloud(np.random.rand(50, 3)).export(p)
         with pytest.raises(gmesh.MeshError, match="point cloud"):
-            gmesh.load_mesh(str(p))
+            gloading.load_mesh(str(p))
 
     def test_empty_faces(self):
         with pytest.raises(gmesh.MeshError, match="no faces"):
@@ -208,7 +210,7 @@ class TestValidation:
             gmesh.mesh_from_arrays([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]])
 
     def test_million_faces_loads_and_renders(self):
-        from comfyui_genesistex.gtex_core import cameras, raster
+        from comfyui_genesistex.gtex_core.render import cameras, raster
 
         sphere = trimesh.creation.icosphere(subdivisions=8)  # 1,310,720 faces
         m = gmesh.mesh_from_arrays(sphere.vertices, sphere.faces)
@@ -220,7 +222,7 @@ class TestValidation:
         assert area == pytest.approx(np.pi / 4, abs=0.01)
 
     def test_face_limit_message(self, monkeypatch):
-        monkeypatch.setattr(gmesh, "MAX_FACES", 1)
+        monkeypatch.setattr(gmesh.build, "MAX_FACES", 1)
         with pytest.raises(gmesh.MeshError, match="Decimate"):
             gmesh.mesh_from_arrays(np.random.rand(4, 3), [[0, 1, 2], [0, 2, 3]])
 
@@ -246,7 +248,7 @@ class TestContainment:
         ref = "../secret/other.mtl" if how == "relative" else str(secret / "other.mtl")
         p = tmp_path / "mesh" / "m.obj"
         p.write_text(f"mtllib {ref}\n" + self._OBJ)
-        m = gmesh.load_mesh(str(p))
+        m = gloading.load_mesh(str(p))
         assert m.texture is None
         assert any("did not read" in n and "outside the mesh's folder" in n for n in m.notes)
 
@@ -256,7 +258,7 @@ class TestContainment:
         (tmp_path / "mesh" / "m.mtl").write_text(f"newmtl m\nmap_Kd {secret / 'key.png'}\n")
         p = tmp_path / "mesh" / "m.obj"
         p.write_text("mtllib m.mtl\n" + self._OBJ)
-        m = gmesh.load_mesh(str(p))
+        m = gloading.load_mesh(str(p))
         assert m.texture is None  # a red texture from the secret folder before
         assert any("did not read" in n for n in m.notes)
 
@@ -266,7 +268,7 @@ class TestContainment:
         (tmp_path / "mesh" / "m.mtl").write_text("newmtl m\nmap_Kd tex/ok.png\n")
         p = tmp_path / "mesh" / "m.obj"
         p.write_text("mtllib m.mtl\n" + self._OBJ)
-        m = gmesh.load_mesh(str(p))
+        m = gloading.load_mesh(str(p))
         assert m.texture is not None and float(m.texture[..., 1].mean()) > 0.9
         assert not any("did not read" in n for n in m.notes)
 
@@ -280,7 +282,7 @@ class TestContainment:
             buffer["uri"] = "../" + buffer["uri"]
         gltf.write_text(json.dumps(doc))
         with pytest.raises(gmesh.MeshError, match="outside the mesh's folder, which is not read"):
-            gmesh.load_mesh(str(gltf))
+            gloading.load_mesh(str(gltf))
 
 
 def _png(width, height, rows=None):
@@ -326,13 +328,13 @@ def _glb_with_png(path, png):
 class TestFileTextureLimits:
     def test_a_texture_larger_than_the_limit_is_downscaled_with_a_note(self, tmp_path, monkeypatch):
         monkeypatch.setattr(mesh_textures, "MAX_TEXTURE_SIDE", 64)
-        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "big.glb", _png(300, 200))))
+        mesh = gloading.load_mesh(str(_glb_with_png(tmp_path / "big.glb", _png(300, 200))))
         assert tuple(mesh.texture.shape) == (40, 60, 3)  # a whole factor (5) on both sides
         assert torch.allclose(mesh.texture, torch.full_like(mesh.texture, 128 / 255))
         assert any("downscaled the file's 300x200 texture to 60x40" in n for n in mesh.notes)
 
     def test_a_texture_within_the_limit_is_kept(self, tmp_path):
-        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "ok.glb", _png(300, 200))))
+        mesh = gloading.load_mesh(str(_glb_with_png(tmp_path / "ok.glb", _png(300, 200))))
         assert tuple(mesh.texture.shape) == (200, 300, 3)
         assert not [n for n in mesh.notes if "texture" in n and "writes the painted texture back" not in n]
 
@@ -349,13 +351,13 @@ class TestFileTextureLimits:
 
         Path("/proc/self/clear_refs").write_text("5")  # reset the high-water mark
         before = rss_kb("VmRSS")
-        mesh = gmesh.load_mesh(str(path))
+        mesh = gloading.load_mesh(str(path))
         peak_gb = (rss_kb("VmHWM") - before) / 2**20
         assert tuple(mesh.texture.shape) == (6000, 6000, 3)
         assert peak_gb < 1.6, f"loading peaked at {peak_gb:.2f} GB"
 
     def test_an_image_too_large_to_open_is_noted(self, tmp_path):
         # 20000² is past PIL's decompression-bomb limit: trimesh drops it without a word
-        mesh = gmesh.load_mesh(str(_glb_with_png(tmp_path / "huge.glb", _png(20000, 20000, rows=1))))
+        mesh = gloading.load_mesh(str(_glb_with_png(tmp_path / "huge.glb", _png(20000, 20000, rows=1))))
         assert mesh.texture is None
         assert any("base-colour image (1 in all) could not be read" in n for n in mesh.notes)

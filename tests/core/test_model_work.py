@@ -1,6 +1,6 @@
 import pytest
 
-from comfyui_genesistex.gtex_core import model_work as gwork
+from comfyui_genesistex.gtex_core.support import model_work as gwork
 
 
 class TestModelWork:

@@ -4,7 +4,7 @@ import pytest
 import torch
 import trimesh
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
 from comfyui_genesistex.gtex_core.errors import GTexError
 from comfyui_genesistex.nodes import _checks
 

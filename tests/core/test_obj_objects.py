@@ -10,9 +10,9 @@ import trimesh
 from PIL import Image
 
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import obj_objects
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.gtex_core.loading import obj_objects
 from comfyui_genesistex.headless.testing import scene_files
 
 SQUARE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
@@ -54,7 +54,7 @@ def _nodes(mesh) -> list[tuple[str, str, int]]:
 
 class TestObjectsKept:
     def test_objects_and_a_group_become_the_scene(self, crates):
-        mesh = gmesh.load_mesh(str(crates))
+        mesh = gloading.load_mesh(str(crates))
         text = crates.read_text()
         lines = text.split("\n")
         lid = lines.index("g Lid")
@@ -67,7 +67,7 @@ class TestObjectsKept:
         assert guv.check_existing_uvs(mesh).valid
 
     def test_the_glb_gives_back_the_objects(self, crates):
-        mesh = gmesh.load_mesh(str(crates))
+        mesh = gloading.load_mesh(str(crates))
         tree = scene_files.glb_json(gexport.glb_bytes(mesh, mesh.texture))
         nodes = {n["name"]: n for n in tree["nodes"]}
         assert set(nodes) == {"Crate", "Barrel", "Lid"}
@@ -77,13 +77,13 @@ class TestObjectsKept:
         assert np.allclose(out.bounds, trimesh.load(str(crates), force="scene").bounds, atol=1e-5)
 
     def test_the_obj_export_reloads_as_the_same_objects(self, crates, tmp_path):
-        mesh = gmesh.load_mesh(str(crates))
+        mesh = gloading.load_mesh(str(crates))
         payloads = gexport.obj_payloads(mesh, mesh.texture, "again")
         out = tmp_path / "out"
         out.mkdir()
         for ext, data in payloads.items():
             (out / f"again.{ext}").write_bytes(data)
-        again = gmesh.load_mesh(str(out / "again.obj"))
+        again = gloading.load_mesh(str(out / "again.obj"))
         # OBJ has no hierarchy: the group comes back as an object of its own, with its faces
         assert [(name, count) for name, _, count in _nodes(again)] == [(n, c) for n, _, c in _nodes(mesh)]
         assert torch.allclose(again.original_vertices().min(0).values, mesh.original_vertices().min(0).values,
@@ -91,8 +91,8 @@ class TestObjectsKept:
 
     def test_an_unmatched_split_keeps_one_object(self, crates, monkeypatch):
         monkeypatch.setattr(obj_objects, "match_geometries", lambda geometries, text, states=None: None)
-        mesh = gmesh.load_mesh(str(crates))
-        assert mesh.scene is None and mesh.num_faces == gmesh.load_mesh(str(crates)).num_faces
+        mesh = gloading.load_mesh(str(crates))
+        assert mesh.scene is None and mesh.num_faces == gloading.load_mesh(str(crates)).num_faces
         assert any("could not be told apart" in note for note in mesh.notes)
 
 
@@ -104,7 +104,7 @@ class TestOneObject:
         (tmp_path / "m.mtl").write_text(f"newmtl red\nmap_Kd a.png\nnewmtl blue\nmap_Kd {second}\n")
         (tmp_path / "one.obj").write_text("mtllib m.mtl\n" + SQUARE + "vt 0 0\nvt 0.5 0\nvt 0.5 0.5\nvt 0 0.5\n"
                                           "o Sign\nusemtl red\nf 1/1 2/2 3/3\nusemtl blue\nf 1/1 3/3 4/4\n")
-        return gmesh.load_mesh(str(tmp_path / "one.obj"))
+        return gloading.load_mesh(str(tmp_path / "one.obj"))
 
     def test_one_object_in_two_materials_sharing_an_image(self, tmp_path):
         mesh = self._two_materials(tmp_path, same_image=True)
@@ -135,17 +135,17 @@ class TestOneObject:
         out.mkdir()
         for ext, data in payloads.items():
             (out / f"again.{ext}").write_bytes(data)
-        again = gmesh.load_mesh(str(out / "again.obj"))
+        again = gloading.load_mesh(str(out / "again.obj"))
         assert corners(again) == corners(mesh) and again.texture is not None
 
     def test_invented_material_names_are_not_the_files(self, mesh_path):
         # spot.obj names no material (trimesh calls its own "material_0"): the export names its one material
-        mesh = gmesh.load_mesh(str(mesh_path("spot.obj")))
+        mesh = gloading.load_mesh(str(mesh_path("spot.obj")))
         assert mesh.materials is None
         assert "usemtl genesistex" in gexport.obj_payloads(mesh, torch.rand(8, 8, 3), "s")["obj"].decode()
 
     def test_material_names_survive_an_unwrap_per_face(self, crates):
-        mesh = gmesh.load_mesh(str(crates))
+        mesh = gloading.load_mesh(str(crates))
         laid = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(texture_size=128))
         assert laid.materials.names == ("wood",) and len(laid.materials.face_material) == laid.num_faces
         obj = gexport.obj_payloads(laid, torch.rand(8, 8, 3), "c")["obj"].decode().splitlines()
@@ -154,7 +154,7 @@ class TestOneObject:
 
     def test_groups_alone_are_objects_at_the_root(self, tmp_path):
         (tmp_path / "g.obj").write_text(SQUARE + "g top\nf 1 2 3\ng bottom\nf 1 3 4\n")
-        mesh = gmesh.load_mesh(str(tmp_path / "g.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "g.obj"))
         assert _nodes(mesh) == [("top", "", 1), ("bottom", "", 1)]
 
 
@@ -166,17 +166,17 @@ class TestMatching:
         # both groups use all 8 corners: the triangle counts (2 quads vs 4 quads) tell them apart
         (tmp_path / "cube.obj").write_text(CUBE + "g caps\nf 1 4 3 2\nf 5 6 7 8\n"
                                            "g sides\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
-        mesh = gmesh.load_mesh(str(tmp_path / "cube.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "cube.obj"))
         assert _nodes(mesh) == [("caps", "", 4), ("sides", "", 8)]
 
     def test_states_alike_in_positions_and_size_keep_one_object(self, tmp_path):
         (tmp_path / "twin.obj").write_text(SQUARE + "g a\nf 1 2 3 4\ng b\nf 1 3 2 4\n")
-        mesh = gmesh.load_mesh(str(tmp_path / "twin.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "twin.obj"))
         assert mesh.scene is None and mesh.num_faces == 4
         assert any("could not be told apart" in note for note in mesh.notes)
 
     def test_faces_before_any_name_are_named_after_the_file(self, tmp_path):
         # an "o" without a name sets nothing (as trimesh reads it)
         (tmp_path / "plain.obj").write_text(SQUARE + "o \nf 1 2 3\ng lid\nf 1 3 4\ng top\nf 2 3 4\n")
-        mesh = gmesh.load_mesh(str(tmp_path / "plain.obj"))
+        mesh = gloading.load_mesh(str(tmp_path / "plain.obj"))
         assert [n.name for n in mesh.scene.nodes] == ["plain", "lid", "top"]

@@ -8,7 +8,7 @@ import torch
 
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import uv as guv
-from comfyui_genesistex.gtex_core.owned_cache import OwnedCache, tensor_bytes
+from comfyui_genesistex.gtex_core.support.owned_cache import OwnedCache, tensor_bytes
 
 
 class Owner:
@@ -72,11 +72,11 @@ def test_an_owner_dying_inside_a_locked_section_is_released_on_the_way_out():
 
 def test_geometry_caches_follow_the_mesh(mesh_path):
     """The texel geometry and the unwrap of a mesh leave the caches when the mesh object is dropped."""
-    from comfyui_genesistex.gtex_core import mesh as gmesh
+    from comfyui_genesistex.gtex_core import loading as gloading
 
     grender.TEXEL_CACHE.clear()
     guv.UNWRAP_CACHE.clear()
-    mesh = gmesh.load_mesh(mesh_path("fuze.obj"))
+    mesh = gloading.load_mesh(mesh_path("fuze.obj"))
     unwrapped = guv.xatlas_unwrap(mesh, guv.UnwrapOptions(128))
     grender.texel_geometry(unwrapped, 64)
     assert grender.texel_geometry(unwrapped, 64) is grender.texel_geometry(unwrapped, 64)  # a hit

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import gltf_document as gdoc
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import gltf as gdoc
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
-from comfyui_genesistex.gtex_core import uv_partial
+from comfyui_genesistex.gtex_core.uv import partial as uv_partial
 from comfyui_genesistex.headless.testing import skinned_asset
 
 OPTIONS = guv.UnwrapOptions(texture_size=256)
@@ -28,7 +29,7 @@ def visored(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def loaded(visored):
-    return gmesh.load_mesh(str(visored))
+    return gloading.load_mesh(str(visored))
 
 
 def _rows(doc: dict, binary: bytes, index: int) -> np.ndarray:
@@ -186,7 +187,7 @@ def test_an_obj_with_a_part_without_uvs_keeps_the_others(tmp_path):
              "vt 0 0", "vt 0.4 0", "vt 0.4 0.4", "vt 0 0.4", "o Crate", "usemtl wood", "f 1/1 2/2 3/3",
              "f 1/1 3/3 4/4", "o Pane", "usemtl pane", "f 5 6 7"]
     (tmp_path / "crate.obj").write_text("\n".join(lines) + "\n")
-    mesh = gmesh.load_mesh(str(tmp_path / "crate.obj"))
+    mesh = gloading.load_mesh(str(tmp_path / "crate.obj"))
     assert mesh.uvs is None and mesh.partial_uvs.missing == ("Pane",)
     laid, report = guv.ensure_uvs(mesh, "keep", OPTIONS)
     assert "kept the file's own UVs" in report and guv.check_existing_uvs(laid).valid
@@ -199,7 +200,7 @@ def test_an_obj_with_a_part_without_uvs_keeps_the_others(tmp_path):
                                                                             "usemtl pane"]
     for ext, data in payloads.items():
         (tmp_path / f"again.{ext}").write_bytes(data)
-    again = gmesh.load_mesh(str(tmp_path / "again.obj"))
+    again = gloading.load_mesh(str(tmp_path / "again.obj"))
     assert again.uvs is not None and guv.check_existing_uvs(again).valid
     with pytest.raises(guv.UVError, match="needs a glTF/GLB file"):
         guv.ensure_uvs(mesh, "textured", OPTIONS)
@@ -238,10 +239,10 @@ class TestTexturedPartsOnly:
         with pytest.raises(guv.UVError, match="needs a glTF/GLB file"):
             guv.ensure_uvs(loaded.replace(source_document=None), "textured", OPTIONS)
         with pytest.raises(guv.UVError, match="has no UVs: no part is textured"):
-            guv.ensure_uvs(gmesh.load_mesh(str(mesh_path("teapot.obj"))), "textured", OPTIONS)
+            guv.ensure_uvs(gloading.load_mesh(str(mesh_path("teapot.obj"))), "textured", OPTIONS)
         with pytest.raises(guv.UVError, match="UVs cannot be kept.*leave"):
-            guv.ensure_uvs(gmesh.load_mesh(str(mesh_path("spot.obj"))), "textured", OPTIONS)
+            guv.ensure_uvs(gloading.load_mesh(str(mesh_path("spot.obj"))), "textured", OPTIONS)
         whole = tmp_path / "whole.glb"
         whole.write_bytes(skinned_asset.skinned_glb())
-        mesh = gmesh.load_mesh(str(whole))
+        mesh = gloading.load_mesh(str(whole))
         assert guv.ensure_uvs(mesh, "textured", OPTIONS)[0] is mesh  # every part has UVs: as it is

@@ -7,7 +7,7 @@ import datetime
 import pytest
 
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import prefix_tokens as gtokens
+from comfyui_genesistex.gtex_core.diffusion import prefix_tokens as gtokens
 
 NOW = datetime.datetime(2026, 3, 7, 9, 5, 4)
 
@@ -75,14 +75,14 @@ class TestNamesTheFileSystemRefuses:
     def test_the_path_limit_counts_the_output_folder(self, tmp_path, monkeypatch):
         room = 150  # bytes of prefix the path limit leaves under tmp_path: the folder, '/', the counter, suffix, NUL
         path_max = len(str(tmp_path)) + 1 + room + len("_00001_.genesistex.json") + 1
-        monkeypatch.setattr(gexport.os, "pathconf", lambda path, key: path_max if key == "PC_PATH_MAX" else 255)
+        monkeypatch.setattr(gexport.files.os, "pathconf", lambda path, key: path_max if key == "PC_PATH_MAX" else 255)
         fits = "a/" + "m" * (room - 2)
         assert gexport.validate_prefix(fits, str(tmp_path)) == ("a", "m" * (room - 2))
         with pytest.raises(gexport.ExportError, match=rf"is {room + 1} bytes long \(2 names\).*at most "
                                                       rf"{path_max - 1} bytes per path: shorten the prefix to at "
                                                       rf"most {room} bytes"):
             gexport.validate_prefix(fits + "m", str(tmp_path))
-        monkeypatch.setattr(gexport.os, "pathconf", lambda path, key: 143)  # e.g. eCryptfs names
+        monkeypatch.setattr(gexport.files.os, "pathconf", lambda path, key: 143)  # e.g. eCryptfs names
         with pytest.raises(gexport.ExportError, match="take 143 per name: keep it to 143 bytes"):
             gexport.validate_prefix("d" * 144 + "/m", str(tmp_path))
 

@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
 from comfyui_genesistex.gtex_core import uv as guv
 from comfyui_genesistex.gtex_core.errors import GTexError
@@ -17,16 +17,17 @@ from comfyui_genesistex.gtex_core.evaluation import metrics as gmet
 from comfyui_genesistex.gtex_core.evaluation import oracle as gev
 from comfyui_genesistex.gtex_core.evaluation import reprojection as greproj
 from comfyui_genesistex.gtex_core.evaluation import seams as gseams
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def fuze(mesh_path):
-    return gmesh.load_mesh(mesh_path("fuze.obj"))
+    return gloading.load_mesh(mesh_path("fuze.obj"))
 
 
 @pytest.fixture(scope="module")
 def spot(mesh_path):
-    m = gmesh.load_mesh(mesh_path("spot.obj"))
+    m = gloading.load_mesh(mesh_path("spot.obj"))
     return guv.ensure_uvs(m)[0] if m.uvs is None else m
 
 
@@ -220,9 +221,9 @@ class TestOraclePipeline:
         assert gseams.seam_report(spot, gt).ratio < 1.5
 
     def test_evaluation_mesh_keeps_a_textured_layout(self, mesh_path):
-        duck = gmesh.load_mesh(mesh_path("Duck.glb"))  # mirrored UVs: GTexUVUnwrap would re-unwrap it
+        duck = gloading.load_mesh(mesh_path("Duck.glb"))  # mirrored UVs: GTexUVUnwrap would re-unwrap it
         assert gev.evaluation_mesh(duck) is duck
-        raw = gmesh.load_mesh(mesh_path("spot.obj"))  # UVs leave [0, 1], no texture
+        raw = gloading.load_mesh(mesh_path("spot.obj"))  # UVs leave [0, 1], no texture
         ev = gev.evaluation_mesh(raw)
         assert ev.texture is None and float(ev.uvs.min()) >= 0 and float(ev.uvs.max()) <= 1
 

@@ -5,9 +5,9 @@ import pytest
 import torch
 import trimesh
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import raster
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core.render import cameras as gcam
+from comfyui_genesistex.gtex_core.render import raster
 
 
 def ray_cast(mesh, camera, width, height):

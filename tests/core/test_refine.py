@@ -2,17 +2,18 @@ import pytest
 import torch
 import trimesh
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import refine as grefine
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
-from comfyui_genesistex.gtex_core import stages as gstages
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.gtex_core.refine import epochs as grefine
+from comfyui_genesistex.gtex_core.refine import stages as gstages
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def fuze(mesh_path):
-    return gmesh.load_mesh(mesh_path("fuze.obj"))
+    return gloading.load_mesh(mesh_path("fuze.obj"))
 
 
 def coverage_from(mesh, cams, size):
@@ -370,7 +371,7 @@ class TestGeometryDevice:
         assert grender.geometry_device("cpu") == torch.device("cpu")
 
     def test_a_device_that_cannot_rasterize_falls_back_with_one_log_line(self, caplog, monkeypatch):
-        monkeypatch.setattr(grender, "_DEVICE_OK", {})
+        monkeypatch.setattr(grender.views, "_DEVICE_OK", {})
         with caplog.at_level("WARNING", logger="genesistex"):
             # meta tensors have no values: the probe's bool() of the coverage fails like a missing op would
             assert grender.geometry_device("meta") == torch.device("cpu")
@@ -379,7 +380,7 @@ class TestGeometryDevice:
         assert len(lines) == 1 and "meta" in lines[0].getMessage()
 
     def test_epochs_run_on_the_fallback_and_give_the_cpu_result(self, fuze, monkeypatch):
-        monkeypatch.setattr(grender, "_DEVICE_OK", {})
+        monkeypatch.setattr(grender.views, "_DEVICE_OK", {})
         size = 128
         cams = gcam.make_camera_set([(0, 90), (0, 270)], 64, 64)
         tex = torch.full((size, size, 3), 0.5)

@@ -2,14 +2,15 @@ import pytest
 import torch
 import trimesh
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def fuze(mesh_path):
-    return gmesh.load_mesh(mesh_path("fuze.obj"))  # valid own UVs + 1024² texture
+    return gloading.load_mesh(mesh_path("fuze.obj"))  # valid own UVs + 1024² texture
 
 
 def psnr(a, b):
@@ -165,7 +166,7 @@ class TestMerge:
     def test_default_bake_takes_the_most_frontal_view(self, mesh_path):
         from comfyui_genesistex.gtex_core import uv as guv
 
-        spot = guv.ensure_uvs(gmesh.load_mesh(mesh_path("spot.obj")))[0]
+        spot = guv.ensure_uvs(gloading.load_mesh(mesh_path("spot.obj")))[0]
         texels = grender.texel_geometry(spot, 256)
         # the paper's 512² views (at low view sizes the depth test rejects most inclined texels: few seen twice)
         cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, 512, 512)

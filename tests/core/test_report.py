@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from comfyui_genesistex import cli
-from comfyui_genesistex.gtex_core import cameras as gcam
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core.evaluation import inception as ginc
 from comfyui_genesistex.gtex_core.evaluation import oracle as gev
 from comfyui_genesistex.gtex_core.evaluation import report as erep
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 from comfyui_genesistex.headless.runs import batch, report
 
 SMALL = gev.PipelineConfig(view_size=128, texture_size=128, steps=4)
@@ -70,7 +70,7 @@ def test_oracle_report_files_metrics_and_resume(items_csv, tmp_path, weights):
 
 
 def test_report_reads_the_painting_cameras_the_export_recorded(mesh_path, tmp_path):
-    fuze = gmesh.load_mesh(mesh_path("fuze.obj"))
+    fuze = gloading.load_mesh(mesh_path("fuze.obj"))
     painted = [("sampling", gcam.make_camera_set(gcam.PAPER_SAMPLING, 128, 128, name="sampling")),
                ("inpainting", gcam.make_camera_set([(30, 45), (-20, 200)], 128, 96, "orthographic", name="extra"))]
     res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path), "m", sidecar=gexport.sidecar_data((64, 64), painted))
@@ -78,7 +78,7 @@ def test_report_reads_the_painting_cameras_the_export_recorded(mesh_path, tmp_pa
     cams = erep.export_painting_cameras(glb)
     assert [(stage, c.views, c.width, c.height, c.settings) for stage, c in cams] == \
         [(stage, c.views, c.width, c.height, c.settings) for stage, c in painted]
-    back = gmesh.load_mesh(glb)
+    back = gloading.load_mesh(glb)
     cov, stages = erep.painted_coverage(back, 64, cams)
     expected, expected_stages = erep.painted_coverage(back, 64, painted)
     assert torch.equal(cov, expected) and stages == expected_stages and list(stages) == ["sampling", "inpainting"]

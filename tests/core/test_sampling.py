@@ -5,19 +5,19 @@ import math
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import align as galign
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
-from comfyui_genesistex.gtex_core import sampling as gs
+from comfyui_genesistex.gtex_core.diffusion import align as galign
+from comfyui_genesistex.gtex_core.diffusion import sampling as gs
 from comfyui_genesistex.gtex_core.evaluation import oracle as gev
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 sd_sigma = gev.sd15_sigma  # Stable Diffusion's scaled-linear schedule, sigma(t) interpolated in t
 
 
 @pytest.fixture(scope="module")
 def duck(mesh_path):
-    return gmesh.load_mesh(mesh_path("Duck.glb"))  # own UVs and the ground-truth texture
+    return gloading.load_mesh(mesh_path("Duck.glb"))  # own UVs and the ground-truth texture
 
 
 @pytest.fixture(scope="module")
@@ -243,7 +243,7 @@ class TestOracle:
 class TestDynamicAlignment:
     def test_alignment_lowers_cross_view_disagreement(self, mesh_path):
         """Inconsistent oracles (each view's target recoloured) over the paper's ablation views (0/15/35/45°)."""
-        m = gmesh.load_mesh(mesh_path("fuze.obj"))
+        m = gloading.load_mesh(mesh_path("fuze.obj"))
         cams = gcam.make_camera_set([(0, 0), (0, 15), (0, 35), (0, 45)], 512, 512)
         maps = grender.render_view_maps(m, cams, m.texture, background=0.5)
         gt_lat = torch.nn.functional.avg_pool2d(maps.color.permute(0, 3, 1, 2), 8)

@@ -10,14 +10,15 @@ import torch
 import trimesh
 from PIL import Image
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import edit as gedit
 from comfyui_genesistex.gtex_core import export as gexport
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import object_textures as gobject_textures
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
-from comfyui_genesistex.gtex_core import sampling as gsampling
 from comfyui_genesistex.gtex_core import uv as guv
+from comfyui_genesistex.gtex_core.diffusion import sampling as gsampling
+from comfyui_genesistex.gtex_core.refine import edit as gedit
+from comfyui_genesistex.gtex_core.render import cameras as gcam
+from comfyui_genesistex.gtex_core.uv import object_textures as gobject_textures
 from comfyui_genesistex.headless.testing import scene_files
 
 
@@ -53,7 +54,7 @@ def test_the_input_is_instanced(truck):
 
 
 def test_the_scene_tree_survives_load_unwrap_and_export(truck):
-    mesh = gmesh.load_mesh(str(truck))
+    mesh = gloading.load_mesh(str(truck))
     assert mesh.scene is not None and mesh.scene.num_parts == 5
     assert {n.name for n in mesh.scene.nodes} == {"Truck", "Body", "Cab", "Tank", "Axles", "WheelsFront",
                                                   "WheelsBack"}
@@ -90,7 +91,7 @@ def test_faces_keep_their_part_when_degenerate_ones_are_dropped():
 
 
 def test_a_single_object_file_has_no_scene_layout(mesh_path):
-    assert gmesh.load_mesh(str(mesh_path("spot.obj"))).scene is None
+    assert gloading.load_mesh(str(mesh_path("spot.obj"))).scene is None
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -117,7 +118,7 @@ def _wheels(mesh) -> tuple[int, int]:
 
 
 def test_a_textured_scene_keeps_its_uvs_and_texture(textured_truck):
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     assert mesh.uvs is not None and mesh.texture is not None and tuple(mesh.texture.shape) == (128, 128, 3)
     assert np.array_equal((mesh.texture.numpy() * 255 + 0.5).astype(np.uint8), scene_files.quarter_image())
     assert any("instances sharing their texels" in note for note in mesh.notes)
@@ -133,7 +134,7 @@ def test_a_textured_scene_keeps_its_uvs_and_texture(textured_truck):
 
 
 def test_texels_shared_by_instances_have_one_surface_point(textured_truck):
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     primary, shared = _wheels(mesh)
     face_id = grender.rasterize_uv(mesh, 128).face_id
     owners = mesh.scene.face_part[face_id[face_id >= 0]]
@@ -145,7 +146,7 @@ def test_texels_shared_by_instances_have_one_surface_point(textured_truck):
 
 
 def test_instances_sharing_texels_stay_instanced(textured_truck):
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     data = gexport.glb_bytes(mesh, mesh.texture)
     tree = scene_files.glb_json(data)
     nodes = {n["name"]: n for n in tree["nodes"]}
@@ -166,7 +167,7 @@ def test_instances_sharing_texels_stay_instanced(textured_truck):
 
 
 def test_an_unwrap_gives_instances_texels_of_their_own(textured_truck):
-    unwrapped = guv.xatlas_unwrap(gmesh.load_mesh(str(textured_truck)))
+    unwrapped = guv.xatlas_unwrap(gloading.load_mesh(str(textured_truck)))
     assert all(p == q for p, q in unwrapped.instance_of.items())
     tree = scene_files.glb_json(gexport.glb_bytes(unwrapped, torch.rand(64, 64, 3)))
     nodes = {n["name"]: n for n in tree["nodes"]}
@@ -175,7 +176,7 @@ def test_an_unwrap_gives_instances_texels_of_their_own(textured_truck):
 
 class TestOneTexturePerObject:
     def test_each_object_gets_its_own_material_and_texture(self, textured_truck):
-        mesh = gmesh.load_mesh(str(textured_truck))
+        mesh = gloading.load_mesh(str(textured_truck))
         data = gexport.glb_bytes(mesh, mesh.texture, per_object=True)
         tree = scene_files.glb_json(data)
         assert len(tree["images"]) == 4 and len(tree["materials"]) == 4  # the wheels' instances share one
@@ -186,7 +187,7 @@ class TestOneTexturePerObject:
         assert np.allclose(out.bounds, trimesh.load(str(textured_truck), force="scene").bounds, atol=1e-3)
 
     def test_the_object_textures_show_what_the_atlas_showed(self, textured_truck):
-        mesh = gmesh.load_mesh(str(textured_truck))
+        mesh = gloading.load_mesh(str(textured_truck))
         atlas = mesh.texture
         objects = gobject_textures.split_textures(mesh, atlas)
         parts = {n.geometry: n.part for n in mesh.scene.nodes if n.part >= 0 and mesh.instance_of[n.part] == n.part}
@@ -211,7 +212,7 @@ class TestOneTexturePerObject:
         assert gobject_textures.object_side(4000, 4000, 1024) == 1024
 
     def test_a_single_object_has_no_objects_to_split(self, mesh_path):
-        mesh = gmesh.load_mesh(str(mesh_path("fuze.obj")))
+        mesh = gloading.load_mesh(str(mesh_path("fuze.obj")))
         with pytest.raises(guv.UVError, match="one object"):
             gobject_textures.split_textures(mesh, mesh.texture)
         data = gexport.glb_bytes(mesh, mesh.texture, per_object=True)  # the export keeps the one atlas
@@ -220,7 +221,7 @@ class TestOneTexturePerObject:
 
 def test_a_stroke_on_either_instance_marks_their_shared_texels(textured_truck):
     """A mask drawn over one wheel instance on a view lifts onto the wheels' texels whichever instance owns them."""
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     primary, shared = _wheels(mesh)
     cams = gcam.make_camera_set(gcam.PAPER_SAMPLING, 128, 128, name="sampling")
     wheel_texels = grender.texel_geometry(mesh, 128).mask & torch.isin(
@@ -255,7 +256,7 @@ def test_views_paint_shared_texels_on_every_instance(tmp_path):
         nodes["B"]["mesh"] = nodes["A"]["mesh"]
 
     path.write_bytes(trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=instance))
-    mesh = gmesh.load_mesh(str(path))
+    mesh = gloading.load_mesh(str(path))
     owner = mesh.instance_of[1]
     assert owner == mesh.instance_of[0] and mesh.texel_faces.numel() == 12
     cams = gcam.make_camera_set([(0, 0)], 128, 128, name="front")
@@ -289,7 +290,7 @@ def _two_boxes(tmp_path, second):
 
     path = tmp_path / "two_boxes.glb"
     path.write_bytes(trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=instance))
-    return gmesh.load_mesh(str(path))
+    return gloading.load_mesh(str(path))
 
 
 def test_a_mirrored_instance_shares_texels_too(tmp_path):
@@ -304,7 +305,7 @@ def test_a_mirrored_instance_shares_texels_too(tmp_path):
 
 
 def test_one_texture_per_object_from_a_non_square_atlas(textured_truck):
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     atlas = torch.nn.functional.interpolate(mesh.texture.permute(2, 0, 1)[None], size=(64, 128),
                                             mode="bilinear")[0].permute(1, 2, 0)
     objects = gobject_textures.split_textures(mesh, atlas)
@@ -313,7 +314,7 @@ def test_one_texture_per_object_from_a_non_square_atlas(textured_truck):
 
 def test_further_instances_keep_only_their_texels(textured_truck):
     """The sharing instance's texel points are kept compactly: exactly the texels the owning wheels cover."""
-    mesh = gmesh.load_mesh(str(textured_truck))
+    mesh = gloading.load_mesh(str(textured_truck))
     primary, shared = _wheels(mesh)
     (layer,) = grender.instance_texel_points(mesh, 128)
     face_id = grender.rasterize_uv(mesh, 128).face_id.reshape(-1)

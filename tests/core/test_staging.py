@@ -85,20 +85,20 @@ class TestTextureNames:
         ("", []),
     ])
     def test_texture_map_names(self, argument, names):
-        from comfyui_genesistex.gtex_core.mesh_files import texture_map_names
+        from comfyui_genesistex.gtex_core.loading.files import texture_map_names
 
         assert texture_map_names(argument) == names
 
     def test_an_exported_obj_named_with_a_dash_is_staged_whole(self, tmp_path, mesh_path):
         from comfyui_genesistex.gtex_core import export as gexport
-        from comfyui_genesistex.gtex_core import mesh as gmesh
+        from comfyui_genesistex.gtex_core import loading as gloading
 
-        fuze = gmesh.load_mesh(mesh_path("fuze.obj"))
+        fuze = gloading.load_mesh(mesh_path("fuze.obj"))
         res = gexport.export_mesh(fuze, fuze.texture, str(tmp_path / "out"), "my mesh -x", ("obj",))
         host = SimpleNamespace(input_dir=tmp_path / "input")
         rel = staging.stage_mesh(host, res.paths[0])
         assert _staged(host, rel) == {"my mesh -x_00001_.obj", "my_mesh_-x_00001_.mtl", "my_mesh_-x_00001_.png"}
-        staged = gmesh.load_mesh(str(Path(host.input_dir) / rel))
+        staged = gloading.load_mesh(str(Path(host.input_dir) / rel))
         assert staged.texture is not None and staged.texture.shape == fuze.texture.shape
 
 

@@ -3,19 +3,20 @@ import pytest
 import torch
 import trimesh
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import geometry as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
 
 
 class TestKeepExisting:
     def test_valid_uvs_kept(self, mesh_path):
         for name in ("fuze.obj", "ico4uv.obj"):
-            m = gmesh.load_mesh(mesh_path(name))
+            m = gloading.load_mesh(mesh_path(name))
             out, report = guv.ensure_uvs(m, "keep")
             assert out is m and "kept" in report
 
     def test_uvs_outside_unit_square_not_kept(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("BoxTextured.glb"))  # u in [0, 6] (REPEAT)
+        m = gloading.load_mesh(mesh_path("BoxTextured.glb"))  # u in [0, 6] (REPEAT)
         check = guv.check_existing_uvs(m)
         assert not check.valid and "leave [0, 1]" in check.reason and "u in [0, 6]" in check.reason
         out, report = guv.ensure_uvs(m, "keep")
@@ -23,7 +24,7 @@ class TestKeepExisting:
         assert float(out.uvs.min()) >= 0 and float(out.uvs.max()) <= 1
 
     def test_overlapping_charts_not_kept(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("Duck.glb"))  # mirrored halves share texture space
+        m = gloading.load_mesh(mesh_path("Duck.glb"))  # mirrored halves share texture space
         check = guv.check_existing_uvs(m)
         assert not check.valid and "overlap" in check.reason and check.overlap_fraction > 0.5
 
@@ -33,12 +34,12 @@ class TestKeepExisting:
         assert "2 geometries" in guv.check_existing_uvs(m).reason
 
     def test_no_uvs(self, mesh_path):
-        assert guv.check_existing_uvs(gmesh.load_mesh(mesh_path("teapot.obj"))).reason == "the mesh has no UVs"
+        assert guv.check_existing_uvs(gloading.load_mesh(mesh_path("teapot.obj"))).reason == "the mesh has no UVs"
 
 
 class TestXatlas:
     def test_unwrap_is_valid_for_baking(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("teapot.obj"))
+        m = gloading.load_mesh(mesh_path("teapot.obj"))
         out = guv.xatlas_unwrap(m, guv.UnwrapOptions(texture_size=512, padding=2))
         assert out.uvs.shape == (out.num_vertices, 2) and out.num_faces == m.num_faces
         check = guv.check_existing_uvs(out, resolution=512)
@@ -51,9 +52,9 @@ class TestXatlas:
         import xatlas
 
         opts = guv.UnwrapOptions(texture_size=256, padding=1)
-        m1 = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))
+        m1 = gloading.load_mesh(mesh_path("trimesh-bunny.ply"))
         first = guv.xatlas_unwrap(m1, opts)
-        m2 = gmesh.load_mesh(mesh_path("trimesh-bunny.ply"))  # a new object, same geometry
+        m2 = gloading.load_mesh(mesh_path("trimesh-bunny.ply"))  # a new object, same geometry
 
         def no_second_unwrap(*args, **kwargs):
             raise AssertionError("xatlas ran again for a geometry it had unwrapped")
@@ -75,7 +76,7 @@ class TestXatlas:
                 super().__setattr__(k, v)
 
         monkeypatch.setattr(xatlas, "PackOptions", Spy)
-        m = gmesh.load_mesh(mesh_path("ico4uv.obj"))
+        m = gloading.load_mesh(mesh_path("ico4uv.obj"))
         guv.xatlas_unwrap(m, guv.UnwrapOptions(texture_size=512, padding=3, resolution=2048, chart_iterations=2))
         assert seen["resolution"] == 2048 and seen["padding"] == 12
 
@@ -84,9 +85,9 @@ class TestXatlas:
             guv.UnwrapOptions(padding=-1).validate()
 
     def test_face_limit(self, mesh_path, monkeypatch):
-        monkeypatch.setattr(guv, "MAX_XATLAS_FACES", 10)
+        monkeypatch.setattr(guv.layout, "MAX_XATLAS_FACES", 10)
         with pytest.raises(guv.UVError, match="Decimate"):
-            guv.xatlas_unwrap(gmesh.load_mesh(mesh_path("teapot.obj")))
+            guv.xatlas_unwrap(gloading.load_mesh(mesh_path("teapot.obj")))
 
 
 class TestGutters:
@@ -103,7 +104,7 @@ class TestGutters:
         assert tex[0, 0].sum() == 0  # input untouched
 
     def test_chart_mask_matches_uv_area(self, mesh_path):
-        m = gmesh.load_mesh(mesh_path("fuze.obj"))
+        m = gloading.load_mesh(mesh_path("fuze.obj"))
         mask = guv.chart_mask(m, 256, 256)
         uv = m.uvs.double()[m.faces]
         area = ((uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1])

@@ -1,16 +1,16 @@
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import mesh as gmesh
-from comfyui_genesistex.gtex_core import refine as grefine
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import render as grender
-from comfyui_genesistex.gtex_core import view_batches as gbatch
+from comfyui_genesistex.gtex_core.refine import epochs as grefine
+from comfyui_genesistex.gtex_core.refine import view_batches as gbatch
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 @pytest.fixture(scope="module")
 def fuze(mesh_path):
-    return gmesh.load_mesh(mesh_path("fuze.obj"))
+    return gloading.load_mesh(mesh_path("fuze.obj"))
 
 
 def _mask(size, *cells):

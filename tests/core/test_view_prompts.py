@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from comfyui_genesistex.gtex_core import cameras as gcam
-from comfyui_genesistex.gtex_core import view_prompts as gvp
+from comfyui_genesistex.gtex_core.diffusion import view_prompts as gvp
+from comfyui_genesistex.gtex_core.render import cameras as gcam
 
 
 def cam(elevation, azimuth):

@@ -99,7 +99,7 @@ def add_controlnet(
 
 
 def plugin_module(host, name: str):
-    """The plugin's module ``name`` (e.g. "nodes._models") as the host loaded it: the object its nodes use.
+    """The plugin's module ``name`` (e.g. "nodes._diffusion") as the host loaded it: the object its nodes use.
 
     The host imports the plugin under a name of its own (the folder name, or its path on newer hosts); the package
     installed for development (``comfyui_genesistex``) is a different module object from the same files."""

@@ -10,7 +10,7 @@ from pathlib import Path
 import gltf_clients
 import pytest
 
-from comfyui_genesistex.gtex_core import gltf_document as gdoc
+from comfyui_genesistex.gtex_core import gltf as gdoc
 from comfyui_genesistex.headless.testing import skinned_asset
 from comfyui_genesistex.headless.workflows import overrides, shipped
 

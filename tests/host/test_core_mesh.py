@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.headless.workflows import PromptBuilder
 
 
@@ -38,8 +38,8 @@ def test_core_mesh_round_trip_keeps_uvs_texture_and_units(plugin_host, inputs):
     core_info, back_info = result.output("3", 1), result.output("4", 1)
     assert "UVs" in core_info and "texture" in core_info
     assert "MESH input" in back_info and "UVs" in back_info  # the MESH's mesh, not spot.obj
-    src = gmesh.load_mesh(str(inputs / "fuze.obj"))
-    glb = gmesh.load_mesh(str(plugin_host.output_dir / result.output("5", 0)))
+    src = gloading.load_mesh(str(inputs / "fuze.obj"))
+    glb = gloading.load_mesh(str(plugin_host.output_dir / result.output("5", 0)))
     assert glb.num_faces == src.num_faces
     assert torch.allclose(glb.uvs, src.uvs, atol=1e-6)
     assert torch.allclose(glb.original_vertices(), src.original_vertices(), atol=1e-5)

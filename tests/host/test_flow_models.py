@@ -13,7 +13,7 @@ import host_features
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
 from comfyui_genesistex.nodes import _models
 
@@ -48,7 +48,7 @@ def built(plugin_host, flow_models):
 def scene(plugin_host, mesh_path):
     """spot in an xatlas layout, two cameras of 128² (16² latents: 8² transformer patches), the paper's c(t)."""
     nodes = plugin_host.node_class_mappings
-    mesh = guv.xatlas_unwrap(gmesh.load_mesh(str(mesh_path("spot.obj"))), guv.UnwrapOptions(texture_size=128))
+    mesh = guv.xatlas_unwrap(gloading.load_mesh(str(mesh_path("spot.obj"))), guv.UnwrapOptions(texture_size=128))
     cameras = nodes["GTexCameraSet"]().build("custom", "0", "0, 180", "perspective", 50.0, 2.6, 2.2, 128, 128)[0]
     schedule = nodes["GTexDynamicAlignSchedule"]().build("paper", 0.0, 1.0, 0.3, 0.7, "", 20)[0]
     return mesh, cameras, schedule
@@ -254,7 +254,7 @@ def test_cross_view_attention_changes_the_views_and_leaves_the_model_as_it_was(p
 @pytest.mark.parametrize("arch", ("flux", "qwen"))
 def test_the_override_reaches_every_joint_attention_with_the_image_tokens(plugin_host, built, scene, arch):
     """Both families put the text tokens first (Qwen-Image gives its absent mask by position)."""
-    from comfyui_genesistex.gtex_core import consistency as gcons
+    from comfyui_genesistex.gtex_core.diffusion import consistency as gcons
 
     model, vae = built[arch]
     node = plugin_host.node_class_mappings["GTexStyleConsistency"]()

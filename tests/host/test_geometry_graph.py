@@ -10,7 +10,7 @@ import pytest
 import torch
 from PIL import Image
 
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.headless.workflows import PromptBuilder
 
 from . import harness
@@ -68,8 +68,8 @@ def test_geometry_graph_runs_and_glb_round_trips(plugin_host, inputs):
     assert rel == "GenesisTex/fuze_00001_.glb"
     assert result.outputs["7"]["3d"] == [{"filename": "fuze_00001_.glb", "subfolder": "GenesisTex", "type": "output"}]
     path = plugin_host.output_dir / rel
-    back = gmesh.load_mesh(str(path))
-    src = gmesh.load_mesh(str(inputs / "fuze.obj"))
+    back = gloading.load_mesh(str(path))
+    src = gloading.load_mesh(str(inputs / "fuze.obj"))
     assert torch.allclose(back.uvs, src.uvs, atol=1e-6)
     tex = np.asarray(Image.open(inputs / "fuze uv.jpg").convert("RGB"))
     assert np.array_equal((back.texture.numpy() * 255 + 0.5).astype(np.uint8), tex)
@@ -85,8 +85,8 @@ def test_xatlas_path_and_gutters(plugin_host, inputs):
     prompt = geometry_prompt(plugin_host, "3d/Duck.glb", prefix="GenesisTex/duck", fill_gutters=True)
     result = plugin_host.run_prompt(prompt)
     assert "overlap" in result.output("2", 1)
-    back = gmesh.load_mesh(str(plugin_host.output_dir / result.output("7", 0)))
-    assert back.num_faces == gmesh.load_mesh(str(inputs / "Duck.glb")).num_faces
+    back = gloading.load_mesh(str(plugin_host.output_dir / result.output("7", 0)))
+    assert back.num_faces == gloading.load_mesh(str(inputs / "Duck.glb")).num_faces
     assert float(back.uvs.min()) >= 0 and float(back.uvs.max()) <= 1
     # Gutter fill: no black texels left between charts (the input texture has none either)
     assert float(back.texture.sum(-1).min()) > 0.0

@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from comfyui_genesistex.gtex_core import DEMO_MESH
-from comfyui_genesistex.gtex_core import mesh as gmesh
+from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.headless.engine import host_api
 from comfyui_genesistex.headless.workflows import files, overrides
 
@@ -68,13 +68,13 @@ def test_every_cache_the_host_offers_runs_the_fast_preview(plugin_host, inputs):
 def test_a_mesh_weighs_what_it_holds(plugin_host, inputs):
     """What v0.3.75's RAM-pressure cache reads of a GTEX_MESH output (``get_ram_usage``; the cache counts tensors
     itself but not the objects that hold them): its tensors, the file's binary chunk, its share of the caches."""
-    mesh = gmesh.load_mesh(str(inputs / "Duck.glb"))
+    mesh = gloading.load_mesh(str(inputs / "Duck.glb"))
     tensors = sum(t.element_size() * t.nelement() for t in (mesh.vertices, mesh.faces, mesh.uvs, mesh.texture)
                   if t is not None)
     before = mesh.get_ram_usage()
     assert before >= tensors + len(mesh.source_document.binary)
     from comfyui_genesistex.gtex_core import render as grender
-    from comfyui_genesistex.gtex_core.owned_cache import tensor_bytes
+    from comfyui_genesistex.gtex_core.support.owned_cache import tensor_bytes
 
     geometry = grender.texel_geometry(mesh, 256)  # cached while the mesh lives, owned by it (and any equal mesh)
     share = grender.TEXEL_CACHE.share_of(mesh)

@@ -7,8 +7,8 @@ import re
 import pytest
 import torch
 
-from comfyui_genesistex.gtex_core import refine as grefine
 from comfyui_genesistex.gtex_core import render as grender
+from comfyui_genesistex.gtex_core.refine import epochs as grefine
 from comfyui_genesistex.headless.workflows import Output, PromptBuilder
 
 from . import harness
@@ -171,7 +171,7 @@ class TestBatchedDiffusion:
 
         model, clip, vae = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]().load(0, "sd15")
         (cond,) = host_nodes.CLIPTextEncode().encode(clip, "a duck")
-        return model, cond, vae, harness.plugin_module(plugin_host, "nodes._models")
+        return model, cond, vae, harness.plugin_module(plugin_host, "nodes._diffusion")
 
     def test_a_batch_equals_its_images_alone(self, tiny, monkeypatch):
         model, cond, vae, models = tiny

@@ -41,9 +41,9 @@ def _host_schedule(plugin_host, kind):
     tiny = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]
     model = tiny().load(0, "sd15")[0]
     (patched,) = getattr(cls(), cls.FUNCTION)(model, **SAMPLING_PATCHES[kind][1])
-    from comfyui_genesistex.nodes import _models
+    from comfyui_genesistex.nodes import _schedules
 
-    return _models.model_sampling_of(patched)
+    return _schedules.model_sampling_of(patched)
 
 
 def _sampler_with(host, kind, steps, recorder_key="calls"):
@@ -131,10 +131,10 @@ def _core_kinds(plugin_host) -> dict:
 
 @pytest.mark.parametrize("steps", [1, 4, 8, 20])
 def test_schedule_of_every_core_kind(plugin_host, steps):
-    from comfyui_genesistex.nodes import _models
+    from comfyui_genesistex.nodes import _schedules
 
     for name, ms in _core_kinds(plugin_host).items():
-        sched = _models.noise_schedule(_stub_model(ms), "test")
+        sched = _schedules.noise_schedule(_stub_model(ms), "test")
         sig = sched.linear_time(steps)
         assert sig.shape == (steps + 1,) and bool(torch.isfinite(sig).all()), name
         assert float(sig[-1]) == 0.0 and bool((sig[1:] < sig[:-1]).all()), name
@@ -149,7 +149,7 @@ def test_schedule_of_every_core_kind(plugin_host, steps):
 def test_flow_models_get_the_flow_schedule_and_other_forms_are_refused(plugin_host):
     import comfy.model_sampling as cms
 
-    from comfyui_genesistex.nodes import _models
+    from comfyui_genesistex.nodes import _schedules
 
     const = getattr(cms, "CONST", None)
     flow = getattr(cms, "ModelSamplingDiscreteFlow", None)
@@ -157,7 +157,7 @@ def test_flow_models_get_the_flow_schedule_and_other_forms_are_refused(plugin_ho
         host_features.feature_missing(plugin_host.version, "flow-matching sampling classes")
     ms = type("MS", (flow, const), {})(None)
     ms.set_parameters(shift=3.0)
-    sched = _models.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
+    sched = _schedules.noise_schedule(_stub_model(ms), "GTexTextureSpaceSampler")
     sig = sched.linear_time(4)
     assert sched.flow and float(sig[0]) == pytest.approx(1.0) and float(sig[-1]) == 0.0
     assert [float(x) for x in sig[:-1]] == pytest.approx([3 * t / (1 + 2 * t) for t in (1, 0.75, 0.5, 0.25)],
@@ -166,8 +166,8 @@ def test_flow_models_get_the_flow_schedule_and_other_forms_are_refused(plugin_ho
     if rflow is None:
         return
     other = type("MS", (cms.ModelSamplingContinuousEDM, rflow), {})(None)
-    with pytest.raises(_models.ModelCompatibilityError, match="COSMOS_RFLOW") as err:
-        _models.noise_schedule(_stub_model(other), "GTexTextureSpaceSampler")
+    with pytest.raises(_schedules.ModelCompatibilityError, match="COSMOS_RFLOW") as err:
+        _schedules.noise_schedule(_stub_model(other), "GTexTextureSpaceSampler")
     # a GTexError: the CLI and the executor's report give its message in one line, no traceback
     from comfyui_genesistex.gtex_core.errors import GTexError
     from comfyui_genesistex.headless.engine import execution

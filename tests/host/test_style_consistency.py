@@ -221,7 +221,7 @@ class TestReversibilityAndComposition:
 
 class TestVAE:
     def decode(self, vae, z):
-        mod = sys.modules[[k for k in sys.modules if k.endswith("nodes._models")][0]]
+        mod = sys.modules[[k for k in sys.modules if k.endswith("nodes._latents")][0]]
         return mod.decode_views(vae, z)
 
     def test_vae_decoder(self, plugin_host, models):

@@ -20,9 +20,9 @@ def tiny_vae(plugin_host):
 
 @pytest.fixture
 def models_mod(plugin_host):
-    from comfyui_genesistex.nodes import _models
+    from comfyui_genesistex.nodes import _latents
 
-    return _models
+    return _latents
 
 
 class _OOMOnce:
@@ -120,7 +120,7 @@ def test_the_sampler_refuses_before_sampling(plugin_host, inputs, monkeypatch):
     from . import harness
     from .test_sampler_graph import sampler_prompt
 
-    models_mod = harness.plugin_module(plugin_host, "nodes._models")  # the module the host's nodes use
+    models_mod = harness.plugin_module(plugin_host, "nodes._latents")  # the module the host's nodes use
 
     calls = []
     monkeypatch.setattr(models_mod, "check_decode_fits",
@@ -134,7 +134,7 @@ def test_the_sampler_refuses_before_sampling(plugin_host, inputs, monkeypatch):
 def test_bounded_attention_vae_matches_the_host_kernel(plugin_host, tiny_vae, models_mod, monkeypatch):
     """The refiners' and the sampler's VAE copy keeps attention scores within the budget (query chunks above it)
     and decodes/encodes the same images; the upstream VAE is untouched."""
-    from comfyui_genesistex.gtex_core import consistency as gcons
+    from comfyui_genesistex.gtex_core.diffusion import consistency as gcons
     from comfyui_genesistex.nodes._style_patches import bounded_attention_vae
 
     _, vae = tiny_vae

@@ -124,7 +124,7 @@ def test_refiner_gives_each_camera_the_prompt_of_its_direction(plugin_host, inpu
 
 
 def test_a_batch_that_matches_no_camera_set_is_refused(plugin_host):
-    from comfyui_genesistex.gtex_core import cameras as gcam
+    from comfyui_genesistex.gtex_core.render import cameras as gcam
 
     conditioning = harness.plugin_module(plugin_host, "nodes._conditioning")
     checks = harness.plugin_module(plugin_host, "nodes._checks")

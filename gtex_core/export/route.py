@@ -1,0 +1,327 @@
+"""Export a textured mesh in the user's units: choose the route, then write it (GLB, optionally OBJ + MTL + PNG).
+
+The route, top to bottom in :func:`glb_bytes`: the user's glTF written back with the painted base colour
+(:func:`write_back_applies`: its UVs kept), or re-indexed to the new layout and then written back (after an
+unwrap: :func:`_new_layout`), both through :mod:`..gltf`; otherwise a file rebuilt from the mesh, with its objects,
+names, transforms and normals (:func:`_scene_of_parts`). :func:`export_mesh` writes the result through
+:mod:`.files`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import typing
+
+import numpy as np
+import torch
+
+from .. import LOGGER_NAME
+from .. import gltf as gltf_document
+from ..geometry import GTexMesh
+from ..gltf import reindex as gltf_reindex
+from ..uv import object_textures as gobject_textures
+from .files import (
+    SIDECAR_EXT,
+    ExportError,
+    ExportResult,
+    _claim,
+    _inside,
+    _next_counter,
+    _sidecar_bytes,
+    mtl_safe_name,
+    texture_to_png,
+    validate_prefix,
+)
+
+log = logging.getLogger(LOGGER_NAME)
+
+
+def _material(texture: torch.Tensor, name: str | None = None):
+    import trimesh
+    from PIL import Image
+
+    arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    return trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(arr, "RGB"),
+                                               metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
+
+
+def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
+              per_object: bool = False) -> bytes:
+    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
+    e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
+    frontends look for a graph to restore. ``per_object``: a scene's objects each get a material and texture of
+    their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas.
+
+    The route first (:func:`export_route`), then the route: the user's document written back (re-indexed first
+    after an unwrap), or, where the document refuses the texture, a file rebuilt from the mesh, which is also the
+    route of every other format and of ``per_object``."""
+    uvs = mesh.require_uvs("export")
+    if export_route(mesh, per_object) != REBUILD:
+        glb = _written_back(mesh, texture, metadata)
+        if glb is not None:
+            return glb
+    if mesh.unpainted_parts:
+        raise ExportError(f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting "
+                          "(UV mode textured_only), and only the GLB written back into your file keeps them; export "
+                          "with textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
+    return _rebuilt(mesh, uvs, texture, metadata, per_object)
+
+
+#: The ways an export gives the user's asset back (:func:`export_route`).
+WRITE_BACK, REINDEX_THEN_WRITE_BACK, REBUILD = "write back", "re-index, then write back", "rebuild"
+
+
+def export_route(mesh: GTexMesh, per_object: bool = False) -> str:
+    """How the GLB of ``mesh`` is made: :data:`WRITE_BACK` into the glTF it was read from (its UVs kept),
+    :data:`REINDEX_THEN_WRITE_BACK` (a new layout whose vertices know their rows in the file), or
+    :data:`REBUILD` from the mesh (other formats, ``per_object``, which needs UVs of each object's own)."""
+    if per_object or not write_back_applies(mesh):
+        return REBUILD
+    return WRITE_BACK if _new_layout(mesh) is None else REINDEX_THEN_WRITE_BACK
+
+
+def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None) -> bytes | None:
+    """The user's document with the painted base colour (:func:`.gltf.write_back`), or None, with one log line,
+    when the document cannot take it and a file rebuilt from the mesh loses nothing the painting kept."""
+    try:
+        result = gltf_document.write_back(mesh.source_document, texture, metadata, _new_layout(mesh))
+    except gltf_document.GltfDocumentError as exc:
+        if mesh.unpainted_parts:  # a file rebuilt from the mesh would lose them
+            raise ExportError(f"{mesh.source}: the texture cannot be written back into the file ({exc}), and a "
+                              f"file rebuilt from the mesh would lose {', '.join(map(repr, mesh.unpainted_parts))} "
+                              "(left out of the painting: UV mode textured_only); unwrap with 'keep_if_valid' to "
+                              "paint every part.") from None
+        log.warning("%s: rebuilding the file from the mesh (skins, animations and extensions are not kept): "
+                    "%s", mesh.source, exc)
+        return None
+    log.info("%s: the painted texture written back into the file (material %s; nodes, skins, animations, "
+             "morph targets and everything else as they were)%s", mesh.source, ", ".join(result.materials),
+             "".join(f"; {n}" for n in result.notes))
+    return result.glb
+
+
+def _rebuilt(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, metadata: dict[str, str] | None,
+             per_object: bool) -> bytes:
+    """A GLB built from the mesh: its objects, names and transforms, UVs, the texture, normals."""
+    import trimesh
+
+    # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
+    if mesh.scene is not None and mesh.scene.num_parts > 1:
+        scene = _scene_of_parts(mesh, _object_geometry(mesh, uvs, texture, per_object))
+    else:
+        only = mesh.materials.names[0] if mesh.materials is not None and len(mesh.materials.names) == 1 else None
+        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture, only))
+        # normalisation is a move and a uniform scale: the render-space normals are the user's directions
+        scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
+                                              vertex_normals=mesh.export_normals.numpy().astype(np.float64),
+                                              process=False))
+
+    def add_extras(tree: dict) -> None:
+        if metadata:
+            tree.setdefault("asset", {})["extras"] = {str(k): str(v) for k, v in metadata.items()}
+
+    # NORMAL always: without it glTF clients must shade flat (Blender imports every face flat, three.js too)
+    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, include_normals=True,
+                                                               tree_postprocessor=add_extras))
+
+
+def write_back_applies(mesh: GTexMesh) -> bool:
+    """Whether the GLB export writes the texture back into the glTF the mesh was read from (the user's document
+    with the painted base colour, instead of a file rebuilt from the mesh): with its UVs unchanged, or with a new
+    UV layout whose vertices know their rows in the file (:func:`_new_layout`)."""
+    source = mesh.source_document
+    if not isinstance(source, gltf_document.GltfSource) or mesh.uvs is None:
+        return False
+    return source.paints(mesh.uvs) or mesh.vertex_origins is not None
+
+
+def _new_layout(mesh: GTexMesh) -> gltf_reindex.NewLayout | None:
+    """What the document needs to take the mesh's UVs when they are not the file's own (an unwrap), else None."""
+    source = mesh.source_document
+    if source.paints(mesh.uvs) or mesh.vertex_origins is None or mesh.uvs is None:
+        return None
+    if mesh.scene is None:
+        return gltf_reindex.NewLayout(mesh.vertex_origins.numpy(), mesh.faces.numpy(), mesh.uvs.numpy())
+    names = {n.part: n.name for n in mesh.scene.nodes if n.part >= 0}
+    return gltf_reindex.NewLayout(mesh.vertex_origins.numpy(), mesh.faces.numpy(), mesh.uvs.numpy(),
+                                  mesh.scene.face_part.numpy(), tuple(names.get(k, "") for k in range(len(names))))
+
+
+def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, per_object: bool):
+    """part -> (world vertices (N, 3), faces (M, 3), uvs (N, 2), material, world normals (N, 3)) for every part
+    that owns texels."""
+    assert mesh.scene is not None
+    if per_object:
+        names = {n.part: n.geometry or n.name for n in mesh.scene.nodes if n.part >= 0}
+        return {part: (o.vertices, o.faces, o.uvs, _material(o.texture, names[part]), o.normals)
+                for part, o in gobject_textures.split_textures(mesh, texture).items()}
+    material = _material(texture)
+    world = mesh.original_vertices().numpy()
+    faces_all = mesh.faces.numpy()
+    uv_all = uvs.numpy().astype(np.float64)
+    normals_all = mesh.export_normals.numpy()
+    out = {}
+    for part in sorted(set(mesh.instance_of.values())):
+        faces = faces_all[mesh.part_faces[part].numpy()]
+        if len(faces):  # every face of a part can have been dropped as degenerate: its node stays, empty
+            used, remapped = np.unique(faces, return_inverse=True)
+            out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material, normals_all[used])
+    return out
+
+
+def _scene_of_parts(mesh: GTexMesh, geometry: dict):
+    """The source's scene rebuilt: every node with its name, parent and transform; each part's faces as the
+    geometry of its node, in the node's own frame (so world positions and units are the source's). An instance
+    that shares an earlier instance's texels places that instance's geometry again (instancing kept); one that
+    got texels of its own (after an unwrap) becomes a geometry of its own (made unique)."""
+    import trimesh
+
+    layout = mesh.scene
+    assert layout is not None
+    scene = trimesh.Scene()
+    used_names: set[str] = set()
+    placed: dict[int, str] = {}
+    for node in layout.nodes:
+        local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
+        parent = node.parent or scene.graph.base_frame
+        owner = mesh.instance_of.get(node.part, node.part)
+        if node.part >= 0 and owner in placed:  # an instance sharing an earlier instance's texels: its mesh again
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local, geometry=placed[owner])
+            continue
+        if node.part not in geometry:  # an empty node, or a part whose faces were all dropped as degenerate
+            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
+            continue
+        points_world, faces, uv, material, normals_world = geometry[node.part]
+        world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
+        points = np.c_[points_world, np.ones(len(points_world))] @ np.linalg.inv(world).T
+        visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
+        shape = trimesh.Trimesh(points[:, :3], faces, visual=visual, process=False,
+                                vertex_normals=_node_frame_normals(normals_world, world))
+        name = node.geometry or node.name
+        k = 1
+        while name in used_names:  # an instance made unique: its own copy of the geometry
+            name, k = f"{node.geometry or node.name}.{k}", k + 1
+        used_names.add(name)
+        placed[node.part] = name
+        scene.add_geometry(shape, node_name=node.name, geom_name=name, parent_node_name=parent, transform=local)
+    return scene
+
+
+def _node_frame_normals(normals_world: np.ndarray, world: np.ndarray) -> np.ndarray:
+    """World normals in a node's own frame (its points are ``inv(world) @ p``): the inverse transpose of
+    ``inv(world)``'s linear part is ``world``'s transpose; unit length again (a scaled node)."""
+    local = np.asarray(normals_world, dtype=np.float64) @ world[:3, :3]
+    length = np.linalg.norm(local, axis=1, keepdims=True)
+    return np.where(length > 1e-12, local / np.maximum(length, 1e-12), np.array([0.0, 0.0, 1.0]))
+
+
+def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
+    """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem) as
+    :func:`mtl_safe_name` writes it: store the MTL and the PNG as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``.
+
+    The file's objects come back under their names (``o``) and its materials under theirs (``usemtl``, one
+    ``newmtl`` each in the MTL, every one with ``map_Kd`` the painted texture: they share its one layout)."""
+    base = mtl_safe_name(base)
+    uv = mesh.require_uvs("export").numpy()
+    v = mesh.original_vertices().numpy()
+    f = mesh.faces.numpy() + 1
+    names, face_material = _obj_material_names(mesh)
+    # mtllib first: trimesh takes the first "mtllib" anywhere in the text (a source named so in the comment too)
+    lines = [f"mtllib {base}.mtl", f"# GenesisTex export of {' '.join(str(mesh.source).split())}"]
+    lines += [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v]
+    lines += [f"vt {a:.8g} {b:.8g}" for a, b in uv]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.export_normals.numpy()]
+
+    def faces(rows: np.ndarray) -> None:
+        current = None
+        for k in rows:
+            if face_material[k] != current:
+                current = face_material[k]
+                lines.append(f"usemtl {names[current]}")
+            a, b, c = f[k]
+            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
+
+    if mesh.scene is not None and mesh.scene.num_parts > 1:  # each object under its own name ("o")
+        for node in mesh.scene.nodes:
+            if node.part >= 0:
+                lines.append("o " + " ".join(node.name.split()))  # one line, whatever the name holds
+                faces(mesh.part_faces[node.part].numpy())
+    else:
+        faces(np.arange(len(f)))
+    mtl = "".join(f"newmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n" for name in names)
+    return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
+
+
+def _obj_material_names(mesh: GTexMesh) -> tuple[list[str], np.ndarray]:
+    """The OBJ material names (one token each, as :func:`mtl_safe_name` makes them; names equal after that are
+    one material) and the (F,) index of each face's; one material "genesistex" for a mesh without names."""
+    if mesh.materials is None:
+        return ["genesistex"], np.zeros(mesh.num_faces, dtype=np.int64)
+    safe = [mtl_safe_name(n) or "material" for n in mesh.materials.names]
+    order = list(dict.fromkeys(safe))
+    remap = np.array([order.index(n) for n in safe], dtype=np.int64)
+    return order, remap[mesh.materials.face_material.numpy()]
+
+
+def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
+                formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None,
+                metadata: dict[str, str] | None = None, per_object: bool = False) -> ExportResult:
+    """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
+
+    Args:
+        texture: (T, T, 3) or (1, T, T, 3) in [0, 1].
+        formats: any of "glb", "obj".
+        sidecar: :func:`sidecar_data` to write beside the GLB as ``<prefix>_NNNNN_.genesistex.json`` (needs "glb").
+        metadata: string values for the GLB's ``asset.extras`` (provenance: prompt, workflow).
+        per_object: the GLB gives each object of a scene its own material and texture (the OBJ keeps the atlas).
+
+    The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
+    """
+    if texture.ndim == 4:
+        if texture.shape[0] != 1:
+            raise ExportError(f"texture batch must hold one texture, got {texture.shape[0]}")
+        texture = texture[0]
+    if texture.ndim != 3 or texture.shape[-1] < 3:
+        raise ExportError(f"texture must have shape (1, T, T, 3), got {tuple(texture.shape)}")
+    texture = texture[..., :3]
+    for fmt in formats:
+        if fmt not in ("glb", "obj"):
+            raise ExportError(f"unknown export format '{fmt}' (use 'glb' and/or 'obj')")
+    if sidecar is not None and "glb" not in formats:
+        raise ExportError("the export sidecar describes a GLB; add 'glb' to the formats")
+    subfolder, name = validate_prefix(filename_prefix, output_dir)
+    output_dir = os.path.abspath(output_dir)
+    folder = os.path.join(output_dir, subfolder)
+    if not _inside(output_dir, folder):
+        raise ExportError(f"filename_prefix '{filename_prefix}' resolves outside the output folder {output_dir}.")
+    os.makedirs(folder, exist_ok=True)
+    if not _inside(output_dir, folder):  # a symlinked subfolder pointing elsewhere
+        raise ExportError(f"'{subfolder}' links outside the output folder {output_dir}; choose another prefix.")
+    if mesh.unpainted_parts and ("obj" in formats or per_object):
+        raise ExportError(
+            f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting (UV mode "
+            "textured_only), and only the GLB written back into your file keeps them; export the GLB alone with "
+            "textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
+    payloads: dict[str, bytes] = {}
+    if "glb" in formats:
+        payloads["glb"] = glb_bytes(mesh, texture, metadata, per_object)
+    if "obj" in formats:
+        # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite. Those
+        # two are stored under the name the OBJ and MTL can spell (one token, no leading '-').
+        stems = {"mtl": mtl_safe_name(name), "png": mtl_safe_name(name)}
+        counter = _next_counter(folder, name, *stems.values())
+        payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_"))
+        if sidecar is not None:
+            payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
+        claimed, paths = _claim(folder, name, payloads, stems)
+        if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
+            for p in paths:
+                os.unlink(p)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata, per_object)
+    else:
+        if sidecar is not None:
+            payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
+        _, paths = _claim(folder, name, payloads)
+    rel = tuple(os.path.relpath(p, output_dir).replace(os.sep, "/") for p in paths)
+    return ExportResult(tuple(paths), rel, subfolder, tuple(os.path.basename(p) for p in paths))

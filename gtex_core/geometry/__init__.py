@@ -1,0 +1,34 @@
+"""The mesh data model (GTexMesh), its builder from arrays and the rules of shared texels.
+
+The mesh data model at the bottom of the core: :class:`GTexMesh` (triangles in a normalised render space, UVs, the
+file's texture, the transform back to the user's units, the scene's parts) with the small dataclasses of its parts
+(``mesh``), the one builder of a valid, normalised instance from arrays with its checks and repair notes (``build``)
+and the rules of scene instances that share texels (``instances``). It reads no file: :mod:`..loading` does.
+"""
+
+from . import build, instances, mesh
+from .build import (
+    MAX_COORDINATE,
+    MAX_FACES,
+    Repairs,
+    check_extent,
+    mesh_from_arrays,
+    repair_notes,
+    texture_to_tensor,
+)
+from .mesh import (
+    GTexMesh,
+    MaterialNames,
+    MeshError,
+    MissingUVsError,
+    PartialUVs,
+    SceneLayout,
+    SceneNode,
+    welded_vertex_normals,
+)
+
+__all__ = [
+    "GTexMesh", "MAX_COORDINATE", "MAX_FACES", "MaterialNames", "MeshError", "MissingUVsError", "PartialUVs",
+    "Repairs", "SceneLayout", "SceneNode", "build", "check_extent", "instances", "mesh", "mesh_from_arrays",
+    "repair_notes", "texture_to_tensor", "welded_vertex_normals",
+]

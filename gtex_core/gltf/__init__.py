@@ -1,0 +1,28 @@
+"""The user's glTF document: read as it is, written back with the painted base colour, re-indexed.
+
+The user's glTF document kept as read and written back: reading a GLB/glTF into one-buffer form with its images
+embedded (``document``), writing the painted base colour back into it (``writer``), and re-indexing its primitives
+to a new UV layout while every other attribute, morph target and skin stays (``reindex``). Pure JSON and bytes: no
+mesh model beyond the normals it adds.
+"""
+
+from . import document, reindex, writer
+from .document import (
+    GLB_MAGIC,
+    MAX_DOCUMENT_BYTES,
+    GltfDocumentError,
+    GltfSource,
+    glb_from,
+    parse_glb,
+    read_document,
+)
+from .writer import (
+    WriteBack,
+    painted_materials,
+    write_back,
+)
+
+__all__ = [
+    "GLB_MAGIC", "GltfDocumentError", "GltfSource", "MAX_DOCUMENT_BYTES", "WriteBack", "document", "glb_from",
+    "painted_materials", "parse_glb", "read_document", "reindex", "write_back", "writer",
+]
