@@ -6,7 +6,7 @@ For each family (the heads and text tokens of its full-size model) at 512² and 
 view (latent / 8, patches of 2), the keys an image query sees with scope "all" (its text + N views' image tokens)
 and "reference + neighbours" (3 views), the bytes the scores of one attention call would hold if a kernel kept
 them whole (bf16, batch N views x 2 with CFG; FLUX dev and schnell run without CFG: x 1), and what the bound of
-``gtex_core.consistency.joint_cross_view_attention`` keeps at most (query chunks within the budget), with the
+``gtex_core.diffusion.consistency.joint_cross_view_attention`` keeps at most (query chunks within the budget), with the
 number of chunks. The plain joint attention (no cross-view) is given for comparison. Then a check that the bound
 runs as computed: the query chunk sizes it hands the kernel for a scaled-down call.
 """

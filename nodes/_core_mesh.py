@@ -1,6 +1,6 @@
 """ComfyUI's core MESH in and out: a host type, so its conversion lives on the node side (the core never sees it).
 
-:func:`mesh_from_comfy` reads a core MESH (batch of one) into a :class:`~..gtex_core.mesh.GTexMesh`;
+:func:`mesh_from_comfy` reads a core MESH (batch of one) into a :class:`~..gtex_core.geometry.mesh.GTexMesh`;
 :func:`comfy_mesh_fields` gives the fields of one back (``_host.make_core_mesh`` builds the host's object). The
 conventions meet here: a MESH's UVs are glTF's (v = 0 at the image's top row), ours are v-up; texture rows are
 the same in both (row 0 is v = 1). Nothing here imports ComfyUI: the MESH is read by its field names.

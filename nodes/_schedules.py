@@ -12,7 +12,7 @@ def _sampling_type_name(ms) -> str:
 
 
 def noise_schedule(model, node: str):
-    """The model's :class:`~gtex_core.sampling.NoiseSchedule`, from the sampling object the host will use.
+    """The model's :class:`~gtex_core.diffusion.sampling.NoiseSchedule`, from the sampling object the host will use.
 
     Supported: noise added as x = x0 + sigma eps (the host's EPS family: eps, v-prediction, EDM, x0, LCM, zero
     terminal SNR) on a discrete grid (ModelSamplingDiscrete and its subclasses) or in continuous time

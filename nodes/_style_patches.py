@@ -11,7 +11,7 @@ samplers (which bound the VAE's attention memory with the same kernel).
 - flow-matching transformers (FLUX, SD3) have neither attn1 nor GroupNorm: their joint attention goes
   through the host's attention override (``transformer_options["optimized_attention_override"]``, ComfyUI
   v0.3.64), which gives each view's image tokens the image tokens of the views in scope
-  (:func:`~gtex_core.consistency.joint_cross_view_attention`); a model function wrapper tells it how many of a
+  (:func:`~gtex_core.diffusion.consistency.joint_cross_view_attention`); a model function wrapper tells it how many of a
   call's tokens are the image's.
 Nothing is patched globally and the upstream MODEL/VAE are never changed.
 """
@@ -301,7 +301,8 @@ def patch_vae(vae, decoder: bool = True, encoder: bool = False, attention: bool 
 
 def bounded_attention_vae(vae):
     """A copy of ``vae`` whose encoder and decoder mid-block attention keep their scores within
-    :data:`~gtex_core.consistency.JOINT_ATTENTION_SCORE_BUDGET` (query chunks above it; the host's kernel below).
+    :data:`~gtex_core.diffusion.consistency.JOINT_ATTENTION_SCORE_BUDGET` (query chunks above it; the host's kernel
+    below).
 
     The host's CPU kernel sizes its slices by the free memory it sees: a 1024x2048 inpainting view (32768 latent
     tokens) then holds ~11 GB of scores at once, and a process beside it can push the machine out of memory.

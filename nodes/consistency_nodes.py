@@ -9,7 +9,7 @@ from ._choices import Choices
 from ._style_patches import patch_model, patch_vae
 
 NODE = "GTexStyleConsistency"
-#: attention_scope value -> the core's scope (gtex_core.consistency.SCOPES)
+#: attention_scope value -> the core's scope (gtex_core.diffusion.consistency.SCOPES)
 _SCOPES = {"all_views": "all", "reference_neighbours": "neighbours"}
 SCOPES = Choices(
     values=tuple(_SCOPES),

@@ -8,7 +8,7 @@ from ._checks import finite_numbers
 from ._choices import Choices
 
 NODE = "GTexDynamicAlignSchedule"
-#: shape value -> the core's schedule kind (gtex_core.align.AlignSchedule)
+#: shape value -> the core's schedule kind (gtex_core.diffusion.align.AlignSchedule)
 _KINDS = {"paper": "paper", "constant": "constant", "per_step": "list"}
 SHAPES = Choices(
     values=tuple(_KINDS),

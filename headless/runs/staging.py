@@ -49,7 +49,7 @@ def stage_mesh(host, mesh: str | Path) -> str:
 
 
 def companions(mesh: Path) -> list[Path]:
-    """The files ``mesh`` names inside its own folder tree (:func:`~...gtex_core.mesh_files.companion_files`); each
+    """The files ``mesh`` names inside its own folder tree (:func:`~...gtex_core.loading.files.companion_files`); each
     reference that leaves it is skipped with a warning that names it: staging copies into the served input folder,
     so it must not copy arbitrary files there."""
     try:

@@ -15,7 +15,7 @@ import torch
 
 from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
-from comfyui_genesistex.nodes import _models
+from comfyui_genesistex.nodes import _latents, _model_checks, _schedules
 
 STEPS = 4
 ARCHS = ("flux", "sd3", "qwen")
@@ -107,7 +107,7 @@ def test_a_shift_patch_moves_the_schedule(plugin_host, built, scene, arch, patch
     for shift in (1.0, 3.0):
         seen: list[float] = []
         patched = getattr(patch, patch.FUNCTION)(model, shift)[0]
-        assert _models.noise_schedule(patched, "test").flow
+        assert _schedules.noise_schedule(patched, "test").flow
         _sample(plugin_host, _recording(patched, seen), vae, scene)
         assert seen == pytest.approx(_shifted(shift, STEPS), abs=2e-3), shift
 
@@ -197,13 +197,13 @@ def test_a_flux_depth_model_reads_each_views_depth_latent(plugin_host, built, sc
     VAE-encoded and given as the control image beside that view's latent, in the sampler and the refiners."""
     model = flow_models.build_flow_model(0, "flux_depth")
     vae = built["flux"][1]
-    assert _models.reads_control_image(model) and not _models.reads_control_image(built["flux"][0])
+    assert _model_checks.reads_control_image(model) and not _model_checks.reads_control_image(built["flux"][0])
     # FLUX dev with a depth control LoRA: the host widens img_in only when it applies the patch, at sampling
     with_lora = built["flux"][0].clone()
     weight = with_lora.model.diffusion_model.img_in.weight
     with_lora.add_patches({"diffusion_model.img_in.weight": ("diff", (torch.zeros(weight.shape[0], 2 * weight.shape[1]),
                                                                       {"pad_weight": True}))}, 1.0)
-    assert _models.reads_control_image(with_lora)
+    assert _model_checks.reads_control_image(with_lora)
     inputs = []
     forward = model.model.diffusion_model.forward
 
@@ -232,8 +232,8 @@ def test_an_sd_controlnet_on_a_flow_model_is_refused(plugin_host, built):
     from comfyui_genesistex.headless.tiny_models import models as tiny
 
     model, _ = built["flux"]
-    with pytest.raises(_models.ModelCompatibilityError, match="UNet ControlNet.*flow-matching transformer"):
-        _models.check_control_net(model, tiny.build_controlnet(0, "sd15"), "GTexTextureSpaceSampler")
+    with pytest.raises(_model_checks.ModelCompatibilityError, match="UNet ControlNet.*flow-matching transformer"):
+        _model_checks.check_control_net(model, tiny.build_controlnet(0, "sd15"), "GTexTextureSpaceSampler")
 
 
 @pytest.mark.parametrize("arch", ARCHS)
@@ -282,13 +282,13 @@ def test_qwen_images_video_vae_encodes_and_decodes_each_view_as_its_own_frame(pl
     _, vae = built["qwen"]
     g = torch.Generator().manual_seed(3)
     images = torch.rand((3, 64, 64, 3), generator=g)
-    latents = _models.encode_images(vae, images)
+    latents = _latents.encode_images(vae, images)
     assert latents.shape == (3, 16, 8, 8)
-    alone = _models.encode_images(vae, images[2:3])
+    alone = _latents.encode_images(vae, images[2:3])
     assert torch.allclose(latents[2:3], alone, atol=1e-5)
-    decoded = _models.decode_views(vae, latents)
+    decoded = _latents.decode_views(vae, latents)
     assert decoded.shape == (3, 64, 64, 3) and bool(torch.isfinite(decoded).all())
-    assert torch.allclose(_models.decode_views(vae, latents[1:2]), decoded[1:2], atol=1e-5)
+    assert torch.allclose(_latents.decode_views(vae, latents[1:2]), decoded[1:2], atol=1e-5)
 
 
 def test_a_vae_of_another_latent_layout_is_refused_before_sampling(plugin_host, built, scene):
@@ -311,10 +311,10 @@ def test_the_cross_view_decoder_of_qwen_images_vae_joins_the_views(plugin_host, 
     model = built["qwen"][0]
     patched_vae = getattr(node, node.FUNCTION)(model, False, False, "all_views", 4, True, False, vae=vae)[1]
     latents = torch.randn((2, 16, 8, 8), generator=torch.Generator().manual_seed(4))
-    plain = _models.decode_views(vae, latents)
-    joined = _models.decode_views(patched_vae, latents)
+    plain = _latents.decode_views(vae, latents)
+    joined = _latents.decode_views(patched_vae, latents)
     assert float((joined - plain).abs().max()) > 1e-4
-    assert torch.equal(_models.decode_views(vae, latents), plain)
+    assert torch.equal(_latents.decode_views(vae, latents), plain)
 
 
 def test_qwen_images_model_patch_control_reads_each_views_depth(plugin_host, built, scene, flow_models):

@@ -197,7 +197,7 @@ class TestBatchedDiffusion:
         model, cond, vae, models = tiny
         refine_nodes = harness.plugin_module(plugin_host, "nodes.refine_nodes")
         grefine = harness.plugin_module(plugin_host, "gtex_core.refine")
-        gcam = harness.plugin_module(plugin_host, "gtex_core.cameras")
+        gcam = harness.plugin_module(plugin_host, "gtex_core.render.cameras")
         monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
         clip = plugin_host.node_class_mappings["GTexTestTinyCheckpoint"]().load(0, "sd15")[1]
         (other,) = host_nodes.CLIPTextEncode().encode(clip, "a red barn at night")
@@ -309,7 +309,7 @@ class TestBatchedDiffusion:
         model, cond, vae, models = tiny
         refine_nodes = harness.plugin_module(plugin_host, "nodes.refine_nodes")
         grefine = harness.plugin_module(plugin_host, "gtex_core.refine")
-        gwork = harness.plugin_module(plugin_host, "gtex_core.model_work")
+        gwork = harness.plugin_module(plugin_host, "gtex_core.support.model_work")
         monkeypatch.setattr(vae.first_stage_model.regularization, "sample", False)
         monkeypatch.setattr(models, "fitting_batch", lambda *a, **k: 2)  # what a GPU with room answers
         work = gwork.ModelWork()

@@ -27,9 +27,9 @@ def setup(plugin_host, mesh_path):
     inpaint_cls = plugin_host.node_class_mappings["GTexRefInpaint"]
     root = inpaint_cls.__module__.rsplit(".nodes", 1)[0]
     oracle = importlib.import_module(f"{root}.gtex_core.evaluation.oracle")
-    gcam = importlib.import_module(f"{root}.gtex_core.cameras")
-    gmesh = importlib.import_module(f"{root}.gtex_core.mesh")
-    mesh = oracle.evaluation_mesh(gmesh.load_mesh(mesh_path("Duck.glb")))
+    gcam = importlib.import_module(f"{root}.gtex_core.render.cameras")
+    gloading = importlib.import_module(f"{root}.gtex_core.loading")
+    mesh = oracle.evaluation_mesh(gloading.load_mesh(mesh_path("Duck.glb")))
     config = oracle.PipelineConfig(**CONFIG)
     result = oracle.run_pipeline(mesh, config)
     gt = oracle.ground_truth_texture(mesh, config.texture_size)
