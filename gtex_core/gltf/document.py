@@ -16,7 +16,6 @@ from __future__ import annotations
 import base64
 import binascii
 import copy
-import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from urllib.parse import unquote
 import torch
 
 from ..errors import GTexError
+from . import json_text
 
 GLB_MAGIC = b"glTF"
 
@@ -93,13 +93,7 @@ def read_document(path: str, uvs: torch.Tensor | None = None) -> GltfSource:
         doc, binary = parse_glb(data, p.name)
         doc = _embed(doc, [binary] if binary is not None else [], p)
     else:
-        try:
-            doc = json.loads(data)
-        except ValueError as exc:
-            raise GltfDocumentError(f"{p.name} is not glTF JSON ({exc})") from None
-        if not isinstance(doc, dict):
-            raise GltfDocumentError(f"{p.name}: the document is not a JSON object")
-        doc = _embed(doc, None, p)
+        doc = _embed(_loads(data, p.name), None, p)
     binary = doc.pop("\0binary")
     version = str(doc.get("asset", {}).get("version", "")) if isinstance(doc.get("asset"), dict) else ""
     if not version.startswith("2."):
@@ -115,8 +109,24 @@ def parse_glb(data: bytes, name: str = "GLB") -> tuple[dict, bytes | None]:
     """(JSON document, BIN chunk or None) of GLB bytes.
 
     Raises:
+        GltfDocumentError: a damaged header or chunk, JSON that does not parse or is not JSON (``NaN``).
+    """
+    chunks = _glb_chunks(data, name)
+    doc = _loads(chunks[0][1], name)
+    binary = next((chunk for kind, chunk in chunks[1:] if kind == _BIN_CHUNK), None)
+    return doc, binary
+
+
+def glb_json(data: bytes, name: str = "GLB") -> bytes:
+    """The JSON chunk of GLB bytes, unparsed.
+
+    Raises:
         GltfDocumentError: a damaged header or chunk.
     """
+    return _glb_chunks(data, name)[0][1]
+
+
+def _glb_chunks(data: bytes, name: str) -> list[tuple[int, bytes]]:
     if len(data) < 20 or data[:4] != GLB_MAGIC:
         raise GltfDocumentError(f"{name}: not a GLB file")
     version, length = struct.unpack_from("<II", data, 4)
@@ -132,25 +142,25 @@ def parse_glb(data: bytes, name: str = "GLB") -> tuple[dict, bytes | None]:
         offset += 8 + size
     if not chunks or chunks[0][0] != _JSON_CHUNK:
         raise GltfDocumentError(f"{name}: the first GLB chunk is not JSON")
-    try:
-        doc = json.loads(chunks[0][1])
-    except ValueError as exc:
-        raise GltfDocumentError(f"{name}: the GLB's JSON chunk does not parse ({exc})") from None
-    if not isinstance(doc, dict):
-        raise GltfDocumentError(f"{name}: the document is not a JSON object")
-    binary = next((chunk for kind, chunk in chunks[1:] if kind == _BIN_CHUNK), None)
-    return doc, binary
+    return chunks
 
 
 def glb_from(document: dict, binary: bytes) -> bytes:
     """GLB bytes of a JSON document and its one buffer (chunks padded to 4 bytes: JSON with spaces, BIN with 0)."""
-    text = json.dumps(document, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text = json_text.dumps(document).encode("utf-8")
     text += b" " * (-len(text) % 4)
     chunks = struct.pack("<II", len(text), _JSON_CHUNK) + text
     if binary:
         padded = binary + b"\0" * (-len(binary) % 4)
         chunks += struct.pack("<II", len(padded), _BIN_CHUNK) + padded
     return GLB_MAGIC + struct.pack("<II", 2, 12 + len(chunks)) + chunks
+
+
+def _loads(data: bytes, name: str) -> dict:
+    try:
+        return json_text.loads(data, name)
+    except json_text.JsonTextError as exc:
+        raise GltfDocumentError(str(exc)) from None
 
 
 def _read_uri(uri: str, folder: Path, name: str) -> bytes:
@@ -160,6 +170,8 @@ def _read_uri(uri: str, folder: Path, name: str) -> bytes:
             return base64.b64decode(payload, validate=True) if head.endswith(";base64") else unquote(payload).encode()
         except (binascii.Error, ValueError):
             raise GltfDocumentError(f"{name}: a data URI is not valid base64") from None
+    if "\0" in unquote(uri):
+        raise GltfDocumentError(f"{name}: the URI {uri!r} names a file with a NUL character in its name")
     root = folder.resolve()
     target = (folder / unquote(uri)).resolve()
     if root not in target.parents or not target.is_file():

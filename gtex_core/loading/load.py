@@ -23,7 +23,9 @@ import numpy as np
 
 from .. import LOGGER_NAME
 from .. import gltf as gltf_document
+from ..errors import GTexError
 from ..geometry import GTexMesh, MeshError, check_extent, mesh_from_arrays
+from ..gltf import checks as gltf_checks
 from ..gltf import reindex as gltf_reindex
 from . import obj_objects
 from . import scene as scene_flatten
@@ -161,10 +163,28 @@ def load_mesh(path: str) -> GTexMesh:
     :data:`~..geometry.build.MAX_FACES` faces, an OBJ past the caps of :mod:`.obj_objects`) or, for an OBJ's
     objects and groups, read as one object with a note.
 
+    A glTF is checked first for what it asks of its reader (:func:`~..gltf.checks.check_readable`): a required
+    extension that is not read, or a primitive that cannot be, is refused naming it.
+
     Raises:
-        MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry, past a cap.
+        MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry, past a cap, an
+            unread glTF extension or primitive mode; any other failure to read the file, naming the file and the
+            cause (no other exception leaves it).
     """
     name, ext = check_file(path)
+    try:
+        return _load(path, name, ext)
+    except GTexError:
+        raise
+    except Exception as exc:  # the last guard: trimesh and the format code raise many types on odd files
+        raise MeshError(f"{name}: could not read the file ({type(exc).__name__}: {exc}). It is damaged or uses a "
+                        "part of its format GenesisTex does not read; export it again (e.g. Blender's glTF "
+                        "Binary exporter).") from exc
+
+
+def _load(path: str, name: str, ext: str) -> GTexMesh:
+    if ext in (".glb", ".gltf"):
+        gltf_checks.check_readable(gltf_checks.read_json(path), name)
     facts = LoadFacts()
     obj_text, obj_states = _obj_states(path, name, facts) if ext == ".obj" else (None, None)
     scene = _read_scene(path, name, obj_states is not None, facts)

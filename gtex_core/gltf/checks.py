@@ -1,0 +1,102 @@
+"""What a glTF file asks of its reader, checked before trimesh reads it: the extensions it requires and the way
+its primitives are drawn.
+
+trimesh reads what it does not understand as something else: a Draco-compressed primitive without DracoPy as
+placeholder zeros ("all faces are degenerate"), meshopt-compressed buffers as an IndexError, a triangle fan as
+nothing at all ("a point cloud"). :func:`check_readable` names such a file's cause in one line instead, before any
+work starts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..geometry import MeshError
+from . import json_text
+from .document import GLB_MAGIC, GltfDocumentError, glb_json
+
+#: Required extensions the reader handles, or that change nothing it reads (material looks, lights, metadata).
+READ_EXTENSIONS = frozenset({
+    "KHR_texture_transform", "KHR_mesh_quantization", "EXT_texture_webp", "KHR_lights_punctual",
+    "KHR_materials_variants", "KHR_xmp_json_ld", "KHR_animation_pointer",
+})
+#: Every KHR_materials_* extension changes how a material looks, not the geometry or UVs that are painted.
+_MATERIAL_PREFIX = "KHR_materials_"
+#: What to do about the required extensions users meet most (the others get a general hint).
+_HINTS = {
+    "KHR_draco_mesh_compression": "Draco-compressed geometry is not read yet; export without compression "
+                                  "(Blender's glTF exporter: Data > Compression off)",
+    "EXT_meshopt_compression": "meshopt-compressed buffers are not read yet; write the file without it "
+                               "(Blender's glTF exporter does not use it)",
+    "KHR_texture_basisu": "KTX2/Basis textures cannot be decoded here; export the textures as PNG or JPEG",
+    "EXT_mesh_gpu_instancing": "GPU instances are not read; export the instances as separate objects",
+}
+_MODES = {0: "points", 1: "lines", 2: "line loop", 3: "line strip", 4: "triangles", 5: "triangle strip",
+          6: "triangle fan"}
+#: Modes trimesh reads as triangles (points and lines are left out of the mesh, as no surface is painted there).
+_READ_MODES = (0, 1, 2, 3, 4, 5)
+
+
+class GltfUnreadableError(MeshError):
+    """A glTF file the reader would misread: an extension it requires or a primitive it cannot read."""
+
+
+def read_json(path: str) -> dict:
+    """The JSON document of the GLB or ``.gltf`` at ``path`` (numbers beyond a double, and the ``NaN`` that
+    trimesh writes in accessor bounds, kept as written).
+
+    Raises:
+        GltfUnreadableError: damaged GLB chunks or JSON that does not parse.
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    try:
+        if data[:4] == GLB_MAGIC:
+            data = glb_json(data, p.name)
+        return json_text.loads(data, p.name, literals=True)
+    except (GltfDocumentError, json_text.JsonTextError) as exc:
+        raise GltfUnreadableError(str(exc)) from None
+
+
+def unread_extensions(doc: dict) -> list[str]:
+    """The extensions ``doc`` requires that the reader does not handle, in the file's order."""
+    required = doc.get("extensionsRequired") or []
+    if not isinstance(required, list):
+        return ["(extensionsRequired is not a list)"]
+    return [str(e) for e in required
+            if not (str(e) in READ_EXTENSIONS or str(e).startswith(_MATERIAL_PREFIX))]
+
+
+def check_readable(doc: dict, name: str) -> None:
+    """Refuse a document the reader would misread, naming the extension or primitive and what to do.
+
+    Raises:
+        GltfUnreadableError: a required extension not read (:data:`READ_EXTENSIONS`), a primitive's mode that is
+            not an integer 0-6, or a triangle fan.
+    """
+    unread = unread_extensions(doc)
+    if unread:
+        first = unread[0]
+        hint = _HINTS.get(first, "re-export the file without it")
+        more = f" (and {', '.join(unread[1:])})" if len(unread) > 1 else ""
+        raise GltfUnreadableError(f"{name} requires the glTF extension {first}{more}, which GenesisTex does not "
+                                  f"read: {hint}.")
+    meshes = doc.get("meshes") or []
+    if not isinstance(meshes, list):
+        raise GltfUnreadableError(f"{name}: 'meshes' is not a list")
+    for m, mesh in enumerate(meshes):
+        prims = mesh.get("primitives") if isinstance(mesh, dict) else None
+        if not isinstance(prims, list):
+            raise GltfUnreadableError(f"{name}: mesh {m} has no list of primitives")
+        label = f"mesh {m}" + (f" ({mesh['name']!r})" if isinstance(mesh.get("name"), str) else "")
+        for k, prim in enumerate(prims):
+            if not isinstance(prim, dict):
+                raise GltfUnreadableError(f"{name}: primitive {k} of {label} is not an object")
+            mode = prim.get("mode", 4)
+            if isinstance(mode, bool) or not isinstance(mode, int) or mode not in _MODES:
+                raise GltfUnreadableError(f"{name}: primitive {k} of {label} has mode {mode!r}; glTF's modes are "
+                                          "the integers 0-6 (4: triangles). Re-export the file.")
+            if mode not in _READ_MODES:
+                raise GltfUnreadableError(f"{name}: primitive {k} of {label} is a {_MODES[mode]} (mode {mode}), "
+                                          "which GenesisTex does not read yet; export it as triangles (Blender's "
+                                          "glTF exporter writes triangles).")
