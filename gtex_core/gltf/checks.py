@@ -1,10 +1,10 @@
 """What a glTF file asks of its reader, checked before trimesh reads it: the extensions it requires and the way
 its primitives are drawn.
 
-trimesh reads what it does not understand as something else: a Draco-compressed primitive without DracoPy as
-placeholder zeros ("all faces are degenerate"), meshopt-compressed buffers as an IndexError, a triangle fan as
-nothing at all ("a point cloud"). :func:`check_readable` names such a file's cause in one line instead, before any
-work starts.
+trimesh reads what it does not understand as something else: a Draco-compressed primitive as placeholder zeros
+when DracoPy is missing ("all faces are degenerate"; with it, :mod:`.decode` decodes it first), meshopt-compressed
+buffers as an IndexError, a triangle fan as nothing at all ("a point cloud"). :func:`check_readable` names such a
+file's cause in one line instead, before any work starts.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..geometry import MeshError
+from . import decode as gltf_decode
 from . import json_text
 from .document import GLB_MAGIC, GltfDocumentError, glb_json
 
@@ -24,8 +25,9 @@ READ_EXTENSIONS = frozenset({
 _MATERIAL_PREFIX = "KHR_materials_"
 #: What to do about the required extensions users meet most (the others get a general hint).
 _HINTS = {
-    "KHR_draco_mesh_compression": "Draco-compressed geometry is not read yet; export without compression "
-                                  "(Blender's glTF exporter: Data > Compression off)",
+    "KHR_draco_mesh_compression": "Draco-compressed geometry is read with DracoPy, which is not installed here "
+                                  "(pip install DracoPy), or export without compression (Blender's glTF "
+                                  "exporter: Compression off)",
     "EXT_meshopt_compression": "meshopt-compressed buffers are not read yet; write the file without it "
                                "(Blender's glTF exporter does not use it)",
     "KHR_texture_basisu": "KTX2/Basis textures cannot be decoded here; export the textures as PNG or JPEG",
@@ -64,7 +66,8 @@ def unread_extensions(doc: dict) -> list[str]:
     if not isinstance(required, list):
         return ["(extensionsRequired is not a list)"]
     return [str(e) for e in required
-            if not (str(e) in READ_EXTENSIONS or str(e).startswith(_MATERIAL_PREFIX))]
+            if not (str(e) in READ_EXTENSIONS or str(e).startswith(_MATERIAL_PREFIX)
+                    or (str(e) == gltf_decode.DRACO and gltf_decode.draco_available()))]
 
 
 def check_readable(doc: dict, name: str) -> None:

@@ -30,18 +30,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import GTexError
+from .accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, INDEX_TYPES, AccessorBuffer, AccessorError, accessor_rows
 
 _TRIANGLES = 4
-_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
-_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
-_INDEX_TYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 #: The vertex attribute trimesh carries the origins in through its own processing (merges, removals).
 ORIGIN_ATTRIBUTE = "gtex_origin"
 
 
-class ReindexError(GTexError):
+class ReindexError(AccessorError):
     """The document cannot take the new layout (the export then rebuilds the file from the mesh)."""
 
 
@@ -71,32 +67,10 @@ def primitives(doc: dict) -> list[dict]:
     return [p for mesh in doc.get("meshes") or [] for p in mesh.get("primitives") or []]
 
 
-def accessor_rows(doc: dict, binary: bytes, index: int) -> np.ndarray:
-    """(count, width) array of a plain SCALAR/VECn accessor in its stored component type.
-
-    Raises:
-        ReindexError: a sparse accessor, one without a bufferView, or a matrix type.
-    """
-    acc = doc["accessors"][index]
-    if "sparse" in acc or not isinstance(acc.get("bufferView"), int):
-        raise ReindexError(f"accessor {index} is sparse or has no data of its own")
-    if acc.get("type") not in _WIDTHS or acc.get("componentType") not in _COMPONENTS:
-        raise ReindexError(f"accessor {index} is of type {acc.get('type')}/{acc.get('componentType')}")
-    dtype, width = np.dtype(_COMPONENTS[acc["componentType"]]), _WIDTHS[acc["type"]]
-    view = doc["bufferViews"][acc["bufferView"]]
-    item = dtype.itemsize * width
-    stride = int(view.get("byteStride", item))
-    start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-    count = int(acc["count"])
-    raw = np.frombuffer(binary, dtype=np.uint8, count=max(stride * (count - 1) + item, 0), offset=start)
-    rows = np.lib.stride_tricks.as_strided(raw, shape=(count, item), strides=(stride, 1))
-    return np.ascontiguousarray(rows).view(dtype).reshape(count, width)
-
-
 def _faces(doc: dict, binary: bytes, prim: dict, count: int) -> np.ndarray:
     if "indices" not in prim:
         return np.arange(count - count % 3, dtype=np.int64).reshape(-1, 3)
-    if doc["accessors"][prim["indices"]].get("componentType") not in _INDEX_TYPES:
+    if doc["accessors"][prim["indices"]].get("componentType") not in INDEX_TYPES:
         raise ReindexError("an index accessor is not of an unsigned integer type")
     flat = accessor_rows(doc, binary, prim["indices"]).reshape(-1).astype(np.int64)
     return flat[:len(flat) - len(flat) % 3].reshape(-1, 3)
@@ -121,7 +95,7 @@ def tag_origins(geometries, doc: dict, binary: bytes) -> int:
         try:
             points = accessor_rows(doc, binary, attrs["POSITION"])
             by_key.setdefault(_key(points, _faces(doc, binary, prim, len(points))), []).append(number)
-        except (ReindexError, KeyError, IndexError, TypeError, ValueError):
+        except (AccessorError, KeyError, IndexError, TypeError, ValueError):
             continue
     tagged = 0
     for geom in geometries:
@@ -136,47 +110,6 @@ def tag_origins(geometries, doc: dict, binary: bytes) -> int:
                 [np.full(n, number, dtype=np.int64), np.arange(n, dtype=np.int64)])
             tagged += 1
     return tagged
-
-
-class _Buffer:
-    """The binary buffer growing by new accessors."""
-
-    def __init__(self, doc: dict, binary: bytes):
-        self.doc, self.source, self.data = doc, binary, bytearray(binary)
-
-    def add(self, rows: np.ndarray, component: int, kind: str, target: int, normalized: bool = False,
-            bounds: bool = False) -> int:
-        rows = np.ascontiguousarray(rows, dtype=_COMPONENTS[component])
-        item = rows.dtype.itemsize * rows.shape[1]
-        stride = -(-item // 4) * 4  # vertex attribute elements start on 4-byte boundaries
-        raw = rows.view(np.uint8).reshape(len(rows), item)
-        if stride != item and target == _ARRAY_BUFFER:
-            raw = np.concatenate([raw, np.zeros((len(rows), stride - item), np.uint8)], axis=1)
-        self.data += b"\0" * (-len(self.data) % 16)
-        view = {"buffer": 0, "byteOffset": len(self.data), "byteLength": int(raw.size), "target": target}
-        if stride != item and target == _ARRAY_BUFFER:
-            view["byteStride"] = stride
-        self.data += raw.tobytes()
-        views = self.doc.setdefault("bufferViews", [])
-        views.append(view)
-        acc: dict = {"bufferView": len(views) - 1, "componentType": component, "count": len(rows), "type": kind}
-        if normalized:
-            acc["normalized"] = True
-        if bounds and len(rows):
-            cast = float if component == 5126 else int
-            acc["min"] = [cast(x) for x in rows.min(axis=0)]
-            acc["max"] = [cast(x) for x in rows.max(axis=0)]
-        accessors = self.doc.setdefault("accessors", [])
-        accessors.append(acc)
-        return len(accessors) - 1
-
-    def gather(self, index: int, rows: np.ndarray) -> int:
-        """A new accessor of the file's accessor ``index``'s rows ``rows`` (its type, normalisation; bounds where
-        it had them)."""
-        acc = self.doc["accessors"][index]
-        data = accessor_rows(self.doc, self.source, index)[rows]
-        return self.add(data, acc["componentType"], acc["type"], _ARRAY_BUFFER, bool(acc.get("normalized")),
-                        bounds="min" in acc or "max" in acc)
 
 
 def _shift_texcoords(material: dict) -> None:
@@ -208,7 +141,7 @@ def _renamed(name: str) -> str | None:
     return name
 
 
-def _reindex_primitive(prim: dict, number: int, mine: np.ndarray, buf: _Buffer, layout: NewLayout) -> int:
+def _reindex_primitive(prim: dict, number: int, mine: np.ndarray, buf: AccessorBuffer, layout: NewLayout) -> int:
     """Give ``prim`` (the file's primitive ``number``, or a copy of it) the vertices and faces of the mesh's faces
     ``mine``. Returns how many TANGENT attributes it dropped."""
     used, local = np.unique(layout.faces[mine], return_inverse=True)
@@ -226,13 +159,13 @@ def _reindex_primitive(prim: dict, number: int, mine: np.ndarray, buf: _Buffer, 
             continue
         new_attrs[renamed] = buf.gather(index, rows)
     uv = layout.uvs[used].astype(np.float32)
-    new_attrs["TEXCOORD_0"] = buf.add(np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]), 5126, "VEC2", _ARRAY_BUFFER)
+    new_attrs["TEXCOORD_0"] = buf.add(np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]), 5126, "VEC2", ARRAY_BUFFER)
     prim["attributes"] = dict(sorted(new_attrs.items(), key=lambda kv: kv[0] != "POSITION"))
     if prim.get("targets"):
         prim["targets"] = [{_renamed(k) or "": buf.gather(v, rows) for k, v in target.items()
                             if _renamed(k) is not None} for target in prim["targets"]]
     component = 5123 if len(used) < 65535 else 5125
-    prim["indices"] = buf.add(local.reshape(-1, 1), component, "SCALAR", _ELEMENT_ARRAY_BUFFER)
+    prim["indices"] = buf.add(local.reshape(-1, 1), component, "SCALAR", ELEMENT_ARRAY_BUFFER)
     prim.pop("mode", None)  # TRIANGLES, the default
     return dropped
 
@@ -246,7 +179,7 @@ def _keeps_its_uvs(doc: dict, binary: bytes, prim: dict, layout: NewLayout, mine
     used = np.unique(layout.faces[mine])
     try:
         file_uv = accessor_rows(doc, binary, attrs["TEXCOORD_0"])
-    except ReindexError:
+    except AccessorError:
         return False
     rows = layout.origins[used, 1]
     if file_uv.dtype != np.float32 or rows.max(initial=-1) >= len(file_uv) or rows.min(initial=0) < 0:
@@ -286,7 +219,7 @@ def reindex(doc: dict, binary: bytes, layout: NewLayout) -> tuple[bytes, list[st
         raise ReindexError(f"origins of shape {tuple(origins.shape)} for {len(layout.uvs)} vertices")
     face_prim = origins[faces[:, 0], 0]
     face_part = layout.face_part if layout.face_part is not None else np.zeros(len(faces), dtype=np.int64)
-    buf = _Buffer(doc, binary)
+    buf = AccessorBuffer(doc, binary)
     painted: set[int] = set()
     dropped_tangents = 0
     extra: dict[int, list[tuple[int, int]]] = {}  # part -> (primitive number, file mesh) of later instances

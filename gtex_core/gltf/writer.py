@@ -23,6 +23,7 @@ import torch
 
 from ..geometry import welded_vertex_normals
 from . import reindex as gltf_reindex
+from .accessors import INDEX_TYPES, AccessorError, accessor_rows
 from .document import _TRIANGLES, GltfDocumentError, GltfSource, glb_from
 
 _FLOAT, _VEC3 = 5126, "VEC3"
@@ -124,7 +125,7 @@ def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, st
     """
     try:
         return _write_back(source, texture, metadata, layout)
-    except gltf_reindex.ReindexError as exc:
+    except AccessorError as exc:  # the re-indexing's own, or an accessor it gathers
         raise GltfDocumentError(f"{source.name}: the new UV layout cannot be written into it ({exc})") from None
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         raise GltfDocumentError(f"{source.name}: its materials, textures or buffers do not fit together "
@@ -217,15 +218,12 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
     return WriteBack(glb_from(doc, binary), names, in_place, tuple(dict.fromkeys(notes)))
 
 
-_INDEX_TYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-
-
 def _accessor_array(doc: dict, binary: bytes, index: int, dtype, width: int) -> np.ndarray | None:
     """(count, width) of a plain accessor stored as ``dtype`` (no sparse part, tightly packed or strided), or None
     for anything else."""
     try:
-        rows = gltf_reindex.accessor_rows(doc, binary, index)
-    except gltf_reindex.ReindexError:
+        rows = accessor_rows(doc, binary, index)
+    except AccessorError:
         return None
     return rows if rows.dtype == np.dtype(dtype) and rows.shape[1] == width else None
 
@@ -248,8 +246,8 @@ def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
                 continue
             if "indices" in prim:
                 kind = doc["accessors"][prim["indices"]].get("componentType")
-                faces = _accessor_array(doc, binary, prim["indices"], _INDEX_TYPES.get(kind, np.uint32), 1)
-                if faces is None or kind not in _INDEX_TYPES:
+                faces = _accessor_array(doc, binary, prim["indices"], INDEX_TYPES.get(kind, np.uint32), 1)
+                if faces is None or kind not in INDEX_TYPES:
                     continue
             else:
                 faces = np.arange(len(points))

@@ -12,6 +12,7 @@ runs; :func:`load_notes` words those facts as the mesh's notes, each logged once
 from __future__ import annotations
 
 import dataclasses
+import io
 import logging
 import os
 import re
@@ -25,12 +26,11 @@ from .. import LOGGER_NAME
 from .. import gltf as gltf_document
 from ..errors import GTexError
 from ..geometry import GTexMesh, MeshError, check_extent, mesh_from_arrays
-from ..gltf import checks as gltf_checks
-from ..gltf import reindex as gltf_reindex
 from . import obj_objects
 from . import scene as scene_flatten
 from . import textures as mesh_textures
 from .files import contained_resolver
+from .gltf_file import keep_document, open_gltf
 from .textures import NO_UVS, TextureChange
 
 log = logging.getLogger(LOGGER_NAME)
@@ -78,6 +78,8 @@ class LoadFacts:
     unread_images: int = 0
     #: faces dropped for their NaN/infinite vertices
     nan_faces: int = 0
+    #: what decoding a glTF's compressed or quantized geometry changed, "" when it had none
+    decoded: str = ""
     #: why the glTF document is not kept for write-back, "" when it is (or the file is no glTF)
     document_note: str = ""
     #: the glTF document is kept for write-back; how many of its primitives have tangents
@@ -114,6 +116,8 @@ def load_notes(facts: LoadFacts) -> list[tuple[int, str]]:
              "large to decode): the mesh has no texture of its own")
     if facts.nan_faces:
         warn(f"dropped {facts.nan_faces} faces on NaN/infinite vertices")
+    if facts.decoded:
+        out.append((logging.INFO, facts.decoded))
     if facts.document_note:
         warn(facts.document_note)
     if facts.document_kept:
@@ -164,7 +168,8 @@ def load_mesh(path: str) -> GTexMesh:
     objects and groups, read as one object with a note.
 
     A glTF is checked first for what it asks of its reader (:func:`~..gltf.checks.check_readable`): a required
-    extension that is not read, or a primitive that cannot be, is refused naming it.
+    extension that is not read, or a primitive that cannot be, is refused naming it; Draco and quantized geometry
+    is decoded into plain accessors (:mod:`.gltf_file`), and the export writes it back so.
 
     Raises:
         MeshError: missing/unreadable file, unsupported extension, no triangles, invalid geometry, past a cap, an
@@ -183,17 +188,20 @@ def load_mesh(path: str) -> GTexMesh:
 
 
 def _load(path: str, name: str, ext: str) -> GTexMesh:
-    if ext in (".glb", ".gltf"):
-        gltf_checks.check_readable(gltf_checks.read_json(path), name)
-    facts = LoadFacts()
+    opened = open_gltf(path, name) if ext in (".glb", ".gltf") else None
+    facts = LoadFacts(decoded=opened.note if opened is not None else "")
     obj_text, obj_states = _obj_states(path, name, facts) if ext == ".obj" else (None, None)
-    scene = _read_scene(path, name, obj_states is not None, facts)
+    scene = _read_scene(path, name, obj_states is not None, facts, opened.glb if opened is not None else None)
     obj_parts = None
     if obj_text is not None and obj_states is not None:
         obj_parts = obj_objects.match_geometries(scene.geometry, obj_text, states=obj_states)
         facts.split_unmatched = obj_parts is None
     facts.textures = mesh_textures.bound_textures(scene.geometry.values())  # before anything decodes them
-    document = _gltf_document(path, scene, facts) if ext in (".glb", ".gltf") else None
+    document = None
+    if opened is not None:
+        kept = keep_document(path, scene, opened)
+        document, facts.document_note, facts.tangents = kept.source, kept.why_not, kept.tangents
+        facts.document_kept = document is not None
     facts.unread_images = mesh_textures.unread_images(path, ext, scene.geometry.values())
     _drop_nan_faces(scene, name, facts)
     if obj_parts is not None:
@@ -216,21 +224,6 @@ def _load(path: str, name: str, ext: str) -> GTexMesh:
         # and every other part kept): as it is while the mesh has the file's UVs, re-indexed after an unwrap
         mesh = mesh.replace(source_document=dataclasses.replace(document, uvs=mesh.uvs))
     return mesh
-
-
-def _gltf_document(path: str, scene, facts: LoadFacts) -> gltf_document.GltfSource | None:
-    """The file's glTF document, its geometries tagged with their vertices' origins in it (before trimesh's
-    processing renumbers them); None with a note when it cannot be kept (the export then rebuilds the file)."""
-    try:
-        source = gltf_document.read_document(path)
-    except (gltf_document.GltfDocumentError, OSError) as exc:
-        facts.document_note = ("the export rebuilds the file from the mesh (skins, animations and extensions are "
-                               f"not kept): {exc}")
-        return None
-    gltf_reindex.tag_origins(scene.geometry.values(), source.document, source.binary)
-    facts.document_kept = True
-    facts.tangents = sum("TANGENT" in (p.get("attributes") or {}) for p in gltf_reindex.primitives(source.document))
-    return source
 
 
 def check_file(path: str) -> tuple[str, str]:
@@ -293,8 +286,9 @@ def _obj_states(path: str, name: str, facts: LoadFacts) -> tuple[str, dict | Non
     return text, states
 
 
-def _read_scene(path: str, name: str, split: bool, facts: LoadFacts):
-    """The file as a trimesh Scene, unprocessed; an OBJ split by its objects and groups when ``split``.
+def _read_scene(path: str, name: str, split: bool, facts: LoadFacts, glb: bytes | None = None):
+    """The file as a trimesh Scene, unprocessed; an OBJ split by its objects and groups when ``split``; the GLB
+    bytes ``glb`` instead of the file when given (a glTF's decoded equivalent).
 
     Raises:
         MeshError: trimesh cannot parse the file (naming the files outside the mesh's folder it needed).
@@ -306,6 +300,9 @@ def _read_scene(path: str, name: str, split: bool, facts: LoadFacts):
     try:
         # process=False: trimesh's processing silently drops faces on NaN/inf vertices (a mesh could turn into
         # "a point cloud"); those are counted and dropped first (_drop_nan_faces), then each geometry is processed.
+        if glb is not None:
+            return typing.cast(trimesh.Scene, trimesh.load(io.BytesIO(glb), file_type="glb", force="scene",
+                                                           process=False))
         return typing.cast(trimesh.Scene, trimesh.load(path, force="scene", process=False, resolver=resolver,
                                                        **options))
     except Exception as exc:  # trimesh raises many types; all mean "cannot parse this file"

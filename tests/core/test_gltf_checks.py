@@ -57,7 +57,6 @@ def _mode(mode):
 
 class TestRequiredExtensions:
     @pytest.mark.parametrize("extension, hint", [
-        ("KHR_draco_mesh_compression", "Compression off"),
         ("EXT_meshopt_compression", "without it"),
         ("KHR_texture_basisu", "PNG or JPEG"),
         ("VENDOR_unknown_thing", "without it"),

@@ -52,18 +52,6 @@ def _exported_normals(glb: bytes) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def _assert_blender_finds_the_rig(seen: dict, image_size: int) -> None:
-    """Blender's import of the test character: its armature, action, shape key and vertex groups, smooth shading,
-    and the painted image (``image_size`` square) feeding Base Color."""
-    assert seen["armatures"] == {"Armature": ["Bone_Root", "Bone_Tip"]}
-    assert seen["actions"] == [skinned_asset.ANIMATION]
-    [body] = [m for m in seen["meshes"].values() if m["armature_modifier"]]
-    assert body["shape_keys"] == ["Basis", skinned_asset.MORPH_TARGET]
-    assert body["vertex_groups"] == ["Bone_Root", "Bone_Tip"]
-    assert body["smooth_share"] > 0.8  # the side is smooth; the caps are flat in the file too
-    assert body["materials"][skinned_asset.MATERIAL][1] == [image_size, image_size]
-
-
 @pytest.fixture
 def skinned(tmp_path):
     path = tmp_path / "character.glb"
@@ -182,7 +170,7 @@ class TestWriteBack:
         result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path), "char")
         gltf_clients.assert_valid(result.paths[0])
         seen = gltf_clients.blender_import(result.paths[0])
-        _assert_blender_finds_the_rig(seen, 32)
+        gltf_clients.assert_blender_finds_the_test_character(seen, 32)
         assert {"Camera", "Lamp"} <= set(seen["objects"])
 
     def test_a_shared_image_is_kept_and_a_new_one_added(self, skinned, tmp_path):
@@ -330,7 +318,7 @@ class TestReindexedWriteBack:
         laid = guv.xatlas_unwrap(gloading.load_mesh(str(skinned)), guv.UnwrapOptions(texture_size=128))
         result = gexport.export_mesh(laid, torch.rand(32, 32, 3), str(tmp_path), "char")
         gltf_clients.assert_valid(result.paths[0])
-        _assert_blender_finds_the_rig(gltf_clients.blender_import(result.paths[0]), 32)
+        gltf_clients.assert_blender_finds_the_test_character(gltf_clients.blender_import(result.paths[0]), 32)
 
     def test_a_file_without_uvs_is_written_back_after_its_unwrap(self, tmp_path):
         """The truck scene without UVs: every part is unwrapped, the nodes and names come back as they were."""
