@@ -2,8 +2,8 @@
 its primitives are drawn.
 
 trimesh reads what it does not understand as something else: a Draco-compressed primitive as placeholder zeros
-when DracoPy is missing ("all faces are degenerate"; with it, :mod:`.decode` decodes it first), meshopt-compressed
-buffers as an IndexError, a triangle fan as nothing at all ("a point cloud"). :func:`check_readable` names such a
+when DracoPy is missing ("all faces are degenerate"; with it, :mod:`.decode` decodes it first), KTX2 textures and
+GPU instances not at all, a triangle fan as nothing ("a point cloud"). :func:`check_readable` names such a
 file's cause in one line instead, before any work starts.
 """
 
@@ -18,8 +18,8 @@ from .document import GLB_MAGIC, GltfDocumentError, glb_json
 
 #: Required extensions the reader handles, or that change nothing it reads (material looks, lights, metadata).
 READ_EXTENSIONS = frozenset({
-    "KHR_texture_transform", "KHR_mesh_quantization", "EXT_texture_webp", "KHR_lights_punctual",
-    "KHR_materials_variants", "KHR_xmp_json_ld", "KHR_animation_pointer",
+    "KHR_texture_transform", "KHR_mesh_quantization", "EXT_meshopt_compression", "EXT_texture_webp",
+    "KHR_lights_punctual", "KHR_materials_variants", "KHR_xmp_json_ld", "KHR_animation_pointer",
 })
 #: Every KHR_materials_* extension changes how a material looks, not the geometry or UVs that are painted.
 _MATERIAL_PREFIX = "KHR_materials_"
@@ -28,8 +28,6 @@ _HINTS = {
     "KHR_draco_mesh_compression": "Draco-compressed geometry is read with DracoPy, which is not installed here "
                                   "(pip install DracoPy), or export without compression (Blender's glTF "
                                   "exporter: Compression off)",
-    "EXT_meshopt_compression": "meshopt-compressed buffers are not read yet; write the file without it "
-                               "(Blender's glTF exporter does not use it)",
     "KHR_texture_basisu": "KTX2/Basis textures cannot be decoded here; export the textures as PNG or JPEG",
     "EXT_mesh_gpu_instancing": "GPU instances are not read; export the instances as separate objects",
 }

@@ -19,11 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import meshopt
 from .accessors import COMPONENT_TYPES, ELEMENT_ARRAY_BUFFER, FLOAT, AccessorBuffer, AccessorError, accessor_rows
 from .document import GltfDocumentError, GltfSource
 
 DRACO = "KHR_draco_mesh_compression"
 QUANTIZATION = "KHR_mesh_quantization"
+MESHOPT = "EXT_meshopt_compression"
 #: The attributes KHR_mesh_quantization lets a file store as integers (JOINTS, WEIGHTS, COLOR are integers in
 #: core glTF and read as such).
 _FLOAT_ATTRIBUTE = re.compile(r"^(POSITION|NORMAL|TANGENT|TEXCOORD_\d+)$")
@@ -45,23 +47,30 @@ class Decoded:
         draco_primitives: primitives decoded from Draco.
         dequantized: integer vertex accessors rewritten as float32.
         dropped: the extensions removed from the document (nothing uses them any more).
+        meshopt_views: bufferViews decoded from meshopt.
     """
 
     draco_primitives: int = 0
     dequantized: int = 0
     dropped: tuple[str, ...] = ()
+    meshopt_views: int = 0
 
     def note(self, before: int, after: int) -> str:
         """The load note: what was decoded, and that the export writes it back plain (``before``/``after``: the
         document's binary bytes)."""
         parts = []
+        if self.meshopt_views:
+            parts.append(f"meshopt-compressed data ({self.meshopt_views} bufferView(s))")
         if self.draco_primitives:
             parts.append(f"Draco-compressed geometry ({self.draco_primitives} primitive(s))")
         if self.dequantized:
             parts.append(f"quantized attributes ({self.dequantized} accessor(s))")
-        again = " and ".join(cmd for ext, cmd in ((DRACO, "`gltf-transform draco`"),
-                                                   (QUANTIZATION, "`gltf-transform quantize`"))
-                             if ext in self.dropped or (ext == QUANTIZATION and self.dequantized))
+        if MESHOPT in self.dropped:  # gltf-transform's meshopt quantizes too
+            again = "`gltf-transform meshopt`"
+        else:
+            again = " and ".join(cmd for ext, cmd in ((DRACO, "`gltf-transform draco`"),
+                                                       (QUANTIZATION, "`gltf-transform quantize`"))
+                                 if ext in self.dropped or (ext == QUANTIZATION and self.dequantized))
         return (f"decoded its {' and '.join(parts)}: the export writes the file back with plain float accessors, "
                 f"uncompressed ({_size(before)} of data become {_size(after)}"
                 + (f"; {again} compresses it again)" if again else ")"))
@@ -94,9 +103,32 @@ def _draco_primitives(doc: dict) -> list[dict]:
             if DRACO in (p.get("extensions") or {})]
 
 
+def _meshopt_views(doc: dict) -> list[dict]:
+    return [v for v in doc.get("bufferViews") or [] if isinstance(v, dict) and MESHOPT in (v.get("extensions") or {})]
+
+
 def needs_decoding(doc: dict) -> bool:
-    """Whether ``doc`` has Draco primitives or integer vertex attributes that :func:`decode` makes plain."""
-    return bool(_draco_primitives(doc) or _quantized(doc))
+    """Whether ``doc`` has meshopt bufferViews, Draco primitives or integer vertex attributes that :func:`decode`
+    makes plain."""
+    return bool(_meshopt_views(doc) or _draco_primitives(doc) or _quantized(doc))
+
+
+def _decode_meshopt(view: dict, data: bytearray, label: str) -> None:
+    """Fill ``view``'s bytes in ``data`` from its compressed range (both in the one joined buffer)."""
+    packed = view["extensions"][MESHOPT]
+    start = int(packed.get("byteOffset", 0))
+    try:
+        out = meshopt.decode_view(bytes(data[start:start + int(packed["byteLength"])]), int(packed["count"]),
+                                  int(packed["byteStride"]), str(packed["mode"]), str(packed.get("filter", "NONE")))
+    except meshopt.MeshoptError as exc:
+        raise GltfDocumentError(f"{label}: its meshopt data does not decode ({exc})") from None
+    offset, length = int(view.get("byteOffset", 0)), int(view["byteLength"])
+    if len(out) != length or offset + length > len(data):
+        raise GltfDocumentError(f"{label}: meshopt decoded {len(out)} bytes for a {length}-byte bufferView")
+    data[offset:offset + length] = out
+    del view["extensions"][MESHOPT]
+    if not view["extensions"]:
+        del view["extensions"]
 
 
 def _decode_draco(doc: dict, binary: bytes, prim: dict, buf: AccessorBuffer, label: str) -> None:
@@ -157,14 +189,19 @@ def decode(source: GltfSource) -> tuple[GltfSource, Decoded]:
             accessor that cannot be read, or Draco without DracoPy.
     """
     doc = copy.deepcopy(source.document)
-    buf = AccessorBuffer(doc, source.binary)
+    data = bytearray(source.binary)
+    packed = _meshopt_views(doc)
+    for k, view in enumerate(packed):
+        _decode_meshopt(view, data, f"{source.name}, meshopt bufferView {k}")
+    binary = bytes(data)
+    buf = AccessorBuffer(doc, binary)
     draco = _draco_primitives(doc)
     if draco and not draco_available():
         raise GltfDocumentError(f"{source.name} is Draco-compressed and DracoPy is not installed (pip install "
                                 "DracoPy)")
     try:
         for k, prim in enumerate(draco):
-            _decode_draco(doc, source.binary, prim, buf, f"{source.name}, Draco primitive {k}")
+            _decode_draco(doc, binary, prim, buf, f"{source.name}, Draco primitive {k}")
         buf.source = bytes(buf.data)  # the dequantizing reads what Draco decoded
         quantized = _quantized(doc)
         for index in quantized:
@@ -175,6 +212,9 @@ def decode(source: GltfSource) -> tuple[GltfSource, Decoded]:
         raise GltfDocumentError(f"{source.name}: its compressed geometry is not laid out as glTF says "
                                 f"({type(exc).__name__}: {exc})") from None
     dropped = []
+    if packed:
+        _drop_extension(doc, MESHOPT)
+        dropped.append(MESHOPT)
     if draco and not _draco_primitives(doc):
         _drop_extension(doc, DRACO)
         dropped.append(DRACO)
@@ -184,4 +224,4 @@ def decode(source: GltfSource) -> tuple[GltfSource, Decoded]:
     buffers = doc.get("buffers") or [{}]
     doc["buffers"] = [{**buffers[0], "byteLength": len(buf.data)}]
     plain = GltfSource(source.name, doc, bytes(buf.data), None)
-    return plain, Decoded(len(draco), len(quantized), tuple(dropped))
+    return plain, Decoded(len(draco), len(quantized), tuple(dropped), len(packed))

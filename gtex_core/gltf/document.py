@@ -39,8 +39,8 @@ _BIN_CHUNK = 0x004E4942
 MAX_DOCUMENT_BYTES = 2 * 2**30
 
 
-#: Extensions whose data write-back cannot carry over a re-laid buffer (they address buffers, not bufferViews).
-_BUFFER_EXTENSIONS = ("EXT_meshopt_compression",)
+#: meshopt compression: its bufferViews name a second byte range (the compressed data) in a buffer of their own.
+_MESHOPT = "EXT_meshopt_compression"
 
 
 _TRIANGLES = 4
@@ -80,8 +80,7 @@ def read_document(path: str, uvs: torch.Tensor | None = None) -> GltfSource:
     ``data:`` URIs and files inside the file's own folder.
 
     Raises:
-        GltfDocumentError: not a glTF 2.0 document, damaged chunks, references that cannot be read, or data
-            write-back cannot carry (:data:`_BUFFER_EXTENSIONS`).
+        GltfDocumentError: not a glTF 2.0 document, damaged chunks, references that cannot be read.
     """
     p = Path(path)
     size = p.stat().st_size
@@ -98,10 +97,6 @@ def read_document(path: str, uvs: torch.Tensor | None = None) -> GltfSource:
     version = str(doc.get("asset", {}).get("version", "")) if isinstance(doc.get("asset"), dict) else ""
     if not version.startswith("2."):
         raise GltfDocumentError(f"{p.name}: glTF version {version or '(none)'}, write-back reads 2.x")
-    used = doc.get("extensionsUsed") or []
-    blocked = [e for e in _BUFFER_EXTENSIONS if e in used]
-    if blocked:
-        raise GltfDocumentError(f"{p.name} uses {blocked[0]}, whose data write-back cannot carry")
     return GltfSource(p.name, doc, binary, uvs)
 
 
@@ -195,6 +190,8 @@ def _embed(doc: dict, glb_buffers: list[bytes] | None, path: Path) -> dict:
             blobs.append(_read_uri(str(buf["uri"]), path.parent, path.name))
         elif glb_buffers is not None and k == 0 and glb_buffers:
             blobs.append(glb_buffers[0])
+        elif _MESHOPT in (doc.get("extensionsUsed") or []):  # a fallback buffer: the decoder fills it
+            blobs.append(bytes(int(buf.get("byteLength", 0))))
         else:
             raise GltfDocumentError(f"{path.name}: buffer {k} has no data")
     starts, joined = [], bytearray()
@@ -210,6 +207,13 @@ def _embed(doc: dict, glb_buffers: list[bytes] | None, path: Path) -> dict:
                 raise GltfDocumentError(f"{path.name}: a bufferView names buffer {k} of {len(starts)}")
             view["buffer"] = 0
             view["byteOffset"] = starts[k] + int(view.get("byteOffset", 0))
+            packed = (view.get("extensions") or {}).get(_MESHOPT)
+            if isinstance(packed, dict):
+                j = int(packed.get("buffer", 0))
+                if not 0 <= j < len(starts):
+                    raise GltfDocumentError(f"{path.name}: a meshopt bufferView names buffer {j} of {len(starts)}")
+                packed["buffer"] = 0
+                packed["byteOffset"] = starts[j] + int(packed.get("byteOffset", 0))
     for image in doc.get("images") or []:
         if isinstance(image, dict) and "uri" in image:
             data = _read_uri(str(image.pop("uri")), path.parent, path.name)

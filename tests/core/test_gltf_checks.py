@@ -57,7 +57,6 @@ def _mode(mode):
 
 class TestRequiredExtensions:
     @pytest.mark.parametrize("extension, hint", [
-        ("EXT_meshopt_compression", "without it"),
         ("KHR_texture_basisu", "PNG or JPEG"),
         ("VENDOR_unknown_thing", "without it"),
     ])
@@ -68,8 +67,8 @@ class TestRequiredExtensions:
             gloading.load_mesh(path)
 
     def test_every_unread_one_is_listed(self, tmp_path, character):
-        path = _variant(tmp_path, character, "two", _requires("EXT_meshopt_compression", "VENDOR_x"))
-        with pytest.raises(gdoc.GltfUnreadableError, match=r"EXT_meshopt_compression \(and VENDOR_x\)"):
+        path = _variant(tmp_path, character, "two", _requires("KHR_texture_basisu", "VENDOR_x"))
+        with pytest.raises(gdoc.GltfUnreadableError, match=r"KHR_texture_basisu \(and VENDOR_x\)"):
             gloading.load_mesh(path)
 
     def test_extensions_that_change_no_geometry_load(self, tmp_path, character):

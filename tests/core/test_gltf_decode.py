@@ -1,5 +1,6 @@
-"""Compressed and quantized files as users' pipelines write them (gltf-transform ``draco``, ``quantize``; normalized
-integer UVs): decoded at load into the plain document, painted, and written back valid with the rig kept."""
+"""Compressed and quantized files as users' pipelines write them (gltf-transform ``draco``, ``quantize``,
+``meshopt``; normalized integer UVs): decoded at load into the plain document, painted, and written back valid with
+the rig kept."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import gltf as gdoc
 from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core import uv as guv
-from comfyui_genesistex.gtex_core.gltf import accessors, decode
+from comfyui_genesistex.gtex_core.gltf import accessors, decode, meshopt
 from comfyui_genesistex.headless.testing import skinned_asset
 
 
@@ -39,7 +40,8 @@ def _required(path) -> list[str]:
 
 
 @pytest.mark.parametrize("stem", ["character", "duck"])
-@pytest.mark.parametrize("command, extension", [("draco", decode.DRACO), ("quantize", decode.QUANTIZATION)])
+@pytest.mark.parametrize("command, extension", [("draco", decode.DRACO), ("quantize", decode.QUANTIZATION),
+                                                ("meshopt", decode.MESHOPT)])
 class TestEncodedFiles:
     def test_they_load_as_the_plain_file_does(self, files, stem, command, extension):
         assert extension in _required(files[f"{stem}-{command}"])  # the fixture is what the test is about
@@ -73,9 +75,52 @@ class TestEncodedFiles:
             assert duck["smooth_share"] > 0.99 and list(duck["materials"].values())[0][1] == [32, 32]
 
 
-def test_meshopt_is_named_in_one_line(files):
-    with pytest.raises(gdoc.GltfUnreadableError, match="requires the glTF extension EXT_meshopt_compression"):
-        gloading.load_mesh(str(files["character-meshopt"]))
+def test_meshopt_animation_data_decodes_to_the_files_values(files):
+    """The character's animation as gltf-transform's meshopt writes it (rotations through the quaternion filter,
+    16-bit normalized): the decoded keys are the plain file's within the 16-bit step."""
+    def rotations(path):
+        source = gdoc.read_document(str(path))
+        if decode.needs_decoding(source.document):
+            source, _ = decode.decode(source)
+        doc = source.document
+        [channel] = [c for c in doc["animations"][0]["channels"] if c["target"]["path"] == "rotation"][:1]
+        index = doc["animations"][0]["samplers"][channel["sampler"]]["output"]
+        rows = accessors.accessor_rows(doc, source.binary, index).astype(np.float64)
+        return rows / 32767 if doc["accessors"][index]["componentType"] == 5122 else rows
+
+    plain, packed = rotations(files["character"]), rotations(files["character-meshopt"])
+    assert packed.shape == plain.shape
+    assert np.abs(np.abs((packed * plain).sum(1)) - 1).max() < 1e-3  # the same rotations (q and -q alike)
+
+
+class TestMeshoptCodec:
+    def test_the_specs_four_bit_example(self):
+        """EXT_meshopt_compression, Appendix A: 10 bytes of one 4-bit sentinel group decode to its 16 deltas."""
+        group = bytes([0x17, 0x5F, 0xF0, 0xBC, 0x77, 0xA9, 0x21, 0x00, 0x34, 0xB5])
+        stride = 4  # byte 0 carries the example's group; the other three bytes are all-zero groups
+        stream = bytes([0xA0]) + bytes([0b10]) + group + bytes([0]) * 3 + bytes(32)
+        out = meshopt.decode_attributes(stream, 16, stride)
+        deltas = [-1, -4, -3, 26, -91, 0, -6, 6, -4, -4, 5, -5, 1, -1, 0, 0]
+        assert out[:, 0].tolist() == (np.cumsum(deltas) % 256).tolist() and not out[:, 1:].any()
+
+    def test_left_over_bytes_are_an_error(self):
+        stream = bytes([0xA0]) + bytes(4) + bytes(5) + bytes(32)
+        with pytest.raises(meshopt.MeshoptError, match="left over"):
+            meshopt.decode_attributes(stream, 16, 4)
+
+    def test_a_short_stream_is_an_error_not_an_index_error(self):
+        with pytest.raises(meshopt.MeshoptError):
+            meshopt.decode_view(bytes([0xE1, 0x00]), 3, 2, "TRIANGLES")
+        with pytest.raises(meshopt.MeshoptError, match="unknown meshopt mode"):
+            meshopt.decode_view(bytes(40), 3, 4, "STRIPS")
+
+    def test_index_sequences(self):
+        # deltas +5 (baseline 0), +7 (baseline 1), -2 (baseline 0): 5, 7, 3
+        def code(delta, base):
+            z = (delta << 1) if delta >= 0 else ((~delta) << 1) | 1
+            return (z << 1) | base
+        stream = bytes([0xD1, code(5, 0), code(7, 1), code(-2, 0)]) + bytes(4)
+        assert meshopt.decode_indices(stream, 3).tolist() == [5, 7, 3]
 
 
 def test_without_dracopy_the_message_says_how_to_get_it(files, monkeypatch):
