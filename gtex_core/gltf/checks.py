@@ -3,7 +3,7 @@ its primitives are drawn.
 
 trimesh reads what it does not understand as something else: a Draco-compressed primitive as placeholder zeros
 when DracoPy is missing ("all faces are degenerate"; with it, :mod:`.decode` decodes it first), KTX2 textures and
-GPU instances not at all, a triangle fan as nothing ("a point cloud"). :func:`check_readable` names such a
+GPU instances not at all, and an invalid primitive mode as a TypeError. :func:`check_readable` names such a
 file's cause in one line instead, before any work starts.
 """
 
@@ -33,8 +33,6 @@ _HINTS = {
 }
 _MODES = {0: "points", 1: "lines", 2: "line loop", 3: "line strip", 4: "triangles", 5: "triangle strip",
           6: "triangle fan"}
-#: Modes trimesh reads as triangles (points and lines are left out of the mesh, as no surface is painted there).
-_READ_MODES = (0, 1, 2, 3, 4, 5)
 
 
 class GltfUnreadableError(MeshError):
@@ -73,7 +71,8 @@ def check_readable(doc: dict, name: str) -> None:
 
     Raises:
         GltfUnreadableError: a required extension not read (:data:`READ_EXTENSIONS`), a primitive's mode that is
-            not an integer 0-6, or a triangle fan.
+            not an integer 0-6 (points and lines are left out of the mesh; strips and fans are read as triangle
+            lists, :mod:`.decode`).
     """
     unread = unread_extensions(doc)
     if unread:
@@ -97,7 +96,3 @@ def check_readable(doc: dict, name: str) -> None:
             if isinstance(mode, bool) or not isinstance(mode, int) or mode not in _MODES:
                 raise GltfUnreadableError(f"{name}: primitive {k} of {label} has mode {mode!r}; glTF's modes are "
                                           "the integers 0-6 (4: triangles). Re-export the file.")
-            if mode not in _READ_MODES:
-                raise GltfUnreadableError(f"{name}: primitive {k} of {label} is a {_MODES[mode]} (mode {mode}), "
-                                          "which GenesisTex does not read yet; export it as triangles (Blender's "
-                                          "glTF exporter writes triangles).")

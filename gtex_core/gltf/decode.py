@@ -26,6 +26,7 @@ from .document import GltfDocumentError, GltfSource
 DRACO = "KHR_draco_mesh_compression"
 QUANTIZATION = "KHR_mesh_quantization"
 MESHOPT = "EXT_meshopt_compression"
+_STRIP, _FAN = 5, 6
 #: The attributes KHR_mesh_quantization lets a file store as integers (JOINTS, WEIGHTS, COLOR are integers in
 #: core glTF and read as such).
 _FLOAT_ATTRIBUTE = re.compile(r"^(POSITION|NORMAL|TANGENT|TEXCOORD_\d+)$")
@@ -48,12 +49,14 @@ class Decoded:
         dequantized: integer vertex accessors rewritten as float32.
         dropped: the extensions removed from the document (nothing uses them any more).
         meshopt_views: bufferViews decoded from meshopt.
+        strips_and_fans: triangle strip and fan primitives given triangle lists.
     """
 
     draco_primitives: int = 0
     dequantized: int = 0
     dropped: tuple[str, ...] = ()
     meshopt_views: int = 0
+    strips_and_fans: int = 0
 
     def note(self, before: int, after: int) -> str:
         """The load note: what was decoded, and that the export writes it back plain (``before``/``after``: the
@@ -65,14 +68,17 @@ class Decoded:
             parts.append(f"Draco-compressed geometry ({self.draco_primitives} primitive(s))")
         if self.dequantized:
             parts.append(f"quantized attributes ({self.dequantized} accessor(s))")
+        if self.strips_and_fans:
+            parts.append(f"triangle strips or fans ({self.strips_and_fans} primitive(s), as triangle lists)")
         if MESHOPT in self.dropped:  # gltf-transform's meshopt quantizes too
             again = "`gltf-transform meshopt`"
         else:
             again = " and ".join(cmd for ext, cmd in ((DRACO, "`gltf-transform draco`"),
                                                        (QUANTIZATION, "`gltf-transform quantize`"))
                                  if ext in self.dropped or (ext == QUANTIZATION and self.dequantized))
-        return (f"decoded its {' and '.join(parts)}: the export writes the file back with plain float accessors, "
-                f"uncompressed ({_size(before)} of data become {_size(after)}"
+        packed = self.meshopt_views or self.draco_primitives or self.dequantized
+        return (f"decoded its {' and '.join(parts)}: the export writes the file back with plain accessors"
+                + (", uncompressed" if packed else "") + f" ({_size(before)} of data become {_size(after)}"
                 + (f"; {again} compresses it again)" if again else ")"))
 
 
@@ -107,10 +113,45 @@ def _meshopt_views(doc: dict) -> list[dict]:
     return [v for v in doc.get("bufferViews") or [] if isinstance(v, dict) and MESHOPT in (v.get("extensions") or {})]
 
 
+def _strips_and_fans(doc: dict) -> list[dict]:
+    return [p for mesh in doc.get("meshes") or [] for p in mesh.get("primitives") or []
+            if p.get("mode") in (_STRIP, _FAN)]
+
+
 def needs_decoding(doc: dict) -> bool:
-    """Whether ``doc`` has meshopt bufferViews, Draco primitives or integer vertex attributes that :func:`decode`
-    makes plain."""
-    return bool(_meshopt_views(doc) or _draco_primitives(doc) or _quantized(doc))
+    """Whether ``doc`` has meshopt bufferViews, Draco primitives, integer vertex attributes or triangle strips or
+    fans that :func:`decode` makes plain."""
+    return bool(_meshopt_views(doc) or _draco_primitives(doc) or _quantized(doc) or _strips_and_fans(doc))
+
+
+def triangle_list(order: np.ndarray, mode: int) -> np.ndarray:
+    """(T, 3) triangles of a strip (``mode`` 5: every other triangle's first two vertices swapped, so all face the
+    same way) or a fan (6: around the first vertex) of vertex ``order`` (N,); degenerate triangles (the stitches
+    of joined strips) left out."""
+    n = len(order)
+    if n < 3:
+        return np.zeros((0, 3), np.int64)
+    k = np.arange(n - 2)
+    if mode == _STRIP:
+        odd = k % 2 == 1
+        tris = np.stack([np.where(odd, order[k + 1], order[k]), np.where(odd, order[k], order[k + 1]),
+                         order[k + 2]], 1)
+    else:
+        tris = np.stack([np.full(n - 2, order[0]), order[k + 1], order[k + 2]], 1)
+    keep = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    return tris[keep].astype(np.int64)
+
+
+def _as_triangle_list(doc: dict, prim: dict, buf: AccessorBuffer) -> None:
+    """A strip or fan primitive given a new index accessor of its triangles (the old one may be shared)."""
+    if "indices" in prim:
+        order = accessor_rows(doc, buf.source, prim["indices"]).reshape(-1).astype(np.int64)
+    else:
+        order = np.arange(int(doc["accessors"][prim["attributes"]["POSITION"]]["count"]), dtype=np.int64)
+    tris = triangle_list(order, int(prim["mode"])).reshape(-1, 1)
+    component = 5125 if len(tris) and tris.max() >= 65535 else 5123
+    prim["indices"] = buf.add(tris, component, "SCALAR", ELEMENT_ARRAY_BUFFER)
+    del prim["mode"]  # triangles, the default
 
 
 def _decode_meshopt(view: dict, data: bytearray, label: str) -> None:
@@ -206,6 +247,10 @@ def decode(source: GltfSource) -> tuple[GltfSource, Decoded]:
         quantized = _quantized(doc)
         for index in quantized:
             _dequantize(doc, index, buf)
+        buf.source = bytes(buf.data)
+        strips = _strips_and_fans(doc)
+        for prim in strips:
+            _as_triangle_list(doc, prim, buf)
     except AccessorError as exc:
         raise GltfDocumentError(f"{source.name}: {exc}") from None
     except (KeyError, IndexError, TypeError, ValueError) as exc:
@@ -224,4 +269,4 @@ def decode(source: GltfSource) -> tuple[GltfSource, Decoded]:
     buffers = doc.get("buffers") or [{}]
     doc["buffers"] = [{**buffers[0], "byteLength": len(buf.data)}]
     plain = GltfSource(source.name, doc, bytes(buf.data), None)
-    return plain, Decoded(len(draco), len(quantized), tuple(dropped), len(packed))
+    return plain, Decoded(len(draco), len(quantized), tuple(dropped), len(packed), len(strips))

@@ -83,11 +83,6 @@ class TestRequiredExtensions:
 
 
 class TestPrimitiveModes:
-    def test_a_triangle_fan_is_named_not_called_a_point_cloud(self, tmp_path, character):
-        path = _variant(tmp_path, character, "fan", _mode(6))
-        with pytest.raises(gdoc.GltfUnreadableError, match="primitive 0 of mesh 0 .*triangle fan"):
-            gloading.load_mesh(path)
-
     @pytest.mark.parametrize("mode", [None, "4", 7, True, 4.5])
     def test_a_mode_that_is_not_glTFs_is_refused(self, tmp_path, character, mode):
         path = _variant(tmp_path, character, "mode", _mode(mode))

@@ -238,3 +238,63 @@ def test_a_sparse_morph_target_keeps_the_rig(tmp_path, uvs):
     result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path / "out"), "sparse")
     gltf_clients.assert_valid(result.paths[0])
     gltf_clients.assert_blender_finds_the_test_character(gltf_clients.blender_import(result.paths[0]), 32)
+
+
+class TestStripsAndFans:
+    def test_the_triangles_of_a_strip_and_a_fan(self):
+        order = np.array([0, 1, 2, 3, 4])
+        assert decode.triangle_list(order, 5).tolist() == [[0, 1, 2], [2, 1, 3], [2, 3, 4]]  # one winding
+        assert decode.triangle_list(order, 6).tolist() == [[0, 1, 2], [0, 2, 3], [0, 3, 4]]
+        stitched = np.array([0, 1, 2, 2, 5, 5, 6, 7])  # two strips joined by degenerate triangles
+        assert decode.triangle_list(stitched, 5).tolist() == [[0, 1, 2], [6, 5, 7]]
+
+    @pytest.fixture
+    def ribbon(self, tmp_path):
+        """The test character with a ribbon beside it, a triangle strip of 20 vertices (no indices) and a fan."""
+        doc, binary = gdoc.parse_glb(skinned_asset.skinned_glb())
+        buf = accessors.AccessorBuffer(doc, binary)
+        x = np.repeat(np.linspace(0, 1, 10), 2)
+        y = np.tile([0.0, 0.2], 10)
+        strip = np.stack([x, y, np.zeros(20)], 1).astype(np.float32)
+        uv = np.stack([x, y * 5], 1).astype(np.float32)
+        angle = np.linspace(0, np.pi, 9)
+        fan = np.concatenate([[[0, -1, 0]], np.stack([np.cos(angle), -1 + np.sin(angle), np.zeros(9)], 1)])
+        fan_uv = (fan[:, :2] + [1, 1]) / 2
+        prims = []
+        for mode, pos, tex, indices in ((5, strip, uv, None), (6, fan.astype(np.float32), fan_uv, np.arange(10))):
+            prim = {"attributes": {"POSITION": buf.add(pos, 5126, "VEC3", accessors.ARRAY_BUFFER, bounds=True),
+                                   "TEXCOORD_0": buf.add(tex, 5126, "VEC2", accessors.ARRAY_BUFFER)},
+                    "mode": mode, "material": 0}
+            if indices is not None:
+                prim["indices"] = buf.add(indices[:, None], 5123, "SCALAR", accessors.ELEMENT_ARRAY_BUFFER)
+            prims.append(prim)
+        doc["meshes"].append({"name": "Ribbon", "primitives": prims})
+        doc["nodes"].append({"name": "Ribbon", "mesh": len(doc["meshes"]) - 1, "translation": [2, 0, 0]})
+        doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
+        doc["buffers"] = [{"byteLength": len(buf.data)}]
+        path = tmp_path / "ribbon.glb"
+        path.write_bytes(gdoc.glb_from(doc, bytes(buf.data)))
+        return path
+
+    def test_they_load_as_their_triangles(self, ribbon):
+        mesh = gloading.load_mesh(str(ribbon))
+        body = gloading.load_mesh(str(_plain_character(ribbon.parent)))
+        assert mesh.faces.shape[0] == body.faces.shape[0] + 18 + 8  # the strip's 18 triangles, the fan's 8
+        assert any("triangle strips or fans (2 primitive(s)" in n for n in mesh.notes)
+
+    @pytest.mark.parametrize("uvs", ["kept", "unwrapped"])
+    def test_the_rig_stays_on_both_paths(self, ribbon, tmp_path, uvs):
+        mesh = gloading.load_mesh(str(ribbon))
+        mesh, _ = guv.ensure_uvs(mesh, "xatlas" if uvs == "unwrapped" else "keep")
+        assert gexport.write_back_applies(mesh)
+        result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path / "out"), "ribbon")
+        gltf_clients.assert_valid(result.paths[0])
+        seen = gltf_clients.blender_import(result.paths[0])
+        gltf_clients.assert_blender_finds_the_test_character(seen, 32)
+        assert "Ribbon" in seen["objects"]
+
+
+def _plain_character(folder):
+    path = folder / "plain.glb"
+    path.write_bytes(skinned_asset.skinned_glb())
+    return path
