@@ -1,4 +1,4 @@
-"""The rules of scene instances that share texels.
+"""The rules of scene instances (and mirrored or stacked charts) that share texels.
 
 A scene that places one geometry several times (glTF instancing) gives each placement its own faces in the
 flattened :class:`~.mesh.GTexMesh`. When the instances keep the file's own UVs they land on the same texels: one
@@ -41,19 +41,26 @@ def instance_of(mesh: GTexMesh) -> dict[int, int]:
 
 def texel_faces(mesh: GTexMesh) -> torch.Tensor:
     """(F',) int64 indices of the faces that own texels in the UV layout: all faces, less those of instances that
-    share an earlier instance's texels (:func:`instance_of`), so each texel has one surface point."""
+    share an earlier instance's texels (:func:`instance_of`) and those of mirrored or stacked charts in further
+    layers (``mesh.shared_texel_layers``), so each texel has one surface point."""
     shared = [p for p, q in mesh.instance_of.items() if p != q]
-    if not shared:
+    keep = torch.ones(mesh.num_faces, dtype=torch.bool)
+    if shared:
+        assert mesh.scene is not None
+        keep &= ~torch.isin(mesh.scene.face_part, torch.tensor(shared))
+    for layer in mesh.shared_texel_layers:
+        keep[layer] = False
+    if bool(keep.all()):
         return torch.arange(mesh.num_faces)
-    assert mesh.scene is not None
-    return (~torch.isin(mesh.scene.face_part, torch.tensor(shared))).nonzero().squeeze(1)
+    return keep.nonzero().squeeze(1)
 
 
 def instance_layers(mesh: GTexMesh) -> list[torch.Tensor]:
-    """Face subsets, each giving every texel at most one surface point: :func:`texel_faces` first, then one per
-    further instance (the k-th instance of every geometry whose instances share texels). Work that must reach
-    every instance of a shared texel (a mask drawn on any of them) runs once per layer."""
-    layers = [mesh.texel_faces]
+    """Face subsets, each giving every texel at most one surface point: :func:`texel_faces` first, then the
+    mirrored or stacked charts' layers, then one per further instance (the k-th instance of every geometry whose
+    instances share texels). Work that must reach every surface point of a shared texel (a mask drawn on any of
+    them) runs once per layer."""
+    layers = [mesh.texel_faces, *mesh.shared_texel_layers]
     groups: dict[int, list[int]] = {}
     for part, owner in mesh.instance_of.items():
         if part != owner:

@@ -132,6 +132,9 @@ class GTexMesh:
         materials: the file's material names per face (:class:`MaterialNames`), or None (one material, unnamed).
         unpainted_parts: the names of the file's parts left out of the painting (UV mode ``textured_only``): their
             faces are not in the mesh, and only the write-back into the user's glTF keeps them.
+        shared_texel_layers: the faces of mirrored or stacked charts that share the texels of others, in layers
+            (:mod:`..uv.shared_texels`): each is one more surface point for the texels it covers. Set when the UV
+            step keeps such a layout; dropped whenever the faces or UVs change.
     """
 
     vertices: torch.Tensor
@@ -150,6 +153,7 @@ class GTexMesh:
     partial_uvs: PartialUVs | None = None
     materials: MaterialNames | None = None
     unpainted_parts: tuple[str, ...] = ()
+    shared_texel_layers: tuple[torch.Tensor, ...] = ()
 
     @property
     def num_vertices(self) -> int:
@@ -237,7 +241,10 @@ class GTexMesh:
                    + owned_bytes(self))
 
     def replace(self, **changes) -> GTexMesh:
-        """A copy with some fields changed (meshes are immutable: nodes never alter their inputs)."""
+        """A copy with some fields changed (meshes are immutable: nodes never alter their inputs). The shared-texel
+        layers name faces of one UV layout: new faces or UVs drop them unless given too."""
+        if ("faces" in changes or "uvs" in changes) and "shared_texel_layers" not in changes:
+            changes["shared_texel_layers"] = ()
         return dataclasses.replace(self, **changes)
 
     def describe(self) -> str:

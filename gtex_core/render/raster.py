@@ -229,6 +229,16 @@ def coverage_count(xy: torch.Tensor, faces: torch.Tensor, width: int, height: in
     return counts.reshape(height, width)
 
 
+def face_pixels(xy: torch.Tensor, faces: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N,) face indices and (N,) flat pixel indices of every (face, pixel centre inside it) pair, no depth test
+    and centres on an edge left out (as :func:`coverage_count`): which faces cover which texels of a UV layout."""
+    found = [(f, pix) for f, pix, _ in _candidates(xy, faces.to(xy.device), width, height, None, strict=True)]
+    if not found:
+        empty = torch.zeros(0, dtype=torch.int64, device=xy.device)
+        return empty, empty
+    return torch.cat([f for f, _ in found]).long(), torch.cat([p for _, p in found]).long()
+
+
 def rasterize_view(vertices: torch.Tensor, faces: torch.Tensor, camera: Camera, width: int,
                    height: int) -> Fragments:
     """Project world-space vertices (V, 3) through ``camera`` and rasterize at (height, width)."""
