@@ -52,6 +52,25 @@ def painted_materials(doc: dict) -> list[int | None]:
     return out
 
 
+def _split_unpainted_users(doc: dict, painted: list[int | None]) -> list[str]:
+    """Primitives without UVs that share a painted material get a copy of it as it was (a base-colour texture
+    needs TEXCOORD_0: the validator refuses the file otherwise); the notes say which."""
+    materials = doc["materials"]
+    copies: dict[int, int] = {}
+    users: dict[int, int] = {}
+    for mesh in doc.get("meshes") or []:
+        for prim in mesh.get("primitives") or []:
+            m = prim.get("material")
+            if isinstance(m, int) and m in painted and "TEXCOORD_0" not in (prim.get("attributes") or {}):
+                if m not in copies:
+                    materials.append(copy.deepcopy(materials[m]))
+                    copies[m] = len(materials) - 1
+                prim["material"] = copies[m]
+                users[m] = users.get(m, 0) + 1
+    return [f"material {materials[m].get('name', m)!r} is shared with {n} primitive(s) without UVs: they keep a "
+            "copy of it as it was (a texture needs UVs)" for m, n in users.items()]
+
+
 def _references(doc: dict, kind: str, index: int) -> int:
     """How often ``index`` of ``kind`` ("textures", "images", "bufferViews") is referenced anywhere in the
     document (materials and extensions included): a texture info's ``index``, a texture's ``source``, any
@@ -149,6 +168,7 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
                 if "material" not in prim and "TEXCOORD_0" in (prim.get("attributes") or {}):
                     prim["material"] = new_material
         painted = [new_material if m is None else m for m in painted]
+    notes += _split_unpainted_users(doc, painted)
     old_textures = sorted({int(t["index"]) for m in painted
                            if isinstance(t := (materials[m].get("pbrMetallicRoughness") or {})
                                          .get("baseColorTexture"), dict) and isinstance(t.get("index"), int)})

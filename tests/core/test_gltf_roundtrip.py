@@ -219,6 +219,41 @@ class TestWriteBack:
         alpha = np.asarray(_image(after, after_bin, 0).getchannel("A"))
         assert alpha.shape == (16, 16) and alpha[0, 0] < 128 and alpha[8, 8] == 255
 
+    @pytest.mark.parametrize("mode", ["textured", "keep"])
+    def test_a_material_shared_with_a_primitive_without_uvs_stays_readable(self, tmp_path, caplog, mode):
+        """The painted material gains a base-colour texture; a primitive without UVs that shares it keeps a copy
+        of it as it was (a texture needs TEXCOORD_0), or, charted by keep_if_valid, the painted one."""
+        from comfyui_genesistex.gtex_core.gltf import accessors
+
+        doc, binary = gdoc.parse_glb(skinned_asset.skinned_glb())
+        doc["materials"][0]["pbrMetallicRoughness"].pop("baseColorTexture")  # a factor-only material
+        buf = accessors.AccessorBuffer(doc, binary)
+        plate = np.array([[2, 0, 0], [3, 0, 0], [2, 1, 0], [3, 1, 0]], np.float32)
+        prim = {"attributes": {"POSITION": buf.add(plate, 5126, "VEC3", accessors.ARRAY_BUFFER, bounds=True)},
+                "indices": buf.add(np.array([[0], [1], [2], [1], [3], [2]], np.uint16), 5123, "SCALAR",
+                                   accessors.ELEMENT_ARRAY_BUFFER), "material": 0}
+        doc["meshes"].append({"name": "Plate", "primitives": [prim]})
+        doc["nodes"].append({"name": "Plate", "mesh": len(doc["meshes"]) - 1})
+        doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
+        doc["buffers"] = [{"byteLength": len(buf.data)}]
+        path = tmp_path / "plate.glb"
+        path.write_bytes(gdoc.glb_from(doc, bytes(buf.data)))
+        gltf_clients.assert_valid(path)
+        mesh, _ = guv.ensure_uvs(gloading.load_mesh(str(path)), mode)
+        with caplog.at_level("INFO", logger="genesistex"):
+            result = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path / "out"), "plate")
+        gltf_clients.assert_valid(result.paths[0])
+        after, _ = gdoc.parse_glb(open(result.paths[0], "rb").read())
+        [plate_prim] = after["meshes"][-1]["primitives"]
+        plate_material = after["materials"][plate_prim["material"]]
+        if mode == "textured":  # left as the file has it: the material as it was
+            assert "baseColorTexture" not in plate_material["pbrMetallicRoughness"]
+            assert plate_prim["material"] != after["meshes"][0]["primitives"][0]["material"]
+            assert any("shared with 1 primitive(s) without UVs" in r.getMessage() for r in caplog.records)
+        else:  # charted into the free space: painted with the rest
+            assert "TEXCOORD_0" in plate_prim["attributes"] and "baseColorTexture" in plate_material[
+                "pbrMetallicRoughness"]
+
     def test_gltf_with_files_beside_it_is_embedded(self, skinned, tmp_path):
         doc, binary = gdoc.parse_glb(skinned.read_bytes())
         view = doc["bufferViews"][doc["images"][0]["bufferView"]]
