@@ -35,8 +35,9 @@ class GTexMeshTexture:
         if mesh.texture is None:
             raise NodeInputError(
                 f"GTexMeshTexture: {mesh.source} has no texture of its own here (the file has no base-colour image, "
-                "or GTexUVUnwrap replaced its UVs, which makes the file's texture meaningless: set its mode to "
-                "'keep_if_valid')")
+                "or GTexUVUnwrap replaced its UVs, which makes the file's texture meaningless: its report says "
+                "why; mode 'keep_if_valid' keeps them wherever they can be baked into, 'xatlas' always replaces "
+                "them)")
         finite_values("GTexMeshTexture", f"the texture of mesh ({mesh.source})", mesh.texture, "texels",
                       channels=True, fix="give GTexLoadMesh a mesh (or a core MESH) whose texture holds colours in "
                                          "[0, 1]")
