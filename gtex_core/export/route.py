@@ -61,6 +61,8 @@ def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | 
         glb = _written_back(mesh, texture, metadata)
         if glb is not None:
             return glb
+    elif per_object and mesh.source_document is not None:  # chosen: said, as the fallback is
+        log.warning("%s: textures per_object rebuilds the file from the mesh (%s)", mesh.source, _losses(mesh))
     if mesh.unpainted_parts:
         raise ExportError(f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting "
                           "(UV mode textured_only), and only the GLB written back into your file keeps them; export "
@@ -92,13 +94,20 @@ def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str
                               f"file rebuilt from the mesh would lose {', '.join(map(repr, mesh.unpainted_parts))} "
                               "(left out of the painting: UV mode textured_only); unwrap with 'keep_if_valid' to "
                               "paint every part.") from None
-        log.warning("%s: rebuilding the file from the mesh (skins, animations and extensions are not kept): "
-                    "%s", mesh.source, exc)
+        log.warning("%s: rebuilding the file from the mesh (%s): %s", mesh.source, _losses(mesh), exc)
         return None
     log.info("%s: the painted texture written back into the file (material %s; nodes, skins, animations, "
              "morph targets and everything else as they were)%s", mesh.source, ", ".join(result.materials),
              "".join(f"; {n}" for n in result.notes))
     return result.glb
+
+
+def _losses(mesh: GTexMesh) -> str:
+    """What a file rebuilt from ``mesh`` drops of the glTF it was read from, in words."""
+    lost = gltf_document.rebuild_losses(mesh.source_document.document)
+    if not lost:
+        return "the file has no skins, animations, morph targets, cameras, other maps or extensions to drop"
+    return "it drops " + ", ".join(lost)
 
 
 def _rebuilt(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, metadata: dict[str, str] | None,

@@ -18,6 +18,7 @@ from .document import (
     glb_from,
     parse_glb,
     read_document,
+    rebuild_losses,
 )
 from .writer import (
     WriteBack,
@@ -28,5 +29,5 @@ from .writer import (
 __all__ = [
     "GLB_MAGIC", "GltfDocumentError", "GltfSource", "GltfUnreadableError", "MAX_DOCUMENT_BYTES", "WriteBack",
     "accessors", "check_readable", "checks", "decode", "document", "glb_from", "json_text", "painted_materials",
-    "parse_glb", "read_document", "reindex", "write_back", "writer",
+    "parse_glb", "read_document", "rebuild_losses", "reindex", "write_back", "writer",
 ]

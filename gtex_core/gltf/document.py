@@ -100,6 +100,37 @@ def read_document(path: str, uvs: torch.Tensor | None = None) -> GltfSource:
     return GltfSource(p.name, doc, binary, uvs)
 
 
+#: What a file rebuilt from the mesh keeps of these (trimesh writes no skins, animations, targets or cameras).
+_MATERIAL_MAPS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+
+
+def rebuild_losses(doc: dict) -> list[str]:
+    """What a file rebuilt from the mesh would drop of ``doc``, each as a short phrase ("2 skins", "the animation
+    'Walk'", "the extension KHR_lights_punctual"): skins, animations, morph targets, cameras, material maps
+    other than the base colour, and extensions."""
+    out = []
+
+    def counted(n: int, what: str) -> None:
+        if n:
+            out.append(f"{n} {what}{'s' if n > 1 else ''}")
+
+    counted(len(doc.get("skins") or []), "skin")
+    names = [a.get("name") for a in doc.get("animations") or [] if isinstance(a, dict)]
+    if len(names) == 1 and isinstance(names[0], str):
+        out.append(f"the animation {names[0]!r}")
+    else:
+        counted(len(names), "animation")
+    counted(sum(len(p.get("targets") or []) for m in doc.get("meshes") or [] for p in m.get("primitives") or []),
+            "morph target")
+    counted(len(doc.get("cameras") or []), "camera")
+    maps = {k for m in doc.get("materials") or [] if isinstance(m, dict) for k in _MATERIAL_MAPS if k in m}
+    maps |= {"metallicRoughnessTexture" for m in doc.get("materials") or [] if isinstance(m, dict)
+             and "metallicRoughnessTexture" in (m.get("pbrMetallicRoughness") or {})}
+    out += [f"the {k[:-len('Texture')]} map" for k in sorted(maps)]
+    out += [f"the extension {e}" for e in doc.get("extensionsUsed") or []]
+    return out
+
+
 def parse_glb(data: bytes, name: str = "GLB") -> tuple[dict, bytes | None]:
     """(JSON document, BIN chunk or None) of GLB bytes.
 

@@ -424,7 +424,28 @@ def test_a_document_that_does_not_fit_together_is_rebuilt(skinned, tmp_path, cap
     with caplog.at_level("WARNING"):
         data = gexport.glb_bytes(mesh.replace(source_document=broken), torch.rand(8, 8, 3))
     assert "rebuilding the file from the mesh" in caplog.text
+    # exactly what the rebuild loses, named where the user reads it
+    assert (f"it drops 1 skin, the animation '{skinned_asset.ANIMATION}', 1 morph target, 1 camera, "
+            "the extension KHR_lights_punctual") in caplog.text
     assert "skins" not in gdoc.parse_glb(data)[0]
+
+
+def test_textures_per_object_says_what_the_rebuild_drops(skinned, caplog):
+    mesh = gloading.load_mesh(str(skinned))
+    with caplog.at_level("WARNING"):
+        gexport.glb_bytes(mesh, torch.rand(8, 8, 3), per_object=True)
+    assert "textures per_object rebuilds the file from the mesh (it drops 1 skin" in caplog.text
+
+
+class TestRebuildLosses:
+    def test_a_plain_document_loses_nothing_named(self):
+        assert gdoc.rebuild_losses({"meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}]}) == []
+
+    def test_maps_and_several_animations_are_counted(self):
+        doc = {"animations": [{"name": "a"}, {"name": "b"}],
+               "materials": [{"normalTexture": {"index": 0}, "pbrMetallicRoughness": {
+                   "metallicRoughnessTexture": {"index": 1}}}]}
+        assert gdoc.rebuild_losses(doc) == ["2 animations", "the metallicRoughness map", "the normal map"]
 
 
 def test_a_written_back_file_without_normals_gets_smooth_ones(tmp_path):
