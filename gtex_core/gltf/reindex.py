@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, INDEX_TYPES, AccessorBuffer, AccessorError, accessor_rows
+from .document import _TRIANGLES
 
-_TRIANGLES = 4
 #: The vertex attribute trimesh carries the origins in through its own processing (merges, removals).
 ORIGIN_ATTRIBUTE = "gtex_origin"
 

@@ -23,10 +23,8 @@ import torch
 
 from ..geometry import welded_vertex_normals
 from . import reindex as gltf_reindex
-from .accessors import INDEX_TYPES, AccessorError, accessor_rows
+from .accessors import ARRAY_BUFFER, FLOAT, INDEX_TYPES, AccessorBuffer, AccessorError, accessor_rows
 from .document import _TRIANGLES, GltfDocumentError, GltfSource, glb_from
-
-_FLOAT, _VEC3 = 5126, "VEC3"
 
 
 @dataclass(frozen=True)
@@ -251,7 +249,7 @@ def _accessor_array(doc: dict, binary: bytes, index: int, dtype, width: int) -> 
 def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
     """Smooth NORMALs (area-weighted, welded by position) appended for the triangle primitives that have none and
     float positions: without them glTF clients must shade flat. Returns the grown buffer and how many got them."""
-    grown = bytearray(binary)
+    buf = AccessorBuffer(doc, binary)
     added = 0
     for mesh in doc.get("meshes") or []:
         for prim in mesh.get("primitives") or []:
@@ -259,7 +257,7 @@ def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
             if "NORMAL" in attrs or int(prim.get("mode", _TRIANGLES)) != _TRIANGLES or "POSITION" not in attrs:
                 continue
             acc = doc["accessors"][attrs["POSITION"]]
-            if acc.get("componentType") != _FLOAT or acc.get("type") != _VEC3:
+            if acc.get("componentType") != FLOAT or acc.get("type") != "VEC3":
                 continue  # quantized positions (KHR_mesh_quantization): left as they are
             points = _accessor_array(doc, binary, attrs["POSITION"], np.float32, 3)
             if points is None:
@@ -273,15 +271,9 @@ def _add_missing_normals(doc: dict, binary: bytes) -> tuple[bytes, int]:
                 faces = np.arange(len(points))
             faces = faces.reshape(-1, 3).astype(np.int64)
             n = welded_vertex_normals(torch.from_numpy(points.copy()), torch.from_numpy(faces)).numpy()
-            grown += b"\0" * (-len(grown) % 16)
-            doc["bufferViews"].append({"buffer": 0, "byteOffset": len(grown), "byteLength": n.nbytes,
-                                       "target": 34962})
-            grown += n.tobytes()
-            doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": _FLOAT,
-                                     "count": len(n), "type": _VEC3})
-            attrs["NORMAL"] = len(doc["accessors"]) - 1
+            attrs["NORMAL"] = buf.add(n, FLOAT, "VEC3", ARRAY_BUFFER)
             added += 1
-    return bytes(grown), added
+    return bytes(buf.data), added
 
 
 def _relaid(doc: dict, binary: bytes, replace: dict[int, bytes]) -> bytes:
