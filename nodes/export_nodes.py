@@ -85,6 +85,15 @@ TEXTURES = Choices(
 )
 
 
+KEEP_RIG = Choices(
+    values=("strict", "allow_loss"),
+    help={"strict": "refuse an export that would drop part of your glTF (skins, animations, morph targets, cameras, "
+                    "other maps, extensions): it names what and how to keep it",
+          "allow_loss": "write a file rebuilt from the mesh where the texture cannot go back into yours; the "
+                        "report and the log list exactly what it drops"},
+)
+
+
 class GTexExportGLB:
     @classmethod
     def INPUT_TYPES(cls):
@@ -113,13 +122,17 @@ class GTexExportGLB:
                                                  "texels outside it take the colour of the painted surface near "
                                                  "them instead of staying as they are (e.g. black)."}),
                 "textures": TEXTURES.input("atlas", "For a file of several objects (the OBJ keeps the atlas)."),
+                "keep_rig": KEEP_RIG.input("strict", "When the mesh came from a glTF: what to do when the export "
+                                                     "cannot write the texture back into it."),
             },
             "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
 
-    RETURN_TYPES = ("STRING",)
-    RETURN_NAMES = ("glb_path",)
-    OUTPUT_TOOLTIPS = ("GLB path relative to the output folder (connect to core Preview3D's model_file).",)
+    RETURN_TYPES = ("STRING", "STRING")
+    RETURN_NAMES = ("glb_path", "report")
+    OUTPUT_TOOLTIPS = ("GLB path relative to the output folder (connect to core Preview3D's model_file).",
+                       "What the export did with your file: written back (which materials, at what sizes), or "
+                       "rebuilt from the mesh and exactly what that dropped.")
     OUTPUT_NODE = True
     FUNCTION = "export"
     CATEGORY = "GenesisTex/export"
@@ -148,8 +161,9 @@ class GTexExportGLB:
         return True
 
     def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
-               textures="atlas", prompt=None, extra_pnginfo=None, unique_id=None):
+               textures="atlas", keep_rig="strict", prompt=None, extra_pnginfo=None, unique_id=None):
         textures = TEXTURES.resolve(textures, "GTexExportGLB", "textures")
+        keep_rig = KEEP_RIG.resolve(keep_rig, "GTexExportGLB", "keep_rig")
         tex = single_texture(texture)
         workflow = extra_pnginfo.get("workflow") if isinstance(extra_pnginfo, dict) else None
         filename_prefix = gtokens.expand_prefix(filename_prefix, datetime.datetime.now(), int(tex.shape[1]),
@@ -168,7 +182,8 @@ class GTexExportGLB:
         sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
         metadata = provenance(prompt, extra_pnginfo) if save_metadata and not _host.metadata_disabled() else None
         result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar,
-                                     metadata, per_object=textures == "per_object")
+                                     metadata, per_object=textures == "per_object",
+                                     allow_loss=keep_rig == "allow_loss")
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
-        return {"ui": {"3d": ui}, "result": (glb,)}
+        return {"ui": {"3d": ui, "text": [result.report]}, "result": (glb, result.report)}

@@ -26,13 +26,15 @@ from .route import (
     export_mesh,
     export_route,
     glb_bytes,
+    glb_export,
     obj_payloads,
     write_back_applies,
 )
 
 __all__ = [
     "ExportError", "ExportResult", "ExportSidecar", "NAME_BYTES", "SIDECAR_EXT", "SIDECAR_FORMAT",
-    "SIDECAR_VERSION", "export_mesh", "export_route", "files", "glb_bytes", "mtl_safe_name", "obj_payloads",
+    "SIDECAR_VERSION", "export_mesh", "export_route", "files", "glb_bytes", "glb_export", "mtl_safe_name",
+    "obj_payloads",
     "read_glb_metadata", "read_sidecar", "route", "sidecar_data", "sidecar_path", "texture_to_png",
     "validate_prefix", "write_back_applies",
 ]

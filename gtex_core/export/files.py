@@ -143,12 +143,14 @@ def validate_prefix(filename_prefix: str, output_dir: str | None = None) -> tupl
 
 @dataclass(frozen=True)
 class ExportResult:
-    """Paths of written files, absolute and relative to the output folder (forward slashes)."""
+    """Paths of written files, absolute and relative to the output folder (forward slashes), and what the GLB
+    export did with the user's file (written back, or rebuilt and what that dropped)."""
 
     paths: tuple[str, ...]
     relative: tuple[str, ...]
     subfolder: str
     filenames: tuple[str, ...]
+    report: str = ""
 
 
 def _inside(root: str, path: str) -> bool:

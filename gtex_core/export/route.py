@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import typing
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -20,6 +21,7 @@ from .. import LOGGER_NAME
 from .. import gltf as gltf_document
 from ..geometry import GTexMesh
 from ..gltf import reindex as gltf_reindex
+from ..uv import material_tiles as gmaterial_tiles
 from ..uv import object_textures as gobject_textures
 from .files import (
     SIDECAR_EXT,
@@ -46,28 +48,64 @@ def _material(texture: torch.Tensor, name: str | None = None):
                                                metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
 
 
+@dataclass(frozen=True)
+class GlbExport:
+    """GLB bytes and what the export did with the user's file, in words (Export GLB's report)."""
+
+    glb: bytes
+    report: str
+
+
 def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
-              per_object: bool = False) -> bytes:
-    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes. ``metadata`` (string values,
-    e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``, where core SaveGLB puts it and
-    frontends look for a graph to restore. ``per_object``: a scene's objects each get a material and texture of
-    their own (:mod:`object_textures`) instead of sharing the atlas; a single object keeps the atlas.
+              per_object: bool = False, allow_loss: bool = False) -> bytes:
+    """The GLB bytes of :func:`glb_export`."""
+    return glb_export(mesh, texture, metadata, per_object, allow_loss).glb
+
+
+def glb_export(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
+               per_object: bool = False, allow_loss: bool = False) -> GlbExport:
+    """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes, and the report of what was
+    done. ``metadata`` (string values, e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``,
+    where core SaveGLB puts it and frontends look for a graph to restore. ``per_object``: a scene's objects each
+    get a material and texture of their own (:mod:`object_textures`) instead of sharing the atlas; a single object
+    keeps the atlas.
 
     The route first (:func:`export_route`), then the route: the user's document written back (re-indexed first
     after an unwrap), or, where the document refuses the texture, a file rebuilt from the mesh, which is also the
-    route of every other format and of ``per_object``."""
+    route of every other format and of ``per_object``. A rebuild of a glTF drops what trimesh does not write
+    (:func:`~..gltf.rebuild_losses`): refused unless ``allow_loss``, else said in the report and the log.
+
+    Raises:
+        ExportError: a rebuild would drop parts of the user's glTF and ``allow_loss`` is off (naming them and the
+            ways out), or would lose parts left out of the painting.
+    """
     uvs = mesh.require_uvs("export")
+    why = ""
     if export_route(mesh, per_object) != REBUILD:
-        glb = _written_back(mesh, texture, metadata)
+        glb, said = _written_back(mesh, texture, metadata)
         if glb is not None:
-            return glb
-    elif per_object and mesh.source_document is not None:  # chosen: said, as the fallback is
-        log.warning("%s: textures per_object rebuilds the file from the mesh (%s)", mesh.source, _losses(mesh))
+            return GlbExport(glb, said)
+        why = said
+    elif mesh.source_document is not None:
+        why = ("textures 'per_object' rebuilds the file from the mesh" if per_object else
+               "a step replaced the mesh's UVs without keeping track of the file's vertices")
     if mesh.unpainted_parts:
         raise ExportError(f"{mesh.source}: {', '.join(map(repr, mesh.unpainted_parts))} were left out of the painting "
                           "(UV mode textured_only), and only the GLB written back into your file keeps them; export "
                           "with textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
-    return _rebuilt(mesh, uvs, texture, metadata, per_object)
+    report = "a GLB built from the mesh: objects, names, transforms, UVs, normals and the painted texture"
+    if mesh.source_document is not None:
+        lost = gltf_document.rebuild_losses(mesh.source_document.document)
+        if lost and not allow_loss:
+            way_out = "export with textures 'atlas' to write the texture back into your file; " if per_object else ""
+            raise ExportError(f"{mesh.source}: {why}, and that file would drop {', '.join(lost)} of your glTF; "
+                              f"nothing was written. {way_out[:1].upper() + way_out[1:]}"
+                              f"{'or s' if way_out else 'S'}et keep_rig to 'allow_loss' to write the rebuilt file "
+                              "anyway (only the export runs again: the painting is cached).")
+        report = (f"rebuilt from the mesh ({why}): " + (f"it drops {', '.join(lost)} of the file" if lost else
+                  "the file had no skins, animations, morph targets, cameras, other maps or extensions to drop"))
+        log.warning("%s: %s", mesh.source, report)
+    return GlbExport(_rebuilt(mesh, uvs, texture, metadata, per_object), report)
 
 
 #: The ways an export gives the user's asset back (:func:`export_route`).
@@ -83,31 +121,49 @@ def export_route(mesh: GTexMesh, per_object: bool = False) -> str:
     return WRITE_BACK if _new_layout(mesh) is None else REINDEX_THEN_WRITE_BACK
 
 
-def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None) -> bytes | None:
-    """The user's document with the painted base colour (:func:`.gltf.write_back`), or None, with one log line,
-    when the document cannot take it and a file rebuilt from the mesh loses nothing the painting kept."""
+def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None) -> tuple[bytes | None, str]:
+    """(the user's document with the painted base colour (:func:`.gltf.write_back`), what was done), or (None, why
+    not) when the document cannot take it and a file rebuilt from the mesh loses nothing the painting kept."""
+    layout = _new_layout(mesh)
+    tiles = _tile_images(mesh, texture) if layout is None else None
     try:
-        result = gltf_document.write_back(mesh.source_document, texture, metadata, _new_layout(mesh))
+        result = gltf_document.write_back(mesh.source_document, texture, metadata, layout, tiles)
     except gltf_document.GltfDocumentError as exc:
         if mesh.unpainted_parts:  # a file rebuilt from the mesh would lose them
             raise ExportError(f"{mesh.source}: the texture cannot be written back into the file ({exc}), and a "
                               f"file rebuilt from the mesh would lose {', '.join(map(repr, mesh.unpainted_parts))} "
                               "(left out of the painting: UV mode textured_only); unwrap with 'keep_if_valid' to "
                               "paint every part.") from None
-        log.warning("%s: rebuilding the file from the mesh (%s): %s", mesh.source, _losses(mesh), exc)
+        reason = str(exc)
+        prefix = f"{mesh.source_document.name}: "
+        return None, f"the texture cannot be written back into the file: {reason.removeprefix(prefix)}"
+    report = (("re-indexed to the new UVs and " if layout is not None else "")
+              + f"written back into {mesh.source_document.name} (material {', '.join(result.materials)}; nodes, "
+              "skins, animations, morph targets and everything else as they were)"
+              + "".join(f"; {n}" for n in result.notes) + (_tiles_note(mesh, texture) if tiles is not None else ""))
+    log.info("%s: %s", mesh.source, report)
+    return result.glb, report
+
+
+def _tile_images(mesh: GTexMesh, texture: torch.Tensor) -> list[tuple[tuple[int, ...], np.ndarray]] | None:
+    """(the materials, their image) per UV space when the file gave each material a texture of its own and the
+    mesh still has its UVs, else None (one texture for every painted material)."""
+    tiles = mesh.material_tiles
+    if not tiles or any(not t.materials for t in tiles):
         return None
-    log.info("%s: the painted texture written back into the file (material %s; nodes, skins, animations, "
-             "morph targets and everything else as they were)%s", mesh.source, ", ".join(result.materials),
-             "".join(f"; {n}" for n in result.notes))
-    return result.glb
+    return list(zip((t.materials for t in tiles), gmaterial_tiles.tile_images(texture, tiles)))
 
 
-def _losses(mesh: GTexMesh) -> str:
-    """What a file rebuilt from ``mesh`` drops of the glTF it was read from, in words."""
-    lost = gltf_document.rebuild_losses(mesh.source_document.document)
-    if not lost:
-        return "the file has no skins, animations, morph targets, cameras, other maps or extensions to drop"
-    return "it drops " + ", ".join(lost)
+def _tiles_note(mesh: GTexMesh, texture: torch.Tensor) -> str:
+    """Each material's image size and the painted texels it was made from (upsampled where fewer)."""
+    side = int(texture.shape[0])
+    parts = []
+    for t in mesh.material_tiles:
+        painted = (round(t.rect[2] * side), round(t.rect[3] * side))
+        parts.append(f"{t.name!r} {t.size[0]}x{t.size[1]} from {painted[0]}x{painted[1]} painted texels")
+    fewer = any(round(t.rect[2] * side) < t.size[0] for t in mesh.material_tiles)
+    return ("; each material's image at its own size (" + ", ".join(parts) + ")"
+            + ("; raise texture_size for the full detail of the larger ones" if fewer else ""))
 
 
 def _rebuilt(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, metadata: dict[str, str] | None,
@@ -275,7 +331,8 @@ def _obj_material_names(mesh: GTexMesh) -> tuple[list[str], np.ndarray]:
 
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
                 formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None,
-                metadata: dict[str, str] | None = None, per_object: bool = False) -> ExportResult:
+                metadata: dict[str, str] | None = None, per_object: bool = False,
+                allow_loss: bool = False) -> ExportResult:
     """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
 
     Args:
@@ -284,6 +341,8 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         sidecar: :func:`sidecar_data` to write beside the GLB as ``<prefix>_NNNNN_.genesistex.json`` (needs "glb").
         metadata: string values for the GLB's ``asset.extras`` (provenance: prompt, workflow).
         per_object: the GLB gives each object of a scene its own material and texture (the OBJ keeps the atlas).
+        allow_loss: a GLB rebuilt from the mesh may drop parts of the user's glTF (skins, animations, ...; the
+            report says which); without it such an export is refused (:func:`glb_export`).
 
     The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
     """
@@ -313,8 +372,10 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
             "textured_only), and only the GLB written back into your file keeps them; export the GLB alone with "
             "textures 'atlas', or unwrap with 'keep_if_valid' to paint every part.")
     payloads: dict[str, bytes] = {}
+    report = ""
     if "glb" in formats:
-        payloads["glb"] = glb_bytes(mesh, texture, metadata, per_object)
+        made = glb_export(mesh, texture, metadata, per_object, allow_loss)
+        payloads["glb"], report = made.glb, made.report
     if "obj" in formats:
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite. Those
         # two are stored under the name the OBJ and MTL can spell (one token, no leading '-').
@@ -327,10 +388,11 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         if claimed != counter:  # lost a race: rewrite the cross references for the counter we got
             for p in paths:
                 os.unlink(p)
-            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata, per_object)
+            return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata, per_object,
+                               allow_loss)
     else:
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
         _, paths = _claim(folder, name, payloads)
     rel = tuple(os.path.relpath(p, output_dir).replace(os.sep, "/") for p in paths)
-    return ExportResult(tuple(paths), rel, subfolder, tuple(os.path.basename(p) for p in paths))
+    return ExportResult(tuple(paths), rel, subfolder, tuple(os.path.basename(p) for p in paths), report)

@@ -19,6 +19,7 @@ from .build import (
 from .mesh import (
     GTexMesh,
     MaterialNames,
+    MaterialTile,
     MeshError,
     MissingUVsError,
     PartialUVs,
@@ -28,7 +29,7 @@ from .mesh import (
 )
 
 __all__ = [
-    "GTexMesh", "MAX_COORDINATE", "MAX_FACES", "MaterialNames", "MeshError", "MissingUVsError", "PartialUVs",
-    "Repairs", "SceneLayout", "SceneNode", "build", "check_extent", "instances", "mesh", "mesh_from_arrays",
-    "repair_notes", "texture_to_tensor", "welded_vertex_normals",
+    "GTexMesh", "MAX_COORDINATE", "MAX_FACES", "MaterialNames", "MaterialTile", "MeshError", "MissingUVsError",
+    "PartialUVs", "Repairs", "SceneLayout", "SceneNode", "build", "check_extent", "instances", "mesh",
+    "mesh_from_arrays", "repair_notes", "texture_to_tensor", "welded_vertex_normals",
 ]

@@ -104,6 +104,26 @@ class PartialUVs:
     colours: torch.Tensor | None = None
 
 
+@dataclass(frozen=True)
+class MaterialTile:
+    """One material's own UV space laid as a tile of the working atlas (a file with one texture per material).
+
+    Attributes:
+        rect: (u0, v0, du, dv): the material's UV square [0, 1]^2 lies at [u0, u0 + du] x [v0, v0 + dv] of the
+            mesh's UVs (v-up).
+        size: (width, height) of the material's image in the file (after loading's bound); the export writes the
+            painted image back at this size.
+        materials: the glTF material indices that use this UV space and image (-1: primitives without a
+            material); () when the file is no glTF.
+        name: the material's name, for messages.
+    """
+
+    rect: tuple[float, float, float, float]
+    size: tuple[int, int]
+    materials: tuple[int, ...] = ()
+    name: str = ""
+
+
 @dataclass(frozen=True, eq=False)
 class GTexMesh:
     """A validated triangle mesh in normalised render space.
@@ -135,6 +155,8 @@ class GTexMesh:
         shared_texel_layers: the faces of mirrored or stacked charts that share the texels of others, in layers
             (:mod:`..uv.shared_texels`): each is one more surface point for the texels it covers. Set when the UV
             step keeps such a layout; dropped whenever the faces or UVs change.
+        material_tiles: where each material's own UV space lies in ``uvs`` when the file gave each material a
+            texture of its own (:class:`MaterialTile`), else (); dropped whenever the UVs change.
     """
 
     vertices: torch.Tensor
@@ -154,6 +176,7 @@ class GTexMesh:
     materials: MaterialNames | None = None
     unpainted_parts: tuple[str, ...] = ()
     shared_texel_layers: tuple[torch.Tensor, ...] = ()
+    material_tiles: tuple[MaterialTile, ...] = ()
 
     @property
     def num_vertices(self) -> int:
@@ -242,9 +265,12 @@ class GTexMesh:
 
     def replace(self, **changes) -> GTexMesh:
         """A copy with some fields changed (meshes are immutable: nodes never alter their inputs). The shared-texel
-        layers name faces of one UV layout: new faces or UVs drop them unless given too."""
+        layers name faces of one UV layout: new faces or UVs drop them unless given too; the material tiles lie in
+        one UV layout: new UVs drop them unless given too."""
         if ("faces" in changes or "uvs" in changes) and "shared_texel_layers" not in changes:
             changes["shared_texel_layers"] = ()
+        if "uvs" in changes and "material_tiles" not in changes:
+            changes["material_tiles"] = ()
         return dataclasses.replace(self, **changes)
 
     def describe(self) -> str:

@@ -2,7 +2,8 @@
 
 Every accessor's bytes, every node, name, skin, animation, morph target, camera, light, the other material maps,
 extensions and extras come back unchanged. After an unwrap, the painted primitives are first re-indexed to the new
-layout (:mod:`.reindex`), and the same write-back follows.
+layout (:mod:`.reindex`), and the same write-back follows. A file that gave each material a texture of its own, and
+still has its UVs, gets each material's painted image back in its place (one image per UV space, at its own size).
 
 Write-back changes only: the painted materials' ``pbrMetallicRoughness.baseColorTexture`` (now ``texCoord`` 0, the
 set that was painted, without a texture transform, which the painting did not apply) and ``baseColorFactor``
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import io
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +52,7 @@ def painted_materials(doc: dict) -> list[int | None]:
     return out
 
 
-def _split_unpainted_users(doc: dict, painted: list[int | None]) -> list[str]:
+def _split_unpainted_users(doc: dict, painted: list[int]) -> list[str]:
     """Primitives without UVs that share a painted material get a copy of it as it was (a base-colour texture
     needs TEXCOORD_0: the validator refuses the file otherwise); the notes say which."""
     materials = doc["materials"]
@@ -97,10 +99,14 @@ def _references(doc: dict, kind: str, index: int) -> int:
     return count
 
 
-def _png(texture: torch.Tensor, alpha: np.ndarray | None) -> bytes:
+def _png(texture, alpha: np.ndarray | None) -> bytes:
+    """PNG bytes of a (H, W, 3) float tensor in [0, 1] or uint8 array, with ``alpha`` resized onto it."""
     from PIL import Image
 
-    rgb = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    if isinstance(texture, np.ndarray) and texture.dtype == np.uint8:
+        rgb = np.ascontiguousarray(texture[..., :3])
+    else:
+        rgb = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     img = Image.fromarray(rgb, "RGB")
     if alpha is not None:
         img.putalpha(Image.fromarray(alpha, "L").resize(img.size, Image.Resampling.BILINEAR))
@@ -130,18 +136,21 @@ def _old_alpha(doc: dict, binary: bytes, image: int | None) -> np.ndarray | None
 
 
 def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None = None,
-               layout: gltf_reindex.NewLayout | None = None) -> WriteBack:
+               layout: gltf_reindex.NewLayout | None = None,
+               tiles: list[tuple[tuple[int, ...], np.ndarray]] | None = None) -> WriteBack:
     """The user's document with ``texture`` (T, T, 3) in [0, 1], row 0 at v = 1, as the base colour of every
     painted material, as GLB bytes (see the module docstring for what changes). ``layout``: the texture lies in
     a new UV layout (an unwrap), whose vertices the painted primitives are re-indexed to first
-    (:func:`.gltf_reindex.reindex`).
+    (:func:`.gltf_reindex.reindex`). ``tiles``: the file gave each material a texture of its own, kept in its
+    own UVs: (the material indices, -1 for primitives without one; their (H, W, 3) uint8 image) per UV space,
+    each written into its materials instead of ``texture``.
 
     Raises:
-        GltfDocumentError: the document's materials, textures, images or bufferViews do not fit together (the
-            export then rebuilds the file from the mesh).
+        GltfDocumentError: the document's materials, textures, images or bufferViews do not fit together, or a
+            painted material has no tile (the export then rebuilds the file from the mesh).
     """
     try:
-        return _write_back(source, texture, metadata, layout)
+        return _write_back(source, texture, metadata, layout, tiles)
     except AccessorError as exc:  # the re-indexing's own, or an accessor it gathers
         raise GltfDocumentError(f"{source.name}: the new UV layout cannot be written into it ({exc})") from None
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
@@ -150,37 +159,73 @@ def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, st
 
 
 def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None,
-                layout: gltf_reindex.NewLayout | None) -> WriteBack:
+                layout: gltf_reindex.NewLayout | None,
+                tiles: list[tuple[tuple[int, ...], np.ndarray]] | None) -> WriteBack:
     doc = copy.deepcopy(source.document)
     notes: list[str] = []
     binary = source.binary
     if layout is not None:
         binary, notes = gltf_reindex.reindex(doc, binary, layout)
     materials = doc.setdefault("materials", [])
-    painted = painted_materials(doc)
-    if None in painted:  # primitives without a material get one (glTF's default material shows no texture)
+    found = painted_materials(doc)
+    new_material = None
+    if None in found:  # primitives without a material get one (glTF's default material shows no texture)
         materials.append({"name": "GenesisTex"})
         new_material = len(materials) - 1
         for mesh in doc.get("meshes") or []:
             for prim in mesh.get("primitives") or []:
                 if "material" not in prim and "TEXCOORD_0" in (prim.get("attributes") or {}):
                     prim["material"] = new_material
-        painted = [new_material if m is None else m for m in painted]
+    painted: list[int] = [k for m in found if isinstance(k := (m if m is not None else new_material), int)]
     notes += _split_unpainted_users(doc, painted)
-    old_textures = sorted({int(t["index"]) for m in painted
+    groups: list[tuple[list[int], typing.Any]] = [(painted, texture)]
+    if tiles is not None:
+        groups = [([k for m in members if isinstance(k := (m if m != -1 else new_material), int)], image)
+                  for members, image in tiles]
+        untiled = set(painted) - {m for members, _ in groups for m in members}
+        if untiled:
+            raise GltfDocumentError(f"{source.name}: material(s) {sorted(untiled)} were painted but have no tile "
+                                    "of the atlas")
+        groups = [([m for m in members if m in painted], image) for members, image in groups]
+    in_place_all = True
+    for members, image in groups:
+        if members:
+            binary, in_place = _place_image(doc, binary, members, image, notes)
+            in_place_all = in_place_all and in_place
+    binary, smoothed = _add_missing_normals(doc, binary)
+    if smoothed:
+        notes.append(f"{smoothed} primitive(s) had no normals: smooth ones added (viewers would shade them flat)")
+    doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": len(binary)}]
+    doc["buffers"][0].pop("uri", None)
+    if metadata:
+        asset = doc.setdefault("asset", {"version": "2.0"})
+        extras = asset.setdefault("extras", {})
+        if isinstance(extras, dict):
+            for key, value in metadata.items():
+                extras.setdefault(str(key), str(value))
+    names = tuple(str(materials[m].get("name", f"material {m}")) for m in painted)
+    return WriteBack(glb_from(doc, binary), names, in_place_all, tuple(dict.fromkeys(notes)))
+
+
+def _place_image(doc: dict, binary: bytes, members: list[int], image, notes: list[str]) -> tuple[bytes, bool]:
+    """``image`` written as the base colour of the materials ``members``: in place of the image their one old
+    texture shows when nothing else uses it, else as a new image and texture. Returns the buffer and whether the
+    old image was replaced."""
+    materials = doc["materials"]
+    old_textures = sorted({int(t["index"]) for m in members
                            if isinstance(t := (materials[m].get("pbrMetallicRoughness") or {})
                                          .get("baseColorTexture"), dict) and isinstance(t.get("index"), int)})
     textures = doc.get("textures") or []
     old_image = None
     if len(old_textures) == 1 and old_textures[0] < len(textures):
         old_image = textures[old_textures[0]].get("source")
-    blended = any(materials[m].get("alphaMode") in ("MASK", "BLEND") for m in painted)
-    png = _png(texture, _old_alpha(doc, binary, old_image) if blended else None)
+    blended = any(materials[m].get("alphaMode") in ("MASK", "BLEND") for m in members)
+    png = _png(image, _old_alpha(doc, binary, old_image) if blended else None)
     views = doc.setdefault("bufferViews", [])
     in_place = (len(old_textures) == 1 and isinstance(old_image, int)
                 and not textures[old_textures[0]].get("extensions")
                 and _references(doc, "textures", old_textures[0]) == len(
-                    [m for m in painted if (materials[m].get("pbrMetallicRoughness") or {})
+                    [m for m in members if (materials[m].get("pbrMetallicRoughness") or {})
                      .get("baseColorTexture", {}).get("index") == old_textures[0]])
                 and _references(doc, "images", old_image) == 1
                 and isinstance(doc["images"][old_image].get("bufferView"), int)
@@ -188,9 +233,9 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
     if in_place:
         assert isinstance(old_image, int)
         texture_index = old_textures[0]
-        image = doc["images"][old_image]
-        image["mimeType"] = "image/png"
-        binary = _relaid(doc, binary, {int(image["bufferView"]): png})
+        entry = doc["images"][old_image]
+        entry["mimeType"] = "image/png"
+        binary = _relaid(doc, binary, {int(entry["bufferView"]): png})
     else:
         grown = bytearray(binary)
         grown += b"\0" * (-len(grown) % 16)
@@ -207,7 +252,7 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
         binary = bytes(grown)
         if old_textures:
             notes.append("the file's base-colour image is used elsewhere too: kept, the painted one added")
-    for m in painted:
+    for m in members:
         pbr = materials[m].setdefault("pbrMetallicRoughness", {})
         old = pbr.get("baseColorTexture") if isinstance(pbr.get("baseColorTexture"), dict) else {}
         info = {"index": texture_index, "texCoord": 0}
@@ -221,19 +266,7 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
         if "KHR_materials_pbrSpecularGlossiness" in (materials[m].get("extensions") or {}):
             notes.append(f"material {materials[m].get('name', m)!r} also has a specular-glossiness diffuse "
                          "texture, which viewers supporting that extension show instead")
-    binary, smoothed = _add_missing_normals(doc, binary)
-    if smoothed:
-        notes.append(f"{smoothed} primitive(s) had no normals: smooth ones added (viewers would shade them flat)")
-    doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": len(binary)}]
-    doc["buffers"][0].pop("uri", None)
-    if metadata:
-        asset = doc.setdefault("asset", {"version": "2.0"})
-        extras = asset.setdefault("extras", {})
-        if isinstance(extras, dict):
-            for k, v in metadata.items():
-                extras.setdefault(str(k), str(v))
-    names = tuple(str(materials[m].get("name", f"material {m}")) for m in painted)
-    return WriteBack(glb_from(doc, binary), names, in_place, tuple(dict.fromkeys(notes)))
+    return binary, in_place
 
 
 def _accessor_array(doc: dict, binary: bytes, index: int, dtype, width: int) -> np.ndarray | None:

@@ -4,9 +4,9 @@
 it refuses what it cannot read before trimesh gives a puzzling error (:func:`check_file`; an OBJ past the caps of
 :mod:`.obj_objects`), bounds the file's textures (:mod:`.mesh_textures`), drops faces on NaN/infinite vertices,
 flattens the scene (:mod:`.scene_flatten`, which caps nodes and placed faces) and decides whether the file's UVs
-and texture are kept. What it found and decided is gathered in a :class:`LoadFacts` while it
-runs; :func:`load_notes` words those facts as the mesh's notes, each logged once here (the validation notes of
-:func:`~.mesh.mesh_from_arrays` are logged there).
+and texture are kept (one texture per material: as tiles of one atlas, :mod:`.tiles`). What it found and decided
+is gathered in a :class:`~.notes.LoadFacts` while it runs; :func:`~.notes.load_notes` words those facts as the
+mesh's notes, each logged once here (the validation notes of :func:`~.mesh.mesh_from_arrays` are logged there).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import logging
 import os
 import re
 import typing
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,130 +28,16 @@ from ..geometry import GTexMesh, MeshError, check_extent, mesh_from_arrays
 from . import obj_objects
 from . import scene as scene_flatten
 from . import textures as mesh_textures
+from . import tiles as texture_tiles
 from .files import contained_resolver
 from .gltf_file import keep_document, open_gltf
-from .textures import NO_UVS, TextureChange
+from .notes import LoadFacts, Merge, load_notes
 
 log = logging.getLogger(LOGGER_NAME)
 
 SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 #: What a file of each extension starts with (binary formats) or must not start with.
 _MAGIC = {".glb": b"glTF"}
-
-
-@dataclass(frozen=True)
-class Merge:
-    """How several parts (geometries, objects) became one mesh.
-
-    Attributes:
-        parts: the scene's objects; 1 for one object in several materials (an OBJ), which keeps no scene.
-        geometries: the distinct geometries they place (fewer than ``parts``: instances).
-        uvs_kept: whether the file's own UVs are kept (the parts share one UV space).
-        texture_kept: whether its one base-colour texture is kept with them.
-        why_not: why the UVs are not kept ("" when they are; :data:`NO_UVS` when the file has none).
-        without_uvs: the names of the parts without UVs when the others' UVs are kept for the UV step
-            (:class:`~.mesh.PartialUVs`), else ().
-    """
-
-    parts: int
-    geometries: int
-    uvs_kept: bool
-    texture_kept: bool
-    why_not: str
-    without_uvs: tuple[str, ...] = ()
-
-
-@dataclass
-class LoadFacts:
-    """What loading one file found and decided, gathered while it runs (fields in the order their notes come)."""
-
-    #: why an OBJ's objects and groups were not split apart (its size), "" when they were or it names none
-    split_too_large: str = ""
-    #: the OBJ was split, but its parts could not be told apart: it is kept as one object
-    split_unmatched: bool = False
-    #: files the mesh names outside its folder, not read
-    refused: list[str] = field(default_factory=list)
-    #: textures downscaled or left out
-    textures: list[TextureChange] = field(default_factory=list)
-    #: base-colour images the file declares when none of them could be read, else 0
-    unread_images: int = 0
-    #: faces dropped for their NaN/infinite vertices
-    nan_faces: int = 0
-    #: what decoding a glTF's compressed or quantized geometry changed, "" when it had none
-    decoded: str = ""
-    #: why the glTF document is not kept for write-back, "" when it is (or the file is no glTF)
-    document_note: str = ""
-    #: the glTF document is kept for write-back; how many of its primitives have tangents
-    document_kept: bool = False
-    tangents: int = 0
-    #: how several parts became one mesh (None for a file of one part)
-    merge: Merge | None = None
-
-
-def load_notes(facts: LoadFacts) -> list[tuple[int, str]]:
-    """The notes for ``facts`` as (logging level, text): a warning where something of the file was lost, info for
-    how its parts were kept."""
-    out: list[tuple[int, str]] = []
-
-    def warn(text: str) -> None:
-        out.append((logging.WARNING, text))
-
-    if facts.split_too_large:
-        warn(f"the OBJ's objects and groups are not kept apart ({facts.split_too_large}); it is kept as one object")
-    if facts.split_unmatched:
-        warn("the OBJ's objects and groups could not be told apart; it is kept as one object")
-    if facts.refused:
-        warn(f"did not read {', '.join(map(repr, facts.refused))}: outside the mesh's folder (copy the files "
-             "next to the mesh to use them)")
-    for t in facts.textures:
-        (w, h), reduced = t.size, t.reduced
-        if reduced is None:
-            warn(f"left out the file's {w}x{h} texture: it could not be read ({t.error})")
-        else:
-            warn(f"downscaled the file's {w}x{h} texture to {reduced[0]}x{reduced[1]} (GenesisTex reads textures "
-                 f"up to {mesh_textures.MAX_TEXTURE_SIDE} per side)")
-    if facts.unread_images:
-        warn(f"the file's base-colour image ({facts.unread_images} in all) could not be read (damaged, or too "
-             "large to decode): the mesh has no texture of its own")
-    if facts.nan_faces:
-        warn(f"dropped {facts.nan_faces} faces on NaN/infinite vertices")
-    if facts.decoded:
-        out.append((logging.INFO, facts.decoded))
-    if facts.document_note:
-        warn(facts.document_note)
-    if facts.document_kept:
-        out.append((logging.INFO, "the export writes the painted texture back into this file (nodes, skins, "
-                    "animations, morph targets and names kept; after an unwrap the painted primitives are "
-                    "re-indexed to the new UVs)"
-                    + (f"; an unwrap drops the tangents of {facts.tangents} primitive(s) (they follow the file's "
-                       "UVs; viewers compute new ones)" if facts.tangents else "")))
-    m = facts.merge
-    if m is None:
-        return out
-    if m.without_uvs:
-        named = [n for n in m.without_uvs if n]
-        out.append((logging.INFO, f"{len(m.without_uvs)} part(s) of the file have no UVs"
-                    + (f" ({', '.join(map(repr, named[:5]))}{', ...' if len(named) > 5 else ''})" if named else "")
-                    + ": UV Unwrap ('keep_if_valid') keeps the other parts' own UVs and gives these charts in the "
-                    "layout's free space ('xatlas' lays out everything anew)"))
-        if m.parts > 1:
-            out.append((logging.INFO, f"merged {m.parts} objects ({m.geometries} geometries) of the scene; the "
-                        "export gives back the same objects, names and transforms"))
-        return out
-    if m.parts == 1:
-        if not m.uvs_kept and m.why_not != NO_UVS:
-            out.append((logging.INFO, f"its UVs are not kept ({m.why_not}); unwrap to get one atlas"))
-    elif m.uvs_kept:
-        out.append((logging.INFO, f"kept the scene's {m.parts} objects ({m.geometries} geometries) in the file's "
-                    "own UVs" + (" and its one texture" if m.texture_kept else "") + ", which they share; the "
-                    "export gives back the same objects, names and transforms"
-                    + (", instances sharing their texels" if m.geometries < m.parts else "")))
-    else:
-        out.append((logging.INFO, f"merged {m.parts} objects ({m.geometries} geometries) of the scene; their UVs "
-                    f"are not kept ({m.why_not}; unwrap to get one atlas); the export gives back the same objects, "
-                    "names and transforms"
-                    + (", instances made unique (each gets its own texels)" if m.geometries < m.parts else "")))
-    return out
 
 
 def load_mesh(path: str) -> GTexMesh:
@@ -218,7 +103,8 @@ def _load(path: str, name: str, ext: str) -> GTexMesh:
             f"{name}: the file holds no triangles ({n_points} points/vertices without faces). It is a point "
             "cloud or an empty scene; GenesisTex needs a triangle mesh."
         )
-    mesh = _assemble(meshes, mesh_part, nodes, name, facts, _declared_materials(obj_text, document))
+    mesh = _assemble(meshes, mesh_part, nodes, name, facts, _declared_materials(obj_text, document),
+                     _part_materials(meshes, document))
     if document is not None:
         # kept so the export writes the painted texture back into the user's own file (skins, animations, names
         # and every other part kept): as it is while the mesh has the file's UVs, re-indexed after an unwrap
@@ -353,11 +239,29 @@ def _declared_materials(obj_text: str | None, document: gltf_document.GltfSource
     return set()
 
 
+def _part_materials(meshes: list, document: gltf_document.GltfSource | None) -> list[int] | None:
+    """The glTF material index of each part (-1 for a primitive without one), read through the primitive its
+    vertices came from; None without a kept document or origins."""
+    if document is None:
+        return None
+    prims = gltf_document.reindex.primitives(document.document)
+    out = []
+    for m in meshes:
+        origins = scene_flatten.vertex_origins(m)
+        if origins is None or not len(origins) or not 0 <= int(origins[0, 0]) < len(prims):
+            return None
+        material = prims[int(origins[0, 0])].get("material")
+        out.append(material if isinstance(material, int) else -1)
+    return out
+
+
 def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts: LoadFacts,
-              declared: set[str]) -> GTexMesh:
-    """One mesh of the flattened parts: the file's UVs and texture kept where the parts share one UV space, the
-    scene kept when they are several objects; the notes logged once."""
+              declared: set[str], part_materials: list[int] | None = None) -> GTexMesh:
+    """One mesh of the flattened parts: the file's UVs and texture kept where the parts share one UV space (or,
+    one texture per material, as tiles of one atlas: :mod:`.tiles`), the scene kept when they are several
+    objects; the notes logged once."""
     scene = None
+    tiled = None
     geometry_count = 1
     partial: tuple[typing.Any, typing.Any, tuple[str, ...], typing.Any] | None = None
     if len(meshes) == 1:
@@ -369,6 +273,12 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         image = mesh_textures.material_image(m.visual) if uvs is not None else None
     else:
         uvs, image, why_not = mesh_textures.shared_uv_space(meshes)
+        if uvs is None and why_not == mesh_textures.DIFFERENT_TEXTURES:
+            tiled, tiles_why = texture_tiles.tiled_uv_space(meshes, part_materials)
+            if tiled is not None:
+                uvs, image = tiled.uvs, tiled.image
+            else:
+                why_not = tiles_why
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         verts = np.concatenate([m.vertices for m in meshes])
         faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
@@ -384,7 +294,8 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
             names = {n.part: n.name for n in nodes if n.part >= 0}
             without = tuple(names.get(mesh_part[k], "") for k in found[2])
             partial = (found[0], found[1], without, found[3])
-        facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not, without)
+        facts.merge = Merge(n_parts, shared, uvs is not None, image is not None, why_not, without,
+                            tiled.tiles if tiled is not None else ())
         if n_parts == 1:  # one object in several materials (an OBJ): no scene to keep
             geometry_count = 1 if uvs is not None or partial is not None else len(meshes)
         else:
@@ -394,10 +305,11 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
     notes = load_notes(facts)
     for level, text in notes:
         log.log(level, "%s: %s", name, text)
-    return mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=geometry_count,
+    mesh = mesh_from_arrays(verts, faces, uvs=uvs, texture=image, source=name, geometry_count=geometry_count,
                             notes=tuple(text for _, text in notes), scene=scene, normals=normals,
                             origins=origins, partial_uvs=partial,
                             materials=_material_names(meshes, declared))
+    return mesh if tiled is None else mesh.replace(material_tiles=tiled.tiles)
 
 
 def _material_names(meshes: list, declared: set[str]) -> tuple[list[str], np.ndarray] | None:

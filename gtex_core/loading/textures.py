@@ -20,6 +20,8 @@ import numpy as np
 MAX_TEXTURE_SIDE = 8192
 #: Why the file's UVs are not kept when it has none (no note is needed then).
 NO_UVS = "the file has no UVs"
+#: Why several parts' UVs are not one UV space: each material has its own image (:mod:`.tiles` lays them out).
+DIFFERENT_TEXTURES = "the objects use different textures, each with its own UV space"
 
 
 @dataclass(frozen=True)
@@ -154,7 +156,7 @@ def shared_uv_space(meshes) -> tuple[np.ndarray | None, object, str]:
         images.append(material_image(m.visual))
     first = images[0]
     if any(not _same_image(first, img) for img in images[1:]):
-        return None, None, "the objects use different textures, each with its own UV space"
+        return None, None, DIFFERENT_TEXTURES
     return np.concatenate(uvs), first, ""
 
 

@@ -5,7 +5,9 @@ A capped cylinder (the "Body" mesh, its own xatlas UVs, normals, a base-colour i
 turns the tip joint and drives the morph weight, a camera, a KHR_lights_punctual light, a material ``Skin`` with a
 base colour factor and a metallic-roughness setting, and extras on the root, the mesh and the material. With
 ``visor=True`` it also has a part without UVs, as production assets do: a "Visor" (a sphere with normals, no UVs)
-in a factor-only, see-through material "Glass". Written
+in a factor-only, see-through material "Glass". With ``head=True`` it has one texture per material, as a
+character's body and head often do: a "Head" (a sphere with xatlas UVs of its own, under the tip joint) in a
+material "Face" with its own 96x64 base-colour image. Written
 with :func:`~comfyui_genesistex.gtex_core.gltf.glb_from`; the Khronos validator finds 0 errors and
 0 warnings in it (tests/tools/validate_gltf.js).
 """
@@ -26,6 +28,10 @@ MORPH_TARGET = "Bulge"
 #: The part without UVs of ``skinned_glb(visor=True)``: its node's name and its factor-only material's.
 VISOR = "Visor"
 GLASS = "Glass"
+#: The second textured part of ``skinned_glb(head=True)``: its node's name, its material's, its image's size.
+HEAD = "Head"
+FACE = "Face"
+FACE_IMAGE_SIZE = (96, 64)
 
 
 def _body():
@@ -43,12 +49,15 @@ def _body():
     return vertices, faces.astype(np.uint32), uvs.astype(np.float32), normals
 
 
-def _albedo(size: int = 64) -> bytes:
+def _albedo(size: int = 64, height: int | None = None) -> bytes:
     from PIL import Image
 
-    yy, xx = np.mgrid[0:size, 0:size]
+    yy, xx = np.mgrid[0:height or size, 0:size]
     checker = ((xx // 8 + yy // 8) % 2).astype(np.float32)
-    rgb = np.stack([0.3 + 0.6 * checker, 0.5 * np.ones_like(checker), 0.9 - 0.6 * checker], axis=-1)
+    if height is None:
+        rgb = np.stack([0.3 + 0.6 * checker, 0.5 * np.ones_like(checker), 0.9 - 0.6 * checker], axis=-1)
+    else:  # the face: warm stripes, unlike the body's checker
+        rgb = np.stack([0.9 * np.ones_like(checker), 0.6 + 0.3 * checker, 0.4 * np.ones_like(checker)], axis=-1)
     buf = io.BytesIO()
     Image.fromarray((rgb * 255).astype(np.uint8), "RGB").save(buf, format="PNG")
     return buf.getvalue()
@@ -93,8 +102,22 @@ def _visor():
     return vertices, np.asarray(shape.faces, dtype=np.uint32), np.asarray(shape.vertex_normals, dtype=np.float32)
 
 
-def skinned_glb(visor: bool = False) -> bytes:
-    """The asset as GLB bytes (the same bytes on every call); ``visor``: with the part without UVs."""
+def _head():
+    """(vertices, faces, uvs, normals) of a small sphere with xatlas UVs of its own."""
+    import trimesh
+    import xatlas
+
+    shape = trimesh.creation.icosphere(subdivisions=2, radius=0.25)
+    vmapping, faces, uvs = xatlas.parametrize(np.asarray(shape.vertices, dtype=np.float32),
+                                              np.asarray(shape.faces, dtype=np.uint32))
+    vertices = np.asarray(shape.vertices, dtype=np.float32)[vmapping]
+    normals = np.asarray(shape.vertex_normals, dtype=np.float32)[vmapping]
+    return vertices, faces.astype(np.uint32), uvs.astype(np.float32), normals
+
+
+def skinned_glb(visor: bool = False, head: bool = False) -> bytes:
+    """The asset as GLB bytes (the same bytes on every call); ``visor``: with the part without UVs; ``head``:
+    with a second part whose material has a texture of its own."""
     vertices, faces, uvs, normals = _body()
     height = (vertices[:, 1] + 1.0) / 2.0
     tip = np.clip((height - 0.3) / 0.4, 0.0, 1.0).astype(np.float32)
@@ -176,4 +199,22 @@ def skinned_glb(visor: bool = False) -> bytes:
         doc["materials"].append({"name": GLASS, "alphaMode": "BLEND",
                                  "pbrMetallicRoughness": {"baseColorFactor": [0.2, 0.4, 0.9, 0.5],
                                                           "metallicFactor": 0.0, "roughnessFactor": 0.1}})
+    if head:
+        h_points, h_faces, h_uvs, h_normals = _head()
+        head_prim = {"attributes": {"POSITION": buf.accessor(h_points, "VEC3", array, bounds=True),
+                                    "NORMAL": buf.accessor(h_normals, "VEC3", array),
+                                    "TEXCOORD_0": buf.accessor(np.c_[h_uvs[:, 0], 1.0 - h_uvs[:, 1]]
+                                                               .astype(np.float32), "VEC2", array)},
+                     "indices": buf.accessor(h_faces.reshape(-1), "SCALAR", element),
+                     "material": len(doc["materials"])}
+        face_view = buf.view(_albedo(*FACE_IMAGE_SIZE))
+        doc["nodes"].append({"name": HEAD, "mesh": len(doc["meshes"]), "translation": [0.0, 1.2, 0.0]})
+        doc["nodes"][3]["children"] = [len(doc["nodes"]) - 1]  # carried by the tip joint
+        doc["meshes"].append({"name": "HeadMesh", "primitives": [head_prim]})
+        doc["images"].append({"name": "face_albedo", "bufferView": face_view, "mimeType": "image/png"})
+        doc["textures"].append({"sampler": 0, "source": len(doc["images"]) - 1})
+        doc["materials"].append({"name": FACE, "pbrMetallicRoughness": {
+            "baseColorTexture": {"index": len(doc["textures"]) - 1}, "metallicFactor": 0.0, "roughnessFactor": 0.6}})
+        doc["accessors"], doc["bufferViews"] = buf.accessors, buf.views
+        doc["buffers"] = [{"byteLength": len(buf.data) + (-len(buf.data) % 4)}]
     return glb_from(doc, bytes(buf.data) + b"\0" * (-len(buf.data) % 4))

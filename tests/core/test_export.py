@@ -216,7 +216,8 @@ class TestExportNode:
         monkeypatch.setattr(_host, "output_directory", lambda: str(tmp_path))
         out = export_nodes.GTexExportGLB().export(fuze, fuze.texture[None], "n/m", False, False,
                                                   prompt=self.PROMPT, unique_id="export")
-        assert out["result"] == ("n/m_00001_.glb",)
+        assert out["result"][0] == "n/m_00001_.glb" and out["result"][1].startswith("a GLB built from the mesh")
+        assert out["ui"]["text"] == [out["result"][1]]
         side = gexport.read_sidecar(tmp_path / "n" / "m_00001_.glb")
         assert [(s, c.views, c.width) for s, c in side.painting_cameras] == [
             ("sampling", gcam.PAPER_SAMPLING, 256), ("inpainting", ((30, 0), (30, 120), (30, 240)), 128)]

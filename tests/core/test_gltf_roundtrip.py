@@ -408,8 +408,10 @@ class TestReindexedWriteBack:
         doc = copy.deepcopy(laid.source_document.document)
         doc["meshes"].append({"primitives": [dict(doc["meshes"][0]["primitives"][0])]})  # the same, not in the mesh
         other = laid.replace(source_document=gdoc.GltfSource(mesh.source, doc, laid.source_document.binary, None))
+        with pytest.raises(gexport.ExportError, match="shared with a primitive .* would drop 1 skin"):
+            gexport.glb_bytes(other, torch.rand(8, 8, 3))  # keep_rig 'strict': nothing is dropped
         with caplog.at_level("WARNING"):
-            data = gexport.glb_bytes(other, torch.rand(8, 8, 3))
+            data = gexport.glb_bytes(other, torch.rand(8, 8, 3), allow_loss=True)
         assert "cannot be written into it" in caplog.text and "shared with a primitive" in caplog.text
         assert "skins" not in gdoc.parse_glb(data)[0]
 
@@ -421,20 +423,35 @@ def test_a_document_that_does_not_fit_together_is_rebuilt(skinned, tmp_path, cap
     broken = gdoc.GltfSource(mesh.source, doc, binary, mesh.source_document.uvs)
     with pytest.raises(gdoc.GltfDocumentError, match="do not fit together"):
         gdoc.write_back(broken, torch.rand(8, 8, 3))
+    lost = (f"1 skin, the animation '{skinned_asset.ANIMATION}', 1 morph target, 1 camera, the extension "
+            "KHR_lights_punctual")
+    with pytest.raises(gexport.ExportError, match=f"do not fit together.*would drop {lost} of your glTF; nothing "
+                       "was written.* keep_rig to 'allow_loss'"):
+        gexport.export_mesh(mesh.replace(source_document=broken), torch.rand(8, 8, 3), str(tmp_path), "strict")
+    assert not list(tmp_path.glob("strict*"))
     with caplog.at_level("WARNING"):
-        data = gexport.glb_bytes(mesh.replace(source_document=broken), torch.rand(8, 8, 3))
-    assert "rebuilding the file from the mesh" in caplog.text
-    # exactly what the rebuild loses, named where the user reads it
-    assert (f"it drops 1 skin, the animation '{skinned_asset.ANIMATION}', 1 morph target, 1 camera, "
-            "the extension KHR_lights_punctual") in caplog.text
-    assert "skins" not in gdoc.parse_glb(data)[0]
+        result = gexport.export_mesh(mesh.replace(source_document=broken), torch.rand(8, 8, 3), str(tmp_path), "x",
+                                     allow_loss=True)
+    # exactly what the rebuild loses, named where the user reads it: the export's report and the log
+    assert result.report.startswith("rebuilt from the mesh (the texture cannot be written back into the file: its "
+                                    "materials") and f"it drops {lost} of the file" in result.report
+    assert result.report in caplog.text
+    assert "skins" not in gdoc.parse_glb(open(result.paths[0], "rb").read())[0]
 
 
-def test_textures_per_object_says_what_the_rebuild_drops(skinned, caplog):
+def test_textures_per_object_refuses_or_says_what_the_rebuild_drops(skinned, caplog):
     mesh = gloading.load_mesh(str(skinned))
-    with caplog.at_level("WARNING"):
+    with pytest.raises(gexport.ExportError, match="textures 'per_object' rebuilds .* drop 1 skin.* textures 'atlas'"):
         gexport.glb_bytes(mesh, torch.rand(8, 8, 3), per_object=True)
-    assert "textures per_object rebuilds the file from the mesh (it drops 1 skin" in caplog.text
+    with caplog.at_level("WARNING"):
+        made = gexport.glb_export(mesh, torch.rand(8, 8, 3), per_object=True, allow_loss=True)
+    assert made.report.startswith("rebuilt from the mesh (textures 'per_object' rebuilds the file from the mesh): "
+                                  "it drops 1 skin") and made.report in caplog.text
+
+
+def test_a_written_back_export_reports_it(skinned, tmp_path):
+    result = gexport.export_mesh(gloading.load_mesh(str(skinned)), torch.rand(8, 8, 3), str(tmp_path), "w")
+    assert result.report.startswith(f"written back into character.glb (material {skinned_asset.MATERIAL};")
 
 
 class TestRebuildLosses:

@@ -111,10 +111,21 @@ class TestOneObject:
         assert mesh.scene is None and mesh.num_faces == 2
         assert mesh.uvs is not None and mesh.texture is not None and guv.check_existing_uvs(mesh).valid
 
-    def test_two_images_are_two_uv_spaces(self, tmp_path):
+    def test_two_images_are_two_tiles_of_one_atlas(self, tmp_path):
+        """Each material's image keeps its own UV space: laid side by side in the working atlas, which holds both
+        images (the red one's UV (0.25, 0.25) shows the red image's texel there)."""
         mesh = self._two_materials(tmp_path, same_image=False)
-        assert mesh.scene is None and mesh.uvs is None
-        assert any("different textures" in note for note in mesh.notes)
+        assert mesh.scene is None and mesh.uvs is not None and guv.check_existing_uvs(mesh).valid
+        assert sorted(t.name for t in mesh.material_tiles) == ["blue", "red"]
+        assert all(t.size == (128, 128) and t.materials == () for t in mesh.material_tiles)
+        red, blue = (next(t for t in mesh.material_tiles if t.name == n) for n in ("red", "blue"))
+        assert max(red.rect[0], blue.rect[0]) >= min(red.rect[0], blue.rect[0]) + red.rect[2]  # side by side
+        side = mesh.texture.shape[0]
+        for tile, image in ((red, scene_files.quarter_image()), (blue, 255 - scene_files.quarter_image())):
+            u, v = tile.rect[0] + 0.3 * tile.rect[2], tile.rect[1] + 0.3 * tile.rect[3]
+            got = mesh.texture[int((1 - v) * side), int(u * side)].numpy() * 255
+            assert np.abs(got - image[int(0.7 * 128), int(0.3 * 128)]).max() < 3
+        assert any("2 materials, each with its own texture" in note for note in mesh.notes)
 
     def test_the_obj_export_keeps_the_material_names(self, tmp_path):
         mesh = self._two_materials(tmp_path, same_image=True)
