@@ -287,8 +287,10 @@ def texture_to_tensor(image) -> torch.Tensor:
             raise MeshError(f"texture must have shape (H, W, 3), got {tuple(t.shape)}")
         return t[..., :3].clamp(0, 1).contiguous()
     if hasattr(image, "convert"):
-        arr = np.asarray(image.convert("RGB"), dtype=np.float32) / 255.0
-        return torch.from_numpy(arr.copy())
+        # 8-bit first, then one float32 copy scaled in place (a float64 or second float32 temporary would
+        # double the peak of a large texture)
+        rgb = torch.from_numpy(np.array(image.convert("RGB"), dtype=np.uint8, copy=True))
+        return rgb.to(torch.float32).div_(255.0)
     arr = np.asarray(image)
     if arr.ndim != 3 or arr.shape[-1] not in (3, 4):
         raise MeshError(f"texture must have shape (H, W, 3), got {tuple(arr.shape)}")

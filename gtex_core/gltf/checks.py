@@ -96,3 +96,34 @@ def check_readable(doc: dict, name: str) -> None:
             if isinstance(mode, bool) or not isinstance(mode, int) or mode not in _MODES:
                 raise GltfUnreadableError(f"{name}: primitive {k} of {label} has mode {mode!r}; glTF's modes are "
                                           "the integers 0-6 (4: triangles). Re-export the file.")
+
+
+def _number_list(value) -> bool:
+    return all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+
+
+def for_trimesh(doc: dict) -> dict | None:
+    """A copy of ``doc`` without what trimesh misreads in valid files, or None when it has none of it: trimesh
+    turns every list in a material (its ``extras`` included, which glTF lets hold anything) into a float array,
+    so ``"extras": ["gold"]`` on a material made loading fail. Only trimesh reads the copy; the write-back keeps
+    the document as it is."""
+    materials = doc.get("materials")
+    if not isinstance(materials, list):
+        return None
+
+    def misread(table) -> list[str]:
+        return [k for k, v in table.items() if k == "extras" or (isinstance(v, list) and not _number_list(v))] \
+            if isinstance(table, dict) else []
+
+    if not any(misread(m) or misread(m.get("pbrMetallicRoughness")) for m in materials if isinstance(m, dict)):
+        return None
+    out = dict(doc)
+    out["materials"] = []
+    for m in materials:
+        if isinstance(m, dict):
+            m = {k: v for k, v in m.items() if k not in misread(m)}
+            pbr = m.get("pbrMetallicRoughness")
+            if isinstance(pbr, dict):
+                m["pbrMetallicRoughness"] = {k: v for k, v in pbr.items() if k not in misread(pbr)}
+        out["materials"].append(m)
+    return out

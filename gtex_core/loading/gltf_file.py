@@ -23,8 +23,9 @@ class OpenedGltf:
     """A glTF file checked for reading.
 
     Attributes:
-        plain: its decoded document (Draco and quantized geometry made plain), or None when it has none.
-        glb: ``plain`` as GLB bytes for trimesh, or None (trimesh reads the file itself).
+        plain: its decoded document (Draco and quantized geometry made plain; the document as read when it needs
+            no decoding but trimesh would misread it), or None.
+        glb: ``plain`` as GLB bytes for trimesh (without what it misreads), or None (trimesh reads the file).
         note: what the decoding changed and what the export writes back ("" when nothing was decoded).
     """
 
@@ -43,14 +44,24 @@ def open_gltf(path: str, name: str) -> OpenedGltf:
     doc = gltf_checks.read_json(path)
     gltf_checks.check_readable(doc, name)
     if not gltf_decode.needs_decoding(doc):
-        return OpenedGltf()
+        if gltf_checks.for_trimesh(doc) is None:
+            return OpenedGltf()
+        try:  # trimesh would misread it: it reads a copy without that (the write-back keeps the file as it is)
+            source = gltf_document.read_document(path)
+        except gltf_document.GltfDocumentError:
+            return OpenedGltf()  # trimesh reads the file; keeping the document fails the same way, with a note
+        return OpenedGltf(source, _glb_for_trimesh(source))
     try:
         source = gltf_document.read_document(path)
         plain, decoded = gltf_decode.decode(source)
     except gltf_document.GltfDocumentError as exc:
         raise MeshError(f"{name}: its compressed or quantized geometry cannot be decoded: {exc}") from None
-    return OpenedGltf(plain, gltf_document.glb_from(plain.document, plain.binary),
-                      decoded.note(len(source.binary), len(plain.binary)))
+    return OpenedGltf(plain, _glb_for_trimesh(plain), decoded.note(len(source.binary), len(plain.binary)))
+
+
+def _glb_for_trimesh(source: gltf_document.GltfSource) -> bytes:
+    """``source`` as GLB bytes for trimesh, without what it misreads (:func:`~..gltf.checks.for_trimesh`)."""
+    return gltf_document.glb_from(gltf_checks.for_trimesh(source.document) or source.document, source.binary)
 
 
 @dataclass(frozen=True, eq=False)

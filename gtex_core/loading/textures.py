@@ -189,8 +189,9 @@ def _linear_to_srgb(rgb: np.ndarray) -> np.ndarray:
 def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray] | None:
     """When only some of ``meshes`` have UVs and those share one UV space (one image or none): the
     (sum V_p, 2) UVs with NaN rows for the parts without, their image, the indices of the parts without UVs, and
-    the (sum V_p, 3) colour those parts show (:func:`part_colour`; NaN rows for the parts with UVs). None when no
-    part or every part has UVs, or the parts with UVs use different images."""
+    the (sum V_p, 3) colour those parts show (:func:`part_colour`; NaN rows for the parts with UVs). Parts with UVs
+    that use different images are laid as tiles of one atlas (:func:`.tiles.tiled_uv_space`; the export then writes
+    that atlas, re-indexed). None when no part or every part has UVs, or the parts with UVs cannot be tiled."""
     uvs, images, missing, colours = [], [], [], []
     for k, m in enumerate(meshes):
         uv = visual_uvs(m.visual)
@@ -205,6 +206,17 @@ def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray]
             colours.append(np.full((n, 3), np.nan))
     if not images or not missing:
         return None
+    image = images[0]
     if any(not _same_image(images[0], img) for img in images[1:]):
-        return None
-    return np.concatenate(uvs), images[0], missing, np.concatenate(colours)
+        # one texture per material among the parts with UVs: their UV squares as tiles of one atlas
+        from .tiles import tiled_uv_space
+
+        textured = [k for k in range(len(meshes)) if k not in missing]
+        tiled, _ = tiled_uv_space([meshes[k] for k in textured])
+        if tiled is None:
+            return None
+        starts = np.cumsum([0] + [len(meshes[k].vertices) for k in textured])
+        for j, k in enumerate(textured):
+            uvs[k] = tiled.uvs[starts[j]:starts[j + 1]]
+        image = tiled.image
+    return np.concatenate(uvs), image, missing, np.concatenate(colours)

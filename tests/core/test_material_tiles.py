@@ -169,3 +169,22 @@ class TestOneTexturePerMaterial:
         mesh = gloading.load_mesh(str(tmp_path / "r.obj"))
         assert mesh.uvs is None and mesh.material_tiles == ()
         assert any("leave [0, 1] (its texture repeats)" in note for note in mesh.notes)
+
+
+@pytest.mark.parametrize("mode", ["keep", "textured"])
+def test_a_part_without_uvs_beside_them(tmp_path, mode):
+    """Body and head with their own textures and a visor without UVs: the textured parts keep their layouts as
+    tiles (UV Unwrap charts the visor into the atlas's free space, or leaves it out in textured_only), and the
+    export writes the one atlas, re-indexed, with the rig."""
+    path = tmp_path / "visor.glb"
+    path.write_bytes(skinned_asset.skinned_glb(visor=True, head=True))
+    mesh = gloading.load_mesh(str(path))
+    assert mesh.uvs is None and mesh.partial_uvs is not None
+    laid, report = guv.ensure_uvs(mesh, mode)
+    assert report.startswith("kept the file's own UVs"), report
+    assert mesh.partial_uvs.texture is not None and laid.texture is not None
+    out = gexport.export_mesh(laid, torch.rand(64, 64, 3), str(tmp_path), mode)
+    gltf_clients.assert_valid(out.paths[0])
+    seen = gltf_clients.blender_import(out.paths[0])
+    gltf_clients.assert_blender_finds_the_test_character(seen, 64)
+    assert seen["meshes"][skinned_asset.HEAD]["materials"][skinned_asset.FACE][1] == [64, 64]

@@ -7,6 +7,7 @@ import torch
 import trimesh
 from PIL import Image
 
+from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import geometry as gmesh
 from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core.loading import load as mesh_loading
@@ -338,12 +339,14 @@ class TestFileTextureLimits:
         assert tuple(mesh.texture.shape) == (200, 300, 3)
         assert not [n for n in mesh.notes if "texture" in n and "writes the painted texture back" not in n]
 
-    def test_a_small_glb_with_a_huge_png_does_not_decode_it_at_full_size(self, tmp_path):
-        """The attack: a few hundred KB of GLB holding a 12000² PNG peaked at 4.4 GB (float32 at full size)."""
+    def test_a_glb_with_a_huge_png_needs_at_most_twice_its_decoded_image(self, tmp_path):
+        """A few hundred KB of GLB holding a 13000² PNG: loading and writing it back peak below twice the decoded
+        image (a 12000² one peaked at 4.4 GB when read as float32 at full size, and at 2.5x its decoded size while
+        the float copy was made through temporaries)."""
         from pathlib import Path
 
-        path = _glb_with_png(tmp_path / "bomb.glb", _png(12000, 12000))
-        assert path.stat().st_size < 2_000_000
+        path = _glb_with_png(tmp_path / "bomb.glb", _png(13000, 13000))
+        assert path.stat().st_size < 3_000_000
 
         def rss_kb(field):
             return int(next(ln for ln in Path("/proc/self/status").read_text().splitlines()
@@ -352,9 +355,11 @@ class TestFileTextureLimits:
         Path("/proc/self/clear_refs").write_text("5")  # reset the high-water mark
         before = rss_kb("VmRSS")
         mesh = gloading.load_mesh(str(path))
-        peak_gb = (rss_kb("VmHWM") - before) / 2**20
-        assert tuple(mesh.texture.shape) == (6000, 6000, 3)
-        assert peak_gb < 1.6, f"loading peaked at {peak_gb:.2f} GB"
+        gexport.export_mesh(mesh, torch.rand(256, 256, 3), str(tmp_path), "back")
+        peak = (rss_kb("VmHWM") - before) * 1024
+        decoded = 13000 * 13000 * 3
+        assert tuple(mesh.texture.shape) == (6500, 6500, 3)
+        assert peak < 2.0 * decoded, f"loading and export peaked at {peak / decoded:.2f}x the decoded image"
 
     def test_an_image_too_large_to_open_is_noted(self, tmp_path):
         # 20000² is past PIL's decompression-bomb limit: trimesh drops it without a word
