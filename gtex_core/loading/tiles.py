@@ -61,8 +61,8 @@ def tiled_uv_space(meshes, part_materials: list[int] | None = None) -> tuple[Til
             return None, "some objects have no UVs"
         uv = np.asarray(uv, dtype=np.float64)
         if len(uv) and (uv.min() < -UV_SLACK or uv.max() > 1 + UV_SLACK or not np.isfinite(uv).all()):
-            return None, (f"the objects use different textures and {_name(m.visual, k)!r}'s UVs leave [0, 1] (its "
-                          "texture repeats), so they cannot be laid side by side")
+            return None, (f"the objects use different textures, and material {_name(m.visual, k)!r} has UVs outside "
+                          "[0, 1] (its texture repeats), so they cannot be laid side by side")
         image = material_image(m.visual)
         material = getattr(m.visual, "material", None)
         for group in groups:

@@ -168,7 +168,7 @@ class TestOneTexturePerMaterial:
                                         "usemtl red\nf 1/5 2/5 3/5\nusemtl tiles\nf 1/1 3/3 4/4\n")
         mesh = gloading.load_mesh(str(tmp_path / "r.obj"))
         assert mesh.uvs is None and mesh.material_tiles == ()
-        assert any("leave [0, 1] (its texture repeats)" in note for note in mesh.notes)
+        assert any("material 'tiles' has UVs outside [0, 1] (its texture repeats)" in note for note in mesh.notes)
 
 
 @pytest.mark.parametrize("mode", ["keep", "textured"])
