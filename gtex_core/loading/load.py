@@ -288,7 +288,7 @@ def _assemble(meshes: list, mesh_part: list[int], nodes: list, name: str, facts:
         origins = np.concatenate(tagged) if len(tagged) == len(given) else None
         n_parts = max(mesh_part) + 1
         shared = len({n.geometry for n in nodes if n.part >= 0}) if n_parts > 1 else 1
-        found = mesh_textures.partial_uv_space(meshes) if uvs is None else None
+        found = texture_tiles.partial_uv_space(meshes) if uvs is None else None
         without: tuple[str, ...] = ()
         if found is not None:  # only some parts have UVs: kept for the UV step, which charts the others
             names = {n.part: n.name for n in nodes if n.part >= 0}

@@ -3,8 +3,8 @@
 trimesh decodes a material's image lazily; :func:`bound_textures` downscales a large one before anything decodes it
 at full size and leaves out one that cannot be decoded, and :func:`unread_images` tells when a glTF declared images
 of which none could be read (trimesh drops those without a word). :func:`shared_uv_space` decides whether several
-parts keep the file's UVs: only when they share one UV space; :func:`partial_uv_space` keeps them when only some
-parts have UVs (the UV step then charts the others into the layout's free space).
+parts keep the file's UVs: only when they share one UV space (:mod:`.tiles` keeps one texture per material, and
+the UVs of a file where only some parts have them).
 """
 
 from __future__ import annotations
@@ -184,39 +184,3 @@ def _unit(value) -> np.ndarray:
 def _linear_to_srgb(rgb: np.ndarray) -> np.ndarray:
     """The sRGB encoding of linear values in [0, 1] (glTF's base colour factor is linear, its texture sRGB)."""
     return np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
-
-
-def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray] | None:
-    """When only some of ``meshes`` have UVs and those share one UV space (one image or none): the
-    (sum V_p, 2) UVs with NaN rows for the parts without, their image, the indices of the parts without UVs, and
-    the (sum V_p, 3) colour those parts show (:func:`part_colour`; NaN rows for the parts with UVs). Parts with UVs
-    that use different images are laid as tiles of one atlas (:func:`.tiles.tiled_uv_space`; the export then writes
-    that atlas, re-indexed). None when no part or every part has UVs, or the parts with UVs cannot be tiled."""
-    uvs, images, missing, colours = [], [], [], []
-    for k, m in enumerate(meshes):
-        uv = visual_uvs(m.visual)
-        n = len(m.vertices)
-        if uv is None or len(uv) != n:
-            missing.append(k)
-            uvs.append(np.full((n, 2), np.nan))
-            colours.append(np.tile(part_colour(m.visual), (n, 1)))
-        else:
-            uvs.append(np.asarray(uv, dtype=np.float64))
-            images.append(material_image(m.visual))
-            colours.append(np.full((n, 3), np.nan))
-    if not images or not missing:
-        return None
-    image = images[0]
-    if any(not _same_image(images[0], img) for img in images[1:]):
-        # one texture per material among the parts with UVs: their UV squares as tiles of one atlas
-        from .tiles import tiled_uv_space
-
-        textured = [k for k in range(len(meshes)) if k not in missing]
-        tiled, _ = tiled_uv_space([meshes[k] for k in textured])
-        if tiled is None:
-            return None
-        starts = np.cumsum([0] + [len(meshes[k].vertices) for k in textured])
-        for j, k in enumerate(textured):
-            uvs[k] = tiled.uvs[starts[j]:starts[j + 1]]
-        image = tiled.image
-    return np.concatenate(uvs), image, missing, np.concatenate(colours)

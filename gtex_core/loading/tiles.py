@@ -6,6 +6,8 @@ the materials' UV squares side by side into one atlas (each tile sized by its im
 is what the file had; a gap between tiles keeps the bake's gutters from bleeding into a neighbour) and maps each
 part's UVs into its tile. The file's UVs themselves are not changed: the export writes each material's image back
 at its own size, cut from its tile (:mod:`..uv.material_tiles`), into the material that had it.
+:func:`partial_uv_space` keeps the UVs of a file where only some parts have them (tiled as above where those use
+several images); the UV step then charts the others into the layout's free space.
 """
 
 from __future__ import annotations
@@ -139,3 +141,37 @@ def _atlas_image(groups, rects, meshes, side: int):
 
 def _name(visual, k: int) -> str:
     return str(getattr(getattr(visual, "material", None), "name", None) or f"part {k}")
+
+
+def partial_uv_space(meshes) -> tuple[np.ndarray, object, list[int], np.ndarray] | None:
+    """When only some of ``meshes`` have UVs and those share one UV space (one image or none): the
+    (sum V_p, 2) UVs with NaN rows for the parts without, their image, the indices of the parts without UVs, and
+    the (sum V_p, 3) colour those parts show (:func:`part_colour`; NaN rows for the parts with UVs). Parts with UVs
+    that use different images are laid as tiles of one atlas (:func:`tiled_uv_space`; the export then writes
+    that atlas, re-indexed). None when no part or every part has UVs, or the parts with UVs cannot be tiled."""
+    uvs, images, missing, colours = [], [], [], []
+    for k, m in enumerate(meshes):
+        uv = visual_uvs(m.visual)
+        n = len(m.vertices)
+        if uv is None or len(uv) != n:
+            missing.append(k)
+            uvs.append(np.full((n, 2), np.nan))
+            colours.append(np.tile(part_colour(m.visual), (n, 1)))
+        else:
+            uvs.append(np.asarray(uv, dtype=np.float64))
+            images.append(material_image(m.visual))
+            colours.append(np.full((n, 3), np.nan))
+    if not images or not missing:
+        return None
+    image = images[0]
+    if any(not _same_image(images[0], img) for img in images[1:]):
+        # one texture per material among the parts with UVs: their UV squares as tiles of one atlas
+        textured = [k for k in range(len(meshes)) if k not in missing]
+        tiled, _ = tiled_uv_space([meshes[k] for k in textured])
+        if tiled is None:
+            return None
+        starts = np.cumsum([0] + [len(meshes[k].vertices) for k in textured])
+        for j, k in enumerate(textured):
+            uvs[k] = tiled.uvs[starts[j]:starts[j + 1]]
+        image = tiled.image
+    return np.concatenate(uvs), image, missing, np.concatenate(colours)

@@ -185,7 +185,11 @@ def test_every_value_of_the_legacy_workflows_is_taken(name):
         labels += value in legacy
         upgraded[nid]["inputs"][inp] = legacy.get(value, value)
     assert labels >= 4  # preset, mode, shape, textures at least: the labels are what is under test
+    for node in new.values():  # inputs added since, at their defaults (an old workflow runs with those)
+        if node["class_type"] == "GTexExportGLB":
+            assert node["inputs"].pop("keep_rig") == "strict"
     assert _without_refinement_settings(upgraded) == _without_refinement_settings(new)
+    new = json.loads((WORKFLOWS / "api" / name).read_text())
     for nid, cls, inp, value in _combo_values(new):
         assert value in _entry(cls, inp)[0], (nid, cls.__name__, inp, value)  # today's twins: values only
 

@@ -7,7 +7,6 @@ import torch
 import trimesh
 from PIL import Image
 
-from comfyui_genesistex.gtex_core import export as gexport
 from comfyui_genesistex.gtex_core import geometry as gmesh
 from comfyui_genesistex.gtex_core import loading as gloading
 from comfyui_genesistex.gtex_core.loading import load as mesh_loading
@@ -342,24 +341,31 @@ class TestFileTextureLimits:
     def test_a_glb_with_a_huge_png_needs_at_most_twice_its_decoded_image(self, tmp_path):
         """A few hundred KB of GLB holding a 13000² PNG: loading and writing it back peak below twice the decoded
         image (a 12000² one peaked at 4.4 GB when read as float32 at full size, and at 2.5x its decoded size while
-        the float copy was made through temporaries)."""
-        from pathlib import Path
+        the float copy was made through temporaries). Measured in a process of its own: what earlier tests left
+        in this one's heap would blur the figure."""
+        import subprocess
+        import sys
 
         path = _glb_with_png(tmp_path / "bomb.glb", _png(13000, 13000))
         assert path.stat().st_size < 3_000_000
-
-        def rss_kb(field):
-            return int(next(ln for ln in Path("/proc/self/status").read_text().splitlines()
-                            if ln.startswith(field + ":")).split()[1])
-
-        Path("/proc/self/clear_refs").write_text("5")  # reset the high-water mark
-        before = rss_kb("VmRSS")
-        mesh = gloading.load_mesh(str(path))
-        gexport.export_mesh(mesh, torch.rand(256, 256, 3), str(tmp_path), "back")
-        peak = (rss_kb("VmHWM") - before) * 1024
+        script = (
+            "import sys, torch\n"
+            "from pathlib import Path\n"
+            "from comfyui_genesistex.gtex_core import export, loading\n"
+            "def kb(f): return int(next(l for l in Path('/proc/self/status').read_text().splitlines()"
+            " if l.startswith(f + ':')).split()[1])\n"
+            "Path('/proc/self/clear_refs').write_text('5')\n"
+            "before = kb('VmRSS')\n"
+            "mesh = loading.load_mesh(sys.argv[1])\n"
+            "export.export_mesh(mesh, torch.rand(256, 256, 3), sys.argv[2], 'back')\n"
+            "print(tuple(mesh.texture.shape), (kb('VmHWM') - before) * 1024)\n")
+        proc = subprocess.run([sys.executable, "-c", script, str(path), str(tmp_path)], capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        shape, peak = proc.stdout.strip().rsplit(" ", 1)
         decoded = 13000 * 13000 * 3
-        assert tuple(mesh.texture.shape) == (6500, 6500, 3)
-        assert peak < 2.0 * decoded, f"loading and export peaked at {peak / decoded:.2f}x the decoded image"
+        assert shape == "(6500, 6500, 3)"
+        assert int(peak) < 2.0 * decoded, f"loading and export peaked at {int(peak) / decoded:.2f}x the decoded image"
 
     def test_an_image_too_large_to_open_is_noted(self, tmp_path):
         # 20000² is past PIL's decompression-bomb limit: trimesh drops it without a word
