@@ -104,3 +104,30 @@ def test_a_file_with_partial_uvs_keeps_its_layout(plugin_host, visored):
     assert "baseColorTexture" in glass["pbrMetallicRoughness"]
     seen = _assert_valid_and_rigged_in_blender(glb)
     assert seen["meshes"][skinned_asset.VISOR]["materials"][skinned_asset.GLASS][1] == [256, 256]
+
+
+@pytest.fixture(scope="module")
+def headed(plugin_host):
+    """The character with one texture per material: its body ("Skin", 64²) and its head ("Face", 96x64)."""
+    path = plugin_host.input_dir / "3d" / "gtex_test_headed.glb"
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(skinned_asset.skinned_glb(head=True))
+    yield path
+    path.unlink()
+
+
+@pytest.mark.parametrize("name", ["genesistex_retexture_region", "genesistex_fast_preview"])
+def test_one_texture_per_material_comes_back_per_material(plugin_host, headed, name):
+    """Both materials keep their own UVs and get their painted image back at their own sizes, written into the
+    images they had (no image added); the rig as it was."""
+    glb = _run_on_character(plugin_host, headed, name)
+    before, _ = gdoc.parse_glb(headed.read_bytes())
+    after, _ = gdoc.parse_glb(glb.read_bytes())
+    for key in ("nodes", "skins", "animations", "meshes", "accessors", "cameras", "extensions", "scenes", "extras"):
+        assert after[key] == before[key], key
+    assert len(after["images"]) == len(before["images"]) == 2
+    gltf_clients.assert_valid(glb)
+    seen = gltf_clients.blender_import(glb)
+    gltf_clients.assert_blender_finds_the_test_character(seen, 64)
+    assert seen["meshes"][skinned_asset.HEAD]["materials"][skinned_asset.FACE][1] == list(
+        skinned_asset.FACE_IMAGE_SIZE)
