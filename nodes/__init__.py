@@ -4,6 +4,7 @@ from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .edit_nodes import GTexEditMask, GTexMeshTexture
 from .export_nodes import GTexExportGLB
+from .material_nodes import GTexBakeViews
 from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
 from .prompt_nodes import GTexViewPrompts
 from .quality_nodes import GTexTextureQuality
@@ -29,6 +30,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexToCoreMesh": GTexToCoreMesh,
     "GTexMeshTexture": GTexMeshTexture,
     "GTexEditMask": GTexEditMask,
+    "GTexBakeViews": GTexBakeViews,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -48,4 +50,5 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexToCoreMesh": "GenesisTex To Core MESH",
     "GTexMeshTexture": "GenesisTex Mesh Texture",
     "GTexEditMask": "GenesisTex Edit Mask",
+    "GTexBakeViews": "GenesisTex Bake Views",
 }

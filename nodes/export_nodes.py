@@ -124,6 +124,13 @@ class GTexExportGLB:
                 "textures": TEXTURES.input("atlas", "For a file of several objects (the OBJ keeps the atlas)."),
                 "keep_rig": KEEP_RIG.input("strict", "When the mesh came from a glTF: what to do when the export "
                                                      "cannot write the texture back into it."),
+                "metallic_roughness": ("IMAGE", {"tooltip": "glTF's packing in the mesh's UVs: roughness in G, "
+                                                            "metallic in B (e.g. Bake Views of an estimator's "
+                                                            "channels); with occlusion, that goes into R."}),
+                "normal": ("IMAGE", {"tooltip": "A tangent-space normal map in the mesh's UVs (glTF's convention: "
+                                                "+Y up, 0.5 + 0.5 n)."}),
+                "occlusion": ("IMAGE", {"tooltip": "Ambient occlusion in the mesh's UVs (R; 1 = unoccluded)."}),
+                "emissive": ("IMAGE", {"tooltip": "Emitted colour (sRGB) in the mesh's UVs."}),
             },
             "hidden": {"prompt": "PROMPT", "extra_pnginfo": "EXTRA_PNGINFO", "unique_id": "UNIQUE_ID"},
         }
@@ -161,7 +168,8 @@ class GTexExportGLB:
         return True
 
     def export(self, mesh, texture, filename_prefix, fill_gutters, also_obj, save_metadata=True, coverage=None,
-               textures="atlas", keep_rig="strict", prompt=None, extra_pnginfo=None, unique_id=None):
+               textures="atlas", keep_rig="strict", metallic_roughness=None, normal=None, occlusion=None,
+               emissive=None, prompt=None, extra_pnginfo=None, unique_id=None):
         textures = TEXTURES.resolve(textures, "GTexExportGLB", "textures")
         keep_rig = KEEP_RIG.resolve(keep_rig, "GTexExportGLB", "keep_rig")
         tex = single_texture(texture)
@@ -170,6 +178,9 @@ class GTexExportGLB:
                                                 int(tex.shape[0]), gtokens.prompt_widget_lookup(prompt, workflow))
         gexport.validate_prefix(filename_prefix, _host.output_directory())  # before any work
         require_uvs(mesh, "GTexExportGLB", "export")
+        given = {"metallic_roughness": metallic_roughness, "normal": normal, "occlusion": occlusion,
+                 "emissive": emissive}
+        maps = {k: single_texture(v, k, "GTexExportGLB") for k, v in given.items() if v is not None}
         if coverage is not None:
             if coverage.ndim != 3 or coverage.shape[0] != 1 or tuple(coverage.shape[1:]) != tuple(tex.shape[:2]):
                 raise NodeInputError(f"GTexExportGLB: coverage must be a MASK of shape (1, {tex.shape[0]}, "
@@ -178,12 +189,14 @@ class GTexExportGLB:
         if fill_gutters:
             charts = guv.chart_mask(mesh, tex.shape[0], tex.shape[1])
             tex = guv.fill_gutters(tex, charts)
+            maps = {k: guv.fill_gutters(v, charts if v.shape[:2] == tex.shape[:2] else
+                                        guv.chart_mask(mesh, v.shape[0], v.shape[1])) for k, v in maps.items()}
         formats = ("glb", "obj") if also_obj else ("glb",)
         sidecar = gexport.sidecar_data(tuple(tex.shape[:2]), painting_cameras(prompt, unique_id))
         metadata = provenance(prompt, extra_pnginfo) if save_metadata and not _host.metadata_disabled() else None
         result = gexport.export_mesh(mesh, tex, _host.output_directory(), filename_prefix, formats, sidecar,
                                      metadata, per_object=textures == "per_object",
-                                     allow_loss=keep_rig == "allow_loss")
+                                     allow_loss=keep_rig == "allow_loss", maps=maps)
         glb = result.relative[0]
         ui = [{"filename": result.filenames[0], "subfolder": result.subfolder, "type": "output"}]
         return {"ui": {"3d": ui, "text": [result.report]}, "result": (glb, result.report)}

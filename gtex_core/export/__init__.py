@@ -2,10 +2,10 @@
 
 The textured asset written to disk, never overwriting and never leaving its folder: safe names, claimed files and
 the sidecar (``files``), and the route — the user's document written back, re-indexed then written back, or a file
-rebuilt from the mesh — with GLB and OBJ payloads (``route``).
+rebuilt from the mesh (``rebuild``) — with GLB and OBJ payloads (``route``).
 """
 
-from . import files, route
+from . import files, rebuild, route
 from .files import (
     NAME_BYTES,
     SIDECAR_EXT,
@@ -34,7 +34,6 @@ from .route import (
 __all__ = [
     "ExportError", "ExportResult", "ExportSidecar", "NAME_BYTES", "SIDECAR_EXT", "SIDECAR_FORMAT",
     "SIDECAR_VERSION", "export_mesh", "export_route", "files", "glb_bytes", "glb_export", "mtl_safe_name",
-    "obj_payloads",
-    "read_glb_metadata", "read_sidecar", "route", "sidecar_data", "sidecar_path", "texture_to_png",
-    "validate_prefix", "write_back_applies",
+    "obj_payloads", "read_glb_metadata", "read_sidecar", "rebuild", "route", "sidecar_data", "sidecar_path",
+    "texture_to_png", "validate_prefix", "write_back_applies",
 ]

@@ -3,7 +3,7 @@
 The route, top to bottom in :func:`glb_bytes`: the user's glTF written back with the painted base colour
 (:func:`write_back_applies`: its UVs kept), or re-indexed to the new layout and then written back (after an
 unwrap: :func:`_new_layout`), both through :mod:`..gltf`; otherwise a file rebuilt from the mesh, with its objects,
-names, transforms and normals (:func:`_scene_of_parts`). :func:`export_mesh` writes the result through
+names, transforms and normals (:mod:`.rebuild`). :func:`export_mesh` writes the result through
 :mod:`.files`.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import os
-import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +21,7 @@ from .. import gltf as gltf_document
 from ..geometry import GTexMesh
 from ..gltf import reindex as gltf_reindex
 from ..uv import material_tiles as gmaterial_tiles
-from ..uv import object_textures as gobject_textures
+from . import rebuild as grebuild
 from .files import (
     SIDECAR_EXT,
     ExportError,
@@ -39,15 +38,6 @@ from .files import (
 log = logging.getLogger(LOGGER_NAME)
 
 
-def _material(texture: torch.Tensor, name: str | None = None):
-    import trimesh
-    from PIL import Image
-
-    arr = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
-    return trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(arr, "RGB"),
-                                               metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
-
-
 @dataclass(frozen=True)
 class GlbExport:
     """GLB bytes and what the export did with the user's file, in words (Export GLB's report)."""
@@ -57,18 +47,19 @@ class GlbExport:
 
 
 def glb_bytes(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
-              per_object: bool = False, allow_loss: bool = False) -> bytes:
+              per_object: bool = False, allow_loss: bool = False, maps: dict | None = None) -> bytes:
     """The GLB bytes of :func:`glb_export`."""
-    return glb_export(mesh, texture, metadata, per_object, allow_loss).glb
+    return glb_export(mesh, texture, metadata, per_object, allow_loss, maps).glb
 
 
 def glb_export(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None = None,
-               per_object: bool = False, allow_loss: bool = False) -> GlbExport:
+               per_object: bool = False, allow_loss: bool = False, maps: dict | None = None) -> GlbExport:
     """The mesh in its original units with ``texture`` as PBR baseColor, as GLB bytes, and the report of what was
     done. ``metadata`` (string values, e.g. the JSON of the prompt and the workflow) goes into ``asset.extras``,
     where core SaveGLB puts it and frontends look for a graph to restore. ``per_object``: a scene's objects each
     get a material and texture of their own (:mod:`object_textures`) instead of sharing the atlas; a single object
-    keeps the atlas.
+    keeps the atlas. ``maps``: the other material maps in the same layout (:data:`..gltf.maps.CHANNELS` ->
+    (T, T, 3)), written beside the base colour.
 
     The route first (:func:`export_route`), then the route: the user's document written back (re-indexed first
     after an unwrap), or, where the document refuses the texture, a file rebuilt from the mesh, which is also the
@@ -80,9 +71,16 @@ def glb_export(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] |
             ways out), or would lose parts left out of the painting.
     """
     uvs = mesh.require_uvs("export")
+    maps = {k: v for k, v in (maps or {}).items() if v is not None}
+    if unknown := set(maps) - set(gltf_document.maps.CHANNELS):
+        raise ExportError(f"unknown material map(s) {sorted(unknown)}; the maps are "
+                          f"{', '.join(gltf_document.maps.CHANNELS)}")
+    if maps and per_object:
+        raise ExportError(f"{mesh.source}: textures 'per_object' lays each object out anew and writes its base colour "
+                          "only; export the material maps with textures 'atlas'.")
     why = ""
     if export_route(mesh, per_object) != REBUILD:
-        glb, said = _written_back(mesh, texture, metadata)
+        glb, said = _written_back(mesh, texture, metadata, maps)
         if glb is not None:
             return GlbExport(glb, said)
         why = said
@@ -105,7 +103,7 @@ def glb_export(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] |
         report = (f"rebuilt from the mesh ({why}): " + (f"it drops {', '.join(lost)} of the file" if lost else
                   "the file had no skins, animations, morph targets, cameras, other maps or extensions to drop"))
         log.warning("%s: %s", mesh.source, report)
-    return GlbExport(_rebuilt(mesh, uvs, texture, metadata, per_object), report)
+    return GlbExport(grebuild.rebuilt(mesh, uvs, texture, metadata, per_object, maps), report)
 
 
 #: The ways an export gives the user's asset back (:func:`export_route`).
@@ -121,13 +119,15 @@ def export_route(mesh: GTexMesh, per_object: bool = False) -> str:
     return WRITE_BACK if _new_layout(mesh) is None else REINDEX_THEN_WRITE_BACK
 
 
-def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None) -> tuple[bytes | None, str]:
+def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str] | None,
+                  maps: dict) -> tuple[bytes | None, str]:
     """(the user's document with the painted base colour (:func:`.gltf.write_back`), what was done), or (None, why
     not) when the document cannot take it and a file rebuilt from the mesh loses nothing the painting kept."""
     layout = _new_layout(mesh)
-    tiles = _tile_images(mesh, texture) if layout is None else None
+    tiles = _tile_images(mesh, texture, maps) if layout is None else None
     try:
-        result = gltf_document.write_back(mesh.source_document, texture, metadata, layout, tiles)
+        result = gltf_document.write_back(mesh.source_document, texture, metadata, layout, tiles,
+                                          maps if tiles is None else None)
     except gltf_document.GltfDocumentError as exc:
         if mesh.unpainted_parts:  # a file rebuilt from the mesh would lose them
             raise ExportError(f"{mesh.source}: the texture cannot be written back into the file ({exc}), and a "
@@ -145,13 +145,16 @@ def _written_back(mesh: GTexMesh, texture: torch.Tensor, metadata: dict[str, str
     return result.glb, report
 
 
-def _tile_images(mesh: GTexMesh, texture: torch.Tensor) -> list[tuple[tuple[int, ...], np.ndarray]] | None:
-    """(the materials, their image) per UV space when the file gave each material a texture of its own and the
-    mesh still has its UVs, else None (one texture for every painted material)."""
+def _tile_images(mesh: GTexMesh, texture: torch.Tensor, maps: dict) -> list[tuple[tuple[int, ...], dict]] | None:
+    """(the materials, their base colour and maps) per UV space when the file gave each material a texture of its
+    own and the mesh still has its UVs, else None (one texture for every painted material)."""
     tiles = mesh.material_tiles
     if not tiles or any(not t.materials for t in tiles):
         return None
-    return list(zip((t.materials for t in tiles), gmaterial_tiles.tile_images(texture, tiles)))
+    cut = {"base_colour": gmaterial_tiles.tile_images(texture, tiles)}
+    for channel, image in maps.items():
+        cut[channel] = gmaterial_tiles.tile_images(image, tiles)
+    return [(t.materials, {channel: images[k] for channel, images in cut.items()}) for k, t in enumerate(tiles)]
 
 
 def _tiles_note(mesh: GTexMesh, texture: torch.Tensor) -> str:
@@ -164,31 +167,6 @@ def _tiles_note(mesh: GTexMesh, texture: torch.Tensor) -> str:
     fewer = any(round(t.rect[2] * side) < t.size[0] for t in mesh.material_tiles)
     return ("; each material's image at its own size (" + ", ".join(parts) + ")"
             + ("; raise texture_size for the full detail of the larger ones" if fewer else ""))
-
-
-def _rebuilt(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, metadata: dict[str, str] | None,
-             per_object: bool) -> bytes:
-    """A GLB built from the mesh: its objects, names and transforms, UVs, the texture, normals."""
-    import trimesh
-
-    # trimesh stores UVs v-up (like us) and flips to glTF's v-down when writing.
-    if mesh.scene is not None and mesh.scene.num_parts > 1:
-        scene = _scene_of_parts(mesh, _object_geometry(mesh, uvs, texture, per_object))
-    else:
-        only = mesh.materials.names[0] if mesh.materials is not None and len(mesh.materials.names) == 1 else None
-        visual = trimesh.visual.TextureVisuals(uv=uvs.numpy().astype(np.float64), material=_material(texture, only))
-        # normalisation is a move and a uniform scale: the render-space normals are the user's directions
-        scene = trimesh.Scene(trimesh.Trimesh(mesh.original_vertices().numpy(), mesh.faces.numpy(), visual=visual,
-                                              vertex_normals=mesh.export_normals.numpy().astype(np.float64),
-                                              process=False))
-
-    def add_extras(tree: dict) -> None:
-        if metadata:
-            tree.setdefault("asset", {})["extras"] = {str(k): str(v) for k, v in metadata.items()}
-
-    # NORMAL always: without it glTF clients must shade flat (Blender imports every face flat, three.js too)
-    return typing.cast(bytes, trimesh.exchange.gltf.export_glb(scene, include_normals=True,
-                                                               tree_postprocessor=add_extras))
 
 
 def write_back_applies(mesh: GTexMesh) -> bool:
@@ -211,74 +189,6 @@ def _new_layout(mesh: GTexMesh) -> gltf_reindex.NewLayout | None:
     names = {n.part: n.name for n in mesh.scene.nodes if n.part >= 0}
     return gltf_reindex.NewLayout(mesh.vertex_origins.numpy(), mesh.faces.numpy(), mesh.uvs.numpy(),
                                   mesh.scene.face_part.numpy(), tuple(names.get(k, "") for k in range(len(names))))
-
-
-def _object_geometry(mesh: GTexMesh, uvs: torch.Tensor, texture: torch.Tensor, per_object: bool):
-    """part -> (world vertices (N, 3), faces (M, 3), uvs (N, 2), material, world normals (N, 3)) for every part
-    that owns texels."""
-    assert mesh.scene is not None
-    if per_object:
-        names = {n.part: n.geometry or n.name for n in mesh.scene.nodes if n.part >= 0}
-        return {part: (o.vertices, o.faces, o.uvs, _material(o.texture, names[part]), o.normals)
-                for part, o in gobject_textures.split_textures(mesh, texture).items()}
-    material = _material(texture)
-    world = mesh.original_vertices().numpy()
-    faces_all = mesh.faces.numpy()
-    uv_all = uvs.numpy().astype(np.float64)
-    normals_all = mesh.export_normals.numpy()
-    out = {}
-    for part in sorted(set(mesh.instance_of.values())):
-        faces = faces_all[mesh.part_faces[part].numpy()]
-        if len(faces):  # every face of a part can have been dropped as degenerate: its node stays, empty
-            used, remapped = np.unique(faces, return_inverse=True)
-            out[part] = (world[used], remapped.reshape(-1, 3), uv_all[used], material, normals_all[used])
-    return out
-
-
-def _scene_of_parts(mesh: GTexMesh, geometry: dict):
-    """The source's scene rebuilt: every node with its name, parent and transform; each part's faces as the
-    geometry of its node, in the node's own frame (so world positions and units are the source's). An instance
-    that shares an earlier instance's texels places that instance's geometry again (instancing kept); one that
-    got texels of its own (after an unwrap) becomes a geometry of its own (made unique)."""
-    import trimesh
-
-    layout = mesh.scene
-    assert layout is not None
-    scene = trimesh.Scene()
-    used_names: set[str] = set()
-    placed: dict[int, str] = {}
-    for node in layout.nodes:
-        local = np.asarray(node.local, dtype=np.float64).reshape(4, 4)
-        parent = node.parent or scene.graph.base_frame
-        owner = mesh.instance_of.get(node.part, node.part)
-        if node.part >= 0 and owner in placed:  # an instance sharing an earlier instance's texels: its mesh again
-            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local, geometry=placed[owner])
-            continue
-        if node.part not in geometry:  # an empty node, or a part whose faces were all dropped as degenerate
-            scene.graph.update(frame_from=parent, frame_to=node.name, matrix=local)
-            continue
-        points_world, faces, uv, material, normals_world = geometry[node.part]
-        world = np.asarray(node.world, dtype=np.float64).reshape(4, 4)
-        points = np.c_[points_world, np.ones(len(points_world))] @ np.linalg.inv(world).T
-        visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
-        shape = trimesh.Trimesh(points[:, :3], faces, visual=visual, process=False,
-                                vertex_normals=_node_frame_normals(normals_world, world))
-        name = node.geometry or node.name
-        k = 1
-        while name in used_names:  # an instance made unique: its own copy of the geometry
-            name, k = f"{node.geometry or node.name}.{k}", k + 1
-        used_names.add(name)
-        placed[node.part] = name
-        scene.add_geometry(shape, node_name=node.name, geom_name=name, parent_node_name=parent, transform=local)
-    return scene
-
-
-def _node_frame_normals(normals_world: np.ndarray, world: np.ndarray) -> np.ndarray:
-    """World normals in a node's own frame (its points are ``inv(world) @ p``): the inverse transpose of
-    ``inv(world)``'s linear part is ``world``'s transpose; unit length again (a scaled node)."""
-    local = np.asarray(normals_world, dtype=np.float64) @ world[:3, :3]
-    length = np.linalg.norm(local, axis=1, keepdims=True)
-    return np.where(length > 1e-12, local / np.maximum(length, 1e-12), np.array([0.0, 0.0, 1.0]))
 
 
 def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
@@ -332,7 +242,7 @@ def _obj_material_names(mesh: GTexMesh) -> tuple[list[str], np.ndarray]:
 def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename_prefix: str,
                 formats: tuple[str, ...] = ("glb",), sidecar: dict | None = None,
                 metadata: dict[str, str] | None = None, per_object: bool = False,
-                allow_loss: bool = False) -> ExportResult:
+                allow_loss: bool = False, maps: dict | None = None) -> ExportResult:
     """Write the textured mesh under ``output_dir`` as ``<prefix>_NNNNN_.glb`` (+ .obj/.mtl/.png).
 
     Args:
@@ -343,6 +253,8 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         per_object: the GLB gives each object of a scene its own material and texture (the OBJ keeps the atlas).
         allow_loss: a GLB rebuilt from the mesh may drop parts of the user's glTF (skins, animations, ...; the
             report says which); without it such an export is refused (:func:`glb_export`).
+        maps: the other material maps for the GLB (:data:`..gltf.maps.CHANNELS` -> (T, T, 3)); the OBJ's MTL
+            names the base colour only (the report says so).
 
     The paths are listed in the order GLB, OBJ, MTL, PNG, sidecar (those written).
     """
@@ -374,8 +286,13 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
     payloads: dict[str, bytes] = {}
     report = ""
     if "glb" in formats:
-        made = glb_export(mesh, texture, metadata, per_object, allow_loss)
+        made = glb_export(mesh, texture, metadata, per_object, allow_loss, maps)
         payloads["glb"], report = made.glb, made.report
+        given = [k for k, v in (maps or {}).items() if v is not None]
+        if given:
+            report += f"; material maps written: {', '.join(given)}"
+            if "obj" in formats:
+                report += " (the OBJ's MTL has the base colour only)"
     if "obj" in formats:
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite. Those
         # two are stored under the name the OBJ and MTL can spell (one token, no leading '-').
@@ -389,7 +306,7 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
             for p in paths:
                 os.unlink(p)
             return export_mesh(mesh, texture, output_dir, filename_prefix, formats, sidecar, metadata, per_object,
-                               allow_loss)
+                               allow_loss, maps)
     else:
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)

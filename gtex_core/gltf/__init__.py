@@ -8,7 +8,7 @@ colour back into it (``writer``), and re-indexing its primitives to a new UV lay
 morph target and skin stays (``reindex``). Pure JSON and bytes: no mesh model beyond the normals it adds.
 """
 
-from . import accessors, checks, decode, document, json_text, reindex, writer
+from . import accessors, checks, decode, document, json_text, maps, reindex, tangents, writer
 from .checks import GltfUnreadableError, check_readable
 from .document import (
     GLB_MAGIC,
@@ -28,6 +28,7 @@ from .writer import (
 
 __all__ = [
     "GLB_MAGIC", "GltfDocumentError", "GltfSource", "GltfUnreadableError", "MAX_DOCUMENT_BYTES", "WriteBack",
-    "accessors", "check_readable", "checks", "decode", "document", "glb_from", "json_text", "painted_materials",
-    "parse_glb", "read_document", "rebuild_losses", "reindex", "write_back", "writer",
+    "accessors", "check_readable", "checks", "decode", "document", "glb_from", "json_text", "maps",
+    "painted_materials", "tangents", "parse_glb", "read_document", "rebuild_losses", "reindex", "write_back",
+    "writer",
 ]

@@ -24,7 +24,9 @@ import numpy as np
 import torch
 
 from ..geometry import welded_vertex_normals
+from . import maps as gmaps
 from . import reindex as gltf_reindex
+from . import tangents as gtangents
 from .accessors import ARRAY_BUFFER, FLOAT, INDEX_TYPES, AccessorBuffer, AccessorError, accessor_rows
 from .document import _TRIANGLES, GltfDocumentError, GltfSource, glb_from
 
@@ -99,22 +101,6 @@ def _references(doc: dict, kind: str, index: int) -> int:
     return count
 
 
-def _png(texture, alpha: np.ndarray | None) -> bytes:
-    """PNG bytes of a (H, W, 3) float tensor in [0, 1] or uint8 array, with ``alpha`` resized onto it."""
-    from PIL import Image
-
-    if isinstance(texture, np.ndarray) and texture.dtype == np.uint8:
-        rgb = np.ascontiguousarray(texture[..., :3])
-    else:
-        rgb = (texture.detach().cpu().float().clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
-    img = Image.fromarray(rgb, "RGB")
-    if alpha is not None:
-        img.putalpha(Image.fromarray(alpha, "L").resize(img.size, Image.Resampling.BILINEAR))
-    buf = io.BytesIO()
-    img.save(buf, format="PNG")
-    return buf.getvalue()
-
-
 def _old_alpha(doc: dict, binary: bytes, image: int | None) -> np.ndarray | None:
     """The alpha channel of the file's base-colour image (for materials that use it: MASK or BLEND), or None."""
     if image is None:
@@ -137,20 +123,23 @@ def _old_alpha(doc: dict, binary: bytes, image: int | None) -> np.ndarray | None
 
 def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None = None,
                layout: gltf_reindex.NewLayout | None = None,
-               tiles: list[tuple[tuple[int, ...], np.ndarray]] | None = None) -> WriteBack:
+               tiles: list[tuple[tuple[int, ...], typing.Any]] | None = None,
+               maps: dict | None = None) -> WriteBack:
     """The user's document with ``texture`` (T, T, 3) in [0, 1], row 0 at v = 1, as the base colour of every
     painted material, as GLB bytes (see the module docstring for what changes). ``layout``: the texture lies in
     a new UV layout (an unwrap), whose vertices the painted primitives are re-indexed to first
     (:func:`.gltf_reindex.reindex`). ``tiles``: the file gave each material a texture of its own, kept in its
-    own UVs: (the material indices, -1 for primitives without one; their (H, W, 3) uint8 image) per UV space,
-    each written into its materials instead of ``texture``.
+    own UVs: (the material indices, -1 for primitives without one; their (H, W, 3) uint8 image, or a dict of
+    "base_colour" and the maps below) per UV space, each written into its materials instead of ``texture``.
+    ``maps``: the other material maps laid out like ``texture`` (channel of :data:`.maps.CHANNELS` -> (T, T, 3)),
+    written beside the base colour (:mod:`.maps`).
 
     Raises:
         GltfDocumentError: the document's materials, textures, images or bufferViews do not fit together, or a
             painted material has no tile (the export then rebuilds the file from the mesh).
     """
     try:
-        return _write_back(source, texture, metadata, layout, tiles)
+        return _write_back(source, texture, metadata, layout, tiles, maps)
     except AccessorError as exc:  # the re-indexing's own, or an accessor it gathers
         raise GltfDocumentError(f"{source.name}: the new UV layout cannot be written into it ({exc})") from None
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
@@ -160,7 +149,7 @@ def write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, st
 
 def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, str] | None,
                 layout: gltf_reindex.NewLayout | None,
-                tiles: list[tuple[tuple[int, ...], np.ndarray]] | None) -> WriteBack:
+                tiles: list[tuple[tuple[int, ...], typing.Any]] | None, maps: dict | None) -> WriteBack:
     doc = copy.deepcopy(source.document)
     notes: list[str] = []
     binary = source.binary
@@ -178,20 +167,29 @@ def _write_back(source: GltfSource, texture: torch.Tensor, metadata: dict[str, s
                     prim["material"] = new_material
     painted: list[int] = [k for m in found if isinstance(k := (m if m is not None else new_material), int)]
     notes += _split_unpainted_users(doc, painted)
-    groups: list[tuple[list[int], typing.Any]] = [(painted, texture)]
+    groups: list[tuple[list[int], typing.Any]] = [(painted, {"base_colour": texture, **(maps or {})})]
     if tiles is not None:
-        groups = [([k for m in members if isinstance(k := (m if m != -1 else new_material), int)], image)
-                  for members, image in tiles]
+        groups = [([k for m in members if isinstance(k := (m if m != -1 else new_material), int)],
+                   images if isinstance(images, dict) else {"base_colour": images}) for members, images in tiles]
         untiled = set(painted) - {m for members, _ in groups for m in members}
         if untiled:
             raise GltfDocumentError(f"{source.name}: material(s) {sorted(untiled)} were painted but have no tile "
                                     "of the atlas")
-        groups = [([m for m in members if m in painted], image) for members, image in groups]
+        groups = [([m for m in members if m in painted], images) for members, images in groups]
     in_place_all = True
-    for members, image in groups:
+    for members, images in groups:
         if members:
-            binary, in_place = _place_image(doc, binary, members, image, notes)
+            binary, in_place = _place_image(doc, binary, members, images["base_colour"], notes)
             in_place_all = in_place_all and in_place
+            others = {k: v for k, v in images.items() if k != "base_colour" and v is not None}
+            if others:
+                base = (materials[members[0]].get("pbrMetallicRoughness") or {}).get("baseColorTexture") or {}
+                sampler = (doc.get("textures") or [{}])[base["index"]].get("sampler") if "index" in base else None
+                binary = gmaps.add_maps(doc, binary, members, others, sampler)
+                if "normal" in others:  # the map's frame goes with it (no viewer-generated tangents)
+                    binary, tangents = gtangents.add_tangents(doc, binary, set(members))
+                    if tangents:
+                        notes.append(f"TANGENT written for {tangents} primitive(s): the normal map's frame")
     binary, smoothed = _add_missing_normals(doc, binary)
     if smoothed:
         notes.append(f"{smoothed} primitive(s) had no normals: smooth ones added (viewers would shade them flat)")
@@ -220,7 +218,7 @@ def _place_image(doc: dict, binary: bytes, members: list[int], image, notes: lis
     if len(old_textures) == 1 and old_textures[0] < len(textures):
         old_image = textures[old_textures[0]].get("source")
     blended = any(materials[m].get("alphaMode") in ("MASK", "BLEND") for m in members)
-    png = _png(image, _old_alpha(doc, binary, old_image) if blended else None)
+    png = gmaps.png_bytes(image, _old_alpha(doc, binary, old_image) if blended else None)
     views = doc.setdefault("bufferViews", [])
     in_place = (len(old_textures) == 1 and isinstance(old_image, int)
                 and not textures[old_textures[0]].get("extensions")

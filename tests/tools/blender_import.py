@@ -1,6 +1,7 @@
 """Import a glTF file with Blender's own importer (bpy) and print, as the last line, one JSON object of what it
-found: objects by type, armatures and their bones, actions, shape keys, the share of smooth-shaded faces, and the
-image that feeds each material's Principled BSDF Base Color. Run with the bpy environment's Python."""
+found: objects by type, armatures and their bones, actions, shape keys, the share of smooth-shaded faces, the
+image that feeds each material's Principled BSDF Base Color, and what feeds its other inputs (an image's name, or
+the node type, e.g. NORMAL_MAP). Run with the bpy environment's Python."""
 
 import json
 import sys
@@ -23,6 +24,36 @@ def base_color_image(material):
     return None
 
 
+def _upstream(socket):
+    """The first image (its name) or, failing that, node type found upstream of ``socket``."""
+    stack = [link.from_node for link in socket.links]
+    types = []
+    while stack:
+        src = stack.pop()
+        if src.type == "TEX_IMAGE" and src.image is not None:
+            return src.image.name
+        types.append(src.type)
+        stack += [link.from_node for inp in src.inputs for link in inp.links]
+    return types[0] if types else None
+
+
+def shader_inputs(material):
+    """Principled BSDF input -> what feeds it (for Roughness, Metallic, Normal, Emission Color, and the normal
+    map node's own image under "Normal Map")."""
+    if material is None or not material.use_nodes:
+        return {}
+    out = {}
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED":
+            for name in ("Roughness", "Metallic", "Normal", "Emission Color"):
+                if name in node.inputs and node.inputs[name].links:
+                    out[name] = node.inputs[name].links[0].from_node.type if name == "Normal" else \
+                        _upstream(node.inputs[name])
+            if "Normal" in node.inputs and node.inputs["Normal"].links:
+                out["Normal Map"] = _upstream(node.inputs["Normal"])
+    return out
+
+
 def main(path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.gltf(filepath=path)
@@ -41,6 +72,7 @@ def main(path):
                 "shape_keys": keys, "vertex_groups": sorted(g.name for g in obj.vertex_groups),
                 "armature_modifier": any(m.type == "ARMATURE" for m in obj.modifiers),
                 "materials": {m.name: base_color_image(m) for m in mesh.materials if m is not None},
+                "shader_inputs": {m.name: shader_inputs(m) for m in mesh.materials if m is not None},
             }
     print(json.dumps(out))
 

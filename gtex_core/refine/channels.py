@@ -1,0 +1,145 @@
+"""Any per-view images baked into texture space: the sampler's merge for every material channel.
+
+:func:`bake_channel` takes images aligned with a camera set's views (albedo, roughness, metallic, normals, emissive,
+a mask; from another node or another pack's estimator) and merges them into the mesh's UVs the way the sampler
+bakes its views (paper Eq. 5: the most direct view wins, edge-on views fall off, shared texels and instances
+included), with an optional per-view mask of what each image holds, then fills the unseen texels as every stage
+does. The channel's kind decides the arithmetic: colour is merged in linear light (sRGB-encoded images, as ComfyUI's
+IMAGE holds them), data (roughness, metallic, masks) as it is, and normals as unit vectors, turned from each
+camera's frame into the world's first when they are given per camera (what normal estimators predict), then into
+the tangent-space normal map glTF reads (:func:`tangent_space_normals`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .. import render as grender
+from ..errors import GTexError
+from ..geometry import GTexMesh
+from ..render.cameras import CameraSet
+from ..uv import fill as gfill
+
+#: The kinds of channel :func:`bake_channel` merges (see the module docstring).
+KINDS = ("colour", "data", "normal_camera", "normal_world")
+#: A texel counts as seen by a view where that view's mask is above this.
+MASK_THRESHOLD = 0.5
+
+
+class ChannelBakeError(GTexError):
+    """Images, masks or cameras that do not fit together; the message names them and the fix."""
+
+
+def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:
+    """sRGB-encoded values in [0, 1] -> linear light."""
+    x = x.clamp(0, 1)
+    return torch.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(x: torch.Tensor) -> torch.Tensor:
+    """Linear light in [0, 1] -> sRGB-encoded values."""
+    x = x.clamp(0, 1)
+    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.clamp_min(1e-12) ** (1 / 2.4) - 0.055)
+
+
+def camera_normals_to_world(normals: torch.Tensor, cameras: CameraSet) -> torch.Tensor:
+    """(N, H, W, 3) unit normals in each camera's frame (x right, y up, z towards the camera) -> world frame."""
+    out = torch.empty_like(normals)
+    for k, cam in enumerate(cameras):
+        right, up, forward = (v.to(normals.dtype) for v in cam.basis())
+        out[k] = normals[k, ..., :1] * right + normals[k, ..., 1:2] * up - normals[k, ..., 2:3] * forward
+    return out
+
+
+def tangent_space_normals(mesh: GTexMesh, world: torch.Tensor) -> torch.Tensor:
+    """(T, T, 3) unit world-frame normals encoded 0.5 + 0.5 n -> the tangent-space normal map of ``mesh``'s UVs
+    (glTF's convention, the frame :func:`~..geometry.tangents.vertex_tangents` gives and Export GLB writes as
+    ``TANGENT``); (0.5, 0.5, 1), the unperturbed normal, outside the charts."""
+    from ..geometry.tangents import vertex_tangents
+
+    size = int(world.shape[0])
+    uvs = mesh.require_uvs("a tangent-space normal map")
+    normals = mesh.export_normals
+    frame = torch.from_numpy(vertex_tangents(mesh.vertices.numpy(), normals.numpy(), uvs.numpy(),
+                                             mesh.faces.numpy()))
+    frags = grender.rasterize_uv(mesh, size)
+    t = grender.interpolate(frame[:, :3], mesh.faces, frags)
+    n = grender.interpolate(normals, mesh.faces, frags)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    t = t - n * (n * t).sum(-1, keepdim=True)
+    t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w = frame[:, 3][mesh.faces[frags.face_id.clamp_min(0), 0]]
+    b = torch.cross(n, t, dim=-1) * w[..., None]
+    v = world.float() * 2.0 - 1.0
+    local = torch.stack([(v * t).sum(-1), (v * b).sum(-1), (v * n).sum(-1)], dim=-1)
+    local = local / local.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    flat = torch.tensor([0.0, 0.0, 1.0])
+    return torch.where(frags.mask[..., None], local, flat) * 0.5 + 0.5
+
+
+def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int, kind: str = "colour",
+                 masks: torch.Tensor | None = None, temperature: float = grender.BAKE_TEMPERATURE,
+                 fill: bool = True, tangent_space: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view images merged into a texture of ``mesh``'s UVs.
+
+    Args:
+        mesh: the mesh with UVs.
+        cameras: the N cameras the images were made from, in their order.
+        images: (N, H, W, C) in [0, 1] (normals encoded as 0.5 + 0.5 n), any resolution.
+        texture_size: T of the texture.
+        kind: one of :data:`KINDS`.
+        masks: optional (N, H, W) in [0, 1]: where each image holds a value (a texel counts as seen where its
+            view's mask is above :data:`MASK_THRESHOLD`).
+        temperature: the merge's softmax temperature (the sampler's bake by default).
+        fill: give the texels no view saw the value of the surface near them (:func:`~..uv.fill_unpainted`).
+        tangent_space: normals come back as a tangent-space normal map (:func:`tangent_space_normals`, what glTF
+            reads), else in the world frame.
+    Returns:
+        texture (T, T, C) in [0, 1] (normals encoded as 0.5 + 0.5 n, unit length) and coverage (T, T) bool.
+
+    Raises:
+        ChannelBakeError: an unknown kind; images or masks whose shapes do not fit the cameras; normals without
+            three channels.
+    """
+    if kind not in KINDS:
+        raise ChannelBakeError(f"channel kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    if images.ndim != 4 or images.shape[0] != len(cameras):
+        raise ChannelBakeError(f"images must be a batch of {len(cameras)} views (N, H, W, C) like the camera set, "
+                               f"got {tuple(images.shape)}; render or generate one image per camera")
+    n, h, w, c = images.shape
+    if masks is not None and (masks.ndim != 3 or tuple(masks.shape) != (n, h, w)):
+        raise ChannelBakeError(f"masks must have shape ({n}, {h}, {w}) like the images, got {tuple(masks.shape)}")
+    if kind.startswith("normal") and c < 3:
+        raise ChannelBakeError(f"normal images need 3 channels (x, y, z encoded as 0.5 + 0.5 n), got {c}")
+    mesh.require_uvs("Bake Views")
+    values = images.float()
+    if kind.startswith("normal"):
+        values = values[..., :3] * 2.0 - 1.0
+        if kind == "normal_camera":
+            values = camera_normals_to_world(values, cameras)
+    views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
+    tviews = [grender.instance_texel_view(mesh, int(texture_size), v) for v in views]
+    per_view = torch.stack([grender.inverse_render(img, tv) for img, tv in zip(values, tviews)])
+    if kind == "colour":  # read where each view sees a texel as the image holds it; mixed across views in linear
+        per_view = srgb_to_linear(per_view)
+    visible = torch.stack([t.visible for t in tviews])
+    if masks is not None:
+        held = torch.stack([grender.inverse_render(m[..., None].float(), tv)[..., 0] for m, tv in zip(masks, tviews)])
+        visible = visible & (held > MASK_THRESHOLD)
+    similarity = torch.stack([t.similarity for t in tviews])
+    weights = grender.similarity_softmax(similarity, visible, temperature)
+    merged = (weights[..., None] * per_view).sum(dim=0)
+    coverage = visible.any(dim=0)
+    if kind == "colour":
+        merged = linear_to_srgb(merged)
+    elif kind.startswith("normal"):
+        merged = merged / merged.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        merged = torch.where(coverage[..., None], merged * 0.5 + 0.5, torch.zeros_like(merged))
+    if fill:
+        merged = gfill.fill_unpainted(mesh, merged, coverage)
+        if kind.startswith("normal"):  # filled texels are averages: unit length again
+            vec = merged * 2.0 - 1.0
+            merged = vec / vec.norm(dim=-1, keepdim=True).clamp_min(1e-8) * 0.5 + 0.5
+    if kind.startswith("normal") and tangent_space:
+        merged = tangent_space_normals(mesh, merged)
+    return merged.clamp(0, 1), coverage
