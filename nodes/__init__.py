@@ -3,6 +3,7 @@
 from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .edit_nodes import GTexEditMask, GTexMeshTexture
+from .estimate_nodes import GTexMaterialEstimate
 from .export_nodes import GTexExportGLB
 from .material_nodes import GTexBakeViews
 from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
@@ -31,6 +32,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexMeshTexture": GTexMeshTexture,
     "GTexEditMask": GTexEditMask,
     "GTexBakeViews": GTexBakeViews,
+    "GTexMaterialEstimate": GTexMaterialEstimate,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -51,4 +53,5 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexMeshTexture": "GenesisTex Mesh Texture",
     "GTexEditMask": "GenesisTex Edit Mask",
     "GTexBakeViews": "GenesisTex Bake Views",
+    "GTexMaterialEstimate": "GenesisTex Material Estimate",
 }

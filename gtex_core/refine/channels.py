@@ -118,15 +118,19 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         if kind == "normal_camera":
             values = camera_normals_to_world(values, cameras)
     views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
-    tviews = [grender.instance_texel_view(mesh, int(texture_size), v) for v in views]
-    per_view = torch.stack([grender.inverse_render(img, tv) for img, tv in zip(values, tviews)])
-    if kind == "colour":  # read where each view sees a texel as the image holds it; mixed across views in linear
-        per_view = srgb_to_linear(per_view)
-    visible = torch.stack([t.visible for t in tviews])
-    if masks is not None:
-        held = torch.stack([grender.inverse_render(m[..., None].float(), tv)[..., 0] for m, tv in zip(masks, tviews)])
-        visible = visible & (held > MASK_THRESHOLD)
-    similarity = torch.stack([t.similarity for t in tviews])
+    if kind.startswith("normal"):
+        per_view, visible, similarity = _normal_reads(mesh, views, values, masks, int(texture_size), tangent_space)
+    else:
+        tviews = [grender.instance_texel_view(mesh, int(texture_size), v) for v in views]
+        per_view = torch.stack([grender.inverse_render(img, tv) for img, tv in zip(values, tviews)])
+        if kind == "colour":  # read where each view sees a texel as the image holds it; mixed in linear light
+            per_view = srgb_to_linear(per_view)
+        visible = torch.stack([t.visible for t in tviews])
+        if masks is not None:
+            held = torch.stack([grender.inverse_render(m[..., None].float(), tv)[..., 0]
+                                for m, tv in zip(masks, tviews)])
+            visible = visible & (held > MASK_THRESHOLD)
+        similarity = torch.stack([t.similarity for t in tviews])
     weights = grender.similarity_softmax(similarity, visible, temperature)
     merged = (weights[..., None] * per_view).sum(dim=0)
     coverage = visible.any(dim=0)
@@ -140,6 +144,55 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         if kind.startswith("normal"):  # filled texels are averages: unit length again
             vec = merged * 2.0 - 1.0
             merged = vec / vec.norm(dim=-1, keepdim=True).clamp_min(1e-8) * 0.5 + 0.5
-    if kind.startswith("normal") and tangent_space:
-        merged = tangent_space_normals(mesh, merged)
     return merged.clamp(0, 1), coverage
+
+
+def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: torch.Tensor | None, size: int,
+                  tangent_space: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per view, each texel's world normal read where the view sees it most directly, on any surface point that
+    shares the texel (mirrored charts, instances), and turned into that point's own tangent frame (a mirrored
+    point's frame is mirrored too, so both sides read alike in the map). Returns the (N, T, T, 3) reads, (N, T, T)
+    visibility and similarity: what :func:`grender.instance_texel_view` and R^-1 give for other channels."""
+    from ..geometry.tangents import vertex_tangents
+    from ..support import grid as ggrid
+
+    frame = torch.from_numpy(vertex_tangents(mesh.vertices.numpy(), mesh.export_normals.numpy(),
+                                             mesh.require_uvs().numpy(), mesh.faces.numpy()))
+    layers = []
+    for faces in mesh.instance_layers():
+        frags = grender.rasterize_uv(mesh, size, owners=faces)
+        index = frags.mask.reshape(-1).nonzero().squeeze(1)
+
+        def at(values, frags=frags, index=index):
+            return grender.interpolate(values, mesh.faces, frags).reshape(size * size, -1)[index]
+
+        unit = torch.nn.functional.normalize
+        n_geo = unit(at(mesh.vertex_normals), dim=-1)  # what the texel visibility test uses
+        n = unit(at(mesh.export_normals), dim=-1)
+        t = at(frame[:, :3])
+        t = unit(t - n * (n * t).sum(-1, keepdim=True), dim=-1)
+        hand = frame[:, 3][mesh.faces[frags.face_id.reshape(-1)[index].clamp_min(0), 0]]
+        layers.append((index, at(mesh.vertices), n_geo, (t, torch.cross(n, t, dim=-1) * hand[:, None], n)))
+    reads = torch.zeros((len(views), size * size, 3))
+    visible = torch.zeros((len(views), size * size), dtype=torch.bool)
+    similarity = torch.zeros((len(views), size * size))
+    for v, view in enumerate(views):
+        h, w = view.frags.face_id.shape
+        for index, pos, n_geo, (t, b, n) in layers:
+            ok, xy, sim = grender.visible_points(pos, n_geo, view)
+            grid = ggrid.pixels_to_grid(xy.float(), w, h)
+            if masks is not None:
+                ok = ok & (grender.sample_at(masks[v][..., None].float(), grid)[:, 0] > MASK_THRESHOLD)
+            take = ok & (~visible[v, index] | (sim.float() > similarity[v, index]))
+            if not bool(take.any()):
+                continue
+            value = grender.sample_at(normals[v], grid[take])
+            if tangent_space:
+                value = torch.stack([(value * t[take]).sum(-1), (value * b[take]).sum(-1),
+                                     (value * n[take]).sum(-1)], dim=-1)
+            at_take = index[take]
+            reads[v, at_take] = value
+            visible[v, at_take] = True
+            similarity[v, at_take] = sim[take].float()
+    return reads.reshape(len(views), size, size, 3), visible.reshape(-1, size, size), \
+        similarity.reshape(-1, size, size)

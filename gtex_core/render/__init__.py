@@ -22,6 +22,7 @@ from .texels import (
     lift_to_texels,
     merge_textures,
     rasterize_uv,
+    sample_at,
     similarity_softmax,
     softmax_weights,
     texel_geometry,
@@ -55,7 +56,7 @@ __all__ = [
     "TEXEL_CACHE", "TexelGeometry", "TexelPoints", "TexelView", "ViewGeometry", "ViewMaps", "bake_views",
     "cameras", "depth_hint", "geometry_device", "instance_texel_points", "instance_texel_view", "interpolate",
     "inverse_render", "lift_to_texels", "merge_textures", "normal_map", "raster", "rasterize", "rasterize_uv",
-    "rasterize_view", "render_geometry", "render_texture", "render_view_maps", "sample_texture", "shaded",
+    "rasterize_view", "render_geometry", "render_texture", "render_view_maps", "sample_at", "sample_texture", "shaded",
     "similarity_softmax", "softmax_weights", "texel_geometry", "texel_view", "texel_views", "texels",
     "view_geometry", "views", "visible_points",
 ]

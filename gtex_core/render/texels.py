@@ -146,7 +146,7 @@ def texel_view(
                      (h, w), vis_idx, grid)
 
 
-def _sample_at(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+def sample_at(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     """(H, W, C) image at (K, 2) grid_sample coordinates -> (K, C) float32, bilinear."""
     return F.grid_sample(image.permute(2, 0, 1)[None].float(), grid.to(image.device).reshape(1, 1, -1, 2),
                          mode="bilinear", padding_mode="border", align_corners=False)[0, :, 0].T
@@ -161,7 +161,7 @@ def inverse_render(image: torch.Tensor, tview: TexelView) -> torch.Tensor:
         raise RenderError(f"image must have shape (H, W, C), got {tuple(image.shape)}")
     size = tview.visible.shape[0]
     c = image.shape[-1]
-    vals = _sample_at(image, tview.grid)
+    vals = sample_at(image, tview.grid)
     out = torch.zeros((size * size, c), dtype=vals.dtype, device=image.device)
     out[tview.visible_index.to(image.device)] = vals
     return out.reshape(size, size, c)
@@ -251,7 +251,7 @@ def lift_to_texels(image: torch.Tensor, mesh: GTexMesh, size: int, view: ViewGeo
     for layer in instance_texel_points(mesh, size):
         ok, xy, _ = visible_points(layer.position, layer.normal, view)
         if bool(ok.any()):
-            vals = _sample_at(image, ggrid.pixels_to_grid(xy[ok].float(), w, h))
+            vals = sample_at(image, ggrid.pixels_to_grid(xy[ok].float(), w, h))
             at = layer.index[ok].to(out.device)
             out[at] = torch.maximum(out[at], vals.to(out.dtype))
     return out.reshape(size, size, -1)
