@@ -9,7 +9,8 @@ Rows: channel kind (colour, data, normal from camera frames) x texture size (102
 (8, 13; the paper's inpainting set and its first eight) at 512² views (--quick: 256²). Columns: seconds, peak
 RSS added over the run's start, PSNR of the covered texels against the true map (normals: mean angular error),
 the sampler's bake's figures on the same images, and the coverage. The fill of unseen texels is off in both, so
-the figures compare the merges; the node's fill adds the same work to every channel.
+the figures compare the merges; the node's fill adds the same work to every channel. Both are given the views'
+geometry already rendered (as the sampler's bake is in the pipeline); the node renders it once per run.
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
                 base = _reset_peak()
                 t0 = time.perf_counter()
                 baked, coverage = channels.bake_channel(mesh, cams, images, size, kind, fill=False,
-                                                        tangent_space=False)
+                                                        tangent_space=False, views=views)
                 ours_s = time.perf_counter() - t0
                 peak = _status_mb("VmHWM") - base
                 t0 = time.perf_counter()

@@ -24,6 +24,9 @@ from ..uv import fill as gfill
 KINDS = ("colour", "data", "normal_camera", "normal_world")
 #: A texel counts as seen by a view where that view's mask is above this.
 MASK_THRESHOLD = 0.5
+#: A view's merge weight below this does not count as mixing colours (the sRGB and linear mixes then differ by
+#: less than 1/1000).
+MIX_WEIGHT = 1e-3
 
 
 class ChannelBakeError(GTexError):
@@ -79,7 +82,8 @@ def tangent_space_normals(mesh: GTexMesh, world: torch.Tensor) -> torch.Tensor:
 
 def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int, kind: str = "colour",
                  masks: torch.Tensor | None = None, temperature: float = grender.BAKE_TEMPERATURE,
-                 fill: bool = True, tangent_space: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                 fill: bool = True, tangent_space: bool = True,
+                 views: list | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-view images merged into a texture of ``mesh``'s UVs.
 
     Args:
@@ -92,8 +96,9 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
             view's mask is above :data:`MASK_THRESHOLD`).
         temperature: the merge's softmax temperature (the sampler's bake by default).
         fill: give the texels no view saw the value of the surface near them (:func:`~..uv.fill_unpainted`).
-        tangent_space: normals come back as a tangent-space normal map (:func:`tangent_space_normals`, what glTF
-            reads), else in the world frame.
+        tangent_space: normals come back as a tangent-space normal map (each surface point's own frame, what
+            glTF reads), else in the world frame.
+        views: the cameras' :class:`~..render.ViewGeometry` at the images' size, when already rendered.
     Returns:
         texture (T, T, C) in [0, 1] (normals encoded as 0.5 + 0.5 n, unit length) and coverage (T, T) bool.
 
@@ -117,14 +122,13 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         values = values[..., :3] * 2.0 - 1.0
         if kind == "normal_camera":
             values = camera_normals_to_world(values, cameras)
-    views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
+    if views is None or len(views) != n or tuple(views[0].frags.face_id.shape) != (h, w):
+        views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
     if kind.startswith("normal"):
         per_view, visible, similarity = _normal_reads(mesh, views, values, masks, int(texture_size), tangent_space)
     else:
         tviews = [grender.instance_texel_view(mesh, int(texture_size), v) for v in views]
         per_view = torch.stack([grender.inverse_render(img, tv) for img, tv in zip(values, tviews)])
-        if kind == "colour":  # read where each view sees a texel as the image holds it; mixed in linear light
-            per_view = srgb_to_linear(per_view)
         visible = torch.stack([t.visible for t in tviews])
         if masks is not None:
             held = torch.stack([grender.inverse_render(m[..., None].float(), tv)[..., 0]
@@ -135,7 +139,12 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
     merged = (weights[..., None] * per_view).sum(dim=0)
     coverage = visible.any(dim=0)
     if kind == "colour":
-        merged = linear_to_srgb(merged)
+        # colours mix in linear light; where one view holds (nearly) all the weight the mix is that view's value
+        # in either space, so only the texels several views share are converted
+        mixed = (weights > MIX_WEIGHT).sum(dim=0) > 1
+        if bool(mixed.any()):
+            w_mixed = weights[:, mixed][..., None]
+            merged[mixed] = linear_to_srgb((w_mixed * srgb_to_linear(per_view[:, mixed])).sum(dim=0))
     elif kind.startswith("normal"):
         merged = merged / merged.norm(dim=-1, keepdim=True).clamp_min(1e-8)
         merged = torch.where(coverage[..., None], merged * 0.5 + 0.5, torch.zeros_like(merged))
