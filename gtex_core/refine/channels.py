@@ -141,10 +141,18 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
     if kind == "colour":
         # colours mix in linear light; where one view holds (nearly) all the weight the mix is that view's value
         # in either space, so only the texels several views share are converted
-        mixed = (weights > MIX_WEIGHT).sum(dim=0) > 1
+        counted = weights > MIX_WEIGHT
+        mixed = counted.sum(dim=0) > 1
         if bool(mixed.any()):
-            w_mixed = weights[:, mixed][..., None]
-            merged[mixed] = linear_to_srgb((w_mixed * srgb_to_linear(per_view[:, mixed])).sum(dim=0))
+            # only the (view, texel) pairs that count: about two per shared texel, not every view
+            pick = counted & mixed[None]
+            texel = torch.arange(merged.shape[0] * merged.shape[1]).reshape(merged.shape[:2]).expand_as(pick)[pick]
+            w_pick = weights[pick]
+            linear = torch.zeros(merged.shape[0] * merged.shape[1], 3)
+            linear.index_add_(0, texel, srgb_to_linear(per_view[pick]) * w_pick[:, None])
+            total = torch.zeros(merged.shape[0] * merged.shape[1]).index_add_(0, texel, w_pick)
+            flat = mixed.reshape(-1)
+            merged.reshape(-1, 3)[flat] = linear_to_srgb(linear[flat] / total[flat, None].clamp_min(1e-12))
     elif kind.startswith("normal"):
         merged = merged / merged.norm(dim=-1, keepdim=True).clamp_min(1e-8)
         merged = torch.where(coverage[..., None], merged * 0.5 + 0.5, torch.zeros_like(merged))
