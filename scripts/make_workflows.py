@@ -4,6 +4,7 @@ headless/workflows/shipped.py.
     python scripts/make_workflows.py            # uses $GTEX_COMFYUI_PATH or .host/comfyui
     python scripts/make_workflows.py --check    # exit 1 when the files differ from what would be written
     python scripts/make_workflows.py --thumbnails   # also (re)write workflows/<name>.jpg and assets/icon.png
+    python scripts/make_workflows.py --thumbnails --only genesistex_pbr_sd15   # one workflow's thumbnail
 
 The node definitions (widget lists, sockets) come from the host's loaded nodes, so the files always match the code;
 each UI workflow is also checked against them (``conversion.check_ui_workflow``, the frontend's view) before it is
@@ -41,7 +42,7 @@ def render_all(host) -> dict[str, str]:
     return files
 
 
-def write_thumbnails(size: int = 384) -> list[Path]:
+def write_thumbnails(size: int = 384, only: set[str] | None = None) -> list[Path]:
     """``workflows/<name>.jpg`` for every shipped workflow: the bundled cow textured by the oracle pipeline with the
     workflow's stages (sampling only for the fast preview), its head three-quarters towards the camera. Real
     checkpoints paint from the prompt; the picture shows what the workflow's stages produce on a known texture."""
@@ -59,6 +60,8 @@ def write_thumbnails(size: int = 384) -> list[Path]:
     icon_cams = gcam.make_camera_set([(15.0, 125.0)], ICON_SIZE, ICON_SIZE, name="icon")
     written = []
     for name, variant in shipped.VARIANTS.items():
+        if only is not None and name not in only:
+            continue
         config = oracle.PipelineConfig(view_size=256, texture_size=512, steps=20, inpainting=variant.refine,
                                        img2img=variant.refine, style_consistency=variant.style_consistency)
         if variant.edit:
@@ -118,9 +121,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="only compare with the files in workflows/")
     parser.add_argument("--thumbnails", action="store_true", help="also write the template thumbnails (.jpg)")
+    parser.add_argument("--only", action="append", metavar="NAME",
+                        help="with --thumbnails: only this workflow's (repeatable)")
     args = parser.parse_args(argv)
     if args.thumbnails and not args.check:
-        for path in write_thumbnails():
+        for path in write_thumbnails(only=set(args.only) if args.only else None):
             print(f"wrote workflows/{path.name}")
     host = start_host(tempfile.mkdtemp(prefix="gtex_make_workflows_"), load_plugin=True, load_tiny_models=True,
                       options=HostOptions(cpu=True))

@@ -61,7 +61,7 @@ class Overrides:
     filename_prefix: str | None = None  # GTexExportGLB / SaveImage
     steps: int | None = None  # every GenesisTex sampler and refiner
     view_size: int | None = None  # every GTexCameraSet (width and height)
-    texture_size: int | None = None  # GTexUVUnwrap and GTexTextureSpaceSampler
+    texture_size: int | None = None  # GTexUVUnwrap, GTexTextureSpaceSampler and GTexBakeViews (the maps)
     lora: str | None = None  # a LoraLoader between the checkpoint and every MODEL/CLIP user
     lora_strength: float = 1.0
 
@@ -143,7 +143,8 @@ def apply_overrides(prompt: dict, ov: Overrides) -> dict:
     for value, targets, flag in ((ov.steps, [(c, ("steps",)) for c in STEP_NODES], "--steps"),
                                  (ov.view_size, [("GTexCameraSet", ("width", "height"))], "--view-size"),
                                  (ov.texture_size, [("GTexUVUnwrap", ("texture_size",)),
-                                                    ("GTexTextureSpaceSampler", ("texture_size",))],
+                                                    ("GTexTextureSpaceSampler", ("texture_size",)),
+                                                    ("GTexBakeViews", ("texture_size",))],
                                   "--texture-size")):
         if value is None:
             continue

@@ -7,6 +7,9 @@
   low CFG, core ModelSamplingDiscrete in front of every stage.
 - ``genesistex_retexture_region``: local re-texturing of a textured mesh: a region drawn on a view is repainted
   by every stage, the rest of the file's own texture is kept.
+- ``genesistex_pbr_sd15``: the paper pipeline, then a material: views of the painted mesh decomposed by Marigold's
+  IID appearance model (Material Estimate), albedo / metallic-roughness / normals baked back (Bake Views) and
+  exported as base colour (the light taken out), metallic-roughness and normal maps.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ DEFAULT_PROMPT = "a cow with black and white patches, pink nose, photorealistic,
 DEFAULT_NEGATIVE = "blurry, low quality, strong shadows, text, watermark"
 SD15_CHECKPOINT = "v1-5-pruned-emaonly-fp16.safetensors"  # the name ComfyUI's own default graph loads
 SD15_DEPTH_CONTROLNET = "control_v11f1p_sd15_depth_fp16.safetensors"
+#: The Marigold IID pipeline folder the PBR workflow's Material Estimate names (models/marigold/<this>).
+MARIGOLD_APPEARANCE = "marigold-iid-appearance-v1-1"
 #: Where the frontend's missing-models dialog may download the workflows' public model files from
 #: (``properties.models`` of a loader node: name, url, directory). Its rules: huggingface.co or civitai.com,
 #: ``.safetensors``/``.sft`` only; the name must equal the loader's value.
@@ -37,7 +42,7 @@ MODEL_SOURCES = {
 }
 #: (class, input) COMBOs listing the machine's files: their values are names the user must have.
 MACHINE_LISTS = (("CheckpointLoaderSimple", "ckpt_name"), ("ControlNetLoader", "control_net_name"),
-                 ("GTexLoadMesh", "mesh_file"))
+                 ("GTexLoadMesh", "mesh_file"), ("GTexMaterialEstimate", "model"))
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,7 @@ class Variant:
     refine_steps: int | None = None  # inpainting and img2img steps; None keeps the nodes' defaults
     edit: bool = False  # re-texture a region of the mesh's own texture (the rest is kept)
     mesh: str = DEFAULT_MESH
+    pbr: bool = False  # then a material: Material Estimate, Bake Views, Export GLB's maps
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,14 @@ Models:
 
 Stages: 1 sampling in texture space over 4 views of 1024 x 1024 (20 steps, CFG 4.5, the flow form of the paper's DDIM step on the model's shift-3 schedule, dynamic alignment, cross-view joint attention on the transformer and the VAE), 2 reference inpainting over 13 views, 3 img2img over 8 views with histogram matching, 4 export (output/GenesisTex/)."""
 
+_PBR_NOTE = """GenesisTex: a PBR material (SD1.5 paper pipeline, then albedo without the light, roughness, metallic, normals)
+
+Models:
+- Load Checkpoint / Load ControlNet Model: as in the paper workflow (an SD1.5 checkpoint; control_v11f1p_sd15_depth_fp16.safetensors).
+- Material Estimate: Marigold's IID appearance model as a folder in models/marigold: download the whole folder of prs-eth/marigold-iid-appearance-v1-1 from Hugging Face (model_index.json, unet/, vae/, text_encoder/, tokenizer/, scheduler/) into models/marigold/marigold-iid-appearance-v1-1. It needs the diffusers package (pip install "diffusers>=0.43" in ComfyUI's Python).
+
+Stages 1-3 paint the texture as the paper does. 4 Material: the painted mesh is rendered from the 8 img2img cameras; Material Estimate takes the light out of each view (albedo) and predicts roughness and metallic; Bake Views merges them back into the texture (and the mesh's normals into a tangent-space normal map). 5 Export: the GLB's base colour is the albedo, with metallic-roughness and normal maps (output/GenesisTex/); the lit texture is saved beside it."""
+
 #: The tiny-model architectures of flow-matching transformers (the tests skip their runs on hosts without them).
 FLOW_ARCHS = ("flux", "sd3")
 
@@ -165,6 +179,9 @@ VARIANTS = {
                                            "GenesisTex re-texture a region (SD1.5, the rest kept)",
                                            SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024, "sd15_lite", True,
                                            True, 20, _EDIT_NOTE, edit=True, mesh="3d/fuze.obj"),
+    "genesistex_pbr_sd15": Variant("genesistex_pbr_sd15", "GenesisTex PBR material (SD1.5 + Marigold)",
+                                   SD15_CHECKPOINT, SD15_DEPTH_CONTROLNET, 512, 1024, "sd15_lite", True, True, 20,
+                                   _PBR_NOTE, pbr=True),
     "genesistex_flux": Variant("genesistex_flux", "GenesisTex on FLUX.1 (flow matching)", "flux1-dev-fp8.safetensors",
                                "FLUX.1-dev-ControlNet-Union-Pro-2.0.safetensors", 1024, 2048, "flux", True, True, 20,
                                _FLUX_NOTE, cfg=1.0),
@@ -185,7 +202,7 @@ def edit_stroke_pixels(side: int) -> tuple[int, int, int, int]:
 
 GROUP_GAP = 90
 _COLORS = {"models": "#8A8", "mesh": "#88A", "sample": "#b06634", "inpaint": "#a1309b", "img2img": "#3f789e",
-           "export": "#8AA"}
+           "export": "#8AA", "material": "#a88a3f"}
 
 
 def model_hints(filename: str) -> dict:
@@ -289,19 +306,46 @@ def build(variant: Variant, specs: dict[str, NodeSpec]) -> tuple[dict, dict]:
         texture = refine.out("texture")
         final_cams = img2img_cams
 
-    # column 4: export and previews
-    export = g.add("GTexExportGLB", 4, title="Export GLB", widgets={"filename_prefix": "GenesisTex/" + variant.name},
-                   inputs={"mesh": mesh, "texture": texture})
-    preview3d = g.add("Preview3D", 4, title="Preview 3D", inputs={"model_file": export.out("glb_path")})
-    save_tex = g.add("SaveImage", 4, title="Save texture",
+    # column 4: export and previews (after the material's column in the PBR workflow)
+    lit, maps, column = texture, {}, 4
+    if variant.pbr:
+        texture, maps = _material(g, variant, mesh, final_cams, texture)
+        column = 5
+    export = g.add("GTexExportGLB", column, title="Export GLB",
+                   widgets={"filename_prefix": "GenesisTex/" + variant.name}, inputs={"mesh": mesh, "texture": texture,
+                                                                                     **maps})
+    preview3d = g.add("Preview3D", column, title="Preview 3D", inputs={"model_file": export.out("glb_path")})
+    save_tex = g.add("SaveImage", column, title="Save texture" if not variant.pbr else "Save the lit texture",
                      widgets={"filename_prefix": "GenesisTex/" + variant.name + "_texture"},
-                     inputs={"images": texture})
-    render = g.add("GTexRenderViews", 4, title="Render the result",
+                     inputs={"images": lit})
+    render = g.add("GTexRenderViews", column, title="Render the result",
                    inputs={"mesh": mesh, "cameras": final_cams.out("cameras"), "texture": texture})
-    render_prev = g.add("PreviewImage", 4, title="Textured views", inputs={"images": render.out("textured")})
-    g.group("4 Export and preview", [export, preview3d, save_tex, render, render_prev], _COLORS["export"])
+    render_prev = g.add("PreviewImage", column, title="Textured views", inputs={"images": render.out("textured")})
+    g.group(f"{column} Export and preview", [export, preview3d, save_tex, render, render_prev], _COLORS["export"])
     ui = g.ui(variant.title)
     return ui, g.api()
+
+
+def _material(g: GraphBuilder, variant: Variant, mesh, cams, texture) -> tuple:
+    """Column 4 of the PBR workflow: views of the painted mesh, Material Estimate, Bake Views per channel. Returns
+    the base colour (the baked albedo) and Export GLB's map inputs."""
+    views = g.add("GTexRenderViews", 4, title="Views of the painted mesh",
+                  inputs={"mesh": mesh, "cameras": cams.out("cameras"), "texture": texture})
+    estimate = g.add("GTexMaterialEstimate", 4, title="Material estimate (Marigold IID)",
+                     widgets={"model": MARIGOLD_APPEARANCE, "seed": 3}, inputs={"images": views.out("textured")})
+    baked = {}
+    for key, title, source, channel in (("albedo", "Bake albedo", estimate.out("albedo"), "colour"),
+                                        ("metallic_roughness", "Bake roughness + metallic",
+                                         estimate.out("metallic_roughness"), "data"),
+                                        ("normal", "Bake normals", views.out("normal"), "normal_camera")):
+        baked[key] = g.add("GTexBakeViews", 4, title=title,
+                           widgets={"channel": channel, "texture_size": variant.texture_size},
+                           inputs={"mesh": mesh, "cameras": cams.out("cameras"), "images": source,
+                                   "masks": views.out("mask")})
+    albedo_prev = g.add("PreviewImage", 4, title="Albedo per view", inputs={"images": estimate.out("albedo")})
+    g.group("4 Material (albedo, roughness, metallic, normals)", [views, estimate, *baked.values(), albedo_prev],
+            _COLORS["material"])
+    return baked["albedo"].out("texture"), {k: v.out("texture") for k, v in baked.items() if k != "albedo"}
 
 
 def _edit_region(g: GraphBuilder, variant: Variant, mesh, sample_cams) -> dict:

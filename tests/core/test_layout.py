@@ -66,8 +66,8 @@ def test_loaders_carry_download_hints_the_frontend_accepts():
             assert hint["url"].rsplit("/", 1)[-1] == value  # the file downloaded is the file the loader names
             hinted += 1
     # every SD1.5 and SDXL loader but the LCM checkpoint: 2 (paper SD1.5) + 2 (SDXL) + 2 (fast) + 1 (few-step) +
-    # 2 (re-texture)
-    assert hinted == 9
+    # 2 (re-texture) + 2 (PBR)
+    assert hinted == 11
 
 
 def _registry_check():

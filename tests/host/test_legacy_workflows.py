@@ -28,7 +28,7 @@ def specs(plugin_host):
 
 def test_the_legacy_copies_are_the_shipped_set():
     """Every workflow shipped when the COMBO labels were renamed has its copy (later ones never had labels)."""
-    before_rename = sorted(n for n, v in shipped.VARIANTS.items() if v.arch not in shipped.FLOW_ARCHS)
+    before_rename = sorted(n for n, v in shipped.VARIANTS.items() if v.arch not in shipped.FLOW_ARCHS and not v.pbr)
     assert NAMES == before_rename
     assert sorted(p.name for p in (LEGACY / "api").glob("*.json")) == [f"{n}.api.json" for n in NAMES]
 

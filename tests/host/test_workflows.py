@@ -27,12 +27,14 @@ RUNS = [pytest.param(n, marks=pytest.mark.slow) if "sdxl" in n else n for n in N
 #: Steps of every sampling and refinement stage in the headless runs.
 RUN_STEPS = 2
 REDUCED_VIEWS = {"genesistex_fewstep_sd15": 128, "genesistex_paper_sdxl": 128, "genesistex_retexture_region": 128,
-                 "genesistex_paper_sd15": 128, "genesistex_flux": 128, "genesistex_sd35": 128}
+                 "genesistex_paper_sd15": 128, "genesistex_flux": 128, "genesistex_sd35": 128,
+                 "genesistex_pbr_sd15": 128}
 #: SDXL runs 1 step per stage: its 13 + 8 refinement views on the double-width canvas cost minutes of CI per step,
 #: and every node, view and model call (pooled output, size inputs) runs at any step count.
 STEPS = {"genesistex_paper_sdxl": 1}
 #: SDXL's 2048² texture: its bakes over 21 views were most of the test's time at any view size.
-REDUCED_TEXTURE = {"genesistex_paper_sdxl": 512, "genesistex_flux": 512, "genesistex_sd35": 512}
+REDUCED_TEXTURE = {"genesistex_paper_sdxl": 512, "genesistex_flux": 512, "genesistex_sd35": 512,
+                   "genesistex_pbr_sd15": 512}
 
 
 def skip_without_flow_models(plugin_host, variant) -> None:
@@ -45,6 +47,23 @@ def skip_without_flow_models(plugin_host, variant) -> None:
 
 def _load(name, api=False):
     return json.loads((WORKFLOWS / "api" / f"{name}.api.json" if api else WORKFLOWS / f"{name}.json").read_text())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def marigold(plugin_host):
+    """The PBR workflow's Material Estimate model: a tiny random-weight Marigold pipeline under the folder name the
+    workflow names, in the host's models/marigold (removed afterwards; a folder there already is left alone)."""
+    import shutil
+
+    from comfyui_genesistex.headless.testing import tiny_marigold
+
+    target = Path(plugin_host.comfy_path) / "models" / "marigold" / shipped.MARIGOLD_APPEARANCE
+    if target.exists():
+        yield target
+        return
+    tiny_marigold.write_tiny_marigold(target)
+    yield target
+    shutil.rmtree(target, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
@@ -211,6 +230,12 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
     tree = json.loads(glb.read_bytes()[20:20 + int.from_bytes(glb.read_bytes()[12:16], "little")])
     # NORMAL written: viewers shade it smooth, not faceted
     assert all("NORMAL" in p["attributes"] for m in tree["meshes"] for p in m["primitives"])
+    if variant.pbr:  # the material: albedo as base colour, metallic-roughness and normal maps with its frame
+        [material] = tree["materials"]
+        assert "metallicRoughnessTexture" in material["pbrMetallicRoughness"] and "normalTexture" in material
+        assert all("TANGENT" in p["attributes"] for m in tree["meshes"] for p in m["primitives"])
+        est = by_type["GTexMaterialEstimate"][0]
+        assert src[0] in by_type["GTexBakeViews"] and prompt[src[0]]["inputs"]["images"] == [est, 0]
     if name == "genesistex_paper_sd15":  # spot, smooth and unwrapped: Blender imports every face smooth-shaded
         [spot] = gltf_clients.blender_import(glb)["meshes"].values()
         assert spot["smooth_share"] == 1.0 and list(spot["materials"].values())[0] is not None
