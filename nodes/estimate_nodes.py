@@ -29,8 +29,11 @@ def model_folders() -> list[str]:
         import folder_paths
     except ImportError:
         return []
+    default = os.path.join(folder_paths.models_dir, FOLDER)
     if FOLDER not in folder_paths.folder_names_and_paths:
-        folder_paths.folder_names_and_paths[FOLDER] = ([os.path.join(folder_paths.models_dir, FOLDER)], set())
+        folder_paths.folder_names_and_paths[FOLDER] = ([default], set())
+    elif default not in folder_paths.folder_names_and_paths[FOLDER][0]:  # extra_model_paths.yaml named it first
+        folder_paths.folder_names_and_paths[FOLDER][0].append(default)
     names = []
     for root in folder_paths.folder_names_and_paths[FOLDER][0]:
         if os.path.isdir(root):

@@ -68,3 +68,19 @@ def test_the_tiny_pipeline_runs_and_predicts_its_targets(tmp_path):
     pipe.set_progress_bar_config(disable=True)
     out = pipe(torch.rand(2, 3, 24, 32), num_inference_steps=1, output_type="pt").prediction
     assert out.shape == (4, 3, 24, 32) and 0 <= float(out.min()) and float(out.max()) <= 1
+
+
+def test_pipeline_folders_are_listed_from_every_marigold_path(monkeypatch, tmp_path):
+    """models/marigold is listed even when extra_model_paths.yaml named another marigold folder first; only folders
+    holding a model_index.json are models."""
+    import types
+
+    models, extra = tmp_path / "models", tmp_path / "elsewhere"
+    for folder, name in ((models / "marigold", "a"), (extra, "b"), (extra, "not_a_model")):
+        (folder / name).mkdir(parents=True)
+        if name != "not_a_model":
+            (folder / name / "model_index.json").write_text("{}")
+    fake = types.SimpleNamespace(models_dir=str(models), folder_names_and_paths={"marigold": ([str(extra)], set())})
+    monkeypatch.setitem(sys.modules, "folder_paths", fake)
+    assert estimate_nodes.model_folders() == ["b", "a"]
+    assert str(models / "marigold") in fake.folder_names_and_paths["marigold"][0]
