@@ -22,7 +22,9 @@ NAMES = sorted(shipped.VARIANTS)
 #: tests/host/test_workflows.py runs those twins. Few-step: the paper graph plus a ModelSamplingDiscrete node and
 #: other settings (a queued run at 512² costs minutes of CI). SDXL: the queued run at its 1024² views took 14 min
 #: of a 2-core CI machine; the host test runs its twin at reduced views.
-LOAD_ONLY = {"genesistex_fewstep_sd15", "genesistex_paper_sdxl"}
+#: PBR: the paper graph (queued above) plus the material stage, whose run needs a Marigold pipeline folder; its
+#: headless twin runs in tests/host/test_workflows.py with a tiny one written there.
+LOAD_ONLY = {"genesistex_fewstep_sd15", "genesistex_paper_sdxl", "genesistex_pbr_sd15"}
 
 _WAIT_APP = """
 const done = arguments[arguments.length - 1];
