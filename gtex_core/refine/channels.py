@@ -54,30 +54,51 @@ def camera_normals_to_world(normals: torch.Tensor, cameras: CameraSet) -> torch.
     return out
 
 
+def _vertex_frames(mesh: GTexMesh) -> torch.Tensor:
+    """(V, 4) the tangent frame of ``mesh``'s UVs (:func:`~..geometry.tangents.vertex_tangents` of its export
+    normals: the frame Export GLB writes as ``TANGENT``)."""
+    from ..geometry.tangents import vertex_tangents
+
+    uvs = mesh.require_uvs("a tangent-space normal map")
+    return torch.from_numpy(vertex_tangents(mesh.vertices.numpy(), mesh.export_normals.numpy(), uvs.numpy(),
+                                            mesh.faces.numpy()))
+
+
+def _texel_frames(mesh: GTexMesh, size: int, faces: torch.Tensor, frame: torch.Tensor):
+    """The ``size``² texels that ``faces`` (one layer of :meth:`~..geometry.GTexMesh.instance_layers`) cover:
+    (their (K,) flat indices, (K, 3) surface points, (K, 3) geometric normals (what the visibility test uses),
+    and their tangent frames (T, B, N), each (K, 3))."""
+    frags = grender.rasterize_uv(mesh, size, owners=faces)
+    index = frags.mask.reshape(-1).nonzero().squeeze(1)
+
+    def at(values):
+        return grender.interpolate(values, mesh.faces, frags).reshape(size * size, -1)[index]
+
+    unit = torch.nn.functional.normalize
+    n = unit(at(mesh.export_normals), dim=-1)
+    t = at(frame[:, :3])
+    t = unit(t - n * (n * t).sum(-1, keepdim=True), dim=-1)
+    hand = frame[:, 3][mesh.faces[frags.face_id.reshape(-1)[index].clamp_min(0), 0]]
+    b = torch.cross(n, t, dim=-1) * hand[:, None]
+    return index, at(mesh.vertices), unit(at(mesh.vertex_normals), dim=-1), (t, b, n)
+
+
+def _to_tangent(value: torch.Tensor, tbn) -> torch.Tensor:
+    t, b, n = tbn
+    return torch.stack([(value * t).sum(-1), (value * b).sum(-1), (value * n).sum(-1)], dim=-1)
+
+
 def tangent_space_normals(mesh: GTexMesh, world: torch.Tensor) -> torch.Tensor:
     """(T, T, 3) unit world-frame normals encoded 0.5 + 0.5 n -> the tangent-space normal map of ``mesh``'s UVs
     (glTF's convention, the frame :func:`~..geometry.tangents.vertex_tangents` gives and Export GLB writes as
-    ``TANGENT``); (0.5, 0.5, 1), the unperturbed normal, outside the charts."""
-    from ..geometry.tangents import vertex_tangents
-
+    ``TANGENT``), in the frame of each texel's owning surface point; (0.5, 0.5, 1), the unperturbed normal,
+    outside the charts."""
     size = int(world.shape[0])
-    uvs = mesh.require_uvs("a tangent-space normal map")
-    normals = mesh.export_normals
-    frame = torch.from_numpy(vertex_tangents(mesh.vertices.numpy(), normals.numpy(), uvs.numpy(),
-                                             mesh.faces.numpy()))
-    frags = grender.rasterize_uv(mesh, size)
-    t = grender.interpolate(frame[:, :3], mesh.faces, frags)
-    n = grender.interpolate(normals, mesh.faces, frags)
-    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    t = t - n * (n * t).sum(-1, keepdim=True)
-    t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w = frame[:, 3][mesh.faces[frags.face_id.clamp_min(0), 0]]
-    b = torch.cross(n, t, dim=-1) * w[..., None]
-    v = world.float() * 2.0 - 1.0
-    local = torch.stack([(v * t).sum(-1), (v * b).sum(-1), (v * n).sum(-1)], dim=-1)
-    local = local / local.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    flat = torch.tensor([0.0, 0.0, 1.0])
-    return torch.where(frags.mask[..., None], local, flat) * 0.5 + 0.5
+    index, _, _, tbn = _texel_frames(mesh, size, mesh.texel_faces, _vertex_frames(mesh))
+    out = torch.tensor([0.0, 0.0, 1.0]).repeat(size * size, 1)
+    local = _to_tangent(world.float().reshape(-1, 3)[index] * 2.0 - 1.0, tbn)
+    out[index] = local / local.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return out.reshape(size, size, 3) * 0.5 + 0.5
 
 
 def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, texture_size: int, kind: str = "colour",
@@ -170,32 +191,16 @@ def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: tor
     shares the texel (mirrored charts, instances), and turned into that point's own tangent frame (a mirrored
     point's frame is mirrored too, so both sides read alike in the map). Returns the (N, T, T, 3) reads, (N, T, T)
     visibility and similarity: what :func:`grender.instance_texel_view` and R^-1 give for other channels."""
-    from ..geometry.tangents import vertex_tangents
     from ..support import grid as ggrid
 
-    frame = torch.from_numpy(vertex_tangents(mesh.vertices.numpy(), mesh.export_normals.numpy(),
-                                             mesh.require_uvs().numpy(), mesh.faces.numpy()))
-    layers = []
-    for faces in mesh.instance_layers():
-        frags = grender.rasterize_uv(mesh, size, owners=faces)
-        index = frags.mask.reshape(-1).nonzero().squeeze(1)
-
-        def at(values, frags=frags, index=index):
-            return grender.interpolate(values, mesh.faces, frags).reshape(size * size, -1)[index]
-
-        unit = torch.nn.functional.normalize
-        n_geo = unit(at(mesh.vertex_normals), dim=-1)  # what the texel visibility test uses
-        n = unit(at(mesh.export_normals), dim=-1)
-        t = at(frame[:, :3])
-        t = unit(t - n * (n * t).sum(-1, keepdim=True), dim=-1)
-        hand = frame[:, 3][mesh.faces[frags.face_id.reshape(-1)[index].clamp_min(0), 0]]
-        layers.append((index, at(mesh.vertices), n_geo, (t, torch.cross(n, t, dim=-1) * hand[:, None], n)))
+    frame = _vertex_frames(mesh)
+    layers = [_texel_frames(mesh, size, faces, frame) for faces in mesh.instance_layers()]
     reads = torch.zeros((len(views), size * size, 3))
     visible = torch.zeros((len(views), size * size), dtype=torch.bool)
     similarity = torch.zeros((len(views), size * size))
     for v, view in enumerate(views):
         h, w = view.frags.face_id.shape
-        for index, pos, n_geo, (t, b, n) in layers:
+        for index, pos, n_geo, tbn in layers:
             ok, xy, sim = grender.visible_points(pos, n_geo, view)
             grid = ggrid.pixels_to_grid(xy.float(), w, h)
             if masks is not None:
@@ -205,8 +210,7 @@ def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: tor
                 continue
             value = grender.sample_at(normals[v], grid[take])
             if tangent_space:
-                value = torch.stack([(value * t[take]).sum(-1), (value * b[take]).sum(-1),
-                                     (value * n[take]).sum(-1)], dim=-1)
+                value = _to_tangent(value, tuple(x[take] for x in tbn))
             at_take = index[take]
             reads[v, at_take] = value
             visible[v, at_take] = True

@@ -17,24 +17,24 @@ from comfyui_genesistex.headless.workflows import overrides, shipped
 WORKFLOWS = Path(__file__).resolve().parents[2] / "workflows"
 
 
-@pytest.fixture(scope="module")
-def character(plugin_host):
-    d = plugin_host.input_dir / "3d"
-    d.mkdir(exist_ok=True)
-    path = d / "gtex_test_character.glb"
-    path.write_bytes(skinned_asset.skinned_glb())
+def _in_input(plugin_host, name: str, data: bytes):
+    """``data`` as input/3d/``name`` for the module's tests, removed afterwards."""
+    path = plugin_host.input_dir / "3d" / name
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(data)
     yield path
     path.unlink()
+
+
+@pytest.fixture(scope="module")
+def character(plugin_host):
+    yield from _in_input(plugin_host, "gtex_test_character.glb", skinned_asset.skinned_glb())
 
 
 @pytest.fixture(scope="module")
 def visored(plugin_host):
     """The character with a part without UVs (a see-through "Visor" in a factor-only material)."""
-    path = plugin_host.input_dir / "3d" / "gtex_test_visored.glb"
-    path.parent.mkdir(exist_ok=True)
-    path.write_bytes(skinned_asset.skinned_glb(visor=True))
-    yield path
-    path.unlink()
+    yield from _in_input(plugin_host, "gtex_test_visored.glb", skinned_asset.skinned_glb(visor=True))
 
 
 def _run_on_character(plugin_host, character, name: str, uv_mode: str | None = None) -> Path:
@@ -109,11 +109,7 @@ def test_a_file_with_partial_uvs_keeps_its_layout(plugin_host, visored):
 @pytest.fixture(scope="module")
 def headed(plugin_host):
     """The character with one texture per material: its body ("Skin", 64²) and its head ("Face", 96x64)."""
-    path = plugin_host.input_dir / "3d" / "gtex_test_headed.glb"
-    path.parent.mkdir(exist_ok=True)
-    path.write_bytes(skinned_asset.skinned_glb(head=True))
-    yield path
-    path.unlink()
+    yield from _in_input(plugin_host, "gtex_test_headed.glb", skinned_asset.skinned_glb(head=True))
 
 
 @pytest.mark.parametrize("name", ["genesistex_retexture_region", "genesistex_fast_preview"])
