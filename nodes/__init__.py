@@ -3,7 +3,7 @@
 from .camera_nodes import GTexCameraSet
 from .consistency_nodes import GTexStyleConsistency
 from .edit_nodes import GTexEditMask, GTexMeshTexture
-from .estimate_nodes import GTexMaterialEstimate
+from .estimate_nodes import GTexMaterialEstimate, GTexNormalEstimate
 from .export_nodes import GTexExportGLB
 from .material_nodes import GTexBakeViews
 from .mesh_nodes import GTexLoadMesh, GTexToCoreMesh, GTexUVUnwrap
@@ -33,6 +33,7 @@ NODE_CLASS_MAPPINGS = {
     "GTexEditMask": GTexEditMask,
     "GTexBakeViews": GTexBakeViews,
     "GTexMaterialEstimate": GTexMaterialEstimate,
+    "GTexNormalEstimate": GTexNormalEstimate,
 }
 
 NODE_DISPLAY_NAME_MAPPINGS = {
@@ -54,4 +55,5 @@ NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexEditMask": "GenesisTex Edit Mask",
     "GTexBakeViews": "GenesisTex Bake Views",
     "GTexMaterialEstimate": "GenesisTex Material Estimate",
+    "GTexNormalEstimate": "GenesisTex Normal Estimate",
 }

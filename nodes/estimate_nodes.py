@@ -1,102 +1,37 @@
-"""GTexMaterialEstimate: per-view intrinsic decomposition (albedo without the light, roughness, metallic; or albedo
-and shading) with Marigold's IID models through diffusers, loaded from ComfyUI's ``models/marigold`` folder."""
+"""GTexMaterialEstimate, GTexNormalEstimate: per-view material channels predicted by Marigold's models through
+diffusers, loaded from ComfyUI's ``models/marigold`` folder: the intrinsic decomposition (albedo without the light,
+roughness, metallic; or albedo and shading) and surface normals in each camera's frame."""
 
 from __future__ import annotations
-
-import os
 
 import torch
 
 from ..gtex_core.refine import intrinsics as gintrinsics
-from ..gtex_core.support.model_work import ModelWork
-from . import _host
+from . import _marigold
 from ._checks import NodeInputError, finite_values
-from ._choices import Choices
 
-NODE = "GTexMaterialEstimate"
-#: The folder under ComfyUI's models directory (and extra_model_paths' ``marigold``) holding pipeline folders.
-FOLDER = "marigold"
-PRECISION = Choices(values=("auto", "fp32", "fp16", "bf16"),
-                    help={"auto": "fp16 on a GPU, fp32 on the CPU", "fp32": "full precision",
-                          "fp16": "half precision (GPU)", "bf16": "bfloat16"})
-#: One loaded pipeline, kept between runs: (folder, dtype) -> pipeline.
-_LOADED: dict = {}
+#: The model folders the nodes' errors name as examples (Hugging Face prs-eth/<name>).
+APPEARANCE_EXAMPLE = "marigold-iid-appearance-v1-1"
+NORMALS_EXAMPLE = "marigold-normals-v1-1"
 
 
-def model_folders() -> list[str]:
-    """The pipeline folders (a ``model_index.json`` inside) under every ``marigold`` models path, by name."""
-    try:
-        import folder_paths
-    except ImportError:
-        return []
-    default = os.path.join(folder_paths.models_dir, FOLDER)
-    if FOLDER not in folder_paths.folder_names_and_paths:
-        folder_paths.folder_names_and_paths[FOLDER] = ([default], set())
-    elif default not in folder_paths.folder_names_and_paths[FOLDER][0]:  # extra_model_paths.yaml named it first
-        folder_paths.folder_names_and_paths[FOLDER][0].append(default)
-    names = []
-    for root in folder_paths.folder_names_and_paths[FOLDER][0]:
-        if os.path.isdir(root):
-            names += [d for d in sorted(os.listdir(root)) if os.path.isfile(os.path.join(root, d, "model_index.json"))]
-    return list(dict.fromkeys(names))
-
-
-def _folder_path(name: str) -> str:
-    import folder_paths
-
-    if name not in model_folders():
-        raise NodeInputError(f"{NODE}: no model folder {name!r} in models/{FOLDER}; put a Marigold IID pipeline "
-                             f"folder there (e.g. marigold-iid-appearance-v1-1, with its model_index.json)")
-    for root in folder_paths.folder_names_and_paths[FOLDER][0]:
-        path = os.path.join(root, os.path.basename(name))  # a listed name: one folder level, never a path
-        if os.path.isfile(os.path.join(path, "model_index.json")):
-            return path
-    raise NodeInputError(f"{NODE}: model folder {name!r} disappeared")
-
-
-def _pipeline(path: str, dtype: torch.dtype):
-    try:
-        from diffusers import MarigoldIntrinsicsPipeline
-    except ImportError as exc:
-        raise NodeInputError(f"{NODE} needs the diffusers package (>= 0.43), which is not installed: pip install "
-                             f"'diffusers>=0.43' in ComfyUI's Python ({type(exc).__name__}: {exc})") from None
-    key = (path, dtype)
-    if key not in _LOADED:
-        _LOADED.clear()  # one model at a time: the previous one's memory goes
-        try:
-            pipe = MarigoldIntrinsicsPipeline.from_pretrained(path, torch_dtype=dtype, local_files_only=True)
-        except Exception as exc:  # diffusers raises many types for a folder it cannot read
-            raise NodeInputError(f"{NODE}: {os.path.basename(path)} is not a Marigold intrinsics pipeline it can "
-                                 f"load ({type(exc).__name__}: {exc})") from None
-        pipe.set_progress_bar_config(disable=True)
-        _LOADED[key] = pipe
-    return _LOADED[key]
-
-
-def _dtype(precision: str, device: torch.device) -> torch.dtype:
-    if precision == "auto":
-        return torch.float16 if device.type == "cuda" else torch.float32
-    return {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
+def _checked(node: str, images) -> None:
+    if images.ndim != 4 or images.shape[-1] < 3:
+        raise NodeInputError(f"{node}: images must be an IMAGE batch (N, H, W, 3), got {tuple(images.shape)}")
+    finite_values(node, "images", images, channels=True)
 
 
 class GTexMaterialEstimate:
+    NODE = "GTexMaterialEstimate"
+
     @classmethod
     def INPUT_TYPES(cls):
         return {
             "required": {
-                "model": (model_folders(), {"tooltip": f"A Marigold IID pipeline folder in models/{FOLDER} "
-                                                       "(appearance: albedo, roughness, metallic; lighting: "
-                                                       "albedo, shading, residual)."}),
-                "images": ("IMAGE", {"tooltip": "The views to decompose (e.g. Render Views' textured output)."}),
-                "steps": ("INT", {"default": 0, "min": 0, "max": 100,
-                                  "tooltip": "Denoising steps (0: the model's own default)."}),
-                "ensemble": ("INT", {"default": 1, "min": 1, "max": 16,
-                                     "tooltip": "Predictions averaged per view (more: steadier, slower)."}),
-                "processing_resolution": ("INT", {"default": 0, "min": 0, "max": 4096, "step": 8,
-                                                  "tooltip": "Longest side the model works at (0: its default); "
-                                                             "the outputs have the images' size."}),
-                "seed": ("INT", {"default": 0, "min": 0, "max": 2**31 - 1}),
-                "precision": PRECISION.input("auto"),
+                "model": (_marigold.model_folders(), {"tooltip": f"A Marigold IID pipeline folder in models/"
+                                                                 f"{_marigold.FOLDER} (appearance: albedo, roughness, "
+                                                                 "metallic; lighting: albedo, shading, residual)."}),
+                **_marigold.common_inputs("decompose"),
             },
         }
 
@@ -111,37 +46,13 @@ class GTexMaterialEstimate:
     DESCRIPTION = "Per-view albedo, roughness and metallic (or shading) with Marigold's intrinsic decomposition."
 
     def estimate(self, model, images, steps, ensemble, processing_resolution, seed, precision):
-        if images.ndim != 4 or images.shape[-1] < 3:
-            raise NodeInputError(f"{NODE}: images must be an IMAGE batch (N, H, W, 3), got {tuple(images.shape)}")
-        finite_values(NODE, "images", images, channels=True)
-        path = _folder_path(str(model))
-        import comfy.model_management as mm
-
-        device = mm.get_torch_device()
-        dtype = _dtype(PRECISION.resolve(precision, NODE, "precision"), device)
-        pipe = _pipeline(path, dtype)
-        work = ModelWork()
-
-        def count(_module, args, kwargs):
-            latent = args[0] if args else kwargs["sample"]
-            work.add(int(latent.shape[0]), int(latent.shape[2]), int(latent.shape[3]))
-            _host.check_interrupted()
-
+        _checked(self.NODE, images)
         n = int(images.shape[0])
-        hook = pipe.unet.register_forward_pre_hook(count, with_kwargs=True)
-        try:
-            pipe.to(device)
-            generator = torch.Generator(device=device).manual_seed(int(seed))
-            out = pipe(images[..., :3].permute(0, 3, 1, 2).to(device, dtype), num_inference_steps=int(steps) or None,
-                       ensemble_size=int(ensemble), processing_resolution=int(processing_resolution) or None,
-                       batch_size=n, generator=generator, output_type="pt")
-        finally:
-            hook.remove()
-            pipe.to(mm.unet_offload_device())
-            mm.soft_empty_cache()
-        targets = gintrinsics.split_targets(out.prediction.cpu(), pipe.target_properties or {}, n)
+        pipe, prediction, work = _marigold.predict(self.NODE, model, "intrinsics", APPEARANCE_EXAMPLE, images, steps,
+                                                   ensemble, processing_resolution, seed, precision)
+        targets = gintrinsics.split_targets(prediction, pipe.target_properties or {}, n)
         if "albedo" not in targets:
-            raise NodeInputError(f"{NODE}: {model} predicts {sorted(targets)}, no albedo; pick an IID model")
+            raise NodeInputError(f"{self.NODE}: {model} predicts {sorted(targets)}, no albedo; pick an IID model")
         albedo = targets["albedo"]
         shape = albedo.shape[:3]
         rough, metal = targets.get("roughness"), targets.get("metallicity")
@@ -158,3 +69,35 @@ class GTexMaterialEstimate:
         packed = torch.stack([torch.zeros(shape), rough, metal], dim=-1)
         said.append(work.describe())
         return (albedo.contiguous(), packed.contiguous(), shading.contiguous(), "; ".join(said))
+
+
+class GTexNormalEstimate:
+    NODE = "GTexNormalEstimate"
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {
+            "required": {
+                "model": (_marigold.model_folders(), {"tooltip": f"A Marigold normals pipeline folder in models/"
+                                                                 f"{_marigold.FOLDER} (e.g. {NORMALS_EXAMPLE})."}),
+                **_marigold.common_inputs("estimate normals of"),
+            },
+        }
+
+    RETURN_TYPES = ("IMAGE", "STRING")
+    RETURN_NAMES = ("normals", "info")
+    OUTPUT_TOOLTIPS = ("Unit normals per view in its camera's frame (x right, y up, z towards the camera), encoded "
+                       "as 0.5 + 0.5 n: bake them with Bake Views' channel normal_camera.",
+                       "What the model predicted, and its model work.")
+    FUNCTION = "estimate"
+    CATEGORY = "GenesisTex/material"
+    DESCRIPTION = ("Per-view surface normals with Marigold's normals model: the detail a painted texture suggests, "
+                   "for a tangent-space normal map.")
+
+    def estimate(self, model, images, steps, ensemble, processing_resolution, seed, precision):
+        _checked(self.NODE, images)
+        n = int(images.shape[0])
+        _, prediction, work = _marigold.predict(self.NODE, model, "normals", NORMALS_EXAMPLE, images, steps,
+                                                ensemble, processing_resolution, seed, precision)
+        normals = gintrinsics.camera_normals(prediction, n)
+        return (normals, f"{model}: normals for {n} view(s); {work.describe()}")

@@ -110,7 +110,8 @@ class GTexExportGLB:
                                              "tooltip": "Extend chart colours into the gaps between charts so "
                                                         "filtering shows no seams."}),
                 "also_obj": ("BOOLEAN", {"default": False,
-                                         "tooltip": "Also write OBJ + MTL + PNG next to the GLB."}),
+                                         "tooltip": "Also write OBJ + MTL + PNG next to the GLB (and the maps' PNGs, "
+                                                    "named by the MTL)."}),
                 "save_metadata": ("BOOLEAN", {"default": True,
                                               "tooltip": "Write the prompt and the workflow into the GLB (asset."
                                                          "extras, like core SaveGLB), so dropping it on the "

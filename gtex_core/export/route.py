@@ -191,12 +191,22 @@ def _new_layout(mesh: GTexMesh) -> gltf_reindex.NewLayout | None:
                                   mesh.scene.face_part.numpy(), tuple(names.get(k, "") for k in range(len(names))))
 
 
-def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, bytes]:
+#: The material maps an MTL can name (the PBR extension Blender and three.js read): the payload's extension (the
+#: image beside the base colour's), the MTL statement and what of the map it holds.
+OBJ_MAPS = {"roughness.png": ("map_Pr", "metallic_roughness", 1), "metallic.png": ("map_Pm", "metallic_roughness", 2),
+            "normal.png": ("norm", "normal", None), "emissive.png": ("map_Ke", "emissive", None)}
+
+
+def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str, maps: dict | None = None) -> dict[str, bytes]:
     """OBJ + MTL + PNG payloads referencing each other by ``base`` (the final file stem) as
-    :func:`mtl_safe_name` writes it: store the MTL and the PNG as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``.
+    :func:`mtl_safe_name` writes it: store the MTL and the PNGs as ``mtl_safe_name(base)`` + ``.mtl`` / ``.png``
+    (and each map's extension of :data:`OBJ_MAPS`).
 
     The file's objects come back under their names (``o``) and its materials under theirs (``usemtl``, one
-    ``newmtl`` each in the MTL, every one with ``map_Kd`` the painted texture: they share its one layout)."""
+    ``newmtl`` each in the MTL, every one with ``map_Kd`` the painted texture: they share its one layout). Given
+    ``maps`` (:func:`glb_export`'s), each material also names the roughness, metallic, normal and emissive images
+    (``map_Pr``, ``map_Pm``, ``norm``, ``map_Ke``; roughness and metallic as grey images of their channel; the
+    normal map also as ``map_Bump``, the statement Blender reads it from)."""
     base = mtl_safe_name(base)
     uv = mesh.require_uvs("export").numpy()
     v = mesh.original_vertices().numpy()
@@ -224,8 +234,16 @@ def obj_payloads(mesh: GTexMesh, texture: torch.Tensor, base: str) -> dict[str, 
                 faces(mesh.part_faces[node.part].numpy())
     else:
         faces(np.arange(len(f)))
-    mtl = "".join(f"newmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n" for name in names)
-    return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture)}
+    given = {k: v for k, v in (maps or {}).items() if v is not None}
+    images = {ext: (stmt, given[key] if channel is None else given[key][..., channel:channel + 1].expand(-1, -1, 3))
+              for ext, (stmt, key, channel) in OBJ_MAPS.items() if key in given}
+    pbr = "".join(f"{stmt} {base}.{ext}\n" for ext, (stmt, _) in images.items())
+    # Blender's OBJ importer (5.0) skips "norm" and reads map_Bump as its normal map, as its exporter writes it
+    pbr += f"map_Bump -bm 1 {base}.normal.png\n" if "normal.png" in images else ""
+    pbr += "Ke 1 1 1\n" if "emissive.png" in images else ""  # MTL readers multiply the map by Ke, as glTF does
+    mtl = "".join(f"newmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {base}.png\n{pbr}" for name in names)
+    return {"obj": ("\n".join(lines) + "\n").encode(), "mtl": mtl.encode(), "png": texture_to_png(texture),
+            **{ext: texture_to_png(image) for ext, (_, image) in images.items()}}
 
 
 def _obj_material_names(mesh: GTexMesh) -> tuple[list[str], np.ndarray]:
@@ -292,13 +310,18 @@ def export_mesh(mesh: GTexMesh, texture: torch.Tensor, output_dir: str, filename
         if given:
             report += f"; material maps written: {', '.join(given)}"
             if "obj" in formats:
-                report += " (the OBJ's MTL has the base colour only)"
+                named = [stmt for stmt, key, _ in OBJ_MAPS.values() if key in given]
+                named += ["map_Bump (as Blender reads a normal map)"] if "normal" in given else []
+                report += f" (the OBJ's MTL names them with {', '.join(named)})" if named else ""
+                if "occlusion" in given:
+                    report += "; occlusion has no MTL statement: in the GLB only"
     if "obj" in formats:
         # The OBJ refers to its MTL/PNG by name, so the counter must be known first: claim, then rewrite. Those
         # two are stored under the name the OBJ and MTL can spell (one token, no leading '-').
-        stems = {"mtl": mtl_safe_name(name), "png": mtl_safe_name(name)}
+        exts = ["mtl", "png"] + [ext for ext, (_, key, _) in OBJ_MAPS.items() if (maps or {}).get(key) is not None]
+        stems = {ext: mtl_safe_name(name) for ext in exts}
         counter = _next_counter(folder, name, *stems.values())
-        payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_"))
+        payloads.update(obj_payloads(mesh, texture, f"{name}_{counter:05}_", maps))
         if sidecar is not None:
             payloads[SIDECAR_EXT] = _sidecar_bytes(sidecar)
         claimed, paths = _claim(folder, name, payloads, stems)

@@ -1,4 +1,5 @@
-"""An intrinsic decomposition's raw predictions read as material channels (Marigold's IID models' layout).
+"""Raw predictions of Marigold's models read as material channels: the IID models' intrinsic decomposition, the
+normals model's per-view normals.
 
 Marigold's intrinsics pipeline predicts T targets per image, image by image ((N * T, 3, H, W) in [0, 1]), and
 says what each holds in its ``target_properties``: ``target_names`` in order, and per target a
@@ -64,3 +65,21 @@ def _scaled(values: torch.Tensor, spec: dict) -> torch.Tensor:
         return values.clamp(0, 1)
     peak = values.flatten(1).max(dim=1).values.clamp_min(1e-6)
     return (values / peak.reshape(-1, *([1] * (values.ndim - 1)))).clamp(0, 1)
+
+
+def camera_normals(prediction: torch.Tensor, images: int) -> torch.Tensor:
+    """A normals model's raw predictions as per-view normal images: (N, 3, H, W) in [-1, 1] in each camera's frame
+    (x right, y up, z towards the camera, Marigold's convention) -> (N, H, W, 3) unit normals encoded as
+    0.5 + 0.5 n (what Bake Views' ``normal_camera`` reads). A prediction of (nearly) zero length faces the camera.
+
+    Raises:
+        IntrinsicsError: a prediction that is not N three-channel images.
+    """
+    if prediction.ndim != 4 or prediction.shape[0] != images or prediction.shape[1] != 3:
+        raise IntrinsicsError(f"{tuple(prediction.shape)} normal predictions for {images} image(s); expected "
+                              f"({images}, 3, H, W)")
+    n = prediction.float().permute(0, 2, 3, 1)
+    length = n.norm(dim=-1, keepdim=True)
+    facing = torch.tensor([0.0, 0.0, 1.0]).expand_as(n)
+    n = torch.where(length > 1e-6, n / length.clamp_min(1e-6), facing)
+    return (n * 0.5 + 0.5).clamp(0, 1).contiguous()

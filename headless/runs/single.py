@@ -21,6 +21,7 @@ from pathlib import Path
 from ..engine import HostOptions, errors_held_back, start_host
 from ..errors import PromptValidationError, RunError, RunInterrupted, WorkflowError
 from ..workflows import Overrides, apply_overrides, guess_arch, load_prompt, model_files_needed, swap_loaders
+from .estimators import missing_estimator_models, provide_tiny_estimators
 from .progress import ProgressPrinter
 from .staging import stage_mesh
 
@@ -66,6 +67,7 @@ def check_model_files(host, prompt: dict) -> None:
             problems.append(f"node {nid}: {folder} file '{name}' not found in "
                             f"{host.folder_paths.get_folder_paths(folder)}; available: {shown} (pick one with "
                             f"{flag} NAME)")
+    problems += missing_estimator_models(host.folder_paths, prompt)
     if problems:
         raise RunError("missing model files:\n  " + "\n  ".join(problems))
 
@@ -91,6 +93,7 @@ def prepare(host, workflow_name: str, overrides: Overrides, mesh: str | Path | N
         raise RunError(str(exc)) from None
     if tiny_models:
         prompt = swap_loaders(prompt, arch or guess_arch(prompt))
+        provide_tiny_estimators(host.folder_paths, prompt, host.workdir)
     else:
         check_model_files(host, prompt)
     try:

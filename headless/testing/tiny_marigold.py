@@ -1,12 +1,12 @@
-"""A tiny random-weight Marigold intrinsics pipeline in diffusers' folder layout, for tests (nothing downloaded).
+"""Tiny random-weight Marigold pipelines in diffusers' folder layout, for tests (nothing downloaded).
 
 Built from diffusers' and transformers' own classes at a fraction of the real size (a two-level UNet of 8/16
 channels, a two-level VAE, a one-layer CLIP text encoder with a 64-token vocabulary), with the target properties
 of Marigold's appearance model (albedo in sRGB; material = roughness, metallicity, - in linear) or its lighting
-model (albedo, shading, residual in linear, up to scale). Weight values do not change shapes, dtypes or the
-pipeline's code path, so everything but the look can be tested.
+model (albedo, shading, residual in linear, up to scale), or as Marigold's normals pipeline. Weight values do not
+change shapes, dtypes or the pipeline's code path, so everything but the look can be tested.
 
-    python -m comfyui_genesistex.headless.testing.tiny_marigold OUT_FOLDER [--lighting]
+    python -m comfyui_genesistex.headless.testing.tiny_marigold OUT_FOLDER [appearance|lighting|normals]
 """
 
 from __future__ import annotations
@@ -25,14 +25,25 @@ LIGHTING = {"target_names": ["albedo", "shading", "residual"],
             "residual": {"prediction_space": "linear", "up_to_scale": True}}
 
 
-def write_tiny_marigold(folder, lighting: bool = False, seed: int = 0) -> Path:
-    """The pipeline saved under ``folder`` (created); returns it."""
+KINDS = ("appearance", "lighting", "normals")
+
+
+def write_tiny_marigold(folder, kind: str = "appearance", seed: int = 0) -> Path:
+    """The pipeline of ``kind`` (:data:`KINDS`) saved under ``folder`` (created); returns it."""
     import torch
-    from diffusers import AutoencoderKL, DDIMScheduler, MarigoldIntrinsicsPipeline, UNet2DConditionModel
+    from diffusers import (
+        AutoencoderKL,
+        DDIMScheduler,
+        MarigoldIntrinsicsPipeline,
+        MarigoldNormalsPipeline,
+        UNet2DConditionModel,
+    )
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
-    props = LIGHTING if lighting else APPEARANCE
-    targets = len(props["target_names"])
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    props = {"appearance": APPEARANCE, "lighting": LIGHTING}.get(kind)
+    targets = len(props["target_names"]) if props else 1
     torch.manual_seed(seed)
     unet = UNet2DConditionModel(sample_size=8, in_channels=4 * (1 + targets), out_channels=4 * targets,
                                 layers_per_block=1, block_out_channels=(8, 16),
@@ -52,9 +63,12 @@ def write_tiny_marigold(folder, lighting: bool = False, seed: int = 0) -> Path:
         (Path(tmp) / "vocab.json").write_text(json.dumps(vocab))
         (Path(tmp) / "merges.txt").write_text("#version: 0.2\n")
         tokenizer = CLIPTokenizer(str(Path(tmp) / "vocab.json"), str(Path(tmp) / "merges.txt"), model_max_length=77)
-    pipe = MarigoldIntrinsicsPipeline(unet=unet, vae=vae, scheduler=DDIMScheduler(), text_encoder=text,
-                                      tokenizer=tokenizer, prediction_type="intrinsics", target_properties=props,
-                                      default_denoising_steps=2, default_processing_resolution=64)
+    parts = {"unet": unet, "vae": vae, "scheduler": DDIMScheduler(), "text_encoder": text, "tokenizer": tokenizer,
+             "default_denoising_steps": 2, "default_processing_resolution": 64}
+    if props is None:
+        pipe = MarigoldNormalsPipeline(prediction_type="normals", **parts)
+    else:
+        pipe = MarigoldIntrinsicsPipeline(prediction_type="intrinsics", target_properties=props, **parts)
     out = Path(folder)
     pipe.save_pretrained(str(out))
     return out
@@ -62,4 +76,4 @@ def write_tiny_marigold(folder, lighting: bool = False, seed: int = 0) -> Path:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    print(write_tiny_marigold(args[0], lighting="--lighting" in args))
+    print(write_tiny_marigold(args[0], *args[1:2]))

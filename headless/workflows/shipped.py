@@ -8,8 +8,9 @@
 - ``genesistex_retexture_region``: local re-texturing of a textured mesh: a region drawn on a view is repainted
   by every stage, the rest of the file's own texture is kept.
 - ``genesistex_pbr_sd15``: the paper pipeline, then a material: views of the painted mesh decomposed by Marigold's
-  IID appearance model (Material Estimate), albedo / metallic-roughness / normals baked back (Bake Views) and
-  exported as base colour (the light taken out), metallic-roughness and normal maps.
+  IID appearance model (Material Estimate) and its normals model (Normal Estimate), albedo / metallic-roughness /
+  normals baked back (Bake Views) and exported as base colour (the light taken out), metallic-roughness and a
+  tangent-space normal map.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ SD15_CHECKPOINT = "v1-5-pruned-emaonly-fp16.safetensors"  # the name ComfyUI's o
 SD15_DEPTH_CONTROLNET = "control_v11f1p_sd15_depth_fp16.safetensors"
 #: The Marigold IID pipeline folder the PBR workflow's Material Estimate names (models/marigold/<this>).
 MARIGOLD_APPEARANCE = "marigold-iid-appearance-v1-1"
+#: The Marigold normals pipeline folder its Normal Estimate names.
+MARIGOLD_NORMALS = "marigold-normals-v1-1"
 #: Where the frontend's missing-models dialog may download the workflows' public model files from
 #: (``properties.models`` of a loader node: name, url, directory). Its rules: huggingface.co or civitai.com,
 #: ``.safetensors``/``.sft`` only; the name must equal the loader's value.
@@ -42,7 +45,8 @@ MODEL_SOURCES = {
 }
 #: (class, input) COMBOs listing the machine's files: their values are names the user must have.
 MACHINE_LISTS = (("CheckpointLoaderSimple", "ckpt_name"), ("ControlNetLoader", "control_net_name"),
-                 ("GTexLoadMesh", "mesh_file"), ("GTexMaterialEstimate", "model"))
+                 ("GTexLoadMesh", "mesh_file"), ("GTexMaterialEstimate", "model"),
+                 ("GTexNormalEstimate", "model"))
 
 
 @dataclass(frozen=True)
@@ -154,9 +158,11 @@ _PBR_NOTE = """GenesisTex: a PBR material (SD1.5 paper pipeline, then albedo wit
 
 Models:
 - Load Checkpoint / Load ControlNet Model: as in the paper workflow (an SD1.5 checkpoint; control_v11f1p_sd15_depth_fp16.safetensors).
-- Material Estimate: Marigold's IID appearance model as a folder in models/marigold: download the whole folder of prs-eth/marigold-iid-appearance-v1-1 from Hugging Face (model_index.json, unet/, vae/, text_encoder/, tokenizer/, scheduler/) into models/marigold/marigold-iid-appearance-v1-1. It needs the diffusers package (pip install "diffusers>=0.43" in ComfyUI's Python).
+- Material Estimate: Marigold's IID appearance model as a folder in models/marigold: download the whole folder of prs-eth/marigold-iid-appearance-v1-1 from Hugging Face (model_index.json, unet/, vae/, text_encoder/, tokenizer/, scheduler/) into models/marigold/marigold-iid-appearance-v1-1.
+- Normal Estimate: Marigold's normals model the same way: prs-eth/marigold-normals-v1-1 into models/marigold/marigold-normals-v1-1.
+Both need the diffusers package (pip install "diffusers>=0.43" in ComfyUI's Python).
 
-Stages 1-3 paint the texture as the paper does. 4 Material: the painted mesh is rendered from the 8 img2img cameras; Material Estimate takes the light out of each view (albedo) and predicts roughness and metallic; Bake Views merges them back into the texture (and the mesh's normals into a tangent-space normal map). 5 Export: the GLB's base colour is the albedo, with metallic-roughness and normal maps (output/GenesisTex/); the lit texture is saved beside it."""
+Stages 1-3 paint the texture as the paper does. 4 Material: the painted mesh is rendered from the 8 img2img cameras; Material Estimate takes the light out of each view (albedo) and predicts roughness and metallic, Normal Estimate predicts each view's surface normals (the detail the painting suggests); Bake Views merges each back into the texture (the normals against the mesh's own, as a tangent-space normal map). 5 Export: the GLB's base colour is the albedo, with metallic-roughness and normal maps (output/GenesisTex/); the lit texture is saved beside it."""
 
 #: The tiny-model architectures of flow-matching transformers (the tests skip their runs on hosts without them).
 FLOW_ARCHS = ("flux", "sd3")
@@ -333,17 +339,20 @@ def _material(g: GraphBuilder, variant: Variant, mesh, cams, texture) -> tuple:
                   inputs={"mesh": mesh, "cameras": cams.out("cameras"), "texture": texture})
     estimate = g.add("GTexMaterialEstimate", 4, title="Material estimate (Marigold IID)",
                      widgets={"model": MARIGOLD_APPEARANCE, "seed": 3}, inputs={"images": views.out("textured")})
+    normals = g.add("GTexNormalEstimate", 4, title="Normal estimate (Marigold normals)",
+                    widgets={"model": MARIGOLD_NORMALS, "seed": 3}, inputs={"images": views.out("textured")})
     baked = {}
     for key, title, source, channel in (("albedo", "Bake albedo", estimate.out("albedo"), "colour"),
                                         ("metallic_roughness", "Bake roughness + metallic",
                                          estimate.out("metallic_roughness"), "data"),
-                                        ("normal", "Bake normals", views.out("normal"), "normal_camera")):
+                                        ("normal", "Bake normals", normals.out("normals"), "normal_camera")):
         baked[key] = g.add("GTexBakeViews", 4, title=title,
                            widgets={"channel": channel, "texture_size": variant.texture_size},
                            inputs={"mesh": mesh, "cameras": cams.out("cameras"), "images": source,
                                    "masks": views.out("mask")})
     albedo_prev = g.add("PreviewImage", 4, title="Albedo per view", inputs={"images": estimate.out("albedo")})
-    g.group("4 Material (albedo, roughness, metallic, normals)", [views, estimate, *baked.values(), albedo_prev],
+    g.group("4 Material (albedo, roughness, metallic, normals)", [views, estimate, normals, *baked.values(),
+                                                                  albedo_prev],
             _COLORS["material"])
     return baked["albedo"].out("texture"), {k: v.out("texture") for k, v in baked.items() if k != "albedo"}
 

@@ -168,3 +168,36 @@ class TestVertexTangents:
         n = np.tile([0.0, 0.0, 1.0], (3, 1))
         t = vertex_tangents(p, n, np.zeros((3, 2)), np.array([[0, 1, 2]]))
         assert np.allclose(np.linalg.norm(t[:, :3], axis=1), 1) and np.allclose(t[:, :3] @ [0, 0, 1], 0)
+
+
+class TestObj:
+    def test_the_mtl_names_each_map_and_blender_wires_them(self, mesh_path, tmp_path):
+        mesh = _spot(mesh_path)
+        out = gexport.export_mesh(mesh, torch.rand(32, 32, 3), str(tmp_path), "o", formats=("glb", "obj"),
+                                  maps=_maps())
+        names = [p.rsplit("/", 1)[-1] for p in out.relative]
+        assert names == ["o_00001_.glb", "o_00001_.obj", "o_00001_.mtl", "o_00001_.png", "o_00001_.roughness.png",
+                         "o_00001_.metallic.png", "o_00001_.normal.png", "o_00001_.emissive.png"]
+        mtl = (tmp_path / "o_00001_.mtl").read_text().splitlines()
+        for line in ("map_Kd o_00001_.png", "map_Pr o_00001_.roughness.png", "map_Pm o_00001_.metallic.png",
+                     "norm o_00001_.normal.png", "map_Bump -bm 1 o_00001_.normal.png", "map_Ke o_00001_.emissive.png",
+                     "Ke 1 1 1"):
+            assert line in mtl
+        rough = np.asarray(Image.open(tmp_path / "o_00001_.roughness.png").convert("RGB")).astype(int)
+        metal = np.asarray(Image.open(tmp_path / "o_00001_.metallic.png").convert("RGB")).astype(int)
+        expect = (_maps()["metallic_roughness"].numpy() * 255 + 0.5).astype(int)
+        assert np.array_equal(rough[..., 0], expect[..., 1]) and np.array_equal(rough[..., 2], expect[..., 1])
+        assert np.array_equal(metal[..., 1], expect[..., 2])  # grey images of G (roughness) and B (metallic)
+        assert "map_Pr, map_Pm, norm, map_Ke" in out.report and "occlusion has no MTL statement" in out.report
+        seen = gltf_clients.blender_import(tmp_path / "o_00001_.obj")
+        [wired] = [m["shader_inputs"] for m in seen["meshes"].values()]
+        [inputs] = wired.values()
+        assert inputs["Roughness"] == "o_00001_.roughness.png" and inputs["Metallic"] == "o_00001_.metallic.png"
+        assert inputs["Normal"] == "NORMAL_MAP" and inputs["Normal Map"] == "o_00001_.normal.png"
+        assert inputs["Emission Color"] == "o_00001_.emissive.png"
+
+    def test_without_maps_the_mtl_has_the_base_colour_only(self, mesh_path, tmp_path):
+        out = gexport.export_mesh(_spot(mesh_path), torch.rand(16, 16, 3), str(tmp_path), "b", formats=("obj",))
+        assert len(out.paths) == 3
+        mtl = (tmp_path / "b_00001_.mtl").read_text()
+        assert "map_Kd b_00001_.png" in mtl and "map_Pr" not in mtl and "norm" not in mtl

@@ -1,5 +1,6 @@
-"""Material Estimate's reading of an intrinsic decomposition: Marigold's raw predictions (image by image, targets
-in their declared order and spaces) split into sRGB colour images and data channels; a missing diffusers is named."""
+"""The estimate nodes' reading of Marigold's predictions: an intrinsic decomposition (image by image, targets in
+their declared order and spaces) split into sRGB colour images and data channels, a normals model's predictions as
+unit camera-frame normal images; a missing diffusers and a folder of the other kind are named."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import torch
 from comfyui_genesistex.gtex_core.refine import channels as gchannels
 from comfyui_genesistex.gtex_core.refine import intrinsics
 from comfyui_genesistex.headless.testing import tiny_marigold
-from comfyui_genesistex.nodes import estimate_nodes
+from comfyui_genesistex.nodes import _marigold
 
 
 def _prediction(images: int, values: list[float]) -> torch.Tensor:
@@ -52,10 +53,41 @@ class TestSplitTargets:
             intrinsics.split_targets(_prediction(2, [0.5, 0.2]), props, images)
 
 
+class TestCameraNormals:
+    def test_unit_normals_encoded_in_the_camera_frame(self):
+        pred = torch.zeros(2, 3, 4, 5)
+        pred[:, 2] = 0.5  # half-length, facing the camera
+        pred[1, 0, 0, 0], pred[1, 2, 0, 0] = -0.6, 0.8
+        got = intrinsics.camera_normals(pred, 2)
+        assert got.shape == (2, 4, 5, 3)
+        assert torch.allclose(got[0, 1, 1], torch.tensor([0.5, 0.5, 1.0]))  # normalised: z = 1
+        assert torch.allclose(got[1, 0, 0], torch.tensor([0.2, 0.5, 0.9]))  # x right stays x: (-0.6, 0, 0.8)
+        assert torch.allclose((got * 2 - 1).norm(dim=-1), torch.ones(2, 4, 5), atol=1e-6)
+
+    def test_a_zero_prediction_faces_the_camera(self):
+        got = intrinsics.camera_normals(torch.zeros(1, 3, 2, 2), 1)
+        assert torch.allclose(got, torch.tensor([0.5, 0.5, 1.0]).expand(1, 2, 2, 3))
+
+    def test_a_prediction_per_image_is_required(self):
+        with pytest.raises(intrinsics.IntrinsicsError, match="for 3 image"):
+            intrinsics.camera_normals(torch.zeros(2, 3, 4, 4), 3)
+
+
 def test_without_diffusers_the_error_names_the_package(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "diffusers", None)
-    with pytest.raises(estimate_nodes.NodeInputError, match="needs the diffusers package"):
-        estimate_nodes._pipeline(str(tmp_path), torch.float32)
+    with pytest.raises(_marigold.NodeInputError, match="needs the diffusers package"):
+        _marigold.pipeline("GTexMaterialEstimate", str(tmp_path), "intrinsics", torch.float32)
+
+
+@pytest.mark.parametrize("found, kind, match", [
+    ("MarigoldNormalsPipeline", "intrinsics", "is a MarigoldNormalsPipeline, not a MarigoldIntrinsicsPipeline; it "
+                                              "is a normals model: use it in the normals node"),
+    ("MarigoldIntrinsicsPipeline", "normals", "use it in the intrinsics node"),
+    ("MarigoldPipeline", "normals", "is a MarigoldPipeline, not a MarigoldNormalsPipeline$")])
+def test_a_folder_of_another_kind_is_named_before_loading(tmp_path, found, kind, match):
+    (tmp_path / "model_index.json").write_text(f'{{"_class_name": "{found}"}}')
+    with pytest.raises(_marigold.NodeInputError, match=match):
+        _marigold.pipeline("GTexNormalEstimate", str(tmp_path), kind, torch.float32)
 
 
 def test_the_tiny_pipeline_runs_and_predicts_its_targets(tmp_path):
@@ -70,6 +102,17 @@ def test_the_tiny_pipeline_runs_and_predicts_its_targets(tmp_path):
     assert out.shape == (4, 3, 24, 32) and 0 <= float(out.min()) and float(out.max()) <= 1
 
 
+def test_the_tiny_normals_pipeline_predicts_unit_normals(tmp_path):
+    from diffusers import MarigoldNormalsPipeline
+
+    folder = tiny_marigold.write_tiny_marigold(tmp_path / "tiny", "normals")
+    pipe = MarigoldNormalsPipeline.from_pretrained(str(folder), local_files_only=True)
+    pipe.set_progress_bar_config(disable=True)
+    out = pipe(torch.rand(2, 3, 24, 32), num_inference_steps=1, output_type="pt").prediction
+    assert out.shape == (2, 3, 24, 32)
+    assert torch.allclose(out.norm(dim=1), torch.ones(2, 24, 32), atol=1e-3)
+
+
 def test_pipeline_folders_are_listed_from_every_marigold_path(monkeypatch, tmp_path):
     """models/marigold is listed even when extra_model_paths.yaml named another marigold folder first; only folders
     holding a model_index.json are models."""
@@ -82,5 +125,5 @@ def test_pipeline_folders_are_listed_from_every_marigold_path(monkeypatch, tmp_p
             (folder / name / "model_index.json").write_text("{}")
     fake = types.SimpleNamespace(models_dir=str(models), folder_names_and_paths={"marigold": ([str(extra)], set())})
     monkeypatch.setitem(sys.modules, "folder_paths", fake)
-    assert estimate_nodes.model_folders() == ["b", "a"]
+    assert _marigold.model_folders() == ["b", "a"]
     assert str(models / "marigold") in fake.folder_names_and_paths["marigold"][0]

@@ -51,19 +51,21 @@ def _load(name, api=False):
 
 @pytest.fixture(scope="module", autouse=True)
 def marigold(plugin_host):
-    """The PBR workflow's Material Estimate model: a tiny random-weight Marigold pipeline under the folder name the
-    workflow names, in the host's models/marigold (removed afterwards; a folder there already is left alone)."""
+    """The PBR workflow's Material and Normal Estimate models: tiny random-weight Marigold pipelines under the
+    folder names the workflow names, in the host's models/marigold (removed afterwards; a folder there already is
+    left alone)."""
     import shutil
 
     from comfyui_genesistex.headless.testing import tiny_marigold
 
-    target = Path(plugin_host.comfy_path) / "models" / "marigold" / shipped.MARIGOLD_APPEARANCE
-    if target.exists():
-        yield target
-        return
-    tiny_marigold.write_tiny_marigold(target)
-    yield target
-    shutil.rmtree(target, ignore_errors=True)
+    root = Path(plugin_host.comfy_path) / "models" / "marigold"
+    made = []
+    for name, kind in ((shipped.MARIGOLD_APPEARANCE, "appearance"), (shipped.MARIGOLD_NORMALS, "normals")):
+        if not (root / name).exists():
+            made.append(tiny_marigold.write_tiny_marigold(root / name, kind))
+    yield root
+    for target in made:
+        shutil.rmtree(target, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
@@ -234,8 +236,10 @@ def test_workflow_runs_headless_with_tiny_models(plugin_host, inputs, name):
         [material] = tree["materials"]
         assert "metallicRoughnessTexture" in material["pbrMetallicRoughness"] and "normalTexture" in material
         assert all("TANGENT" in p["attributes"] for m in tree["meshes"] for p in m["primitives"])
-        est = by_type["GTexMaterialEstimate"][0]
+        est, nest = by_type["GTexMaterialEstimate"][0], by_type["GTexNormalEstimate"][0]
         assert src[0] in by_type["GTexBakeViews"] and prompt[src[0]]["inputs"]["images"] == [est, 0]
+        export_inputs = prompt[by_type["GTexExportGLB"][0]]["inputs"]
+        assert prompt[export_inputs["normal"][0]]["inputs"]["images"] == [nest, 0]  # the estimated normals
     if name == "genesistex_paper_sd15":  # spot, smooth and unwrapped: Blender imports every face smooth-shaded
         [spot] = gltf_clients.blender_import(glb)["meshes"].values()
         assert spot["smooth_share"] == 1.0 and list(spot["materials"].values())[0] is not None

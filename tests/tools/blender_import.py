@@ -1,5 +1,5 @@
-"""Import a glTF file with Blender's own importer (bpy) and print, as the last line, one JSON object of what it
-found: objects by type, armatures and their bones, actions, shape keys, the share of smooth-shaded faces, the
+"""Import a glTF (or OBJ + MTL) file with Blender's own importer (bpy) and print, as the last line, one JSON object
+of what it found: objects by type, armatures and their bones, actions, shape keys, the share of smooth-shaded faces, the
 image that feeds each material's Principled BSDF Base Color, and what feeds its other inputs (an image's name, or
 the node type, e.g. NORMAL_MAP). Run with the bpy environment's Python."""
 
@@ -45,7 +45,7 @@ def shader_inputs(material):
     out = {}
     for node in material.node_tree.nodes:
         if node.type == "BSDF_PRINCIPLED":
-            for name in ("Roughness", "Metallic", "Normal", "Emission Color"):
+            for name in ("Roughness", "Metallic", "Normal", "Emission Color", "Emission Strength"):
                 if name in node.inputs and node.inputs[name].links:
                     out[name] = node.inputs[name].links[0].from_node.type if name == "Normal" else \
                         _upstream(node.inputs[name])
@@ -56,7 +56,10 @@ def shader_inputs(material):
 
 def main(path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.import_scene.gltf(filepath=path)
+    if path.lower().endswith(".obj"):
+        bpy.ops.wm.obj_import(filepath=path)
+    else:
+        bpy.ops.import_scene.gltf(filepath=path)
     out = {"objects": {}, "armatures": {}, "actions": sorted(a.name for a in bpy.data.actions), "meshes": {}}
     for obj in bpy.data.objects:
         out["objects"][obj.name] = obj.type
