@@ -23,6 +23,7 @@ VALIDATOR_SCRIPT = REPO / "tests" / "tools" / "validate_gltf.js"
 GLTF_TRANSFORM = REPO / ".host" / "gltf-transform" / "node_modules" / ".bin" / "gltf-transform"
 BLENDER_PYTHON = REPO / ".host" / "bpy" / "bin" / "python"
 BLENDER_SCRIPT = REPO / "tests" / "tools" / "blender_import.py"
+BLENDER_TANGENTS = REPO / "tests" / "tools" / "blender_tangents.py"
 REQUIRE_ENV = "GTEX_REQUIRE_GLTF_TOOLS"
 
 
@@ -79,6 +80,17 @@ def blender_import(path) -> dict:
     if not blender_available():
         _missing("Blender (bpy)")
     proc = subprocess.run([str(BLENDER_PYTHON), str(BLENDER_SCRIPT), str(path)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def blender_tangent_agreement(path) -> dict:
+    """How a GLB's TANGENT frame compares with the MikkTSpace frame Blender computes for it
+    (``tests/tools/blender_tangents.py``): loops, mean_deg, p99_deg, handedness."""
+    if not blender_available():
+        _missing("Blender (bpy)")
+    proc = subprocess.run([str(BLENDER_PYTHON), str(BLENDER_TANGENTS), str(path)], capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -121,6 +121,14 @@ class TestRebuilt:
         [inputs] = [m["shader_inputs"] for m in wired.values()]
         assert all(v.get("Roughness") and v.get("Normal") == "NORMAL_MAP" for v in inputs.values())
 
+    def test_the_tangent_frame_is_the_one_blender_computes(self, mesh_path, tmp_path):
+        """Blender's importer does not read TANGENT: it reads a normal map in the MikkTSpace frame it computes.
+        The frame the bake and the file use must be that one, or the map tilts the normals in Blender."""
+        out = gexport.export_mesh(_spot(mesh_path), torch.rand(32, 32, 3), str(tmp_path), "t", maps=_maps())
+        agree = gltf_clients.blender_tangent_agreement(out.paths[0])
+        assert agree["loops"] > 15000 and agree["handedness"] == 1.0
+        assert agree["mean_deg"] < 0.5 and agree["p99_deg"] < 3.0
+
     def test_per_object_refuses_maps(self, mesh_path, tmp_path):
         mesh = _spot(mesh_path)
         with pytest.raises(gexport.ExportError, match="material maps with textures 'atlas'"):
