@@ -137,6 +137,8 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         raise ChannelBakeError(f"masks must have shape ({n}, {h}, {w}) like the images, got {tuple(masks.shape)}")
     if kind.startswith("normal") and c < 3:
         raise ChannelBakeError(f"normal images need 3 channels (x, y, z encoded as 0.5 + 0.5 n), got {c}")
+    if not temperature > 0:  # also refuses NaN
+        raise ChannelBakeError(f"merge temperature must be positive, got {temperature}")
     mesh.require_uvs("Bake Views")
     values = images.float()
     if kind.startswith("normal"):
@@ -145,38 +147,27 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
             values = camera_normals_to_world(values, cameras)
     if views is None or len(views) != n or tuple(views[0].frags.face_id.shape) != (h, w):
         views = [grender.view_geometry(mesh, cam, w, h) for cam in cameras]
+    size = int(texture_size)
     if kind.startswith("normal"):
-        per_view, visible, similarity = _normal_reads(mesh, views, values, masks, int(texture_size), tangent_space)
+        texel, similarity, read = _normal_reads(mesh, views, values, masks, size, tangent_space)
     else:
-        tviews = [grender.instance_texel_view(mesh, int(texture_size), v) for v in views]
-        per_view = torch.stack([grender.inverse_render(img, tv) for img, tv in zip(values, tviews)])
-        visible = torch.stack([t.visible for t in tviews])
-        if masks is not None:
-            held = torch.stack([grender.inverse_render(m[..., None].float(), tv)[..., 0]
-                                for m, tv in zip(masks, tviews)])
-            visible = visible & (held > MASK_THRESHOLD)
-        similarity = torch.stack([t.similarity for t in tviews])
-    weights = grender.similarity_softmax(similarity, visible, temperature)
-    merged = (weights[..., None] * per_view).sum(dim=0)
-    coverage = visible.any(dim=0)
+        texel, similarity, read = _view_reads(mesh, views, values, masks, size)
+    merged, weight, coverage = _softmax_merge(texel, similarity, read, size * size, temperature)
     if kind == "colour":
         # colours mix in linear light; where one view holds (nearly) all the weight the mix is that view's value
-        # in either space, so only the texels several views share are converted
-        counted = weights > MIX_WEIGHT
-        mixed = counted.sum(dim=0) > 1
-        if bool(mixed.any()):
-            # only the (view, texel) pairs that count: about two per shared texel, not every view
-            pick = counted & mixed[None]
-            texel = torch.arange(merged.shape[0] * merged.shape[1]).reshape(merged.shape[:2]).expand_as(pick)[pick]
-            w_pick = weights[pick]
-            linear = torch.zeros(merged.shape[0] * merged.shape[1], 3)
-            linear.index_add_(0, texel, srgb_to_linear(per_view[pick]) * w_pick[:, None])
-            total = torch.zeros(merged.shape[0] * merged.shape[1]).index_add_(0, texel, w_pick)
-            flat = mixed.reshape(-1)
-            merged.reshape(-1, 3)[flat] = linear_to_srgb(linear[flat] / total[flat, None].clamp_min(1e-12))
+        # in either space, so only the reads of texels several views share are converted
+        counted = weight > MIX_WEIGHT
+        mixed = torch.zeros(size * size, dtype=torch.int32).index_add_(0, texel, counted.int()) > 1
+        pick = counted & mixed[texel]
+        if bool(pick.any()):
+            at, w_pick = texel[pick], weight[pick]
+            linear = torch.zeros(size * size, 3).index_add_(0, at, srgb_to_linear(read[pick]) * w_pick[:, None])
+            total = torch.zeros(size * size).index_add_(0, at, w_pick)
+            merged[mixed] = linear_to_srgb(linear[mixed] / total[mixed, None].clamp_min(1e-12))
     elif kind.startswith("normal"):
         merged = merged / merged.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-        merged = torch.where(coverage[..., None], merged * 0.5 + 0.5, torch.zeros_like(merged))
+        merged = torch.where(coverage[:, None], merged * 0.5 + 0.5, torch.zeros_like(merged))
+    merged, coverage = merged.reshape(size, size, -1), coverage.reshape(size, size)
     if fill:
         merged = gfill.fill_unpainted(mesh, merged, coverage)
         if kind.startswith("normal"):  # filled texels are averages: unit length again
@@ -185,35 +176,77 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
     return merged.clamp(0, 1), coverage
 
 
+def _softmax_merge(texel: torch.Tensor, similarity: torch.Tensor, read: torch.Tensor, texels: int,
+                   temperature: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The sampler's merge (:func:`~..render.similarity_softmax`, with its fall-off) on the reads alone: E reads
+    ((E,) flat texel index, similarity, (E, C) value) instead of every view's full texture, since a texel is seen by
+    a few views only. Returns the (texels, C) merge, each read's (E,) weight and the (texels,) coverage."""
+    logits = similarity / temperature + torch.log(similarity.clamp_min(1e-6))
+    peak = torch.full((texels,), -torch.inf).scatter_reduce_(0, texel, logits, "amax")
+    e = torch.exp(logits - peak[texel])
+    total = torch.zeros(texels).index_add_(0, texel, e)
+    weight = e / total[texel]
+    merged = torch.zeros(texels, read.shape[1]).index_add_(0, texel, read * weight[:, None])
+    return merged, weight, total > 0
+
+
+def _view_reads(mesh: GTexMesh, views: list, values: torch.Tensor, masks: torch.Tensor | None,
+                size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every view's reads of the texels it sees (R^-1 at those texels, on every instance that shares them, as
+    :func:`~..render.instance_texel_view` gives them): (E,) flat texel indices, similarities and (E, C) values."""
+    texel, similarity, read = [], [], []
+    for v, view in enumerate(views):
+        tv = grender.instance_texel_view(mesh, size, view)
+        ok = None
+        if masks is not None:
+            ok = grender.sample_at(masks[v][..., None].float(), tv.grid)[:, 0] > MASK_THRESHOLD
+        index, grid = (tv.visible_index, tv.grid) if ok is None else (tv.visible_index[ok], tv.grid[ok])
+        texel.append(index)
+        similarity.append(tv.similarity.reshape(-1)[index].float())
+        read.append(grender.sample_at(values[v], grid).float())
+    return torch.cat(texel), torch.cat(similarity), torch.cat(read)
+
+
 def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: torch.Tensor | None, size: int,
                   tangent_space: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per view, each texel's world normal read where the view sees it most directly, on any surface point that
     shares the texel (mirrored charts, instances), and turned into that point's own tangent frame (a mirrored
-    point's frame is mirrored too, so both sides read alike in the map). Returns the (N, T, T, 3) reads, (N, T, T)
-    visibility and similarity: what :func:`grender.instance_texel_view` and R^-1 give for other channels."""
+    point's frame is mirrored too, so both sides read alike in the map). Returns what :func:`_view_reads` does."""
     from ..support import grid as ggrid
 
     frame = _vertex_frames(mesh)
     layers = [_texel_frames(mesh, size, faces, frame) for faces in mesh.instance_layers()]
-    reads = torch.zeros((len(views), size * size, 3))
-    visible = torch.zeros((len(views), size * size), dtype=torch.bool)
-    similarity = torch.zeros((len(views), size * size))
+    texel, similarity, read = [], [], []
     for v, view in enumerate(views):
         h, w = view.frags.face_id.shape
+        # several layers: a texel keeps the read of the point this view sees most directly
+        reads = torch.zeros((size * size, 3)) if len(layers) > 1 else None
+        best = torch.full((size * size,), -1.0) if len(layers) > 1 else None
         for index, pos, n_geo, tbn in layers:
             ok, xy, sim = grender.visible_points(pos, n_geo, view)
             grid = ggrid.pixels_to_grid(xy.float(), w, h)
             if masks is not None:
                 ok = ok & (grender.sample_at(masks[v][..., None].float(), grid)[:, 0] > MASK_THRESHOLD)
-            take = ok & (~visible[v, index] | (sim.float() > similarity[v, index]))
-            if not bool(take.any()):
+            if best is not None:
+                ok = ok & (sim.float() > best[index])
+            take = ok.nonzero().squeeze(1)
+            if take.numel() == 0:
                 continue
             value = grender.sample_at(normals[v], grid[take])
             if tangent_space:
                 value = _to_tangent(value, tuple(x[take] for x in tbn))
-            at_take = index[take]
-            reads[v, at_take] = value
-            visible[v, at_take] = True
-            similarity[v, at_take] = sim[take].float()
-    return reads.reshape(len(views), size, size, 3), visible.reshape(-1, size, size), \
-        similarity.reshape(-1, size, size)
+            if best is None:
+                texel.append(index[take])
+                similarity.append(sim[take].float())
+                read.append(value)
+            else:
+                reads[index[take]] = value
+                best[index[take]] = sim[take].float()
+        if best is not None:
+            at = (best >= 0).nonzero().squeeze(1)
+            texel.append(at)
+            similarity.append(best[at])
+            read.append(reads[at])
+    if not texel:
+        return torch.zeros(0, dtype=torch.long), torch.zeros(0), torch.zeros(0, 3)
+    return torch.cat(texel), torch.cat(similarity), torch.cat(read)

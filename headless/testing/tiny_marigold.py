@@ -28,8 +28,10 @@ LIGHTING = {"target_names": ["albedo", "shading", "residual"],
 KINDS = ("appearance", "lighting", "normals")
 
 
-def write_tiny_marigold(folder, kind: str = "appearance", seed: int = 0) -> Path:
-    """The pipeline of ``kind`` (:data:`KINDS`) saved under ``folder`` (created); returns it."""
+def write_tiny_marigold(folder, kind: str = "appearance", seed: int = 0, real_scale: bool = False) -> Path:
+    """The pipeline of ``kind`` (:data:`KINDS`) saved under ``folder`` (created); returns it. ``real_scale``: a
+    four-level VAE (latents 1/8 of the image, as the real models') and the real models' defaults (4 steps at
+    768 px), so the model work it counts is the real one's; else two levels (1/2) and 2 steps at 64 px."""
     import torch
     from diffusers import (
         AutoencoderKL,
@@ -50,9 +52,10 @@ def write_tiny_marigold(folder, kind: str = "appearance", seed: int = 0) -> Path
                                 down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
                                 up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"), cross_attention_dim=16,
                                 attention_head_dim=4, norm_num_groups=4)
-    vae = AutoencoderKL(in_channels=3, out_channels=3, latent_channels=4, block_out_channels=(8, 16),
-                        down_block_types=("DownEncoderBlock2D",) * 2, up_block_types=("UpDecoderBlock2D",) * 2,
-                        norm_num_groups=4, layers_per_block=1)
+    levels = 4 if real_scale else 2
+    vae = AutoencoderKL(in_channels=3, out_channels=3, latent_channels=4,
+                        block_out_channels=(8, 16, 16, 16)[:levels], down_block_types=("DownEncoderBlock2D",) * levels,
+                        up_block_types=("UpDecoderBlock2D",) * levels, norm_num_groups=4, layers_per_block=1)
     text = CLIPTextModel(CLIPTextConfig(hidden_size=16, intermediate_size=32, num_attention_heads=2,
                                         num_hidden_layers=1, vocab_size=64, max_position_embeddings=77,
                                         projection_dim=16))
@@ -64,7 +67,8 @@ def write_tiny_marigold(folder, kind: str = "appearance", seed: int = 0) -> Path
         (Path(tmp) / "merges.txt").write_text("#version: 0.2\n")
         tokenizer = CLIPTokenizer(str(Path(tmp) / "vocab.json"), str(Path(tmp) / "merges.txt"), model_max_length=77)
     parts = {"unet": unet, "vae": vae, "scheduler": DDIMScheduler(), "text_encoder": text, "tokenizer": tokenizer,
-             "default_denoising_steps": 2, "default_processing_resolution": 64}
+             "default_denoising_steps": 4 if real_scale else 2,
+             "default_processing_resolution": 768 if real_scale else 64}
     if props is None:
         pipe = MarigoldNormalsPipeline(prediction_type="normals", **parts)
     else:
