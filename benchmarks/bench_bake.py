@@ -13,8 +13,8 @@ Rows: channel kind (colour, data, normal from camera frames) x texture size (102
 RSS added over the run's start, PSNR of the covered texels against the true map (normals: mean angular error),
 the sampler's bake's figures on the same images, and the coverage. Normals are baked as the node does (a
 tangent-space map), their error measured against the true map in the same frame. The fill of unseen texels is off
-in both, so the figures compare the merges; the node's fill adds the same work to every channel. Both are given the views'
-geometry already rendered (as the sampler's bake is in the pipeline); the node renders it once per run.
+in both, so the figures compare the merges; the node's fill adds the same work to every channel. Both are given
+the views' geometry already rendered (as the sampler's bake is in the pipeline); the node renders it once per run.
 """
 
 from __future__ import annotations
