@@ -220,14 +220,15 @@ def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: tor
     for v, view in enumerate(views):
         h, w = view.frags.face_id.shape
         # several layers: a texel keeps the read of the point this view sees most directly
-        reads = torch.zeros((size * size, 3)) if len(layers) > 1 else None
-        best = torch.full((size * size,), -1.0) if len(layers) > 1 else None
+        shared = len(layers) > 1
+        reads = torch.zeros((size * size if shared else 0, 3))
+        best = torch.full((size * size if shared else 0,), -1.0)
         for index, pos, n_geo, tbn in layers:
             ok, xy, sim = grender.visible_points(pos, n_geo, view)
             grid = ggrid.pixels_to_grid(xy.float(), w, h)
             if masks is not None:
                 ok = ok & (grender.sample_at(masks[v][..., None].float(), grid)[:, 0] > MASK_THRESHOLD)
-            if best is not None:
+            if shared:
                 ok = ok & (sim.float() > best[index])
             take = ok.nonzero().squeeze(1)
             if take.numel() == 0:
@@ -235,14 +236,14 @@ def _normal_reads(mesh: GTexMesh, views: list, normals: torch.Tensor, masks: tor
             value = grender.sample_at(normals[v], grid[take])
             if tangent_space:
                 value = _to_tangent(value, tuple(x[take] for x in tbn))
-            if best is None:
+            if not shared:
                 texel.append(index[take])
                 similarity.append(sim[take].float())
                 read.append(value)
             else:
                 reads[index[take]] = value
                 best[index[take]] = sim[take].float()
-        if best is not None:
+        if shared:
             at = (best >= 0).nonzero().squeeze(1)
             texel.append(at)
             similarity.append(best[at])
