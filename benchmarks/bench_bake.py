@@ -72,6 +72,8 @@ def main(argv=None) -> int:
             "data": (0.2 + 0.3 * (pos[..., 1:2] + 1)).expand(-1, -1, 3).float(),
             "normal_camera": (texels.normal * 0.5 + 0.5).float(),
         }
+        charts = uv.chart_mask(mesh, size, size)  # gutters filled, as in any texture a renderer samples
+        truth = {k: uv.fill_gutters(v, charts) for k, v in truth.items()}
         for n_views in (8, 13):
             cams = make_camera_set(PAPER_INPAINTING[:n_views], view_size, view_size)
             views = [render.view_geometry(mesh, c, view_size, view_size) for c in cams]

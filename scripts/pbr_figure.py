@@ -69,6 +69,8 @@ def main(argv=None) -> int:
     mesh, _ = uv.ensure_uvs(loading.load_mesh(args.mesh), "xatlas", uv.UnwrapOptions(texture_size=size))
     texels = render.texel_geometry(mesh, size)
     albedo, mr, world = true_material(texels, torch)
+    charts = uv.chart_mask(mesh, size, size)  # the gutters filled, as in any texture a renderer samples
+    albedo, mr, world = (uv.fill_gutters(m, charts) for m in (albedo, mr, world))
     cams = make_camera_set(PAPER_INPAINTING, args.views, args.views)
     views = [render.view_geometry(mesh, c, args.views, args.views) for c in cams]
     light = torch.nn.functional.normalize(torch.tensor(PAINTED_LIGHT), dim=0)
@@ -88,9 +90,11 @@ def main(argv=None) -> int:
     def bake(images, kind):
         return channels.bake_channel(mesh, cams, torch.stack(images), size, kind, masks=masks, views=views)[0]
 
-    lit = bake(painted, "colour")
-    maps = {"metallic_roughness": bake(true_mr, "data"), "normal": bake(true_normals, "normal_camera")}
-    base = bake(true_albedo, "colour")
+    # Export GLB fills the gutters between charts (fill_gutters on)
+    lit = uv.fill_gutters(bake(painted, "colour"), charts)
+    maps = {"metallic_roughness": uv.fill_gutters(bake(true_mr, "data"), charts),
+            "normal": uv.fill_gutters(bake(true_normals, "normal_camera"), charts)}
+    base = uv.fill_gutters(bake(true_albedo, "colour"), charts)
     with tempfile.TemporaryDirectory() as tmp:
         lit_glb = export.export_mesh(mesh, lit, tmp, "base_colour_only").paths[0]
         pbr_glb = export.export_mesh(mesh, base, tmp, "pbr", maps=maps).paths[0]

@@ -116,7 +116,8 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         masks: optional (N, H, W) in [0, 1]: where each image holds a value (a texel counts as seen where its
             view's mask is above :data:`MASK_THRESHOLD`).
         temperature: the merge's softmax temperature (the sampler's bake by default).
-        fill: give the texels no view saw the value of the surface near them (:func:`~..uv.fill_unpainted`).
+        fill: give the texels no view saw the value of the surface near them (:func:`~..uv.fill_unpainted`); in a
+            tangent-space normal map, the unperturbed normal (0.5, 0.5, 1).
         tangent_space: normals come back as a tangent-space normal map (each surface point's own frame, what
             glTF reads), else in the world frame.
         views: the cameras' :class:`~..render.ViewGeometry` at the images' size, when already rendered.
@@ -168,7 +169,11 @@ def bake_channel(mesh: GTexMesh, cameras: CameraSet, images: torch.Tensor, textu
         merged = merged / merged.norm(dim=-1, keepdim=True).clamp_min(1e-8)
         merged = torch.where(coverage[:, None], merged * 0.5 + 0.5, torch.zeros_like(merged))
     merged, coverage = merged.reshape(size, size, -1), coverage.reshape(size, size)
-    if fill:
+    if fill and kind.startswith("normal") and tangent_space:
+        # a neighbour's tangent-space value is read in its own frame, across a chart seam another one: a texel no
+        # view saw keeps the surface's own normal
+        merged = torch.where(coverage[..., None], merged, torch.tensor([0.5, 0.5, 1.0]))
+    elif fill:
         merged = gfill.fill_unpainted(mesh, merged, coverage)
         if kind.startswith("normal"):  # filled texels are averages: unit length again
             vec = merged * 2.0 - 1.0

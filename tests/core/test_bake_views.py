@@ -97,6 +97,17 @@ class TestBakeChannel:
         assert bool((~coverage & charts).any())  # two views leave texels unseen
         assert torch.allclose((baked * 2 - 1)[charts].norm(dim=-1), torch.ones(int(charts.sum())), atol=1e-3)
 
+    def test_unseen_texels_of_a_tangent_map_keep_the_surfaces_normal(self, scene):
+        """A neighbour's tangent-space value would be read in another frame across a chart seam (a visible line
+        in a renderer): what no view saw is the unperturbed normal."""
+        mesh, cameras, views, _, _ = scene
+        images = torch.stack([grender.normal_map(v) for v in views[:2]])
+        baked, coverage = gchannels.bake_channel(mesh, make_camera_set(PAPER_INPAINTING[:2], 192, 192), images, SIZE,
+                                                 "normal_camera")
+        unseen = ~coverage & guv.chart_mask(mesh, SIZE, SIZE)
+        assert bool(unseen.any())
+        assert torch.equal(baked[unseen], torch.tensor([0.5, 0.5, 1.0]).expand(int(unseen.sum()), 3))
+
     def test_the_surfaces_own_normals_are_a_flat_tangent_map(self, scene):
         """Views of the mesh's own normals: the tangent-space map is (0, 0, 1) on the covered texels, up to the
         rasterization's interpolation."""
