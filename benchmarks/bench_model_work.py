@@ -28,9 +28,12 @@ DEFAULT_MESHES = ("spot.obj", "fuze.obj", "teapot.obj")
 
 def run(mesh_name: str, config) -> dict:
     from comfyui_genesistex.gtex_core import loading as gloading
+    from comfyui_genesistex.gtex_core import uv as guv
     from comfyui_genesistex.gtex_core.evaluation import coverage, oracle
 
-    m = oracle.evaluation_mesh(gloading.load_mesh(str(MESHES / mesh_name)))
+    # unwrapped as the workflow's UV Unwrap does for this texture size: the layout decides the blank areas
+    m = oracle.evaluation_mesh(gloading.load_mesh(str(MESHES / mesh_name)),
+                               guv.UnwrapOptions(texture_size=config.texture_size))
     gt = oracle.ground_truth_texture(m, config.texture_size)
     t0 = time.perf_counter()
     result = oracle.run_pipeline(m, config, gt)

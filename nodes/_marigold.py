@@ -4,6 +4,7 @@ work counted and the host's Cancel honoured."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 from pathlib import Path
@@ -86,7 +87,9 @@ def pipeline(node: str, path: str, kind: str, dtype: torch.dtype):
             raise NodeInputError(f"{node}: this diffusers ({diffusers.__version__}) has no {wanted}; pip install "
                                  "'diffusers>=0.43'")
         try:
-            pipe = cls.from_pretrained(path, dtype=dtype, local_files_only=True)
+            # without accelerate diffusers loads the plain way anyway; asked so, it does not warn about it
+            fast = importlib.util.find_spec("accelerate") is not None
+            pipe = cls.from_pretrained(path, dtype=dtype, local_files_only=True, low_cpu_mem_usage=fast)
         except Exception as exc:  # diffusers raises many types for a folder it cannot read
             raise NodeInputError(f"{node}: {os.path.basename(path)} is not a {wanted} it can load "
                                  f"({type(exc).__name__}: {exc})") from None

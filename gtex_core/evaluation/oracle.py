@@ -139,13 +139,14 @@ class PipelineResult:
         return self.stages[-1].coverage
 
 
-def evaluation_mesh(mesh: GTexMesh) -> GTexMesh:
+def evaluation_mesh(mesh: GTexMesh, options: guv.UnwrapOptions | None = None) -> GTexMesh:
     """The mesh as the oracles use it. A textured mesh keeps its own UVs, even mirrored or overlapping ones: its
     texture is the ground truth only in its own layout. Any other mesh gets valid UVs (kept if valid, else
-    xatlas) and no texture, so :func:`ground_truth_texture` gives it the smooth colour field."""
+    xatlas with ``options``: give the UV Unwrap node's, e.g. its texture size, to count the work the nodes do on
+    the same layout) and no texture, so :func:`ground_truth_texture` gives it the smooth colour field."""
     if mesh.uvs is not None and mesh.texture is not None:
         return mesh
-    return guv.ensure_uvs(mesh.replace(texture=None))[0]
+    return guv.ensure_uvs(mesh.replace(texture=None), "keep", options or guv.UnwrapOptions())[0]
 
 
 def ground_truth_texture(mesh: GTexMesh, size: int) -> torch.Tensor:

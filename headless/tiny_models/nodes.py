@@ -5,6 +5,8 @@
   transformers of :mod:`.flow_models` with the tiny CLIP), from a seed and an architecture.
 - ``GTexTestValue`` outputs a Python object the caller registered (any type; ``Host.put_value`` fills it), and
   ``GTexTestSink`` is an output node taking anything (graphs must end in one); the tests and benchmarks use both.
+- ``GTexTestRecordModel`` (MODEL -> MODEL): a clone that records each call of its diffusion model (batch,
+  latent height, width) under a tag, in front of whatever wrapper the model had (the tests read ``RECORDS``).
 - ``Preview3D``: :mod:`.preview3d`'s stand-in, only on hosts without their own.
 
 These nodes build or pass values; they never read or write files.
@@ -121,14 +123,50 @@ class GTexTestSink:
         return {}
 
 
+class GTexTestRecordModel:
+    """A recorder in front of a model: every call of its diffusion model appends (batch, latent height, latent
+    width) to ``RECORDS[tag]``; the calls themselves go on unchanged (through the model's own wrapper, if any)."""
+
+    RECORDS: dict[str, list] = {}
+
+    @classmethod
+    def INPUT_TYPES(cls):
+        return {"required": {"model": ("MODEL",), "tag": ("STRING", {"default": "model"})}}
+
+    RETURN_TYPES = ("MODEL",)
+    FUNCTION = "record"
+    CATEGORY = "GenesisTex/testing"
+
+    @classmethod
+    def IS_CHANGED(cls, model, tag):
+        return float("nan")  # never cached: a rerun records again
+
+    def record(self, model, tag):
+        calls = self.RECORDS.setdefault(tag, [])
+        previous = model.model_options.get("model_function_wrapper")
+        m = model.clone()
+
+        def wrapper(apply_model, args):
+            x = args["input"]
+            calls.append((int(x.shape[0]), int(x.shape[-2]), int(x.shape[-1])))
+            if previous is not None:
+                return previous(apply_model, args)
+            return apply_model(args["input"], args["timestep"], **args["c"])
+
+        m.set_model_unet_function_wrapper(wrapper)
+        return (m,)
+
+
 NODE_CLASS_MAPPINGS = {
     "GTexTestTinyCheckpoint": GTexTestTinyCheckpoint,
+    "GTexTestRecordModel": GTexTestRecordModel,
     "GTexTestTinyControlNet": GTexTestTinyControlNet,
     "GTexTestValue": GTexTestValue,
     "GTexTestSink": GTexTestSink,
 }
 NODE_DISPLAY_NAME_MAPPINGS = {
     "GTexTestTinyCheckpoint": "GTex Test: Tiny Checkpoint",
+    "GTexTestRecordModel": "GTex Test: Record Model Calls",
     "GTexTestTinyControlNet": "GTex Test: Tiny ControlNet",
     "GTexTestValue": "GTex Test: Value",
     "GTexTestSink": "GTex Test: Sink",
