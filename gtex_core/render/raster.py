@@ -96,20 +96,39 @@ def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height
     return coef, ok, bw, bh_
 
 
+#: Faces whose box is at least this many columns wide are walked row by row between their edges
+#: (:func:`_span_candidates`); narrower ones box by box (:func:`_box_candidates`), where a row's bounds would cost
+#: more than the few pixels they save.
+SPAN_MIN_WIDTH = 6
+
+
 def _candidates(xy, faces, width, height, depth=None, chunk=DEFAULT_CHUNK, strict=False, perspective=True):
     """Yield (face index, pixel index, depth key) of pixel centres inside faces, chunk by chunk.
 
     ``strict`` excludes centres on an edge (used to count overlaps without counting shared edges twice).
     """
     coef_all, ok, bw_all, bh_all = _face_coefficients(xy, faces, width, height, depth, perspective)
-    idx = ok.nonzero().squeeze(1)
-    if idx.numel() == 0:
-        return
+    wide = ok & (bw_all >= SPAN_MIN_WIDTH)
+    for idx, walk in (((ok & ~wide).nonzero().squeeze(1), _box_candidates),
+                      (wide.nonzero().squeeze(1), _span_candidates)):
+        if idx.numel():
+            yield from walk(coef_all, idx, bw_all, bh_all, width, chunk, strict)
+
+
+def _inside(b1, b2, strict: bool):
+    if strict:
+        eps = 1e-6
+        return (b1 > eps) & (b2 > eps) & (b1 + b2 < 1.0 - eps)
+    return (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1.0)
+
+
+def _box_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
+    """The candidates of faces ``idx``: every pixel of each face's box, tested."""
+    device = coef_all.device
     coef32 = coef_all[idx].float()
     bwf = bw_all[idx].float()
     counts = bw_all[idx] * bh_all[idx]
     ends = torch.cumsum(counts, 0)
-    device = xy.device
     n_faces = idx.numel()
     start = 0
     while start < n_faces:
@@ -127,11 +146,7 @@ def _candidates(xy, faces, width, height, depth=None, chunk=DEFAULT_CHUNK, stric
         k = coef32.index_select(0, lf)
         b1 = torch.addcmul(torch.addcmul(k[:, 2], k[:, 0], col), k[:, 1], row)
         b2 = torch.addcmul(torch.addcmul(k[:, 5], k[:, 3], col), k[:, 4], row)
-        if strict:
-            eps = 1e-6
-            inside = (b1 > eps) & (b2 > eps) & (b1 + b2 < 1.0 - eps)
-        else:
-            inside = (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1.0)
+        inside = _inside(b1, b2, strict)
         keep = inside.nonzero().squeeze(1)
         lk, ck, rk = lf[keep], col[keep], row[keep]
         kk = k[keep]
@@ -141,20 +156,83 @@ def _candidates(xy, faces, width, height, depth=None, chunk=DEFAULT_CHUNK, stric
         start = stop
 
 
+def _spans(coef: torch.Tensor, bw: torch.Tensor, bh: torch.Tensor, idx: torch.Tensor):
+    """Each row of each face's box, trimmed to the columns its pixel centres can cover: the bounds of the three
+    edge functions solved in float64, one column of margin each side (the exact test decides there). Returns, per
+    span, the face (index into ``idx``), its row in the box, its first column and its column count."""
+    rows_per_face = bh[idx]
+    face = torch.repeat_interleave(torch.arange(idx.numel(), device=coef.device), rows_per_face)
+    first = torch.cumsum(rows_per_face, 0) - rows_per_face
+    row = (torch.arange(face.numel(), device=coef.device) - first[face]).double()
+    k = coef[idx].index_select(0, face)
+    width = bw[idx].index_select(0, face).double()
+    lo = torch.zeros_like(row)
+    hi = width - 1
+    # b1 = A1 c + K1 >= 0, b2 = A2 c + K2 >= 0, 1 - b1 - b2 = -(A1 + A2) c + 1 - K1 - K2 >= 0
+    k1, k2 = k[:, 1] * row + k[:, 2], k[:, 4] * row + k[:, 5]
+    for a, kk in ((k[:, 0], k1), (k[:, 3], k2), (-(k[:, 0] + k[:, 3]), 1.0 - k1 - k2)):
+        steep = a.abs() > 1e-9  # a near-vertical edge bounds nothing here; the exact test still applies
+        bound = -kk / torch.where(steep, a, torch.ones_like(a))
+        lo = torch.where(steep & (a > 0), torch.maximum(lo, torch.ceil(bound) - 1), lo)
+        hi = torch.where(steep & (a < 0), torch.minimum(hi, torch.floor(bound) + 1), hi)
+    count = (hi - lo + 1).clamp_min(0).long()
+    return face, row, lo.long(), count
+
+
+def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
+    """The candidates of faces ``idx``: the pixels of each face's rows between its edges (:func:`_spans`), about the
+    pixels it covers plus two a row, each tested as :func:`_box_candidates` tests them."""
+    device = coef_all.device
+    face, row, col0, count = _spans(coef_all, bw_all, bh_all, idx)
+    keep_spans = (count > 0).nonzero().squeeze(1)
+    face, row, col0, count = face[keep_spans], row[keep_spans], col0[keep_spans], count[keep_spans]
+    k = coef_all[idx].index_select(0, face)  # per span, float64
+    # per span: b_i = A_i c + K_i and the depth key likewise, with K_i at the span's row; the pixel index of c = 0
+    table = torch.stack([k[:, 0], k[:, 1] * row + k[:, 2], k[:, 3], k[:, 4] * row + k[:, 5],
+                         k[:, 6], k[:, 7] * row + k[:, 8]], dim=1).float()
+    base = (k[:, 10].long() + row.long()) * width + k[:, 9].long()
+    ends = torch.cumsum(count, 0)
+    n_spans = count.numel()
+    start = 0
+    while start < n_spans:
+        offset = int(ends[start - 1]) if start > 0 else 0
+        stop = max(int(torch.searchsorted(ends, torch.tensor(offset + chunk, device=device), right=True)), start + 1)
+        c = count[start:stop]
+        total = int(ends[stop - 1]) - offset
+        span = torch.repeat_interleave(torch.arange(start, stop, device=device), c)
+        col = (torch.arange(offset, offset + total, device=device) - (ends - count).index_select(0, span)
+               + col0.index_select(0, span)).float()
+        t = table.index_select(0, span)
+        b1 = torch.addcmul(t[:, 1], t[:, 0], col)
+        b2 = torch.addcmul(t[:, 3], t[:, 2], col)
+        inside = _inside(b1, b2, strict)
+        keep = inside.nonzero().squeeze(1)
+        sk, ck = span[keep], col[keep]
+        tk = t[keep]
+        hk = torch.addcmul(tk[:, 5], tk[:, 4], ck)
+        pix = base.index_select(0, sk) + ck.long()
+        yield idx.index_select(0, face.index_select(0, sk)), pix, hk
+        start = stop
+
+
 def _exact_bary(xy, depth, faces, face_id, width, height, perspective):
     """Float64 perspective-correct barycentrics and depth for the winning face of each pixel."""
     flat = face_id.reshape(-1)
     pix = (flat >= 0).nonzero().squeeze(1)
     fids = flat[pix]
     coef, _, _, _ = _face_coefficients(xy, faces, width, height, None)
-    k = coef.index_select(0, fids)
-    col = (pix % width).double() - k[:, 9]
-    row = (pix // width).double() - k[:, 10]
-    b1 = k[:, 2] + k[:, 0] * col + k[:, 1] * row
-    b2 = k[:, 5] + k[:, 3] * col + k[:, 4] * row
+    # one gather per pixel: each face's edge functions in absolute pixel coordinates (float64 keeps them exact)
+    # and its vertices' depths
+    x0, y0 = coef[:, 9], coef[:, 10]
+    table = torch.stack([coef[:, 0], coef[:, 1], coef[:, 2] - coef[:, 0] * x0 - coef[:, 1] * y0,
+                         coef[:, 3], coef[:, 4], coef[:, 5] - coef[:, 3] * x0 - coef[:, 4] * y0], dim=1)
+    table = torch.cat([table, depth.double()[faces]], dim=1).index_select(0, fids)
+    px, py = (pix % width).double(), (pix // width).double()
+    b1 = torch.addcmul(torch.addcmul(table[:, 2], table[:, 0], px), table[:, 1], py)
+    b2 = torch.addcmul(torch.addcmul(table[:, 5], table[:, 3], px), table[:, 4], py)
     b = torch.stack([1.0 - b1 - b2, b1, b2], dim=1).clamp_min(0)
     b = b / b.sum(dim=1, keepdim=True)
-    z = depth.double()[faces.index_select(0, fids)]
+    z = table[:, 6:9]
     if perspective:
         w = b / z
         inv_z = w.sum(dim=1)
