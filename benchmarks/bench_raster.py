@@ -5,9 +5,9 @@ a benchmark-only dependency: ``pip install .[bench]``), on the same meshes and c
     python benchmarks/bench_raster.py [--sizes 512,1024] [--repeat 5] [--threads N]
 
 Meshes: spot (5.9k faces), the bunny subdivided once (65k) and spot subdivided twice (94k), normalised as Load Mesh
-does; cameras: the paper's four sampling views. Ours: median seconds per view of ``rasterize_view`` (projection
+does; cameras: the paper's four sampling views. Ours: the fastest of ``--repeat`` runs, seconds per view, of ``rasterize_view`` (projection
 included). llvmpipe: the same projected vertices drawn into an integer face-id target and a 32-bit depth buffer,
-both read back (``glFinish`` included), median per view; the geometry goes to the GPU once per view, as ours
+both read back (``glFinish`` included), the fastest run per view; the geometry goes to the GPU once per view, as ours
 projects once per view. Also the share of pixels whose face id differs (0 where both agree; at edges shared by
 two faces the two rules may pick either).
 """
@@ -67,7 +67,7 @@ def _timed(fn, repeat: int) -> float:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return min(times)  # the fastest of the runs: this machine's noise only ever adds time
 
 
 def main(argv=None) -> int:

@@ -67,20 +67,31 @@ def _vertex_frames(mesh: GTexMesh) -> torch.Tensor:
 def _texel_frames(mesh: GTexMesh, size: int, faces: torch.Tensor, frame: torch.Tensor):
     """The ``size``² texels that ``faces`` (one layer of :meth:`~..geometry.GTexMesh.instance_layers`) cover:
     (their (K,) flat indices, (K, 3) surface points, (K, 3) geometric normals (what the visibility test uses),
-    and their tangent frames (T, B, N), each (K, 3))."""
+    and their tangent frames (T, B, N), each (K, 3)). A layer of every face is the cached texel geometry's."""
+    if faces.numel() == mesh.num_faces and mesh.texel_faces.numel() == mesh.num_faces:
+        tg = grender.texel_geometry(mesh, size)
+        if tg.face is not None and tg.bary is not None:
+            return _frames_at(mesh, tg.index, tg.face, tg.bary, frame, tg.position.reshape(-1, 3)[tg.index],
+                              tg.normal.reshape(-1, 3)[tg.index])
     frags = grender.rasterize_uv(mesh, size, owners=faces)
     index = frags.mask.reshape(-1).nonzero().squeeze(1)
+    face, bary = frags.face_id.reshape(-1)[index], frags.bary.reshape(-1, 3)[index]
+    return _frames_at(mesh, index, face, bary, frame)
 
+
+def _frames_at(mesh: GTexMesh, index, face, bary, frame, position=None, geo_normal=None):
     def at(values):
-        return grender.interpolate(values, mesh.faces, frags).reshape(size * size, -1)[index]
+        corners = mesh.faces[face]
+        return sum(values[corners[:, k]].float() * bary[:, k:k + 1] for k in range(3))
 
     unit = torch.nn.functional.normalize
     n = unit(at(mesh.export_normals), dim=-1)
     t = at(frame[:, :3])
     t = unit(t - n * (n * t).sum(-1, keepdim=True), dim=-1)
-    hand = frame[:, 3][mesh.faces[frags.face_id.reshape(-1)[index].clamp_min(0), 0]]
-    b = torch.cross(n, t, dim=-1) * hand[:, None]
-    return index, at(mesh.vertices), unit(at(mesh.vertex_normals), dim=-1), (t, b, n)
+    b = torch.cross(n, t, dim=-1) * frame[:, 3][mesh.faces[face, 0]][:, None]
+    position = at(mesh.vertices) if position is None else position
+    geo_normal = unit(at(mesh.vertex_normals), dim=-1) if geo_normal is None else geo_normal
+    return index, position, geo_normal, (t, b, n)
 
 
 def _to_tangent(value: torch.Tensor, tbn) -> torch.Tensor:

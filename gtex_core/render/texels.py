@@ -35,6 +35,8 @@ class TexelGeometry:
         position: (T, T, 3) surface point in normalised render space (zero outside charts).
         normal: (T, T, 3) unit surface normal (zero outside charts).
         index: (K,) flat indices of the chart texels; per-view work runs on these only.
+        face, bary: (K,) face and (K, 3) barycentrics of each chart texel's point, to interpolate other vertex
+            attributes there without rasterizing again (None when not kept).
     """
 
     size: int
@@ -42,11 +44,14 @@ class TexelGeometry:
     position: torch.Tensor
     normal: torch.Tensor
     index: torch.Tensor
+    face: torch.Tensor | None = None
+    bary: torch.Tensor | None = None
 
     def to(self, device) -> TexelGeometry:
         """The same layout on ``device`` (the cache keeps the CPU copy)."""
         return TexelGeometry(self.size, self.mask.to(device), self.position.to(device), self.normal.to(device),
-                             self.index.to(device))
+                             self.index.to(device), None if self.face is None else self.face.to(device),
+                             None if self.bary is None else self.bary.to(device))
 
 
 def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None,
@@ -67,7 +72,7 @@ def rasterize_uv(mesh: GTexMesh, width: int, height: int | None = None,
     return dataclasses.replace(frags, face_id=face_id)
 
 
-#: Texel geometries by geometry, UVs and size (~130 MB at 2048²), kept while the meshes they were made for live.
+#: Texel geometries by geometry, UVs and size (~180 MB at 2048²), kept while the meshes they were made for live.
 TEXEL_CACHE = OwnedCache("texel geometry", max_bytes=2**30)
 
 
@@ -87,7 +92,9 @@ def texel_geometry(mesh: GTexMesh, size: int) -> TexelGeometry:
     pos = interpolate(mesh.vertices, mesh.faces, frags)
     n = interpolate(mesh.vertex_normals, mesh.faces, frags)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12) * frags.mask[..., None]
-    geo = TexelGeometry(int(size), frags.mask, pos, n, frags.mask.reshape(-1).nonzero().squeeze(1))
+    index = frags.mask.reshape(-1).nonzero().squeeze(1)
+    geo = TexelGeometry(int(size), frags.mask, pos, n, index, frags.face_id.reshape(-1)[index],
+                        frags.bary.reshape(-1, 3)[index])
     return TEXEL_CACHE.put(key, geo, owner=mesh)
 
 
