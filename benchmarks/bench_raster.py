@@ -4,12 +4,12 @@ a benchmark-only dependency: ``pip install .[bench]``), on the same meshes and c
 
     python benchmarks/bench_raster.py [--sizes 512,1024] [--repeat 5] [--threads N]
 
-Meshes: spot (5.9k faces), the bunny subdivided once (65k) and spot subdivided twice (94k), normalised as Load Mesh
-does; cameras: the paper's four sampling views. Ours: the fastest of ``--repeat`` runs, seconds per view, of ``rasterize_view`` (projection
-included). llvmpipe: the same projected vertices drawn into an integer face-id target and a 32-bit depth buffer,
-both read back (``glFinish`` included), the fastest run per view; the geometry goes to the GPU once per view, as ours
-projects once per view. Also the share of pixels whose face id differs (0 where both agree; at edges shared by
-two faces the two rules may pick either).
+Meshes: spot (5.9k faces, normalised as Load Mesh does), the bunny subdivided once (65k) and spot subdivided
+twice (94k), both scaled into the unit sphere; cameras: the paper's four sampling views. Ours: the fastest of
+``--repeat`` runs of ``rasterize_view`` (projection included), seconds per view. llvmpipe: the same projected
+vertices drawn into an integer face-id target and a 32-bit depth buffer, both read back (``glFinish`` included),
+the fastest run per view; the geometry goes to the GPU once per view, as ours projects once per view. Also the
+share of foreground pixels whose face id differs (at edges shared by two faces the two rules may pick either).
 """
 
 from __future__ import annotations
