@@ -77,6 +77,9 @@ def main(argv=None) -> int:
         for n_views in (8, 13):
             cams = make_camera_set(PAPER_INPAINTING[:n_views], view_size, view_size)
             views = [render.view_geometry(mesh, c, view_size, view_size) for c in cams]
+            warm = torch.stack([render.render_texture(v, truth["colour"]) for v in views])
+            channels.bake_channel(mesh, cams, warm, size, "colour", fill=False, views=views)  # untimed warm-up
+            render.bake_views(mesh, cams, warm, size, views=views)
             for kind, true_map in truth.items():
                 if kind == "normal_camera":
                     images = torch.stack([render.normal_map(v) for v in views])
