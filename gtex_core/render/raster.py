@@ -159,7 +159,8 @@ def _box_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
 def _spans(coef: torch.Tensor, bw: torch.Tensor, bh: torch.Tensor, idx: torch.Tensor):
     """Each row of each face's box, trimmed to the columns its pixel centres can cover: the bounds of the three
     edge functions solved in float64, one column of margin each side (the exact test decides there). Returns, per
-    span, the face (index into ``idx``), its row in the box, its first column and its column count."""
+    span, the face (index into ``idx``), its row in the box, its first column, its column count and its face's
+    coefficients (float64, :func:`_face_coefficients`)."""
     rows_per_face = bh[idx]
     face = torch.repeat_interleave(torch.arange(idx.numel(), device=coef.device), rows_per_face)
     first = torch.cumsum(rows_per_face, 0) - rows_per_face
@@ -176,17 +177,16 @@ def _spans(coef: torch.Tensor, bw: torch.Tensor, bh: torch.Tensor, idx: torch.Te
         lo = torch.where(steep & (a > 0), torch.maximum(lo, torch.ceil(bound) - 1), lo)
         hi = torch.where(steep & (a < 0), torch.minimum(hi, torch.floor(bound) + 1), hi)
     count = (hi - lo + 1).clamp_min(0).long()
-    return face, row, lo.long(), count
+    return face, row, lo.long(), count, k
 
 
 def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
     """The candidates of faces ``idx``: the pixels of each face's rows between its edges (:func:`_spans`), about the
     pixels it covers plus two a row, each tested as :func:`_box_candidates` tests them."""
     device = coef_all.device
-    face, row, col0, count = _spans(coef_all, bw_all, bh_all, idx)
-    keep_spans = (count > 0).nonzero().squeeze(1)
-    face, row, col0, count = face[keep_spans], row[keep_spans], col0[keep_spans], count[keep_spans]
-    k = coef_all[idx].index_select(0, face)  # per span, float64
+    face, row, col0, count, k = _spans(coef_all, bw_all, bh_all, idx)
+    kept = (count > 0).nonzero().squeeze(1)
+    face, row, col0, count, k = face[kept], row[kept], col0[kept], count[kept], k[kept]
     # per span: b_i = A_i c + K_i and the depth key likewise, with K_i at the span's row; the pixel index of c = 0
     table = torch.stack([k[:, 0], k[:, 1] * row + k[:, 2], k[:, 3], k[:, 4] * row + k[:, 5],
                          k[:, 6], k[:, 7] * row + k[:, 8]], dim=1).float()

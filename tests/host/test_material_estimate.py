@@ -58,6 +58,14 @@ def _prompt(host, model: str, normals: bool = False) -> dict:
     return g.prompt()
 
 
+def _valid_and_wired(glb) -> dict:
+    """The GLB passes the validator; what feeds its one material's shader inputs in Blender."""
+    gltf_clients.assert_valid(glb)
+    [inputs_] = [m["shader_inputs"] for m in gltf_clients.blender_import(glb)["meshes"].values()]
+    [wired] = inputs_.values()
+    return wired
+
+
 def test_the_folder_is_listed_in_the_combo(plugin_host, marigold):
     from comfyui_genesistex.nodes import estimate_nodes
 
@@ -74,10 +82,7 @@ def test_appearance_gives_albedo_and_packed_roughness_metallic(plugin_host, inpu
     assert float(mr[..., 0].abs().max()) == 0  # R unused (occlusion's place), G roughness, B metallic
     assert float(mr[..., 1].std()) > 0 and float(shading.min()) == 1.0
     assert "albedo, metallicity, roughness for 4 view(s)" in info and "model calls" in info
-    glb = plugin_host.output_dir / r.output("export", 0)
-    gltf_clients.assert_valid(glb)
-    [inputs_] = [m["shader_inputs"] for m in gltf_clients.blender_import(glb)["meshes"].values()]
-    [wired] = inputs_.values()
+    wired = _valid_and_wired(plugin_host.output_dir / r.output("export", 0))
     assert wired["Roughness"] and wired["Metallic"]
 
 
@@ -95,10 +100,7 @@ def test_normals_are_unit_camera_frame_normals_baked_into_a_normal_map(plugin_ho
     assert normals.shape == (4, 64, 64, 3) and float(normals.min()) >= 0 and float(normals.max()) <= 1
     assert torch.allclose((normals * 2 - 1).norm(dim=-1), torch.ones(4, 64, 64), atol=2e-3)
     assert "gtex_tiny_normals: normals for 4 view(s)" in info and "model calls" in info
-    glb = plugin_host.output_dir / r.output("export", 0)
-    gltf_clients.assert_valid(glb)
-    [inputs_] = [m["shader_inputs"] for m in gltf_clients.blender_import(glb)["meshes"].values()]
-    [wired] = inputs_.values()
+    wired = _valid_and_wired(plugin_host.output_dir / r.output("export", 0))
     assert wired["Normal Map"] and wired["Roughness"]
 
 
