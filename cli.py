@@ -2,6 +2,7 @@
 
     python -m comfyui_genesistex run WORKFLOW --comfyui PATH [--mesh F] [--prompt T] [--seed N] ...
     python -m comfyui_genesistex batch WORKFLOW --comfyui PATH (--meshes DIR | --csv FILE) --output DIR
+        [--server URL ... | --ray [ADDRESS]]
     python -m comfyui_genesistex demo [--comfyui PATH]
     python -m comfyui_genesistex workflows
 
@@ -127,6 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="items in flight per server (default 1)")
     batch.add_argument("--item-timeout", type=float, default=3600.0, metavar="S",
                        help="seconds an item may take on a server before it goes to another (default 3600)")
+    batch.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                       help="run the items on a Ray cluster, one worker per GPU with the models loaded once: "
+                            "'auto' (the cluster this machine belongs to), an address (ray://head:10001, "
+                            "head:6379), or nothing for a new local cluster; --comfyui and --output must be paths "
+                            "that every worker has (shared storage for --output)")
+    batch.add_argument("--ray-workers", type=int, metavar="N",
+                       help="with --ray: this many workers (default: as many as the cluster's GPUs allow)")
+    batch.add_argument("--ray-gpus-per-worker", type=float, default=1.0, metavar="G",
+                       help="with --ray: GPUs each worker takes (default 1; 0 with --ray-workers N and --cpu runs "
+                            "on CPUs)")
     _add_overrides(batch)
     _add_common(batch)
 
@@ -230,6 +241,8 @@ def main(argv=None) -> int:
                   "  python -m comfyui_genesistex run genesistex_paper_sd15 --comfyui /path/to/ComfyUI "
                   "--mesh your_mesh.glb --prompt \"...\"")
             return 0
+        if args.command == "batch" and args.ray is not None:
+            return _ray_batch(args, options)
         if args.command == "batch" and (args.server or args.servers_file):
             return _remote_batch(args)
         path = comfyui_path(args.comfyui)
@@ -276,6 +289,29 @@ def _remote_batch(args) -> int:
     log = (lambda text: None) if args.quiet else board.log
     report = remote.RemoteBatch(servers, args.workflow, items, runs.overrides_from_args(args), Path(args.output),
                                 args.tiny_models, args.per_server, args.item_timeout, log, board=board).run()
+    print(report.table())
+    return 0 if not report.failed else 1
+
+
+def _ray_batch(args, options: HostOptions) -> int:
+    from .headless import cluster
+
+    if args.server or args.servers_file:
+        raise RunError("--ray and --server are two routes for one batch: give one of them")
+    if not args.meshes and not args.csv:
+        raise RunError("batch needs --meshes DIR and/or --csv FILE")
+    if not args.output:
+        raise RunError("batch needs --output DIR (on storage every Ray worker shares at the same path)")
+    comfy = args.comfyui or next((os.environ[v] for v in ENV_COMFYUI if os.environ.get(v)), None)
+    if not comfy:  # not checked here: the path is the workers' (each one checks it and says so)
+        raise RunError("--ray needs --comfyui PATH: the ComfyUI installation on the Ray workers (or $COMFYUI_PATH)")
+    items = runs.batch_items(args.meshes, args.csv)
+    board = None if args.quiet else BatchBoard(sys.stderr)
+    log = (lambda text: None) if args.quiet else board.log
+    address = None if args.ray == "local" else args.ray
+    report = cluster.RayBatch(address, Path(comfy).expanduser(), args.workflow, items,
+                              runs.overrides_from_args(args), Path(args.output), args.tiny_models,
+                              args.ray_workers, args.ray_gpus_per_worker, options, log, board=board).run()
     print(report.table())
     return 0 if not report.failed else 1
 

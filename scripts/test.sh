@@ -53,6 +53,7 @@ step "lint passed"
 finish gltf-tools
 finish real-format-models
 export GTEX_REQUIRE_HOST=1
+export GTEX_REQUIRE_RAY=1  # tests/cluster: Ray comes with the test extra
 # --durations: CI has a time limit; its log names the slowest tests
 if [ $# -gt 0 ]; then  # a chosen part of the suite: one pytest, on today's host (GTEX_COMFYUI_PATH=... for another)
   python -m pytest -q --durations=10 "$@"

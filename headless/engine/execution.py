@@ -161,10 +161,13 @@ def run_prompt(
     extra_data: dict | None = None,
     fresh_executor: bool = True,
     check: bool = True,
+    validate: bool = True,
 ) -> PromptResult:
     """Validate and execute an API-format prompt in ``host``; see :meth:`Host.run_prompt`."""
     prompt_id = prompt_id or uuid.uuid4().hex
-    good_outputs = validate_prompt(host, prompt, prompt_id)
+    if not validate and outputs is None:
+        raise ValueError("run_prompt(validate=False) needs the node ids to run (outputs)")
+    good_outputs = validate_prompt(host, prompt, prompt_id) if validate else []
     to_run = [str(o) for o in outputs] if outputs is not None else good_outputs
     prompt = copy.deepcopy(prompt)
     data = {"client_id": CLIENT_ID}

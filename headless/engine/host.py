@@ -308,6 +308,7 @@ class Host:
         extra_data: dict | None = None,
         fresh_executor: bool = True,
         check: bool = True,
+        validate: bool = True,
     ) -> execution.PromptResult:
         """Validate and execute an API-format prompt; return a PromptResult.
 
@@ -319,11 +320,14 @@ class Host:
           does, so unchanged nodes come from its cache.
         - ``check``: raise PromptExecutionError when a node failed (else
           inspect ``result.success``/``result.errors``).
+        - ``validate``: False runs ``outputs`` (any nodes, not only output
+          nodes) without the host's validator: how a batch worker runs its
+          loaders alone, so a reused executor has the models cached.
 
         Must be called from synchronous code (newer executors use asyncio.run).
         """
         return execution.run_prompt(self, prompt, prompt_id=prompt_id, outputs=outputs, extra_data=extra_data,
-                                    fresh_executor=fresh_executor, check=check)
+                                    fresh_executor=fresh_executor, check=check, validate=validate)
 
     def unload_models(self) -> None:
         """Drop every model ComfyUI keeps loaded (frees memory between tests)."""

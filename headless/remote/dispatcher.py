@@ -4,10 +4,10 @@ Per item: the mesh (and the companions inside its folder, the staging rules) is 
 ``input/3d/genesistex_remote/<content hash>/``, the prompt is queued with ``/prompt``, followed over ``/ws`` (node
 and step progress per server on the board; ``/history/<id>`` is read when the prompt ends, and polled when the
 socket cannot be opened), and what the output nodes wrote is fetched with ``/view`` into the item's folder, with the
-same ``<key>.partial/`` → ``<key>/`` publishing, done and error markers and resume rules as the in-process batch
-(:mod:`..runs.batch`). Before anything is queued every server must answer, have every node type and input the workflow
-uses (its ``/object_info``: a server with another GenesisTex version is named with the input that differs) and the
-model files the loaders name.
+same ``<key>.partial/`` → ``<key>/`` publishing, done and error markers and resume rules as the other batch
+routes (:mod:`..runs.items`). Before anything is queued every server must answer, have every node type and input
+the workflow uses (its ``/object_info``: a server with another GenesisTex version is named with the input that
+differs) and the model files the loaders name.
 
 Faults: a server that stops answering (connection refused or reset, a timeout) is dropped and its item goes back
 to the queue for another server (at most :data:`MAX_SERVER_FAULTS` times per item); an item that fails in its
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 import shutil
 import sys
 import threading
@@ -30,7 +29,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import RunError, RunInterrupted, WorkflowError
-from ..runs import DONE_FILE, ERROR_FILE, PARTIAL_SUFFIX, BatchItem, BatchReport, publish
+from ..runs import (
+    DONE_FILE,
+    ERROR_FILE,
+    MAX_ITEM_FAULTS,
+    BatchItem,
+    BatchReport,
+    drop_unfinished,
+    open_work_dir,
+    pending_items,
+    publish,
+    record_failure,
+    write_done,
+)
 from ..workflows import (
     Overrides,
     apply_overrides,
@@ -45,8 +56,8 @@ from .servers import NotComfyUI, check_servers, node_specs, upload_mesh
 
 __all__ = ["ItemTimedOut", "RemoteBatch"]
 
-#: How often one item may go back to the queue because its server stopped answering.
-MAX_SERVER_FAULTS = 2
+#: How often one item may go back to the queue because its server stopped answering (every route's limit).
+MAX_SERVER_FAULTS = MAX_ITEM_FAULTS
 #: Seconds between two looks at a queued prompt's history when its server's /ws cannot be followed.
 POLL_SECONDS = 0.5
 #: With /ws followed: seconds between two looks at the history anyway (a message lost on the way costs this).
@@ -145,12 +156,7 @@ class RemoteBatch:
     def _run_item(self, server: Server, job: _Job, base: dict, slot: str) -> None:
         item = job.item
         item_dir = self.output_dir / item.key
-        work_dir = self.output_dir / f"{item.key}{PARTIAL_SUFFIX}"
-        if work_dir.is_symlink():  # never followed: made by someone else, not a folder of ours
-            work_dir.unlink()
-        elif work_dir.exists():
-            shutil.rmtree(work_dir)
-        work_dir.mkdir(parents=True)
+        work_dir = open_work_dir(self.output_dir, item)
         t0 = time.perf_counter()
         label = f"[{server.name}] item {job.index}/{len(self.items)} {item.key}"
         prompt_id = None
@@ -180,11 +186,7 @@ class RemoteBatch:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 server.download(out.filename, out.subfolder, target)
                 files.append(str(item_dir / out.relative))
-            glb = next((f for f in files if f.endswith(".glb")), "")
-            (work_dir / DONE_FILE).write_text(json.dumps(
-                {"mesh": str(item.mesh), "prompt": item.prompt, "negative": item.negative, "seed": item.seed,
-                 "glb": glb, "files": files, "server": server.name, "prompt_id": prompt_id,
-                 "finished": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2))
+            glb = write_done(work_dir, item, files, server=server.name, prompt_id=prompt_id)
             with self._lock:
                 self._in_flight.pop(item.key, None)
                 if self._stop.is_set():
@@ -211,10 +213,7 @@ class RemoteBatch:
         item, why = job.item, server.redact(why)
         with self._lock:
             self._in_flight.pop(item.key, None)
-        shutil.rmtree(work_dir, ignore_errors=True)
-        item_dir = self.output_dir / item.key
-        item_dir.mkdir(parents=True, exist_ok=True)
-        (item_dir / ERROR_FILE).write_text(f"{item}\nserver {server.name}\n{why}\n")
+        record_failure(self.output_dir, item, why, where=f"server {server.name}")
         with self._lock:
             self.report.failed.append((item.key, why))
         first = why.splitlines()[0][:200] if why.strip() else why
@@ -246,9 +245,7 @@ class RemoteBatch:
         self.log(f"[{server.name}] stopped answering ({why}); it gets no more items" +
                  ("" if give_up else f"; item {job.item.key} goes to another server"))
         if give_up:
-            item_dir = self.output_dir / job.item.key
-            item_dir.mkdir(parents=True, exist_ok=True)
-            (item_dir / ERROR_FILE).write_text(f"{job.item}\n{why}\n")
+            record_failure(self.output_dir, job.item, why)
 
     def _worker(self, server: Server, base: dict, slot: str) -> None:
         while not self._stop.is_set():
@@ -278,12 +275,7 @@ class RemoteBatch:
         base = self._base_prompt()
         check_servers(self.servers, base)
         self.output_dir.mkdir(parents=True, exist_ok=True)
-        for k, item in enumerate(self.items, start=1):
-            marker = self.output_dir / item.key / DONE_FILE
-            if marker.is_file():
-                self.report.skipped.append((item.key, json.loads(marker.read_text()).get("glb", "")))
-            else:
-                self._pending.append(_Job(item, k))
+        self._pending.extend(_Job(item, k) for k, item in pending_items(self.items, self.output_dir, self.report))
         slots = [(s, s.name if self.per_server == 1 else f"{s.name} #{k + 1}")
                  for s in self.servers for k in range(self.per_server)]
         for _, slot in slots:
@@ -350,8 +342,7 @@ class RemoteBatch:
             self._cancel()
             for t in threads:  # they stop at their next look at the server
                 t.join(timeout=2 * POLL_SECONDS + 5)
-            for item in self.items:  # what an item had fetched before the stop is incomplete
-                shutil.rmtree(self.output_dir / f"{item.key}{PARTIAL_SUFFIX}", ignore_errors=True)
+            drop_unfinished(self.output_dir, self.items)  # what an item had fetched before the stop is incomplete
             raise RunInterrupted(f"interrupted with {len(self.report.done)} item(s) of this batch finished (kept); "
                                  "what was in flight was cancelled on its server; run the same command again to "
                                  "go on") from None
@@ -363,7 +354,7 @@ class RemoteBatch:
             for item in self.items:  # a worker that ended without recording its item (a bug): never a silent gap
                 if item.key not in accounted:
                     self.report.failed.append((item.key, "its worker stopped before the item ended (see the log)"))
-                    shutil.rmtree(self.output_dir / f"{item.key}{PARTIAL_SUFFIX}", ignore_errors=True)
+                    drop_unfinished(self.output_dir, [item])
         return self.report
 
     def _cancel(self) -> None:

@@ -5,12 +5,11 @@ that every server can run the workflow before anything is queued (node types, in
 from __future__ import annotations
 
 import collections
-import hashlib
 import urllib.error
 from pathlib import Path
 
 from ..errors import RunError
-from ..runs import MESH_SUFFIXES, companions
+from ..runs import MESH_SUFFIXES, mesh_files
 from ..workflows import check_prompt, specs_from_object_info
 from .http import ItemFailed, Server, ServerDown, check_header, printable
 
@@ -70,11 +69,8 @@ def upload_mesh(server: Server, mesh: Path) -> str:
     src = Path(mesh).resolve()
     if src.suffix.lower() not in MESH_SUFFIXES or not src.is_file():
         raise ItemFailed(f"{src}: not a mesh file ({', '.join(MESH_SUFFIXES)})")
-    files = [src] + companions(src)
-    digest = hashlib.sha256()
-    for f in files:
-        digest.update(f.relative_to(src.parent).as_posix().encode() + b"\0" + f.read_bytes())
-    folder = f"{REMOTE_MESHES}/{digest.hexdigest()[:16]}"
+    digest, files = mesh_files(src)
+    folder = f"{REMOTE_MESHES}/{digest}"
     stored = ""
     for f in files:
         rel_parent = f.relative_to(src.parent).parent.as_posix()

@@ -34,11 +34,8 @@ def stage_mesh(host, mesh: str | Path) -> str:
     input_dir = Path(host.input_dir).resolve()
     if input_dir in src.parents:
         return src.relative_to(input_dir).as_posix()
-    files = [src] + companions(src)
-    digest = hashlib.sha256()
-    for f in files:
-        digest.update(f.relative_to(src.parent).as_posix().encode() + b"\0" + f.read_bytes())
-    dest = input_dir / STAGED_MESHES / digest.hexdigest()[:16]
+    digest, files = mesh_files(src)
+    dest = input_dir / STAGED_MESHES / digest
     dest.mkdir(parents=True, exist_ok=True)
     for f in files:
         target = dest / f.relative_to(src.parent)
@@ -46,6 +43,17 @@ def stage_mesh(host, mesh: str | Path) -> str:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(f, target)
     return (dest / src.name).relative_to(input_dir).as_posix()
+
+
+def mesh_files(mesh: Path) -> tuple[str, list[Path]]:
+    """The mesh file and its companions (:func:`companions`), mesh first, with a digest of their names and
+    contents (16 hex digits): the name of the content-addressed folder they are copied, uploaded or sent into."""
+    src = Path(mesh).resolve()
+    files = [src] + companions(src)
+    digest = hashlib.sha256()
+    for f in files:
+        digest.update(f.relative_to(src.parent).as_posix().encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()[:16], files
 
 
 def companions(mesh: Path) -> list[Path]:
