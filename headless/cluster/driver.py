@@ -314,8 +314,9 @@ class RayBatch:
             self.served[key] = record["worker"]
             if self.first_done_seconds is None:
                 self.first_done_seconds = time.perf_counter() - self._t0
+            reused = ", its models reused" if record.get("models_cached") else ""
             self.log(f"[{w.name} {w.where}] item {job.index}/{len(self.items)} {key}: done in "
-                     f"{record['seconds']:.1f} s ({len(self.report.done)} finished)")
+                     f"{record['seconds']:.1f} s{reused} ({len(self.report.done)} finished)")
         elif record["status"] == "failed":  # the worker wrote the error file
             self.report.failed.append((key, record["why"]))
             self.log(f"[{w.name} {w.where}] item {job.index}/{len(self.items)} {key}: FAILED: "

@@ -107,6 +107,7 @@ def test_two_workers_make_the_files_of_the_batch_in_this_process(ray_cluster, co
     assert {r["worker"] for r in done.values()} <= {w.where for w in batch.workers}
     assert sum("ready in" in line and "models loaded: GTexTestTinyCheckpoint, GTexTestTinyControlNet" in line
                for line in logs) == 2  # both workers read their models once, at their start
+    assert sum(", its models reused" in line for line in logs) == 4  # every item took them from the cache
     assert memory.peak < 8192, f"the test's processes took {memory.peak:.0f} MB"
 
     # the same items in this process: the same files, the same pictures
