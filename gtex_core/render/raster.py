@@ -1,10 +1,12 @@
 """Exact pure-torch triangle rasterizer (CPU and CUDA).
 
-Why it is exact (against a float64 ray cast) and fast (~0.04 s per 512² view of a 70k-face scan on 2 cores):
-candidate pixels come from per-face integer bounding boxes in chunks; edge functions are evaluated relative to each
-face's first vertex (absolute pixel coordinates crack on sub-pixel triangles); the depth test is one
-``scatter_reduce(amin)`` over an int64 key ``quantised depth << 32 | face id``; barycentrics and depth of each
-winning face are then recomputed in float64 and made perspective-correct.
+Why it is exact (against a float64 ray cast) and fast (~0.03 s per 512² view of a 70k-face scan on 2 cores): each
+row of each face's bounding box is cut to exactly the columns whose pixel centres are inside the face (the three
+edge functions are affine along a row, so each bounds the columns on one side; solved in float64 relative to the
+face's box, so sub-pixel triangles do not crack), which makes every candidate a covered pixel and leaves no
+per-pixel inside test; the depth test is one ``scatter_reduce(amin)`` over an int64 key ``quantised depth << 32 |
+face id``; barycentrics and depth of each winning face are then recomputed from its box-relative edge functions
+and made perspective-correct.
 
 Pixel (i, j) has its centre at (i + 0.5, j + 0.5) in pixel coordinates; row 0 is the top of the image. Triangles
 are two-sided (no back-face culling: open meshes show their inside). Triangles with a vertex behind the camera
@@ -14,6 +16,7 @@ are skipped (cameras orbit outside the unit sphere, so this never happens for no
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -22,6 +25,9 @@ from ..errors import GTexError
 from .cameras import Camera
 
 _NEAR = 1e-6
+# The final barycentrics' precision: float32 on box-relative coordinates is within ~1e-5 of float64 on sliver
+# triangles (1e-6 elsewhere) and 10-25 % faster at 1024²; the output is float32 either way.
+_BARY_DTYPE = torch.float32
 _KEY_EMPTY = torch.iinfo(torch.int64).max
 # Quantised depth fits 31 bits with headroom: float32 rounding at the top level can never overflow the key.
 _DEPTH_LEVELS = 1 << 30
@@ -66,7 +72,7 @@ def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height
         ok: (F,) bool, faces that can cover a pixel centre; bw, bh: (F,) int64 box size (0 when not ok).
     """
     xy = xy.double()
-    p0, p1, p2 = xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]]
+    p0, p1, p2 = (xy.index_select(0, faces[:, k]) for k in range(3))
     e1, e2 = p1 - p0, p2 - p0
     area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     pmin = torch.minimum(torch.minimum(p0, p1), p2)
@@ -77,16 +83,16 @@ def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height
     x1 = torch.floor(pmax[:, 0] - 0.5).clamp(max=width - 1)
     y1 = torch.floor(pmax[:, 1] - 0.5).clamp(max=height - 1)
     ok = (x1 >= x0) & (y1 >= y0) & (area.abs() > 1e-12) & torch.isfinite(area)
-    if depth is not None:
-        ok &= (depth[faces] > _NEAR).all(dim=1)
+    d = _face_depths(depth, faces) if depth is not None else None
+    if d is not None:
+        ok &= d.min(dim=1).values > _NEAR
     inv = torch.where(ok, 1.0 / torch.where(ok, area, torch.ones_like(area)), torch.zeros_like(area))
     ox, oy = x0 + 0.5 - p0[:, 0], y0 + 0.5 - p0[:, 1]
     a1, bb1, c1 = inv * e2[:, 1], -inv * e2[:, 0], inv * (ox * e2[:, 1] - oy * e2[:, 0])
     a2, bb2, c2 = -inv * e1[:, 1], inv * e1[:, 0], inv * (e1[:, 0] * oy - e1[:, 1] * ox)
-    if depth is None:
+    if d is None:
         h = torch.zeros((faces.shape[0], 3), dtype=torch.float64, device=xy.device)
     else:
-        d = depth.double()[faces]
         h = -1.0 / d.clamp_min(_NEAR) if perspective else d
     dh1, dh2 = h[:, 1] - h[:, 0], h[:, 2] - h[:, 0]
     ah, bh, ch = a1 * dh1 + a2 * dh2, bb1 * dh1 + bb2 * dh2, h[:, 0] + c1 * dh1 + c2 * dh2
@@ -96,143 +102,111 @@ def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height
     return coef, ok, bw, bh_
 
 
-#: Faces whose box is at least this many columns wide are walked row by row between their edges
-#: (:func:`_span_candidates`); narrower ones box by box (:func:`_box_candidates`), where a row's bounds would cost
-#: more than the few pixels they save.
-SPAN_MIN_WIDTH = 6
+def _face_depths(depth: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(F, 3) float64 view depth of each face's vertices."""
+    return depth.double().index_select(0, faces.reshape(-1)).view(-1, 3)
 
 
-def _candidates(xy, faces, width, height, depth=None, chunk=DEFAULT_CHUNK, strict=False, perspective=True):
-    """Yield (face index, pixel index, depth key) of pixel centres inside faces, chunk by chunk.
+def _candidates(xy, faces, width, height, depth=None, chunk=DEFAULT_CHUNK, strict=False, perspective=True,
+                coefficients=None, depth_shift=0.0, depth_scale=1.0):
+    """Yield (face index, pixel index, depth key) of pixel centres inside faces, chunk by chunk; the key is
+    ``(h - depth_shift) * depth_scale`` of :func:`_face_coefficients`' h (smaller = nearer).
 
     ``strict`` excludes centres on an edge (used to count overlaps without counting shared edges twice).
+    ``coefficients``: :func:`_face_coefficients`' answer when the caller has it.
     """
-    coef_all, ok, bw_all, bh_all = _face_coefficients(xy, faces, width, height, depth, perspective)
-    wide = ok & (bw_all >= SPAN_MIN_WIDTH)
-    for idx, walk in (((ok & ~wide).nonzero().squeeze(1), _box_candidates),
-                      (wide.nonzero().squeeze(1), _span_candidates)):
-        if idx.numel():
-            yield from walk(coef_all, idx, bw_all, bh_all, width, chunk, strict)
+    coef_all, ok, bw_all, bh_all = coefficients or _face_coefficients(xy, faces, width, height, depth, perspective)
+    idx = ok.nonzero().squeeze(1)
+    if idx.numel():
+        yield from _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict, depth_shift, depth_scale)
 
 
-def _inside(b1, b2, strict: bool):
-    if strict:
-        eps = 1e-6
-        return (b1 > eps) & (b2 > eps) & (b1 + b2 < 1.0 - eps)
-    return (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1.0)
+#: How far outside an edge (in barycentric units) a pixel centre still counts as inside when not ``strict``: a
+#: centre on an edge shared by two faces is then inside both whatever the rounding (no crack between them).
+_EDGE_SLACK = 1e-9
+#: How far inside every edge a centre must be when ``strict``.
+_STRICT_MARGIN = 1e-6
 
 
-def _box_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
-    """The candidates of faces ``idx``: every pixel of each face's box, tested."""
-    device = coef_all.device
-    coef32 = coef_all[idx].float()
-    bwf = bw_all[idx].float()
-    counts = bw_all[idx] * bh_all[idx]
-    ends = torch.cumsum(counts, 0)
-    n_faces = idx.numel()
-    start = 0
-    while start < n_faces:
-        base = int(ends[start - 1]) if start > 0 else 0
-        # Take faces until the chunk is full (at least one face, however large).
-        stop = int(torch.searchsorted(ends, torch.tensor(base + chunk, device=device), right=True))
-        stop = max(stop, start + 1)
-        c = counts[start:stop]
-        total = int(ends[stop - 1]) - base
-        lf = torch.repeat_interleave(torch.arange(start, stop, device=device), c)
-        local = (torch.arange(base, base + total, device=device) - (ends - counts)[lf]).float()
-        w = bwf[lf]
-        row = torch.floor((local + 0.5) / w)
-        col = local - row * w
-        k = coef32.index_select(0, lf)
-        b1 = torch.addcmul(torch.addcmul(k[:, 2], k[:, 0], col), k[:, 1], row)
-        b2 = torch.addcmul(torch.addcmul(k[:, 5], k[:, 3], col), k[:, 4], row)
-        inside = _inside(b1, b2, strict)
-        keep = inside.nonzero().squeeze(1)
-        lk, ck, rk = lf[keep], col[keep], row[keep]
-        kk = k[keep]
-        hk = torch.addcmul(torch.addcmul(kk[:, 8], kk[:, 6], ck), kk[:, 7], rk)
-        pix = (kk[:, 10] + rk).long() * width + (kk[:, 9] + ck).long()
-        yield idx[lk], pix, hk
-        start = stop
-
-
-def _spans(coef: torch.Tensor, bw: torch.Tensor, bh: torch.Tensor, idx: torch.Tensor):
-    """Each row of each face's box, trimmed to the columns its pixel centres can cover: the bounds of the three
-    edge functions solved in float64, one column of margin each side (the exact test decides there). Returns, per
-    span, the face (index into ``idx``), its row in the box, its first column, its column count and its face's
-    coefficients (float64, :func:`_face_coefficients`)."""
-    rows_per_face = bh[idx]
-    face = torch.repeat_interleave(torch.arange(idx.numel(), device=coef.device), rows_per_face)
-    first = torch.cumsum(rows_per_face, 0) - rows_per_face
-    row = (torch.arange(face.numel(), device=coef.device) - first[face]).double()
-    k = coef[idx].index_select(0, face)
-    width = bw[idx].index_select(0, face).double()
+def _spans(coef: torch.Tensor, bw: torch.Tensor, bh: torch.Tensor, strict: bool):
+    """Each row of each face's box, trimmed to exactly the columns whose pixel centres are inside the face: the
+    three edge functions ``b = A c + K`` are affine in the column c, so each bounds c on one side, solved in
+    float64. ``coef``, ``bw``, ``bh``: :func:`_face_coefficients`' rows of the faces to walk. Returns, per span with
+    at least one pixel, its face (row of ``coef``), its row in the box, its first column and its column count."""
+    device = coef.device
+    face = torch.repeat_interleave(torch.arange(coef.shape[0], device=device), bh)
+    first = torch.cumsum(bh, 0) - bh
+    row = (torch.arange(face.numel(), device=device) - first.index_select(0, face)).double()
+    k = coef[:, :6].index_select(0, face)  # A1, B1, C1, A2, B2, C2
     lo = torch.zeros_like(row)
-    hi = width - 1
-    # b1 = A1 c + K1 >= 0, b2 = A2 c + K2 >= 0, 1 - b1 - b2 = -(A1 + A2) c + 1 - K1 - K2 >= 0
-    k1, k2 = k[:, 1] * row + k[:, 2], k[:, 4] * row + k[:, 5]
+    hi = bw.index_select(0, face).double() - 1
+    margin = _STRICT_MARGIN if strict else -_EDGE_SLACK
+    # b1 = A1 c + K1, b2 = A2 c + K2, 1 - b1 - b2 = -(A1 + A2) c + 1 - K1 - K2: each must be >= margin (> strict)
+    k1, k2 = torch.addcmul(k[:, 2], k[:, 1], row), torch.addcmul(k[:, 5], k[:, 4], row)
     for a, kk in ((k[:, 0], k1), (k[:, 3], k2), (-(k[:, 0] + k[:, 3]), 1.0 - k1 - k2)):
-        steep = a.abs() > 1e-9  # a near-vertical edge bounds nothing here; the exact test still applies
-        bound = -kk / torch.where(steep, a, torch.ones_like(a))
-        lo = torch.where(steep & (a > 0), torch.maximum(lo, torch.ceil(bound) - 1), lo)
-        hi = torch.where(steep & (a < 0), torch.minimum(hi, torch.floor(bound) + 1), hi)
+        flat = a == 0  # the edge is parallel to the row: all of it or none
+        bound = (margin - kk) / torch.where(flat, torch.ones_like(a), a)
+        if strict:
+            lo = torch.where(a > 0, torch.maximum(lo, torch.floor(bound) + 1), lo)
+            hi = torch.where(a < 0, torch.minimum(hi, torch.ceil(bound) - 1), hi)
+            hi = torch.where(flat & (kk <= margin), torch.full_like(hi, -1.0), hi)
+        else:
+            lo = torch.where(a > 0, torch.maximum(lo, torch.ceil(bound)), lo)
+            hi = torch.where(a < 0, torch.minimum(hi, torch.floor(bound)), hi)
+            hi = torch.where(flat & (kk < margin), torch.full_like(hi, -1.0), hi)
     count = (hi - lo + 1).clamp_min(0).long()
-    return face, row, lo.long(), count, k
-
-
-def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict):
-    """The candidates of faces ``idx``: the pixels of each face's rows between its edges (:func:`_spans`), about the
-    pixels it covers plus two a row, each tested as :func:`_box_candidates` tests them."""
-    device = coef_all.device
-    face, row, col0, count, k = _spans(coef_all, bw_all, bh_all, idx)
     kept = (count > 0).nonzero().squeeze(1)
-    face, row, col0, count, k = face[kept], row[kept], col0[kept], count[kept], k[kept]
-    # per span: b_i = A_i c + K_i and the depth key likewise, with K_i at the span's row; the pixel index of c = 0
-    table = torch.stack([k[:, 0], k[:, 1] * row + k[:, 2], k[:, 3], k[:, 4] * row + k[:, 5],
-                         k[:, 6], k[:, 7] * row + k[:, 8]], dim=1).float()
-    base = (k[:, 10].long() + row.long()) * width + k[:, 9].long()
+    return face.index_select(0, kept), row.index_select(0, kept), lo.index_select(0, kept).long(), \
+        count.index_select(0, kept)
+
+
+def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict, depth_shift, depth_scale):
+    """The candidates of faces ``idx``: every pixel of every span (:func:`_spans`), each inside its face; per pixel
+    only its index and depth key are computed (a gather per span table and one multiply-add)."""
+    device = coef_all.device
+    coef = coef_all.index_select(0, idx)
+    face, row, col0, count = _spans(coef, bw_all.index_select(0, idx), bh_all.index_select(0, idx), strict)
+    k = coef[:, 6:].index_select(0, face)  # Ah, Bh, Ch, x0, y0 of each span's face
+    # per span: the depth key at its first column and its step per column, the pixel index of its first column
+    # less the span's first candidate number (so a candidate's pixel is its number plus its span's offset)
     ends = torch.cumsum(count, 0)
+    starts = ends - count
+    depth_table = torch.stack([(k[:, 0] * col0 + k[:, 1] * row + k[:, 2] - depth_shift) * depth_scale,
+                               k[:, 0] * depth_scale], dim=1).float()
+    pix_offset = (k[:, 4].long() + row.long()) * width + k[:, 3].long() + col0 - starts
+    fids = idx.index_select(0, face)
     n_spans = count.numel()
     start = 0
     while start < n_spans:
-        offset = int(ends[start - 1]) if start > 0 else 0
+        offset = int(starts[start])
         stop = max(int(torch.searchsorted(ends, torch.tensor(offset + chunk, device=device), right=True)), start + 1)
-        c = count[start:stop]
         total = int(ends[stop - 1]) - offset
-        span = torch.repeat_interleave(torch.arange(start, stop, device=device), c)
-        col = (torch.arange(offset, offset + total, device=device) - (ends - count).index_select(0, span)
-               + col0.index_select(0, span)).float()
-        t = table.index_select(0, span)
-        b1 = torch.addcmul(t[:, 1], t[:, 0], col)
-        b2 = torch.addcmul(t[:, 3], t[:, 2], col)
-        inside = _inside(b1, b2, strict)
-        keep = inside.nonzero().squeeze(1)
-        sk, ck = span[keep], col[keep]
-        tk = t[keep]
-        hk = torch.addcmul(tk[:, 5], tk[:, 4], ck)
-        pix = base.index_select(0, sk) + ck.long()
-        yield idx.index_select(0, face.index_select(0, sk)), pix, hk
+        span = torch.repeat_interleave(torch.arange(start, stop, device=device), count[start:stop])
+        number = torch.arange(offset, offset + total, device=device)
+        t = depth_table.index_select(0, span)
+        col = (number - starts.index_select(0, span)).float()
+        yield fids.index_select(0, span), number + pix_offset.index_select(0, span), torch.addcmul(t[:, 0], t[:, 1],
+                                                                                                   col)
         start = stop
 
 
-def _exact_bary(xy, depth, faces, face_id, width, height, perspective):
-    """Float64 perspective-correct barycentrics and depth for the winning face of each pixel."""
+def _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients=None):
+    """Perspective-correct barycentrics and depth of the winning face at each pixel, from its edge functions
+    relative to the face's box (float32 is exact to ~1e-7 there: the box offsets are small integers)."""
     flat = face_id.reshape(-1)
     pix = (flat >= 0).nonzero().squeeze(1)
     fids = flat[pix]
-    coef, _, _, _ = _face_coefficients(xy, faces, width, height, None)
-    # one gather per pixel: each face's edge functions in absolute pixel coordinates (float64 keeps them exact)
-    # and its vertices' depths
-    x0, y0 = coef[:, 9], coef[:, 10]
-    table = torch.stack([coef[:, 0], coef[:, 1], coef[:, 2] - coef[:, 0] * x0 - coef[:, 1] * y0,
-                         coef[:, 3], coef[:, 4], coef[:, 5] - coef[:, 3] * x0 - coef[:, 4] * y0], dim=1)
-    table = torch.cat([table, depth.double()[faces]], dim=1).index_select(0, fids)
-    px, py = (pix % width).double(), (pix // width).double()
+    coef = (coefficients or _face_coefficients(xy, faces, width, height, None))[0]
+    # one gather per pixel: each face's box-relative edge functions, its box origin and its vertices' depths
+    table = torch.cat([coef[:, :6], coef[:, 9:11], _face_depths(depth, faces)], dim=1).to(_BARY_DTYPE)
+    table = table.index_select(0, fids)
+    px = (pix % width).to(_BARY_DTYPE) - table[:, 6]
+    py = (pix // width).to(_BARY_DTYPE) - table[:, 7]
     b1 = torch.addcmul(torch.addcmul(table[:, 2], table[:, 0], px), table[:, 1], py)
     b2 = torch.addcmul(torch.addcmul(table[:, 5], table[:, 3], px), table[:, 4], py)
-    b = torch.stack([1.0 - b1 - b2, b1, b2], dim=1).clamp_min(0)
+    b = torch.stack([1.0 - b1 - b2, b1, b2], dim=1).clamp_min_(0)
     b = b / b.sum(dim=1, keepdim=True)
-    z = table[:, 6:9]
+    z = table[:, 8:11]
     if perspective:
         w = b / z
         inv_z = w.sum(dim=1)
@@ -273,26 +247,31 @@ def rasterize(
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise RasterError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
     faces = faces.to(xy.device)
-    face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective)
-    bary, zbuf = _exact_bary(xy, depth, faces, face_id, width, height, perspective)
+    coefficients = _face_coefficients(xy, faces, width, height, depth, perspective)
+    face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients)
+    bary, zbuf = _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients)
     return Fragments(face_id=face_id, bary=bary, depth=zbuf)
 
 
-def _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective):
+def _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients=None):
     device = xy.device
     zbuf = torch.full((height * width,), _KEY_EMPTY, dtype=torch.int64, device=device)
-    d = depth.double()
-    h = -1.0 / d.clamp_min(_NEAR) if perspective else d
-    valid = d[faces].min(dim=1).values > _NEAR
+    d = _face_depths(depth, faces)
+    valid = d.min(dim=1).values > _NEAR
     if not bool(valid.any()):
         return torch.full((height, width), -1, dtype=torch.int64, device=device)
-    hv = h[faces[valid]]
+    hv = (-1.0 / d.clamp_min(_NEAR) if perspective else d)[valid]
     hmin, hmax = float(hv.min()), float(hv.max())
     hscale = _DEPTH_LEVELS / max(hmax - hmin, 1e-12)
-    for fid, pix, hk in _candidates(xy, faces, width, height, depth, chunk, perspective=perspective):
-        q = ((hk - hmin) * hscale).clamp_(0, _DEPTH_LEVELS).long()
-        zbuf.scatter_reduce_(0, pix, (q << 32) | fid, reduce="amin", include_self=True)
-    face_id = torch.where(zbuf == _KEY_EMPTY, torch.full_like(zbuf, -1), zbuf & 0xFFFFFFFF)
+    for fid, pix, q in _candidates(xy, faces, width, height, depth, chunk, perspective=perspective,
+                                   coefficients=coefficients, depth_shift=hmin, depth_scale=hscale):
+        zbuf.scatter_reduce_(0, pix, (q.clamp_(0, _DEPTH_LEVELS).long() << 32) | fid, reduce="amin",
+                             include_self=True)
+    # the face id is the key's low 32 bits; the empty key's are all ones, which read as an int32 are -1
+    if sys.byteorder == "little":
+        face_id = zbuf.view(torch.int32)[0::2].long()
+    else:
+        face_id = torch.where(zbuf == _KEY_EMPTY, torch.full_like(zbuf, -1), zbuf & 0xFFFFFFFF)
     return face_id.reshape(height, width)
 
 
