@@ -110,10 +110,17 @@ def test_two_workers_make_the_files_of_the_batch_in_this_process(ray_cluster, co
     assert sum(", its models reused" in line for line in logs) == 4  # every item took them from the cache
     assert memory.peak < 8192, f"the test's processes took {memory.peak:.0f} MB"
 
-    # the same items in this process: the same files, the same pictures
+    # the same items in one process (the CLI's batch, in a process of its own: this one starts no ComfyUI, so the
+    # host tests after this folder get theirs): the same files, the same pictures
     local_dir = tmp_path / "local"
-    local = runs.run_batch(comfy_path, FAST, items, QUICK, local_dir, tiny_models=True, host_options=CPU)
-    assert len(local.done) == 4 and len(local.failed) == 1
+    table = tmp_path / "all_items.csv"
+    table.write_text(items_csv.read_text() + "meshes/broken.obj,never works,\n")
+    env = {k: v for k, v in os.environ.items() if k not in cli.ENV_COMFYUI}
+    proc = subprocess.run([sys.executable, "-m", "comfyui_genesistex", "batch", FAST, "--comfyui", str(comfy_path),
+                           "--tiny-models", "--cpu", "--threads", "1", "--quiet", "--csv", str(table), "--output",
+                           str(local_dir), "--steps", "2", "--view-size", "128", "--texture-size", "256"],
+                          capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 1 and "4 done, 0 skipped, 1 failed" in proc.stdout, proc.stderr[-3000:]
     mine = _records(local_dir)
     assert set(mine) == set(done)
     for key, record in done.items():
