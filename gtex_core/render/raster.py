@@ -193,32 +193,31 @@ def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict, depth_
 def _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients=None):
     """Perspective-correct barycentrics and depth of the winning face at each pixel, from its edge functions
     relative to the face's box (float32 is exact to ~1e-7 there: the box offsets are small integers)."""
-    flat = face_id.reshape(-1)
-    pix = (flat >= 0).nonzero().squeeze(1)
-    fids = flat[pix]
+    rows_cols = (face_id >= 0).nonzero()  # (P, 2): row and column of each covered pixel, no division needed
+    pix = rows_cols[:, 0] * width + rows_cols[:, 1]
+    fids = face_id.reshape(-1).index_select(0, pix)
     coef = (coefficients or _face_coefficients(xy, faces, width, height, None))[0]
     # one gather per pixel: each face's box-relative edge functions, its box origin and its vertices' depths
     table = torch.cat([coef[:, :6], coef[:, 9:11], _face_depths(depth, faces)], dim=1).to(_BARY_DTYPE)
     table = table.index_select(0, fids)
-    px = (pix % width).to(_BARY_DTYPE) - table[:, 6]
-    py = (pix // width).to(_BARY_DTYPE) - table[:, 7]
+    px = rows_cols[:, 1].to(_BARY_DTYPE) - table[:, 6]
+    py = rows_cols[:, 0].to(_BARY_DTYPE) - table[:, 7]
     b1 = torch.addcmul(torch.addcmul(table[:, 2], table[:, 0], px), table[:, 1], py)
     b2 = torch.addcmul(torch.addcmul(table[:, 5], table[:, 3], px), table[:, 4], py)
     b = torch.stack([1.0 - b1 - b2, b1, b2], dim=1).clamp_min_(0)
-    b = b / b.sum(dim=1, keepdim=True)
     z = table[:, 8:11]
-    if perspective:
+    if perspective:  # with w = b / z: barycentrics w / sum(w), depth sum(b) / sum(w) (b needs no normalising)
         w = b / z
-        inv_z = w.sum(dim=1)
-        bary = w / inv_z[:, None]
-        zpix = 1.0 / inv_z
+        w_sum = w.sum(dim=1)
+        bary = w / w_sum[:, None]
+        zpix = b.sum(dim=1) / w_sum
     else:
-        bary = b
-        zpix = (b * z).sum(dim=1)
+        bary = b / b.sum(dim=1, keepdim=True)
+        zpix = (bary * z).sum(dim=1)
     bary_full = torch.zeros((height * width, 3), dtype=torch.float32, device=xy.device)
     depth_full = torch.full((height * width,), math.inf, dtype=torch.float32, device=xy.device)
-    bary_full[pix] = bary.float()
-    depth_full[pix] = zpix.float()
+    bary_full.index_copy_(0, pix, bary.float())
+    depth_full.index_copy_(0, pix, zpix.float())
     return bary_full.reshape(height, width, 3), depth_full.reshape(height, width)
 
 
