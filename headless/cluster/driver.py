@@ -17,6 +17,7 @@ and keeps everything finished; the same command again goes on. The board shows e
 from __future__ import annotations
 
 import collections
+import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from typing import Any
 from ..engine import HostOptions
 from ..errors import RunError, RunInterrupted
 from ..runs import (
+    DONE_FILE,
     MAX_ITEM_FAULTS,
     BatchItem,
     BatchReport,
@@ -246,6 +248,8 @@ class RayBatch:
             self._show()
 
     def _hand_out(self, ray, w: _Worker, job: _Job) -> None:
+        if self._finished_anyway(job, w):  # a run Ray had called lost finished it after all
+            return
         try:
             digest, files = mesh_files(job.item.mesh)
             size = sum(f.stat().st_size for f in files)
@@ -257,7 +261,11 @@ class RayBatch:
         except (RunError, OSError) as exc:
             self._failed(job, str(exc))
             return
-        job.data = ray.put(data)
+        try:
+            job.data = ray.put(data)
+        except ray.exceptions.RayError as exc:  # the object store cannot take it (full, or the cluster is gone)
+            self._failed(job, f"could not send the mesh to the workers: {_first_line(exc)}")
+            return
         w.job, w.state = job, (f"item {job.index}/{len(self.items)} {job.item.key}: handed out", None)
         self.attempts[job.item.key] += 1
         w.run_ref = w.actor.run_item.remote(job.item, job.index, len(self.items), job.data)
@@ -293,8 +301,14 @@ class RayBatch:
         key = job.item.key
         try:
             record = ray.get(ref)
-        except (ray.exceptions.RayActorError, ray.exceptions.OutOfMemoryError, ray.exceptions.WorkerCrashedError,
-                ray.exceptions.ObjectLostError) as exc:  # the worker died under the item
+        except ray.exceptions.RayTaskError as exc:  # raised in the worker's code: recorded, never lost or retried
+            if not self._finished_anyway(job, w):
+                self._failed(job, f"{w.where}: {_first_line(exc)}")
+            return
+        except ray.exceptions.RayError as exc:  # the worker died under the item (OOM, a lost node, killed), or Ray
+            w.state, w.ready = ("restarting (loading models)", None), False
+            if self._finished_anyway(job, w):
+                return
             job.faults += 1
             why = _first_line(exc)
             if job.faults > MAX_ITEM_FAULTS:
@@ -302,18 +316,11 @@ class RayBatch:
             else:
                 queue.appendleft(job)
                 self.log(f"[{w.name} {w.where}] died during item {key} ({why}); the item goes back to the queue")
-            w.state, w.ready = ("restarting (loading models)", None), False
-            return
-        except ray.exceptions.RayTaskError as exc:  # raised in the worker's code: recorded, never lost or retried
-            self._failed(job, f"{w.where}: {_first_line(exc)}")
             return
         finally:
             job.data = None
         if record["status"] == "done":
-            self.report.done.append((key, record["glb"]))
-            self.served[key] = record["worker"]
-            if self.first_done_seconds is None:
-                self.first_done_seconds = time.perf_counter() - self._t0
+            self._done(job, record["glb"], record["worker"])
             reused = ", its models reused" if record.get("models_cached") else ""
             self.log(f"[{w.name} {w.where}] item {job.index}/{len(self.items)} {key}: done in "
                      f"{record['seconds']:.1f} s{reused} ({len(self.report.done)} finished)")
@@ -321,8 +328,32 @@ class RayBatch:
             self.report.failed.append((key, record["why"]))
             self.log(f"[{w.name} {w.where}] item {job.index}/{len(self.items)} {key}: FAILED: "
                      f"{record['why'].splitlines()[0][:200] if record['why'].strip() else ''}")
+        elif record["status"] == "busy":  # the worker still runs an item Ray had called lost: ask again later
+            queue.appendleft(job)
+            w.state, w.ready, w.ask_again_at = ("busy with an earlier item", None), False, time.perf_counter() + 1.0
         else:  # stopped on the worker by its host's own interrupt: recorded, so a rerun runs it again
             self._failed(job, f"{w.where}: interrupted on the worker")
+
+    def _finished_anyway(self, job: _Job, w: _Worker) -> bool:
+        """An item whose worker failed after publishing it is finished (its folder on the shared storage says so):
+        counted as done, never run again or given an error file."""
+        marker = self.output_dir / job.item.key / DONE_FILE
+        if not marker.is_file():
+            return False
+        try:
+            record = json.loads(marker.read_text())
+        except (OSError, ValueError):
+            return False
+        self._done(job, record.get("glb", ""), record.get("worker", w.where))
+        self.log(f"[{w.name} {w.where}] item {job.index}/{len(self.items)} {job.item.key}: done (a run that Ray "
+                 "had called lost finished it)")
+        return True
+
+    def _done(self, job: _Job, glb: str, worker: str) -> None:
+        self.report.done.append((job.item.key, glb))
+        self.served[job.item.key] = worker
+        if self.first_done_seconds is None:
+            self.first_done_seconds = time.perf_counter() - self._t0
 
     def _failed(self, job: _Job, why: str) -> None:
         record_failure(self.output_dir, job.item, why, where="Ray batch")
@@ -330,21 +361,21 @@ class RayBatch:
         self.log(f"item {job.index}/{len(self.items)} {job.item.key}: FAILED: {why.splitlines()[0][:200]}")
 
     def _cancel(self, ray) -> None:
-        """Ctrl-C: end every worker, wait until they are gone (a dying worker must not write after the clean-up),
-        then remove what the unfinished items left."""
-        for w in self.workers:
-            ray.kill(w.actor, no_restart=True)
-        deadline = time.time() + 30
-        for w in self.workers:
-            while time.time() < deadline:
+        """Ctrl-C: end every worker, wait until Ray calls them gone (a dying worker must not write after the
+        clean-up), then remove what the unfinished items left, and again a moment later for a worker that was
+        still dying (a second Ctrl-C skips the waits, never the clean-up)."""
+        try:
+            for w in self.workers:
+                ray.kill(w.actor, no_restart=True)
+            for w in self.workers:
                 try:
-                    ray.get(w.actor.describe.remote(), timeout=max(0.1, deadline - time.time()))
-                except ray.exceptions.RayActorError:
-                    break
-                except ray.exceptions.GetTimeoutError:
-                    break
-                time.sleep(0.1)
-        drop_unfinished(self.output_dir, self.items)
+                    ray.get(w.actor.describe.remote(), timeout=10)
+                except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                    pass
+            drop_unfinished(self.output_dir, self.items)
+            time.sleep(1.0)
+        finally:
+            drop_unfinished(self.output_dir, self.items)
 
     def _show(self) -> None:
         if self.board is None:

@@ -90,6 +90,7 @@ class TextureWorker:
         self._state: tuple[str, float | None] = ("loading models", None)
         self._lock = threading.Lock()
         self._loader_ids: list[str] = []
+        self._running = threading.Lock()
         self.host = None
         try:
             self._start()
@@ -110,6 +111,9 @@ class TextureWorker:
             raise RunError(f"no ComfyUI at {comfy} on this worker: --comfyui must be a path that exists on every "
                            "Ray node (the installation in the workers' image)")
         self.host = start_engine(comfy, out, s.tiny_models, host_options=s.host_options)
+        if not os.access(self.host.input_dir, os.W_OK):
+            raise RunError(f"ComfyUI's input folder {self.host.input_dir} is not writable on this worker: the items' "
+                           "meshes are written there (make it writable in the workers' image, or a volume)")
         if s.workflow_text is not None:  # the user's own file travels as text; it is saved under its base name
             folder = Path(tempfile.mkdtemp(prefix="genesistex_ray_"))
             self.workflow = str(folder / Path(PurePosixPath(s.workflow_name).name).name)
@@ -151,8 +155,9 @@ class TextureWorker:
         try:
             import ray
 
-            gpus = [str(g) for g in ray.get_gpu_ids()]
-        except Exception:  # noqa: BLE001 - outside Ray (a test of the class itself): no GPU ids to tell
+            if ray.is_initialized():  # outside an actor (a test of the class itself) there are none to tell, and
+                gpus = [str(g) for g in ray.get_gpu_ids()]  # asking would start a Ray instance
+        except ImportError:
             pass
         return {"where": self.where, "gpus": gpus, "load_seconds": round(self.load_seconds, 2),
                 "loaded": self.loaded, "problem": self.problem}
@@ -164,10 +169,18 @@ class TextureWorker:
 
     def run_item(self, item: BatchItem, index: int, total: int, mesh: MeshData) -> dict:
         """Run one item into the shared output folder and publish it; returns its record: ``status`` "done" (with
-        ``glb``, ``files``), "failed" (``why``; the error file is written), or "interrupted" (the host's own
-        interrupt stopped it; its folder was removed)."""
+        ``glb``, ``files``), "failed" (``why``; the error file is written), "interrupted" (the host's own
+        interrupt stopped it; its folder was removed), or "busy" (another item runs here; this one did not start)."""
         if self.problem is not None:
             return {"status": "failed", "why": self.problem, "worker": self.where}
+        if not self._running.acquire(blocking=False):  # one item at a time on one engine, whatever the driver sent
+            return {"status": "busy", "worker": self.where}
+        try:
+            return self._run_item(item, index, total, mesh)
+        finally:
+            self._running.release()
+
+    def _run_item(self, item: BatchItem, index: int, total: int, mesh: MeshData) -> dict:
         t0 = time.perf_counter()
         label = f"item {index}/{total} {item.key}"
         output_dir = Path(self.setup.output_dir)
@@ -181,13 +194,14 @@ class TextureWorker:
             result = execute(self.host, prompt, _BoardEvents(self, label), label=label, fresh=False)
             files = [str(item_dir / Path(f).relative_to(work_dir)) if Path(f).is_relative_to(work_dir) else f
                      for f in written_files(self.host, result)]
-            glb = write_done(work_dir, item, files, worker=self.where)
-            publish(work_dir, item_dir)
             cached = {str(n) for ev, d, *_ in result.messages if ev == "execution_cached" and isinstance(d, dict)
                       for n in d.get("nodes", [])}
-            return {"status": "done", "glb": glb, "files": files, "worker": self.where,
-                    "seconds": time.perf_counter() - t0,
-                    "models_cached": bool(self._loader_ids) and set(self._loader_ids) <= cached}
+            glb = write_done(work_dir, item, files, worker=self.where)
+            record = {"status": "done", "glb": glb, "files": files, "worker": self.where,
+                      "seconds": time.perf_counter() - t0,
+                      "models_cached": bool(self._loader_ids) and set(self._loader_ids) <= cached}
+            publish(work_dir, item_dir)  # the last step: after it the item is finished, whatever happens to us
+            return record
         except RunInterrupted:
             shutil.rmtree(work_dir, ignore_errors=True)
             return {"status": "interrupted", "worker": self.where}
@@ -202,16 +216,21 @@ class TextureWorker:
         """The mesh's files under ``input/3d/genesistex_ray/<digest>/``; their relative names come from the
         driver's own scan of the mesh's folder and are checked again: nothing is written outside that folder."""
         folder = (Path(self.host.input_dir) / RAY_MESHES / _safe_part(mesh.digest)).resolve()
-        folder.mkdir(parents=True, exist_ok=True)
         paths = []
-        for rel, data in mesh.files:
+        for rel, _ in mesh.files:  # every name checked before anything is written
             target = (folder / rel).resolve()
-            if not target.is_relative_to(folder) or PurePosixPath(rel).is_absolute():
-                raise RunError(f"the item's file name {rel!r} leaves its folder; not written")
-            if not target.is_file() or target.stat().st_size != len(data):
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(data)
+            if PurePosixPath(rel).is_absolute() or not target.is_relative_to(folder) or target == folder:
+                raise RunError(f"the item's file name {rel!r} leaves its folder; nothing written")
             paths.append(target)
+        for target, (_, data) in zip(paths, mesh.files):
+            if target.is_file() and target.stat().st_size == len(data):
+                continue  # content-addressed: the same item's mesh, written before (by this or another worker)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            # workers sharing this input folder may write the same file at once: each writes its own temporary
+            # file and renames it into place, so a reader never sees half of one
+            part = target.with_name(f".{target.name}.{os.getpid()}.{threading.get_ident()}.part")
+            part.write_bytes(data)
+            os.replace(part, target)
         return paths[0]
 
     def _show(self, text: str, fraction: float | None = None) -> None:

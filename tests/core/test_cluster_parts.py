@@ -112,12 +112,22 @@ class TestWriteMesh:
         assert (folder / "tex" / "a b.png").read_bytes() == b"png"
         assert data.size == len(b"v 0 0 0\n") + 3
 
-    @pytest.mark.parametrize("name", ["../escape.obj", "/etc/passwd", "a/../../b.obj"])
-    def test_a_name_that_leaves_the_folder_is_not_written(self, tmp_path, name):
+    @pytest.mark.parametrize("name", ["../escape.obj", "ABSOLUTE", "a/../../b.obj", "."])
+    def test_a_name_that_leaves_the_folder_is_refused_before_anything_is_written(self, tmp_path, name):
+        name = str(tmp_path / "outside.obj") if name == "ABSOLUTE" else name
         data = cluster.MeshData("0123abcd", (("m.obj", b"v"), (name, b"x")))
-        with pytest.raises(RunError, match="leaves its folder"):
+        with pytest.raises(RunError, match="leaves its folder; nothing written"):
             self._worker(tmp_path)._write_mesh(data)
-        assert not (tmp_path / "escape.obj").exists() and not (tmp_path / "input" / "b.obj").exists()
+        written = [p for p in tmp_path.rglob("*") if p.is_file()]
+        assert written == []  # not even the good name before it
+
+    def test_a_file_written_before_is_reused_and_a_changed_one_replaced(self, tmp_path):
+        w = self._worker(tmp_path)
+        path = w._write_mesh(cluster.MeshData("ab", (("m.obj", b"v 1 2 3\n"),)))
+        path.write_bytes(b"v 1 2 4\n")  # same size: taken as the same content (the folder is content-addressed)
+        assert w._write_mesh(cluster.MeshData("ab", (("m.obj", b"v 1 2 3\n"),))).read_bytes() == b"v 1 2 4\n"
+        assert w._write_mesh(cluster.MeshData("ab", (("m.obj", b"v 10 20 30\n"),))).read_bytes() == b"v 10 20 30\n"
+        assert [p.name for p in path.parent.iterdir()] == ["m.obj"]  # no temporary file left
 
     def test_a_digest_from_outside_is_reduced_to_a_safe_name(self, tmp_path):
         path = self._worker(tmp_path)._write_mesh(cluster.MeshData("../../x", (("m.obj", b"v"),)))
