@@ -21,6 +21,23 @@ def mesh_path(meshes_dir):
     return lambda name: os.path.join(meshes_dir, name)
 
 
+@pytest.fixture
+def items_csv(tmp_path, mesh_path):
+    """A batch's CSV of four items: two OBJ meshes (fuze with its MTL and texture, ico4uv with its MTL), two prompts
+    each, in tmp_path/meshes."""
+    import shutil
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    for name in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "ico4uv.obj", "ico4uv.mtl"):
+        shutil.copy(mesh_path(name), meshes / name)
+    table = tmp_path / "items.csv"
+    rows = [f"meshes/{m},{p} {m.split('.')[0]},{k}" for k, (m, p) in enumerate(
+        (m, p) for m in ("fuze.obj", "ico4uv.obj") for p in ("a red", "a blue"))]
+    table.write_text("mesh,prompt,seed\n" + "\n".join(rows) + "\n")
+    return table
+
+
 #: What the exporter names its GLBs (a counter between underscores): only those are checked, not the damaged files
 #: some tests write on purpose.
 _EXPORTED_GLB = re.compile(r".*_\d{5,}_\.glb$")

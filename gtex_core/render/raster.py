@@ -59,7 +59,7 @@ class Fragments:
 
 
 def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height: int,
-                       depth: torch.Tensor | None, perspective: bool = True):
+                       depth: torch.Tensor | None, perspective: bool = True, face_depth: torch.Tensor | None = None):
     """Per-face bounding boxes and affine coefficients (float64) for every face.
 
     For the pixel at column x0 + c, row y0 + r of a face's bounding box (x0, y0), the screen-space barycentrics
@@ -83,7 +83,7 @@ def _face_coefficients(xy: torch.Tensor, faces: torch.Tensor, width: int, height
     x1 = torch.floor(pmax[:, 0] - 0.5).clamp(max=width - 1)
     y1 = torch.floor(pmax[:, 1] - 0.5).clamp(max=height - 1)
     ok = (x1 >= x0) & (y1 >= y0) & (area.abs() > 1e-12) & torch.isfinite(area)
-    d = _face_depths(depth, faces) if depth is not None else None
+    d = face_depth if face_depth is not None else (_face_depths(depth, faces) if depth is not None else None)
     if d is not None:
         ok &= d.min(dim=1).values > _NEAR
     inv = torch.where(ok, 1.0 / torch.where(ok, area, torch.ones_like(area)), torch.zeros_like(area))
@@ -190,7 +190,7 @@ def _span_candidates(coef_all, idx, bw_all, bh_all, width, chunk, strict, depth_
         start = stop
 
 
-def _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients=None):
+def _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients=None, face_depth=None):
     """Perspective-correct barycentrics and depth of the winning face at each pixel, from its edge functions
     relative to the face's box (float32 is exact to ~1e-7 there: the box offsets are small integers)."""
     rows_cols = (face_id >= 0).nonzero()  # (P, 2): row and column of each covered pixel, no division needed
@@ -198,7 +198,8 @@ def _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficie
     fids = face_id.reshape(-1).index_select(0, pix)
     coef = (coefficients or _face_coefficients(xy, faces, width, height, None))[0]
     # one gather per pixel: each face's box-relative edge functions, its box origin and its vertices' depths
-    table = torch.cat([coef[:, :6], coef[:, 9:11], _face_depths(depth, faces)], dim=1).to(_BARY_DTYPE)
+    face_depth = face_depth if face_depth is not None else _face_depths(depth, faces)
+    table = torch.cat([coef[:, :6], coef[:, 9:11], face_depth], dim=1).to(_BARY_DTYPE)
     table = table.index_select(0, fids)
     px = rows_cols[:, 1].to(_BARY_DTYPE) - table[:, 6]
     py = rows_cols[:, 0].to(_BARY_DTYPE) - table[:, 7]
@@ -246,16 +247,17 @@ def rasterize(
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise RasterError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
     faces = faces.to(xy.device)
-    coefficients = _face_coefficients(xy, faces, width, height, depth, perspective)
-    face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients)
-    bary, zbuf = _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients)
+    face_depth = _face_depths(depth, faces)  # gathered once for the coefficients, the depth range and the bary
+    coefficients = _face_coefficients(xy, faces, width, height, depth, perspective, face_depth)
+    face_id = _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients, face_depth)
+    bary, zbuf = _exact_bary(xy, depth, faces, face_id, width, height, perspective, coefficients, face_depth)
     return Fragments(face_id=face_id, bary=bary, depth=zbuf)
 
 
-def _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients=None):
+def _rasterize_face_ids(xy, depth, faces, width, height, chunk, perspective, coefficients=None, face_depth=None):
     device = xy.device
     zbuf = torch.full((height * width,), _KEY_EMPTY, dtype=torch.int64, device=device)
-    d = _face_depths(depth, faces)
+    d = face_depth if face_depth is not None else _face_depths(depth, faces)
     valid = d.min(dim=1).values > _NEAR
     if not bool(valid.any()):
         return torch.full((height, width), -1, dtype=torch.int64, device=device)

@@ -20,7 +20,7 @@ import collections
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +84,6 @@ class _Worker:
     progress_at: float = 0.0
     state: tuple[str, float | None] = ("starting (loading models)", None)
     gone: bool = False
-    started: float = field(default_factory=time.perf_counter)
 
 
 class RayBatch:

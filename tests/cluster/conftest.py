@@ -5,7 +5,6 @@ Without Ray the tests are skipped, unless ``GTEX_REQUIRE_RAY`` is set (CI: Ray i
 from __future__ import annotations
 
 import os
-import shutil
 
 import pytest
 
@@ -31,17 +30,3 @@ def ray_cluster():
 @pytest.fixture(scope="package")
 def comfy_path():
     return locate.find_comfyui_path()
-
-
-@pytest.fixture
-def items_csv(tmp_path, mesh_path):
-    """Four items: two OBJ meshes (one with its MTL and a texture) with two prompts each."""
-    meshes = tmp_path / "meshes"
-    meshes.mkdir()
-    for name in ("fuze.obj", "fuze.obj.mtl", "fuze uv.jpg", "ico4uv.obj", "ico4uv.mtl"):
-        shutil.copy(mesh_path(name), meshes / name)
-    table = tmp_path / "items.csv"
-    rows = [f"meshes/{m},{p} {m.split('.')[0]},{k}" for k, (m, p) in enumerate(
-        (m, p) for m in ("fuze.obj", "ico4uv.obj") for p in ("a red", "a blue"))]
-    table.write_text("mesh,prompt,seed\n" + "\n".join(rows) + "\n")
-    return table

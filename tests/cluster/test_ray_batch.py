@@ -4,7 +4,6 @@ a worker that cannot start; Ctrl-C and the rerun."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from batch_outputs import assert_complete, done_records
 from PIL import Image
 
 from comfyui_genesistex import cli
@@ -26,24 +26,6 @@ from comfyui_genesistex.headless.workflows import Overrides
 FAST = "genesistex_fast_preview"
 QUICK = Overrides(steps=2, view_size=128, texture_size=256)
 CPU = HostOptions(cpu=True, threads=1)
-
-
-def _records(out_dir: Path) -> dict[str, dict]:
-    return {p.parent.name: json.loads(p.read_text()) for p in out_dir.glob(f"*/{runs.DONE_FILE}")}
-
-
-def _assert_complete(out_dir: Path, n: int) -> dict[str, dict]:
-    """n finished items, each folder once, whole (one GLB, its texture), nothing unfinished or set aside."""
-    done = _records(out_dir)
-    assert len(done) == n
-    assert not list(out_dir.glob(f"*{runs.PARTIAL_SUFFIX}"))
-    assert not list(out_dir.glob("*.before-*"))  # no item was published twice
-    for key, record in done.items():
-        glbs = list((out_dir / key).rglob("*.glb"))
-        assert len(glbs) == 1 and glbs[0].read_bytes()[:4] == b"glTF", key
-        assert Path(record["glb"]) == glbs[0]
-        assert all(Path(f).is_file() for f in record["files"]) and any(f.endswith(".png") for f in record["files"])
-    return done
 
 
 def _tree_pss_mb() -> float:
@@ -103,7 +85,7 @@ def test_two_workers_make_the_files_of_the_batch_in_this_process(ray_cluster, co
     assert batch.attempts[items[-1].key] == 1  # a graph's failure is recorded once, never retried
     error = (out_dir / items[-1].key / runs.ERROR_FILE).read_text()
     assert "broken.obj" in error and "index" in error.lower() and "Ray worker" in error
-    done = _assert_complete(out_dir, 4)
+    done = assert_complete(out_dir, 4)
     assert {r["worker"] for r in done.values()} <= {w.where for w in batch.workers}
     ready = [line for line in logs if "ready in" in line]
     assert all("models loaded: GTexTestTinyCheckpoint, GTexTestTinyControlNet" in line for line in ready)
@@ -123,7 +105,7 @@ def test_two_workers_make_the_files_of_the_batch_in_this_process(ray_cluster, co
                            str(local_dir), "--steps", "2", "--view-size", "128", "--texture-size", "256"],
                           capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 1 and "4 done, 0 skipped, 1 failed" in proc.stdout, proc.stderr[-3000:]
-    mine = _records(local_dir)
+    mine = done_records(local_dir)
     assert set(mine) == set(done)
     for key, record in done.items():
         rel = sorted(Path(f).relative_to(out_dir) for f in record["files"])
@@ -179,7 +161,7 @@ def test_items_of_workers_that_die_finish_on_a_worker(ray_cluster, comfy_path, i
     killer.join(timeout=5)
     assert len(killed) == 2, logs
     assert len(report.done) == 4 and not report.failed, logs
-    _assert_complete(out_dir, 4)
+    assert_complete(out_dir, 4)
     for key in killed:
         assert batch.attempts[key] == 2
     assert sum("died during item" in line for line in logs) == 2
@@ -227,11 +209,11 @@ def test_ctrl_c_stops_the_workers_and_keeps_finished_items(ray_cluster, comfy_pa
     assert proc.returncode == 130, text[-3000:]
     assert "stopped: interrupted with" in text and "Traceback" not in text
     assert not list(out_dir.glob(f"*{runs.PARTIAL_SUFFIX}"))
-    finished = _assert_complete(out_dir, len(_records(out_dir)))
+    finished = assert_complete(out_dir, len(done_records(out_dir)))
     assert 1 <= len(finished) < 4
 
     items = runs.batch_items(None, str(items_csv))
     report = _batch(items, out_dir, comfy_path, overrides=Overrides(steps=2, view_size=128,
                                                                                texture_size=256))[0].run()
     assert {k for k, _ in report.skipped} == set(finished) and len(report.done) == 4 - len(finished)
-    _assert_complete(out_dir, 4)
+    assert_complete(out_dir, 4)

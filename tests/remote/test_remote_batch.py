@@ -11,9 +11,9 @@ import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import pytest
+from batch_outputs import assert_complete, done_records
 
 from comfyui_genesistex import cli
 from comfyui_genesistex.headless import remote
@@ -29,22 +29,6 @@ QUICK = ["--steps", "2", "--view-size", "128", "--texture-size", "256"]
 SECRET = "Bearer s3cret-token-never-printed"
 
 
-def _items(out_dir: Path) -> dict[str, dict]:
-    return {p.parent.name: json.loads(p.read_text()) for p in out_dir.glob(f"*/{batch.DONE_FILE}")}
-
-
-def _assert_complete(out_dir: Path, n: int) -> dict[str, dict]:
-    done = _items(out_dir)
-    assert len(done) == n
-    assert not list(out_dir.glob(f"*{batch.PARTIAL_SUFFIX}"))
-    for key, record in done.items():
-        glbs = list((out_dir / key).rglob("*.glb"))
-        assert len(glbs) == 1 and glbs[0].read_bytes()[:4] == b"glTF", key  # one GLB, whole
-        assert Path(record["glb"]) == glbs[0]
-        assert any(f.endswith(".png") and Path(f).is_file() for f in record["files"])  # the texture came too
-    return done
-
-
 def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, items_csv, tmp_path):
     a, b = two_servers
     out_dir = tmp_path / "out"
@@ -54,7 +38,7 @@ def test_a_batch_is_split_over_two_servers_and_resumes(capsys, two_servers, item
     cap = capsys.readouterr()
     assert code == 0, cap.err
     assert "4 done, 0 skipped, 0 failed" in cap.out
-    done = _assert_complete(out_dir, 4)
+    done = assert_complete(out_dir, 4)
     assert {r["server"] for r in done.values()} == {a.url, b.url}  # both servers worked
     assert SECRET.split()[1] not in cap.out + cap.err
     # the meshes went up with their companions, inside the content-addressed folder
@@ -88,7 +72,7 @@ def test_a_server_that_dies_mid_batch_has_its_item_redone_elsewhere(two_servers,
     assert not report.failed and len(report.done) == 4, "\n".join(lines)
     assert sorted(k for k, _ in report.done) == sorted(i.key for i in items)  # each item once
     assert any("stopped answering" in line and "goes to another server" in line for line in lines)
-    done = _assert_complete(out_dir, 4)
+    done = assert_complete(out_dir, 4)
     assert {r["server"] for r in done.values()} == {a.url}
 
 
@@ -145,7 +129,7 @@ def test_progress_comes_over_the_websocket_per_server(two_servers, items_csv, tm
     report = run.run()
     assert len(report.done) == 4 and not report.failed, board.logged
     assert not any("no websocket" in line for line in board.logged)
-    done = _items(tmp_path / "out")
+    done = done_records(tmp_path / "out")
     assert len(run.ended_at) == 4  # every prompt's end came over the socket
     for s in servers:
         ran = [r["prompt_id"] for r in done.values() if r["server"] == s.name]
@@ -180,7 +164,7 @@ def test_without_a_websocket_the_history_is_polled(two_servers, items_csv, tmp_p
     assert f"[{server.name}] no websocket (the server answered 'HTTP/1.1 403 Forbidden', not 101): following its " \
            "prompts on /history" in lines
     assert sum(p.startswith("/history/") for p in server.paths) > 2  # polled
-    _assert_complete(tmp_path / "out", 2)
+    assert_complete(tmp_path / "out", 2)
 
 
 class _StubServer:
@@ -305,4 +289,4 @@ def test_ctrl_c_cancels_what_is_in_flight_and_resumes(two_servers, items_csv, tm
 
     proc = subprocess.run(argv[:argv.index("--steps")] + QUICK, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _assert_complete(out_dir, 4)
+    assert_complete(out_dir, 4)
